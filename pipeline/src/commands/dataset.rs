@@ -1,0 +1,234 @@
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail, ensure};
+use rayon::prelude::*;
+use stackpick_complement::{Face, RenderConfig, render_complement};
+use stackpick_schemas::{
+    CaseCount, DATASET_FORMAT_V1, DatasetRecord, DatasetSummary, Label, Scene,
+};
+use stackpick_twin::generate::mix_seed;
+use stackpick_twin::scene::scene_to_line;
+use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene, label_scene};
+
+use super::{CasesArg, print_json};
+use crate::output::{StagedDir, progress, write_lines_atomic};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Number of images (even): half stable, half unstable, spread evenly over the cases.
+    #[arg(long)]
+    pub count: usize,
+    /// Seed; the same seed gives a byte-identical dataset.
+    #[arg(long)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub cases: CasesArg,
+    /// Dataset folder to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Scale of the images (pixels per metre of shelf).
+    #[arg(long, default_value_t = RenderConfig::default().px_per_m)]
+    pub px_per_m: f64,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Images wanted for (case index, stable?).
+fn quota(count: usize, ncases: usize, case_idx: usize) -> usize {
+    let half = count / 2;
+    half / ncases + usize::from(case_idx < half % ncases)
+}
+
+pub struct Built {
+    pub summary: DatasetSummary,
+    pub seconds: f64,
+}
+
+/// Builds the dataset into `dir` (which must exist and be empty).
+pub fn build(
+    dir: &Path,
+    count: usize,
+    seed: u64,
+    cases: &[u8],
+    render: &RenderConfig,
+    show_progress: bool,
+) -> Result<Built> {
+    ensure!(
+        count >= 2 && count % 2 == 0,
+        "--count must be an even number ≥ 2 (half stable, half unstable), got {count}"
+    );
+    let t0 = Instant::now();
+    let cfg = PhysicsConfig::default();
+    let nc = cases.len();
+    // need[case_idx][stable as usize]
+    let mut need: Vec<[usize; 2]> = (0..nc)
+        .map(|i| [quota(count, nc, i), quota(count, nc, i)])
+        .collect();
+    let mut accepted: Vec<(Scene, Label)> = Vec::with_capacity(count);
+    let pb = progress(count as u64, "dataset");
+    if !show_progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut next: u64 = 0;
+    let chunk: u64 = 128;
+    let limit = (count as u64).saturating_mul(200).max(10_000);
+    while accepted.len() < count {
+        if next >= limit {
+            bail!(
+                "after {next} candidate scenes the dataset is still short of {} images; \
+                 some case rarely gives one of the classes",
+                count - accepted.len()
+            );
+        }
+        let batch: Vec<(Scene, Label)> = (next..next + chunk)
+            .into_par_iter()
+            .map(|i| {
+                let s = generate_scene(seed, i, cases, &cfg);
+                let l = label_scene(&s, &cfg);
+                (s, l)
+            })
+            .collect();
+        next += chunk;
+        for (s, l) in batch {
+            let ci = cases.iter().position(|c| *c == s.case).expect("case");
+            let slot = &mut need[ci][usize::from(l.stable)];
+            if *slot > 0 && accepted.len() < count {
+                *slot -= 1;
+                accepted.push((s, l));
+                pb.inc(1);
+            }
+        }
+    }
+    pb.finish_and_clear();
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).with_context(|| format!("creating {}", images.display()))?;
+    let records: Vec<DatasetRecord> = accepted
+        .par_iter()
+        .enumerate()
+        .map(|(i, (s, l))| -> Result<DatasetRecord> {
+            let faces: Vec<Face> = complement_faces(s, &s.targets)
+                .into_iter()
+                .map(Face::from)
+                .collect();
+            let img = render_complement(&faces, render, mix_seed(seed ^ 0x5eed, i as u64));
+            let name = format!("images/{i:06}.png");
+            let path = dir.join(&name);
+            img.save(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            Ok(DatasetRecord {
+                image: name,
+                scene_id: s.id.clone(),
+                case: s.case,
+                stable: l.stable,
+                max_displacement_m: l.max_displacement_m,
+                max_rotation_deg: l.max_rotation_deg,
+                boxes: faces.len(),
+                targets: s.targets.clone(),
+            })
+        })
+        .collect::<Result<_>>()?;
+    write_lines_atomic(
+        &dir.join("labels.jsonl"),
+        records.iter().map(|r| serde_json::to_string(r).expect("json")),
+    )?;
+    write_lines_atomic(
+        &dir.join("scenes.jsonl"),
+        accepted.iter().map(|(s, _)| scene_to_line(s)),
+    )?;
+    let per_case = cases
+        .iter()
+        .map(|c| CaseCount {
+            case: *c,
+            stable: records.iter().filter(|r| r.case == *c && r.stable).count(),
+            unstable: records.iter().filter(|r| r.case == *c && !r.stable).count(),
+        })
+        .collect();
+    let stable = records.iter().filter(|r| r.stable).count();
+    let summary = DatasetSummary {
+        format: DATASET_FORMAT_V1.to_owned(),
+        seed,
+        count: records.len(),
+        stable,
+        unstable: records.len() - stable,
+        cases: cases.to_vec(),
+        per_case,
+        candidates_labelled: next as usize,
+        px_per_m: render.px_per_m,
+        image_width: render.width_px(),
+        image_height: render.height_px(),
+        physics: cfg.settings(),
+        scenes_file: "scenes.jsonl".into(),
+        labels_file: "labels.jsonl".into(),
+    };
+    let text = serde_json::to_string_pretty(&summary)? + "\n";
+    std::fs::write(dir.join("summary.json"), text)?;
+    Ok(Built {
+        summary,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+pub fn run(a: Args) -> Result<()> {
+    ensure!(
+        a.px_per_m.is_finite() && a.px_per_m > 0.0 && a.px_per_m <= 1000.0,
+        "--px-per-m must be in (0, 1000], got {}",
+        a.px_per_m
+    );
+    let render = RenderConfig {
+        px_per_m: a.px_per_m,
+        ..RenderConfig::default()
+    };
+    let staged = StagedDir::new(&a.out, a.force)?;
+    let built = build(
+        staged.path(),
+        a.count,
+        a.seed,
+        &a.cases.cases,
+        &render,
+        true,
+    )?;
+    staged.commit()?;
+    report(&built, &a.out, a.json);
+    Ok(())
+}
+
+pub fn report(built: &Built, out: &Path, json: bool) {
+    let s = &built.summary;
+    if json {
+        let mut v = serde_json::to_value(s).expect("json");
+        v["out"] = out.display().to_string().into();
+        v["seconds"] = built.seconds.into();
+        print_json(&v);
+    } else {
+        println!(
+            "dataset {}: {} images ({} stable, {} unstable) from {} labelled candidates in {:.1} s",
+            out.display(),
+            s.count,
+            s.stable,
+            s.unstable,
+            s.candidates_labelled,
+            built.seconds
+        );
+        for c in &s.per_case {
+            println!(
+                "  case {}: {} stable, {} unstable",
+                c.case, c.stable, c.unstable
+            );
+        }
+        println!(
+            "  images {}×{} px at {} px/m; labels: settle {} s, simulate {} s, thresholds {} m / {}°",
+            s.image_width,
+            s.image_height,
+            s.px_per_m,
+            s.physics.settle_s,
+            s.physics.simulate_s,
+            s.physics.displacement_threshold_m,
+            s.physics.rotation_threshold_deg
+        );
+    }
+}

@@ -1,0 +1,55 @@
+//! One module per subcommand.
+
+pub mod bench;
+pub mod dataset;
+pub mod demo;
+pub mod label;
+pub mod render;
+pub mod scenes;
+
+use std::path::Path;
+
+use anyhow::Result;
+use rayon::prelude::*;
+use stackpick_schemas::Scene;
+use stackpick_twin::{PhysicsConfig, generate_scene, read_scenes};
+
+use crate::output::progress;
+
+/// The `--cases` option: a comma-separated list of Table-1 cases.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CasesArg {
+    /// Cases of the paper's Table 1 to generate, comma-separated; they take turns.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4",
+          value_parser = clap::value_parser!(u8).range(1..=4))]
+    pub cases: Vec<u8>,
+}
+
+/// Generates scenes `start..start + count` of `seed` in parallel, in index order.
+pub fn generate(seed: u64, start: u64, count: u64, cases: &[u8], show: bool) -> Vec<Scene> {
+    let cfg = PhysicsConfig::default();
+    let pb = progress(count, "generate");
+    if !show {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let out: Vec<Scene> = (start..start + count)
+        .into_par_iter()
+        .map(|i| {
+            let s = generate_scene(seed, i, cases, &cfg);
+            pb.inc(1);
+            s
+        })
+        .collect();
+    pb.finish_and_clear();
+    out
+}
+
+/// Reads a scene file, all of it validated before any work starts.
+pub fn load_scenes(path: &Path) -> Result<Vec<Scene>> {
+    Ok(read_scenes(path)?)
+}
+
+/// Prints `value` as one line of JSON on stdout.
+pub fn print_json(value: &serde_json::Value) {
+    println!("{}", serde_json::to_string(value).expect("json"));
+}

@@ -1,0 +1,60 @@
+//! `stackpick`: the command line of the project.
+
+mod commands;
+mod output;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "stackpick",
+    version,
+    about = "Pick boxes out of walls of boxes without knocking the rest down"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate scenes after the paper's Table 1 (settled stable, with targets chosen).
+    Scenes(commands::scenes::Args),
+    /// Physics labels (rapier) for every scene of a scene file: is the complement stable?
+    Label(commands::label::Args),
+    /// Complement images (PNG) of every scene of a scene file.
+    Render(commands::render::Args),
+    /// A balanced labelled image dataset: images, labels.jsonl, scenes.jsonl, summary.json.
+    Dataset(commands::dataset::Args),
+    /// Benchmarks (medians over repeats, printed as a table or JSON).
+    Bench(commands::bench::Args),
+    /// The main job on the simulated rack: generate, label and render a small dataset and
+    /// print its summary.
+    Demo(commands::demo::Args),
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Scenes(a) => commands::scenes::run(a),
+        Command::Label(a) => commands::label::run(a),
+        Command::Render(a) => commands::render::run(a),
+        Command::Dataset(a) => commands::dataset::run(a),
+        Command::Bench(a) => commands::bench::run(a),
+        Command::Demo(a) => commands::demo::run(a),
+    }
+}

@@ -1,0 +1,383 @@
+//! Scene generator after the reference paper's Table 1 (lengths read as decimetres).
+//!
+//! | case | envelope         | box front face            | boxes per size type | targets |
+//! |------|------------------|---------------------------|---------------------|---------|
+//! | 1    | rectangular      | 0.15–0.72 × 0.15–0.53 m   | 1–16                | 1–3     |
+//! | 2    | rectangular      | 0.15–1.03 × 0.15–0.75 m   | 1–8                 | 1–2     |
+//! | 3    | L-shaped         | 0.15–0.72 × 0.15–0.53 m   | 1–16                | 1–3     |
+//! | 4    | L-shaped         | 0.15–1.03 × 0.15–0.75 m   | 1–8                 | 1–2     |
+//!
+//! Envelope W 2.0–3.0 m × H 2.0–2.2 m; the shelf is as wide as the envelope (uprights at both
+//! ends) and 0.6 m deep. An L-shaped envelope is full height on one side and 35–60 % of it on
+//! the other. Box depths 0.3–0.6 m.
+//!
+//! A wall is built by dropping boxes one by one, in random order, at candidate positions
+//! (aligned with an edge below, next to a neighbour, centred over a gap between two supports,
+//! or anywhere) and keeping a low one with a scene-dependent amount of randomness. That makes
+//! boxes bridging two or three supports, overhangs, gaps under bridges, columns of different
+//! heights and boxes carried by carried boxes. Rules every placement keeps: boxes touch what
+//! they rest on exactly (lengths are whole millimetres); side neighbours keep at least
+//! [`SIDE_CLEARANCE_MM`]; a lower box is either touched or at least [`MIN_GAP_MM`] below; every
+//! support contact is at least [`MIN_CONTACT_MM`] long; the centre of mass lies over the
+//! supports with a margin, except for a few deliberate cantilevers that later boxes may hold
+//! down. The finished wall is then settled in physics ([`crate::physics`]) with nothing removed;
+//! boxes that move are taken out and the wall checked again (repair), and a wall that still
+//! moves after a few rounds is discarded and generated anew from the next sub-seed.
+//!
+//! Scene `k` of seed `S` depends on `(S, k)` only, so any thread count gives the same scenes.
+
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
+
+use crate::physics::{PhysicsConfig, label_removal};
+use crate::scene::validate;
+
+/// Minimum clearance between side neighbours and to the uprights (mm).
+pub const SIDE_CLEARANCE_MM: i64 = 4;
+/// A box below a new box is touched or at least this far below it (mm).
+pub const MIN_GAP_MM: i64 = 15;
+/// Shortest support contact (mm).
+pub const MIN_CONTACT_MM: i64 = 40;
+/// Shelf depth of generated scenes (m).
+pub const SHELF_DEPTH_M: f64 = 0.6;
+/// Repair rounds before a wall is discarded.
+const REPAIR_ROUNDS: usize = 4;
+
+/// The four cases of Table 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CaseSpec {
+    pub case: u8,
+    pub l_shaped: bool,
+    pub face_w_mm: (i64, i64),
+    pub face_h_mm: (i64, i64),
+    pub per_type: (usize, usize),
+    pub targets: (usize, usize),
+}
+
+pub fn case_spec(case: u8) -> Option<CaseSpec> {
+    let small = ((150, 720), (150, 530), (1, 16), (1, 3));
+    let large = ((150, 1030), (150, 750), (1, 8), (1, 2));
+    let (l_shaped, (fw, fh, pt, tg)) = match case {
+        1 => (false, small),
+        2 => (false, large),
+        3 => (true, small),
+        4 => (true, large),
+        _ => return None,
+    };
+    Some(CaseSpec {
+        case,
+        l_shaped,
+        face_w_mm: fw,
+        face_h_mm: fh,
+        per_type: pt,
+        targets: tg,
+    })
+}
+
+/// Mixes a seed and an index into an independent stream seed (splitmix64).
+pub fn mix_seed(seed: u64, index: u64) -> u64 {
+    let mut z = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(index.wrapping_mul(0xD1B5_4A32_D192_ED03))
+        .wrapping_add(0x94D0_49BB_1331_11EB);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The case of scene `index` when generating from `cases`: they take turns.
+pub fn case_for(index: u64, cases: &[u8]) -> u8 {
+    cases[(index % cases.len() as u64) as usize]
+}
+
+/// Scene id of scene `index` of `seed`.
+pub fn scene_id(seed: u64, index: u64) -> String {
+    format!("s{seed}-{index:06}")
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Rect {
+    x: i64,
+    y: i64,
+    w: i64,
+    h: i64,
+    d: i64,
+}
+
+impl Rect {
+    fn right(&self) -> i64 {
+        self.x + self.w
+    }
+    fn top(&self) -> i64 {
+        self.y + self.h
+    }
+}
+
+/// Envelope of the wall: width, and the allowed height at each x.
+#[derive(Debug, Clone, Copy)]
+struct Envelope {
+    width: i64,
+    height: i64,
+    /// L-shape: (split x, lower height, lower side is the right one).
+    step: Option<(i64, i64, bool)>,
+}
+
+impl Envelope {
+    /// Highest allowed top over `[x0, x1)`.
+    fn max_top(&self, x0: i64, x1: i64) -> i64 {
+        match self.step {
+            None => self.height,
+            Some((split, low, right_low)) => {
+                let touches_low = if right_low { x1 > split } else { x0 < split };
+                if touches_low { low } else { self.height }
+            }
+        }
+    }
+}
+
+/// Generates scene `index` of `seed`, with the case chosen from `cases` by turns. Panics if a
+/// case is not 1–4 (the CLI checks).
+pub fn generate_scene(seed: u64, index: u64, cases: &[u8], cfg: &PhysicsConfig) -> Scene {
+    let case = case_for(index, cases);
+    let spec = case_spec(case).expect("case must be 1–4");
+    let id = scene_id(seed, index);
+    for attempt in 0u64.. {
+        let mut rng = Pcg64Mcg::seed_from_u64(mix_seed(mix_seed(seed, index), attempt));
+        if let Some(scene) = try_generate(&mut rng, &spec, &id, cfg) {
+            return scene;
+        }
+    }
+    unreachable!()
+}
+
+fn try_generate(
+    rng: &mut Pcg64Mcg,
+    spec: &CaseSpec,
+    id: &str,
+    cfg: &PhysicsConfig,
+) -> Option<Scene> {
+    let width = rng.random_range(2000..=3000i64);
+    let height = rng.random_range(2000..=2200i64);
+    let step = spec.l_shaped.then(|| {
+        let split = rng.random_range(width * 35 / 100..=width * 65 / 100);
+        let low = rng.random_range(height * 35 / 100..=height * 60 / 100);
+        (split, low, rng.random_bool(0.5))
+    });
+    let env = Envelope {
+        width,
+        height,
+        step,
+    };
+    let env_area = match step {
+        None => width * height,
+        Some((split, low, right_low)) => {
+            let low_w = if right_low { width - split } else { split };
+            (width - low_w) * height + low_w * low
+        }
+    } as f64;
+    // Scene depth and box depths: boxes of one wall are of similar depth, so a box's centre of
+    // mass never sits near the back edge of the box under it (the front view cannot show it).
+    let depth_max = rng.random_range(300..=600i64);
+    let depth_min = (depth_max * 3 / 4).max(300);
+    // Size types until the pool covers a random fraction of the envelope.
+    let fill = rng.random_range(0.35..1.15);
+    let mut pool: Vec<(i64, i64, i64)> = Vec::new();
+    let mut area = 0.0;
+    while area < fill * env_area && pool.len() < 80 {
+        let w = rng.random_range(spec.face_w_mm.0..=spec.face_w_mm.1);
+        let h = rng.random_range(spec.face_h_mm.0..=spec.face_h_mm.1);
+        let d = rng.random_range(depth_min..=depth_max);
+        let n = rng.random_range(spec.per_type.0..=spec.per_type.1);
+        for _ in 0..n {
+            pool.push((w, h, d));
+            area += (w * h) as f64;
+        }
+    }
+    pool.shuffle(rng);
+    // How much a placement may prefer a higher spot over the lowest (mm of height).
+    let messiness = rng.random_range(0.0..1.0f64).powi(2) * 900.0;
+    let cantilever_p = rng.random_range(0.0..0.15);
+    let mut placed: Vec<Rect> = Vec::new();
+    for (w, h, d) in pool {
+        if let Some(r) = place(rng, &env, &placed, w, h, d, messiness, cantilever_p) {
+            placed.push(r);
+        }
+    }
+    let nt_min = spec.targets.0;
+    if placed.len() < nt_min + 2 {
+        return None;
+    }
+    let shelf = Shelf {
+        width: width as f64 / 1000.0,
+        height: (height + 200) as f64 / 1000.0,
+        depth: SHELF_DEPTH_M,
+        side_walls: true,
+    };
+    let mut scene = Scene {
+        format: SCENE_FORMAT_V1.to_owned(),
+        id: id.to_owned(),
+        case: spec.case,
+        shelf,
+        friction: stackpick_schemas::DEFAULT_FRICTION,
+        boxes: to_boxes(&placed),
+        targets: Vec::new(),
+    };
+    // Settle in physics with nothing removed; take out what moves; discard if that fails.
+    let mut stable = false;
+    for _ in 0..REPAIR_ROUNDS {
+        let label = label_removal(&scene, &[], cfg);
+        let mut moved = label.moved_in_settle.clone();
+        moved.extend(&label.moved);
+        if moved.is_empty() {
+            stable = true;
+            break;
+        }
+        scene.boxes.retain(|b| !moved.contains(&b.id));
+        renumber(&mut scene.boxes);
+    }
+    if !stable || scene.boxes.len() < nt_min + 2 {
+        return None;
+    }
+    let nt = rng.random_range(spec.targets.0..=spec.targets.1);
+    let mut ids: Vec<u32> = scene.boxes.iter().map(|b| b.id).collect();
+    ids.shuffle(rng);
+    let mut targets: Vec<u32> = ids.into_iter().take(nt).collect();
+    targets.sort_unstable();
+    scene.targets = targets;
+    debug_assert!(validate(&scene).is_ok(), "{:?}", validate(&scene));
+    Some(scene)
+}
+
+/// Boxes in shelf metres, ids ascending bottom-to-top, left-to-right.
+fn to_boxes(placed: &[Rect]) -> Vec<BoxSpec> {
+    let mut v: Vec<BoxSpec> = placed
+        .iter()
+        .map(|r| BoxSpec {
+            id: 0,
+            x: r.x as f64 / 1000.0,
+            y: r.y as f64 / 1000.0,
+            w: r.w as f64 / 1000.0,
+            h: r.h as f64 / 1000.0,
+            d: r.d as f64 / 1000.0,
+            mass: None,
+        })
+        .collect();
+    renumber(&mut v);
+    v
+}
+
+fn renumber(boxes: &mut [BoxSpec]) {
+    boxes.sort_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
+    for (i, b) in boxes.iter_mut().enumerate() {
+        b.id = i as u32;
+    }
+}
+
+/// Candidate left edges for a box of width `w`.
+fn candidates(rng: &mut Pcg64Mcg, env: &Envelope, placed: &[Rect], w: i64) -> Vec<i64> {
+    let c = SIDE_CLEARANCE_MM;
+    let lo = c;
+    let hi = env.width - c - w;
+    let mut xs = vec![lo, hi];
+    for r in placed {
+        xs.push(r.x); // left-aligned with a box
+        xs.push(r.right() - w); // right-aligned
+        xs.push(r.right() + c); // next to it, right
+        xs.push(r.x - c - w); // next to it, left
+        xs.push(r.x + r.w / 2 - w / 2); // centred on it
+    }
+    // Centred over the gap between two boxes whose tops are level: a bridge.
+    for (i, a) in placed.iter().enumerate() {
+        for b in placed.iter().skip(i + 1) {
+            if a.top() == b.top() {
+                let (l, r) = if a.x < b.x { (a, b) } else { (b, a) };
+                xs.push((l.right() + r.x) / 2 - w / 2);
+            }
+        }
+    }
+    for _ in 0..8 {
+        if hi >= lo {
+            xs.push(rng.random_range(lo..=hi));
+        }
+    }
+    xs.retain(|x| *x >= lo && *x <= hi);
+    xs.sort_unstable();
+    xs.dedup();
+    xs
+}
+
+/// Where a box of `w` × `h` dropped at `x` comes to rest, if that spot keeps the rules.
+/// Returns its y and whether its centre of mass lies outside its supports (a cantilever).
+fn drop_at(env: &Envelope, placed: &[Rect], x: i64, w: i64, h: i64) -> Option<(i64, bool)> {
+    let c = SIDE_CLEARANCE_MM;
+    let right = x + w;
+    let y = placed
+        .iter()
+        .filter(|r| r.x < right && r.right() > x)
+        .map(|r| r.top())
+        .max()
+        .unwrap_or(0);
+    if y + h > env.max_top(x, right) {
+        return None;
+    }
+    let mut sup_lo = i64::MAX;
+    let mut sup_hi = i64::MIN;
+    for r in placed {
+        let ox = right.min(r.right()) - x.max(r.x);
+        if ox > 0 {
+            if r.top() == y {
+                if ox < MIN_CONTACT_MM {
+                    return None;
+                }
+                sup_lo = sup_lo.min(x.max(r.x));
+                sup_hi = sup_hi.max(right.min(r.right()));
+            } else if r.top() > y - MIN_GAP_MM {
+                return None;
+            }
+        } else {
+            // Beside: keep the clearance where the boxes share heights.
+            let oy = (y + h).min(r.top()) - y.max(r.y);
+            let gap = if r.right() <= x { x - r.right() } else { r.x - right };
+            if oy > 0 && gap < c {
+                return None;
+            }
+        }
+    }
+    if y == 0 {
+        return Some((0, false));
+    }
+    // Centre of mass over the supports, with a margin of 5 % of the width (at least 15 mm).
+    let com2 = 2 * x + w;
+    let margin = (w / 20).max(15);
+    let inside = com2 >= 2 * (sup_lo + margin) && com2 <= 2 * (sup_hi - margin);
+    Some((y, !inside))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn place(
+    rng: &mut Pcg64Mcg,
+    env: &Envelope,
+    placed: &[Rect],
+    w: i64,
+    h: i64,
+    d: i64,
+    messiness: f64,
+    cantilever_p: f64,
+) -> Option<Rect> {
+    let mut best: Option<(f64, i64, i64)> = None;
+    for x in candidates(rng, env, placed, w) {
+        let Some((y, cantilever)) = drop_at(env, placed, x, w, h) else {
+            continue;
+        };
+        if cantilever && !rng.random_bool(cantilever_p) {
+            continue;
+        }
+        let score = y as f64 + messiness * rng.random_range(0.0..1.0);
+        if best.is_none_or(|(s, _, _)| score < s) {
+            best = Some((score, x, y));
+        }
+    }
+    best.map(|(_, x, y)| Rect { x, y, w, h, d })
+}

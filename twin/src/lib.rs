@@ -1,0 +1,14 @@
+//! The digital twin of one rack shelf: the scene model and its validation, the Table-1 scene
+//! generator, the rapier3d physics world and labeller, and the support graph.
+//!
+//! A library with no IPC: the stages and the pipeline call it.
+
+pub mod generate;
+pub mod physics;
+pub mod scene;
+pub mod support;
+
+pub use generate::{case_spec, generate_scene, scene_id};
+pub use physics::{PhysicsConfig, Twin, label_removal, label_scene};
+pub use scene::{box_mass, complement_faces, read_scenes, validate, DENSITY_KG_M3};
+pub use support::{Support, SupportGraph};

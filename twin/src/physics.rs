@@ -1,0 +1,293 @@
+//! The rapier3d twin of one shelf and the physics labeller.
+//!
+//! Label protocol (see [`PhysicsConfig`] for the numbers):
+//! 1. spawn every box of the scene where the file puts it (touching, no drops), sleeping off;
+//! 2. settle for `settle_s`; a box that moves beyond the thresholds here makes the scene
+//!    `base_stable: false` (and the label unstable);
+//! 3. record the settled poses, remove the targets, simulate `simulate_s`;
+//! 4. the complement is **unstable** iff a remaining box moved more than
+//!    `displacement_threshold_m` or turned more than `rotation_threshold_deg` from its settled
+//!    pose by the end.
+//!
+//! The world is stepped single-threaded, so the same scene gives a bit-identical label on one
+//! machine whatever the thread count of the caller.
+
+use std::collections::HashMap;
+
+use rapier3d::prelude::*;
+use stackpick_schemas::{Label, PhysicsSettings, Scene};
+
+use crate::scene::{DENSITY_KG_M3, box_mass};
+
+/// Thickness of the shelf floor and of the uprights in the physics world (m).
+const SLAB_M: f32 = 0.05;
+
+/// Solver and protocol settings of the labeller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhysicsConfig {
+    /// Time step (s). Rapier's default 1/60.
+    pub dt: f64,
+    /// Settling time with every box present (s).
+    pub settle_s: f64,
+    /// Simulated time after the targets are removed (s); at least 2 s for labels.
+    pub simulate_s: f64,
+    /// Rapier solver iterations (default 4).
+    pub solver_iterations: usize,
+    pub displacement_threshold_m: f64,
+    pub rotation_threshold_deg: f64,
+    pub gravity_m_s2: f64,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            dt: 1.0 / 60.0,
+            settle_s: 0.5,
+            simulate_s: 2.0,
+            solver_iterations: 4,
+            displacement_threshold_m: 0.01,
+            rotation_threshold_deg: 2.0,
+            gravity_m_s2: 9.81,
+        }
+    }
+}
+
+impl PhysicsConfig {
+    /// The settings as written next to a dataset.
+    pub fn settings(&self) -> PhysicsSettings {
+        PhysicsSettings {
+            dt: self.dt,
+            settle_s: self.settle_s,
+            simulate_s: self.simulate_s,
+            solver_iterations: self.solver_iterations,
+            displacement_threshold_m: self.displacement_threshold_m,
+            rotation_threshold_deg: self.rotation_threshold_deg,
+            density_kg_m3: DENSITY_KG_M3,
+            gravity_m_s2: self.gravity_m_s2,
+        }
+    }
+
+    fn steps(&self, seconds: f64) -> usize {
+        (seconds / self.dt).round() as usize
+    }
+}
+
+/// Pose of one box: centre (m) and orientation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoxPose {
+    pub centre: [f64; 3],
+    /// Unit quaternion `[x, y, z, w]`.
+    pub rotation: [f64; 4],
+}
+
+/// How far one box went between two poses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    pub id: u32,
+    pub displacement_m: f64,
+    pub rotation_deg: f64,
+}
+
+/// The rapier world of one shelf with its boxes.
+pub struct Twin {
+    world: PhysicsWorld,
+    bodies: Vec<(u32, RigidBodyHandle)>,
+    index: HashMap<u32, usize>,
+    cfg: PhysicsConfig,
+    steps_done: usize,
+}
+
+impl Twin {
+    /// Builds the world: floor, uprights (if the shelf has them) and every box of the scene,
+    /// in the order of the file.
+    pub fn new(scene: &Scene, cfg: &PhysicsConfig) -> Self {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, -(cfg.gravity_m_s2 as f32), 0.0);
+        world.integration_parameters.dt = cfg.dt as f32;
+        world.integration_parameters.num_solver_iterations = cfg.solver_iterations;
+        let mu = scene.friction as f32;
+        let s = scene.shelf;
+        let (w, h, d) = (s.width as f32, s.height as f32, s.depth as f32);
+        // Floor: top face at y = 0, spanning the shelf.
+        world.insert(
+            RigidBodyBuilder::fixed().translation(Vector::new(w / 2.0, -SLAB_M / 2.0, d / 2.0)),
+            ColliderBuilder::cuboid(w / 2.0, SLAB_M / 2.0, d / 2.0)
+                .friction(mu)
+                .restitution(0.0),
+        );
+        if s.side_walls {
+            for x in [-SLAB_M / 2.0, w + SLAB_M / 2.0] {
+                world.insert(
+                    RigidBodyBuilder::fixed().translation(Vector::new(x, h / 2.0, d / 2.0)),
+                    ColliderBuilder::cuboid(SLAB_M / 2.0, h / 2.0, d / 2.0)
+                        .friction(mu)
+                        .restitution(0.0),
+                );
+            }
+        }
+        let mut bodies = Vec::with_capacity(scene.boxes.len());
+        let mut index = HashMap::with_capacity(scene.boxes.len());
+        for b in &scene.boxes {
+            let centre = Vector::new(
+                (b.x + b.w / 2.0) as f32,
+                (b.y + b.h / 2.0) as f32,
+                (b.d / 2.0) as f32,
+            );
+            let (handle, _) = world.insert(
+                RigidBodyBuilder::dynamic()
+                    .translation(centre)
+                    .can_sleep(false),
+                ColliderBuilder::cuboid((b.w / 2.0) as f32, (b.h / 2.0) as f32, (b.d / 2.0) as f32)
+                    .mass(box_mass(b) as f32)
+                    .friction(mu)
+                    .restitution(0.0),
+            );
+            index.insert(b.id, bodies.len());
+            bodies.push((b.id, handle));
+        }
+        Self {
+            world,
+            bodies,
+            index,
+            cfg: *cfg,
+            steps_done: 0,
+        }
+    }
+
+    /// Advances the world by `seconds` (rounded to whole steps).
+    pub fn simulate(&mut self, seconds: f64) {
+        for _ in 0..self.cfg.steps(seconds) {
+            self.world.step();
+            self.steps_done += 1;
+        }
+    }
+
+    /// Steps taken so far.
+    pub fn steps_done(&self) -> usize {
+        self.steps_done
+    }
+
+    /// Removes boxes from the world (as a robot pulling them out instantly would). Unknown ids
+    /// are ignored.
+    pub fn remove(&mut self, ids: &[u32]) {
+        for id in ids {
+            if let Some(i) = self.index.remove(id) {
+                let (_, handle) = self.bodies[i];
+                self.world.remove_body(handle);
+            }
+        }
+        let index = &self.index;
+        self.bodies.retain(|(id, _)| index.contains_key(id));
+        self.index = self
+            .bodies
+            .iter()
+            .enumerate()
+            .map(|(i, (id, _))| (*id, i))
+            .collect();
+    }
+
+    /// Ids of the boxes still in the world, in insertion order.
+    pub fn box_ids(&self) -> Vec<u32> {
+        self.bodies.iter().map(|(id, _)| *id).collect()
+    }
+
+    /// Current pose of every box still in the world.
+    pub fn poses(&self) -> Vec<(u32, BoxPose)> {
+        self.bodies
+            .iter()
+            .map(|(id, h)| {
+                let body = &self.world.bodies[*h];
+                let t = body.translation();
+                let r = body.rotation();
+                (
+                    *id,
+                    BoxPose {
+                        centre: [t.x as f64, t.y as f64, t.z as f64],
+                        rotation: [r.x as f64, r.y as f64, r.z as f64, r.w as f64],
+                    },
+                )
+            })
+            .collect()
+    }
+
+    /// Motion of every box still in the world relative to `reference` (boxes missing there are
+    /// skipped).
+    pub fn motions_since(&self, reference: &[(u32, BoxPose)]) -> Vec<Motion> {
+        let refs: HashMap<u32, &BoxPose> = reference.iter().map(|(id, p)| (*id, p)).collect();
+        self.poses()
+            .into_iter()
+            .filter_map(|(id, now)| refs.get(&id).map(|then| motion(id, then, &now)))
+            .collect()
+    }
+}
+
+/// Displacement of the centre and angle of the relative rotation between two poses.
+pub fn motion(id: u32, then: &BoxPose, now: &BoxPose) -> Motion {
+    let d = [
+        now.centre[0] - then.centre[0],
+        now.centre[1] - then.centre[1],
+        now.centre[2] - then.centre[2],
+    ];
+    let displacement_m = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let dot = then
+        .rotation
+        .iter()
+        .zip(now.rotation.iter())
+        .map(|(a, b)| a * b)
+        .sum::<f64>()
+        .abs()
+        .min(1.0);
+    let rotation_deg = (2.0 * dot.acos()).to_degrees();
+    Motion {
+        id,
+        displacement_m,
+        rotation_deg,
+    }
+}
+
+/// Summary of a set of motions against the thresholds.
+fn judge(motions: &[Motion], cfg: &PhysicsConfig) -> (f64, f64, Vec<u32>) {
+    let mut max_d: f64 = 0.0;
+    let mut max_r: f64 = 0.0;
+    let mut moved = Vec::new();
+    for m in motions {
+        max_d = max_d.max(m.displacement_m);
+        max_r = max_r.max(m.rotation_deg);
+        if m.displacement_m > cfg.displacement_threshold_m
+            || m.rotation_deg > cfg.rotation_threshold_deg
+        {
+            moved.push(m.id);
+        }
+    }
+    moved.sort_unstable();
+    (max_d, max_r, moved)
+}
+
+/// Physics label of the complement of `scene` without `removed` (normally the scene's
+/// targets). The scene is assumed valid (see [`crate::scene::validate`]).
+pub fn label_removal(scene: &Scene, removed: &[u32], cfg: &PhysicsConfig) -> Label {
+    let mut twin = Twin::new(scene, cfg);
+    let spawn = twin.poses();
+    twin.simulate(cfg.settle_s);
+    let (_, _, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
+    let settled = twin.poses();
+    twin.remove(removed);
+    twin.simulate(cfg.simulate_s);
+    let (max_d, max_r, moved) = judge(&twin.motions_since(&settled), cfg);
+    let base_stable = moved_in_settle.is_empty();
+    Label {
+        id: scene.id.clone(),
+        case: scene.case,
+        stable: base_stable && moved.is_empty(),
+        max_displacement_m: max_d,
+        max_rotation_deg: max_r,
+        moved,
+        base_stable,
+        moved_in_settle,
+    }
+}
+
+/// Physics label of a scene: its targets removed.
+pub fn label_scene(scene: &Scene, cfg: &PhysicsConfig) -> Label {
+    label_removal(scene, &scene.targets, cfg)
+}
