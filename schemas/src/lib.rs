@@ -165,6 +165,8 @@ pub struct PhysicsSettings {
     /// Simulated time after removal (s).
     pub simulate_s: f64,
     pub solver_iterations: usize,
+    /// Natural frequency of box–box contacts (Hz); fixed contacts get twice this.
+    pub contact_hz: f64,
     /// A box that moves more than this is "moved" (m).
     pub displacement_threshold_m: f64,
     /// A box that turns more than this is "moved" (degrees).

@@ -19,9 +19,11 @@
 //! they rest on exactly (lengths are whole millimetres); side neighbours keep at least
 //! [`SIDE_CLEARANCE_MM`]; a lower box is either touched or at least [`MIN_GAP_MM`] below; every
 //! support contact is at least [`MIN_CONTACT_MM`] long; the centre of mass lies over the
-//! supports with a margin, except for a few deliberate cantilevers that later boxes may hold
-//! down. The finished wall is then settled in physics ([`crate::physics`]) with nothing removed;
-//! boxes that move are taken out and the wall checked again (repair), and a wall that still
+//! supports with a margin, except for a few deliberate cantilevers, each placed together with a
+//! counterweight box on its inner end. Every placement (or cantilever-and-counterweight pair)
+//! must then hold still for a short simulated while, since a load can tip boxes further down,
+//! which the local rule cannot see; otherwise the next-best spot is tried. The finished wall is then settled in physics ([`crate::physics`]) with nothing removed;
+//! boxes that move more than half the label thresholds are taken out and the wall checked again (repair), and a wall that still
 //! moves after a few rounds is discarded and generated anew from the next sub-seed.
 //!
 //! Scene `k` of seed `S` depends on `(S, k)` only, so any thread count gives the same scenes.
@@ -31,7 +33,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
 
-use crate::physics::{PhysicsConfig, label_removal};
+use crate::physics::{PhysicsConfig, Twin, label_removal};
 use crate::scene::validate;
 
 /// Minimum clearance between side neighbours and to the uprights (mm).
@@ -42,6 +44,17 @@ pub const MIN_GAP_MM: i64 = 15;
 pub const MIN_CONTACT_MM: i64 = 40;
 /// Shelf depth of generated scenes (m).
 pub const SHELF_DEPTH_M: f64 = 0.6;
+/// A generated wall is accepted only if, with nothing removed, every box stays within this
+/// fraction of the label thresholds.
+pub const ACCEPT_FRACTION: f64 = 0.5;
+/// The check after each placement: settle this long (s), then watch this long (s) and
+/// tolerate this much further motion. Boxes that are tipping keep moving; settling has ended.
+const PLACEMENT_SETTLE_S: f64 = 0.2;
+const PLACEMENT_CHECK_S: f64 = 0.3;
+const PLACEMENT_MAX_MOVE_M: f64 = 0.002;
+const PLACEMENT_MAX_TURN_DEG: f64 = 0.5;
+/// Spots tried per box before it is left out.
+const PLACEMENT_TRIES: usize = 3;
 /// Repair rounds before a wall is discarded.
 const REPAIR_ROUNDS: usize = 4;
 
@@ -182,7 +195,7 @@ fn try_generate(
     let depth_max = rng.random_range(300..=600i64);
     let depth_min = (depth_max * 3 / 4).max(300);
     // Size types until the pool covers a random fraction of the envelope.
-    let fill = rng.random_range(0.35..1.15);
+    let fill = rng.random_range(0.5..1.4);
     let mut pool: Vec<(i64, i64, i64)> = Vec::new();
     let mut area = 0.0;
     while area < fill * env_area && pool.len() < 80 {
@@ -195,26 +208,66 @@ fn try_generate(
             area += (w * h) as f64;
         }
     }
-    pool.shuffle(rng);
+    // Placement order: shuffled, or (as people stack) one size type after another, which
+    // makes rows of level tops that later boxes bridge.
+    if rng.random_bool(0.5) {
+        pool.shuffle(rng);
+    }
     // How much a placement may prefer a higher spot over the lowest (mm of height).
     let messiness = rng.random_range(0.0..1.0f64).powi(2) * 900.0;
     let cantilever_p = rng.random_range(0.0..0.15);
-    let mut placed: Vec<Rect> = Vec::new();
-    for (w, h, d) in pool {
-        if let Some(r) = place(rng, &env, &placed, w, h, d, messiness, cantilever_p) {
-            placed.push(r);
-        }
-    }
-    let nt_min = spec.targets.0;
-    if placed.len() < nt_min + 2 {
-        return None;
-    }
     let shelf = Shelf {
         width: width as f64 / 1000.0,
         height: (height + 200) as f64 / 1000.0,
         depth: SHELF_DEPTH_M,
         side_walls: true,
     };
+    let mut placed: Vec<Rect> = Vec::new();
+    let mut i = 0;
+    while i < pool.len() {
+        let (w, h, d) = pool[i];
+        i += 1;
+        let options = spots(rng, &env, &placed, w, h, d, messiness, cantilever_p);
+        for (r, cantilever) in options.into_iter().take(PLACEMENT_TRIES) {
+            placed.push(r);
+            if !cantilever {
+                if holds_still(&placed, shelf, cfg) {
+                    break;
+                }
+                placed.pop();
+                continue;
+            }
+            // A cantilever: the next box of the pool goes on its inner end as a counterweight;
+            // both stay only if the pair holds still.
+            if let Some(&(cw, ch, cd)) = pool.get(i) {
+                let on_top: Vec<Rect> = spots(rng, &env, &placed, cw, ch, cd, 0.0, 0.0)
+                    .into_iter()
+                    .filter(|(c, cantilever)| {
+                        !cantilever && c.y == r.top() && c.x >= r.x && c.right() <= r.right()
+                    })
+                    .map(|(c, _)| c)
+                    .collect();
+                let mut held = false;
+                for c in on_top.into_iter().take(PLACEMENT_TRIES) {
+                    placed.push(c);
+                    if holds_still(&placed, shelf, cfg) {
+                        held = true;
+                        break;
+                    }
+                    placed.pop();
+                }
+                if held {
+                    i += 1;
+                    break;
+                }
+            }
+            placed.pop();
+        }
+    }
+    let nt_min = spec.targets.0;
+    if placed.len() < nt_min + 2 {
+        return None;
+    }
     let mut scene = Scene {
         format: SCENE_FORMAT_V1.to_owned(),
         id: id.to_owned(),
@@ -225,9 +278,16 @@ fn try_generate(
         targets: Vec::new(),
     };
     // Settle in physics with nothing removed; take out what moves; discard if that fails.
+    // Acceptance is stricter than a label (half the thresholds), so a generated wall is
+    // clearly stable, not just under the line, and stays so under other solver settings.
+    let check = PhysicsConfig {
+        displacement_threshold_m: cfg.displacement_threshold_m * ACCEPT_FRACTION,
+        rotation_threshold_deg: cfg.rotation_threshold_deg * ACCEPT_FRACTION,
+        ..*cfg
+    };
     let mut stable = false;
     for _ in 0..REPAIR_ROUNDS {
-        let label = label_removal(&scene, &[], cfg);
+        let label = label_removal(&scene, &[], &check);
         let mut moved = label.moved_in_settle.clone();
         moved.extend(&label.moved);
         if moved.is_empty() {
@@ -287,6 +347,10 @@ fn candidates(rng: &mut Pcg64Mcg, env: &Envelope, placed: &[Rect], w: i64) -> Ve
         xs.push(r.right() + c); // next to it, right
         xs.push(r.x - c - w); // next to it, left
         xs.push(r.x + r.w / 2 - w / 2); // centred on it
+        xs.push(r.x + r.w / 2); // starting over its middle (spans what lies right of it)
+        xs.push(r.x + r.w / 2 - w); // ending over its middle
+        xs.push(r.x + r.w / 3); // a third in: wide boxes then reach two or three tops
+        xs.push(r.right() - r.w / 3 - w);
     }
     // Centred over the gap between two boxes whose tops are level: a bridge.
     for (i, a) in placed.iter().enumerate() {
@@ -339,7 +403,11 @@ fn drop_at(env: &Envelope, placed: &[Rect], x: i64, w: i64, h: i64) -> Option<(i
         } else {
             // Beside: keep the clearance where the boxes share heights.
             let oy = (y + h).min(r.top()) - y.max(r.y);
-            let gap = if r.right() <= x { x - r.right() } else { r.x - right };
+            let gap = if r.right() <= x {
+                x - r.right()
+            } else {
+                r.x - right
+            };
             if oy > 0 && gap < c {
                 return None;
             }
@@ -355,8 +423,10 @@ fn drop_at(env: &Envelope, placed: &[Rect], x: i64, w: i64, h: i64) -> Option<(i
     Some((y, !inside))
 }
 
+/// Valid spots for a box, best (lowest, with the scene's randomness) first, each with whether
+/// it is a deliberate cantilever.
 #[allow(clippy::too_many_arguments)]
-fn place(
+fn spots(
     rng: &mut Pcg64Mcg,
     env: &Envelope,
     placed: &[Rect],
@@ -365,8 +435,8 @@ fn place(
     d: i64,
     messiness: f64,
     cantilever_p: f64,
-) -> Option<Rect> {
-    let mut best: Option<(f64, i64, i64)> = None;
+) -> Vec<(Rect, bool)> {
+    let mut scored: Vec<(f64, Rect, bool)> = Vec::new();
     for x in candidates(rng, env, placed, w) {
         let Some((y, cantilever)) = drop_at(env, placed, x, w, h) else {
             continue;
@@ -375,9 +445,46 @@ fn place(
             continue;
         }
         let score = y as f64 + messiness * rng.random_range(0.0..1.0);
-        if best.is_none_or(|(s, _, _)| score < s) {
-            best = Some((score, x, y));
+        scored.push((score, Rect { x, y, w, h, d }, cantilever));
+    }
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    scored.into_iter().map(|(_, r, c)| (r, c)).collect()
+}
+
+/// Whether the wall `placed` holds still for a short while in physics: the check each ordinary
+/// placement passes (a load can tip boxes further down, which the local rule cannot see).
+fn holds_still(placed: &[Rect], shelf: Shelf, cfg: &PhysicsConfig) -> bool {
+    let scene = Scene {
+        format: SCENE_FORMAT_V1.to_owned(),
+        id: String::new(),
+        case: 0,
+        shelf,
+        friction: stackpick_schemas::DEFAULT_FRICTION,
+        boxes: to_boxes(placed),
+        targets: Vec::new(),
+    };
+    let mut twin = Twin::new(&scene, cfg);
+    twin.simulate(PLACEMENT_SETTLE_S);
+    let start = twin.poses();
+    twin.simulate(PLACEMENT_CHECK_S);
+    let ms = twin.motions_since(&start);
+    if std::env::var("GEN_DEBUG2").is_ok() {
+        let md = ms.iter().map(|m| m.displacement_m).fold(0.0, f64::max);
+        let mr = ms.iter().map(|m| m.rotation_deg).fold(0.0, f64::max);
+        eprintln!("CHK {md:.5} {mr:.3}");
+        if md > 0.02 && std::env::var("GEN_DUMP").is_ok() {
+            let worst = ms
+                .iter()
+                .max_by(|a, b| a.displacement_m.total_cmp(&b.displacement_m))
+                .unwrap();
+            eprintln!(
+                "DUMP worst {:?} {}",
+                worst,
+                crate::scene::scene_to_line(&scene)
+            );
+            std::process::exit(3);
         }
     }
-    best.map(|(_, x, y)| Rect { x, y, w, h, d })
+    ms.iter()
+        .all(|m| m.displacement_m < PLACEMENT_MAX_MOVE_M && m.rotation_deg < PLACEMENT_MAX_TURN_DEG)
 }

@@ -18,6 +18,7 @@ use rapier3d::prelude::*;
 use stackpick_schemas::{Label, PhysicsSettings, Scene};
 
 use crate::scene::{DENSITY_KG_M3, box_mass};
+use crate::support::Support;
 
 /// Thickness of the shelf floor and of the uprights in the physics world (m).
 const SLAB_M: f32 = 0.05;
@@ -33,6 +34,10 @@ pub struct PhysicsConfig {
     pub simulate_s: f64,
     /// Rapier solver iterations (default 4).
     pub solver_iterations: usize,
+    /// Natural frequency of box–box contacts (Hz; box–floor and box–upright get twice this).
+    /// Rapier's default is 30; 60 settles stacks with a quarter of the sink. At dt = 1/60,
+    /// 90 Hz and above start to jitter.
+    pub contact_hz: f64,
     pub displacement_threshold_m: f64,
     pub rotation_threshold_deg: f64,
     pub gravity_m_s2: f64,
@@ -45,6 +50,7 @@ impl Default for PhysicsConfig {
             settle_s: 0.5,
             simulate_s: 2.0,
             solver_iterations: 4,
+            contact_hz: 60.0,
             displacement_threshold_m: 0.01,
             rotation_threshold_deg: 2.0,
             gravity_m_s2: 9.81,
@@ -60,6 +66,7 @@ impl PhysicsConfig {
             settle_s: self.settle_s,
             simulate_s: self.simulate_s,
             solver_iterations: self.solver_iterations,
+            contact_hz: self.contact_hz,
             displacement_threshold_m: self.displacement_threshold_m,
             rotation_threshold_deg: self.rotation_threshold_deg,
             density_kg_m3: DENSITY_KG_M3,
@@ -92,6 +99,8 @@ pub struct Motion {
 pub struct Twin {
     world: PhysicsWorld,
     bodies: Vec<(u32, RigidBodyHandle)>,
+    /// What each collider is: the floor or a box (uprights are left out).
+    colliders: HashMap<ColliderHandle, Support>,
     index: HashMap<u32, usize>,
     cfg: PhysicsConfig,
     steps_done: usize,
@@ -105,16 +114,30 @@ impl Twin {
         world.gravity = Vector::new(0.0, -(cfg.gravity_m_s2 as f32), 0.0);
         world.integration_parameters.dt = cfg.dt as f32;
         world.integration_parameters.num_solver_iterations = cfg.solver_iterations;
+        // Stiffer contacts than rapier's default (30 Hz): a stack sinks ~4× less under load, so
+        // settling does not eat into the thresholds. Contacts with the floor and the uprights
+        // get twice the frequency, as rapier does by default.
+        let hz = cfg.contact_hz as f32;
+        world
+            .integration_parameters
+            .contact_softness
+            .natural_frequency = hz;
+        world
+            .integration_parameters
+            .static_contact_softness
+            .natural_frequency = 2.0 * hz;
         let mu = scene.friction as f32;
         let s = scene.shelf;
         let (w, h, d) = (s.width as f32, s.height as f32, s.depth as f32);
+        let mut colliders = HashMap::new();
         // Floor: top face at y = 0, spanning the shelf.
-        world.insert(
+        let (_, floor) = world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(w / 2.0, -SLAB_M / 2.0, d / 2.0)),
             ColliderBuilder::cuboid(w / 2.0, SLAB_M / 2.0, d / 2.0)
                 .friction(mu)
                 .restitution(0.0),
         );
+        colliders.insert(floor, Support::Floor);
         if s.side_walls {
             for x in [-SLAB_M / 2.0, w + SLAB_M / 2.0] {
                 world.insert(
@@ -133,7 +156,7 @@ impl Twin {
                 (b.y + b.h / 2.0) as f32,
                 (b.d / 2.0) as f32,
             );
-            let (handle, _) = world.insert(
+            let (handle, collider) = world.insert(
                 RigidBodyBuilder::dynamic()
                     .translation(centre)
                     .can_sleep(false),
@@ -142,12 +165,14 @@ impl Twin {
                     .friction(mu)
                     .restitution(0.0),
             );
+            colliders.insert(collider, Support::Box(b.id));
             index.insert(b.id, bodies.len());
             bodies.push((b.id, handle));
         }
         Self {
             world,
             bodies,
+            colliders,
             index,
             cfg: *cfg,
             steps_done: 0,
@@ -184,6 +209,33 @@ impl Twin {
             .enumerate()
             .map(|(i, (id, _))| (*id, i))
             .collect();
+    }
+
+    /// The load-bearing contacts of the last step: `(upper, lower, impulse)` for every pair of
+    /// floor/box colliders pressed together mostly vertically (the impulse within 25° of the
+    /// vertical) with a normal impulse above `min_impulse` (N·s). Contacts with the uprights
+    /// are left out. Sorted, so the graph of "what rests on what" can be compared with
+    /// [`crate::SupportGraph`].
+    pub fn resting_contacts(&self, min_impulse: f64) -> Vec<(Support, Support, f64)> {
+        let mut out = Vec::new();
+        for pair in self.world.narrow_phase.contact_pairs() {
+            let (Some(a), Some(b)) = (
+                self.colliders.get(&pair.collider1),
+                self.colliders.get(&pair.collider2),
+            ) else {
+                continue;
+            };
+            let j = pair.total_impulse();
+            let mag = j.length() as f64;
+            if mag <= min_impulse || (j.y.abs() as f64) < mag * 25f64.to_radians().cos() {
+                continue;
+            }
+            // The impulse pushes collider 2 along +normal: upward means collider 2 is on top.
+            let (upper, lower) = if j.y > 0.0 { (*b, *a) } else { (*a, *b) };
+            out.push((upper, lower, mag));
+        }
+        out.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+        out
     }
 
     /// Ids of the boxes still in the world, in insertion order.

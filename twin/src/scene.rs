@@ -64,7 +64,10 @@ fn positive(field: String, v: f64) -> Result<(), Invalid> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(invalid(field, format!("must be a finite number > 0 (got {v})")))
+        Err(invalid(
+            field,
+            format!("must be a finite number > 0 (got {v})"),
+        ))
     }
 }
 
@@ -238,8 +241,8 @@ pub fn parse_scene_line(path: &Path, line: usize, text: &str) -> Result<Scene, S
         message,
     };
     // The scene id, if the line is JSON at all, names the scene in errors.
-    let value: serde_json::Value = serde_json::from_str(text)
-        .map_err(|e| bad(None, None, format!("malformed JSON: {e}")))?;
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| bad(None, None, format!("malformed JSON: {e}")))?;
     let id = value.get("id").and_then(|v| v.as_str()).map(str::to_owned);
     let scene: Scene = serde_path_to_error::deserialize(&value).map_err(|e| {
         let field = e.path().to_string();
@@ -298,4 +301,142 @@ pub fn read_scenes_from(path: &Path, reader: impl Read) -> Result<Vec<Scene>, Sc
 /// One scene as one line of JSON (no trailing newline).
 pub fn scene_to_line(scene: &Scene) -> String {
     serde_json::to_string(scene).expect("a scene always serialises")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"{"format":"stackpick.scene/1","id":"s1","case":1,"shelf":{"width":2.6,"height":2.1,"depth":0.6,"side_walls":true},"friction":0.5,"boxes":[{"id":0,"x":0.0,"y":0.0,"w":0.4,"h":0.3,"d":0.4,"mass":7.2},{"id":1,"x":0.0,"y":0.3,"w":0.4,"h":0.3,"d":0.4}],"targets":[0]}"#;
+
+    fn err(text: &str) -> String {
+        parse_scene_line(Path::new("walls.jsonl"), 7, text)
+            .expect_err("must be refused")
+            .to_string()
+    }
+
+    fn with(f: impl FnOnce(&mut serde_json::Value)) -> String {
+        let mut v: serde_json::Value = serde_json::from_str(GOOD).unwrap();
+        f(&mut v);
+        v.to_string()
+    }
+
+    #[test]
+    fn the_format_example_parses_with_defaults_and_extra_fields() {
+        let s = parse_scene_line(Path::new("x"), 1, GOOD).unwrap();
+        assert_eq!(s.boxes.len(), 2);
+        assert_eq!(box_mass(&s.boxes[0]), 7.2);
+        assert!(
+            (box_mass(&s.boxes[1]) - 7.2).abs() < 1e-9,
+            "density × volume"
+        );
+        let extra = with(|v| {
+            v["note"] = "hand-made".into();
+            v["boxes"][0]["colour"] = "brown".into();
+            v.as_object_mut().unwrap().remove("friction");
+            v["shelf"].as_object_mut().unwrap().remove("side_walls");
+        });
+        let s = parse_scene_line(Path::new("x"), 1, &extra).unwrap();
+        assert_eq!(s.friction, 0.5);
+        assert!(s.shelf.side_walls);
+    }
+
+    #[test]
+    fn malformed_json_names_file_and_line() {
+        let e = err("{\"format\": ");
+        assert!(e.starts_with("walls.jsonl: line 7: malformed JSON"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_or_mistyped_field_is_named_with_its_path() {
+        let e = err(&with(|v| {
+            v["boxes"][1].as_object_mut().unwrap().remove("w");
+        }));
+        assert!(
+            e.contains("line 7 (scene \"s1\")") && e.contains("boxes[1]"),
+            "{e}"
+        );
+        assert!(e.contains("missing field `w`"), "{e}");
+        let e = err(&with(|v| v["shelf"]["width"] = "wide".into()));
+        assert!(e.contains("shelf.width"), "{e}");
+    }
+
+    #[test]
+    fn bad_geometry_is_refused_with_the_field() {
+        let e = err(&with(|v| v["boxes"][1]["y"] = 0.2.into()));
+        assert!(
+            e.contains("field `boxes[1]`") && e.contains("overlaps box 0"),
+            "{e}"
+        );
+        let e = err(&with(|v| v["boxes"][0]["x"] = 2.4.into()));
+        assert!(
+            e.contains("field `boxes[0].w`") && e.contains("right of the shelf"),
+            "{e}"
+        );
+        let e = err(&with(|v| v["boxes"][0]["x"] = (-0.1).into()));
+        assert!(
+            e.contains("field `boxes[0].x`") && e.contains("left of the shelf"),
+            "{e}"
+        );
+        let e = err(&with(|v| v["boxes"][1]["y"] = 1.9.into()));
+        assert!(
+            e.contains("field `boxes[1].h`") && e.contains("taller than the shelf"),
+            "{e}"
+        );
+        let e = err(&with(|v| v["boxes"][0]["h"] = (-0.3).into()));
+        assert!(e.contains("field `boxes[0].h`") && e.contains("> 0"), "{e}");
+        let e = err(&with(|v| v["boxes"][0]["d"] = 0.0.into()));
+        assert!(e.contains("field `boxes[0].d`"), "{e}");
+        let e = err(&with(|v| v["boxes"][0]["d"] = 0.9.into()));
+        assert!(e.contains("deeper than the shelf"), "{e}");
+        let e = err(&with(|v| v["boxes"][0]["mass"] = (-1.0).into()));
+        assert!(e.contains("field `boxes[0].mass`"), "{e}");
+        let e = err(&with(|v| v["boxes"][1]["id"] = 0.into()));
+        assert!(e.contains("duplicate box id 0"), "{e}");
+    }
+
+    #[test]
+    fn targets_formats_and_shelves_are_checked() {
+        let e = err(&with(|v| v["targets"] = serde_json::json!([0, 5])));
+        assert!(
+            e.contains("field `targets[1]`") && e.contains("target 5 is not a box"),
+            "{e}"
+        );
+        let e = err(&with(|v| v["targets"] = serde_json::json!([1, 1])));
+        assert!(e.contains("listed twice"), "{e}");
+        let e = err(&with(|v| v["format"] = "stackpick.scene/9".into()));
+        assert!(e.contains("field `format`"), "{e}");
+        let e = err(&with(|v| v["shelf"]["depth"] = (-0.6).into()));
+        assert!(e.contains("field `shelf.depth`"), "{e}");
+        let e = err(&with(|v| v["friction"] = (-0.1).into()));
+        assert!(e.contains("field `friction`"), "{e}");
+        let e = err(&with(|v| v["case"] = 7.into()));
+        assert!(e.contains("field `case`"), "{e}");
+    }
+
+    #[test]
+    fn files_name_the_line_and_refuse_duplicate_ids() {
+        let text = format!("{GOOD}\n\n{GOOD}\n");
+        let e = read_scenes_from(Path::new("two.jsonl"), text.as_bytes())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("two.jsonl: line 3") && e.contains("appears twice"),
+            "{e}"
+        );
+        let e = read_scenes_from(Path::new("empty.jsonl"), &b"\n"[..])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("holds no scene"), "{e}");
+        let e = read_scenes(Path::new("/nonexistent/x.jsonl"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/x.jsonl: cannot read"), "{e}");
+    }
+
+    #[test]
+    fn touching_boxes_do_not_overlap() {
+        // Box 1 sits exactly on box 0: allowed.
+        assert!(parse_scene_line(Path::new("x"), 1, GOOD).is_ok());
+    }
 }

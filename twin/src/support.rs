@@ -16,7 +16,7 @@ use stackpick_schemas::{FaceRect, Scene};
 pub const DEFAULT_CONTACT_TOLERANCE_M: f64 = 1e-3;
 
 /// A node of the support graph.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Support {
     Floor,
     Box(u32),

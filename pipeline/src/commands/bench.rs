@@ -68,9 +68,14 @@ pub fn run(a: Args) -> Result<()> {
         repeats,
         json,
     } = a.what;
-    anyhow::ensure!(count > 0 && repeats > 0, "--count and --repeats must be > 0");
+    anyhow::ensure!(
+        count > 0 && repeats > 0,
+        "--count and --repeats must be > 0"
+    );
     let threads = rayon::current_num_threads();
-    let all = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let all = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut rows = Vec::new();
     let mut mixed = Vec::new();

@@ -59,7 +59,7 @@ pub fn build(
     show_progress: bool,
 ) -> Result<Built> {
     ensure!(
-        count >= 2 && count % 2 == 0,
+        count >= 2 && count.is_multiple_of(2),
         "--count must be an even number ≥ 2 (half stable, half unstable), got {count}"
     );
     let t0 = Instant::now();
@@ -134,7 +134,9 @@ pub fn build(
         .collect::<Result<_>>()?;
     write_lines_atomic(
         &dir.join("labels.jsonl"),
-        records.iter().map(|r| serde_json::to_string(r).expect("json")),
+        records
+            .iter()
+            .map(|r| serde_json::to_string(r).expect("json")),
     )?;
     write_lines_atomic(
         &dir.join("scenes.jsonl"),

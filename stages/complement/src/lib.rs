@@ -244,7 +244,10 @@ mod tests {
         let img = render_complement(&[rect(0, 1.0, 0.0, 0.4, 0.2).into()], &cfg, 1);
         assert_eq!((img.width(), img.height()), (160, 120));
         // 1.0 m → column 50; 0.4 m → 20 px; bottom row is y = 0 m.
-        assert_eq!(pixel_rect(&rect(0, 1.0, 0.0, 0.4, 0.2), &cfg), Some((50, 110, 70, 120)));
+        assert_eq!(
+            pixel_rect(&rect(0, 1.0, 0.0, 0.4, 0.2), &cfg),
+            Some((50, 110, 70, 120))
+        );
         assert_eq!(*img.get_pixel(10, 115), Rgb(cfg.background));
         assert_ne!(*img.get_pixel(60, 115), Rgb(cfg.background));
         assert_eq!(*img.get_pixel(60, 100), Rgb(cfg.background));

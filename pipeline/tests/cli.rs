@@ -1,0 +1,300 @@
+//! The `stackpick` binary end to end: outputs, summaries, reproducibility and bad input.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_stackpick"))
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("runs")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn json_of(o: &Output) -> serde_json::Value {
+    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
+}
+
+fn handmade() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/scenes/handmade.jsonl")
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+#[test]
+fn scenes_label_render_round_trip() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scenes = tmp.path().join("s.jsonl");
+    let o = ok(&[
+        "scenes",
+        "--count",
+        "12",
+        "--seed",
+        "4",
+        "--out",
+        p(&scenes),
+        "--json",
+    ]);
+    let v = json_of(&o);
+    assert_eq!(v["count"], 12);
+    assert_eq!(v["per_case"]["3"], 3);
+    let text = fs::read_to_string(&scenes).unwrap();
+    assert_eq!(text.lines().count(), 12);
+    let labels = tmp.path().join("l.jsonl");
+    let v = json_of(&ok(&[
+        "label",
+        "--scenes",
+        p(&scenes),
+        "--out",
+        p(&labels),
+        "--json",
+    ]));
+    assert_eq!(v["count"], 12);
+    assert_eq!(
+        v["base_unstable"], 0,
+        "generated scenes stand before removal"
+    );
+    let lines: Vec<serde_json::Value> = fs::read_to_string(&labels)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 12);
+    for (l, s) in lines.iter().zip(text.lines()) {
+        let s: serde_json::Value = serde_json::from_str(s).unwrap();
+        assert_eq!(l["id"], s["id"]);
+        for k in ["stable", "max_displacement_m", "max_rotation_deg", "moved"] {
+            assert!(l.get(k).is_some(), "label line lacks {k}: {l}");
+        }
+    }
+    let imgs = tmp.path().join("img");
+    let v = json_of(&ok(&[
+        "render",
+        "--scenes",
+        p(&scenes),
+        "--out",
+        p(&imgs),
+        "--json",
+    ]));
+    assert_eq!(v["count"], 12);
+    let first = lines[0]["id"].as_str().unwrap();
+    let img = image::open(imgs.join(format!("{first}.png"))).unwrap();
+    assert_eq!((img.width(), img.height()), (160, 120));
+    assert_eq!(fs::read_dir(&imgs).unwrap().count(), 12);
+}
+
+#[test]
+fn handmade_scenes_label_as_geometry_says_through_the_cli() {
+    let tmp = tempfile::tempdir().unwrap();
+    let labels = tmp.path().join("l.jsonl");
+    ok(&["label", "--scenes", p(&handmade()), "--out", p(&labels)]);
+    let expect: Vec<bool> = fs::read_to_string(handmade())
+        .unwrap()
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["expect_stable"]
+                .as_bool()
+                .unwrap()
+        })
+        .collect();
+    let got: Vec<bool> = fs::read_to_string(&labels)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["stable"]
+                .as_bool()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(got, expect);
+}
+
+#[test]
+fn dataset_is_balanced_and_byte_identical_for_a_seed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = tmp.path().join("a");
+    let b = tmp.path().join("b");
+    let v = json_of(&ok(&[
+        "dataset",
+        "--count",
+        "16",
+        "--seed",
+        "3",
+        "--out",
+        p(&a),
+        "--json",
+    ]));
+    ok(&["dataset", "--count", "16", "--seed", "3", "--out", p(&b)]);
+    assert_eq!(v["count"], 16);
+    assert_eq!(v["stable"], 8);
+    assert_eq!(v["unstable"], 8);
+    for c in v["per_case"].as_array().unwrap() {
+        assert_eq!(
+            (c["stable"].as_u64(), c["unstable"].as_u64()),
+            (Some(2), Some(2)),
+            "{c}"
+        );
+    }
+    let mut files: Vec<PathBuf> = Vec::new();
+    for entry in walk(&a) {
+        files.push(entry.strip_prefix(&a).unwrap().to_path_buf());
+    }
+    files.sort();
+    assert_eq!(files.len(), 16 + 3, "{files:?}");
+    for f in &files {
+        assert_eq!(
+            fs::read(a.join(f)).unwrap(),
+            fs::read(b.join(f)).unwrap(),
+            "{f:?} differs"
+        );
+    }
+    // The labels come from the scenes written beside them: `label` reproduces them.
+    let relabel = tmp.path().join("relabel.jsonl");
+    ok(&[
+        "label",
+        "--scenes",
+        p(&a.join("scenes.jsonl")),
+        "--out",
+        p(&relabel),
+    ]);
+    let stable = |path: &Path, key: &str| -> Vec<bool> {
+        fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                serde_json::from_str::<serde_json::Value>(l).unwrap()[key]
+                    .as_bool()
+                    .unwrap()
+            })
+            .collect()
+    };
+    assert_eq!(
+        stable(&relabel, "stable"),
+        stable(&a.join("labels.jsonl"), "stable")
+    );
+    // Another seed, another dataset.
+    let c = tmp.path().join("c");
+    ok(&["dataset", "--count", "16", "--seed", "4", "--out", p(&c)]);
+    assert_ne!(
+        fs::read(a.join("labels.jsonl")).unwrap(),
+        fs::read(c.join("labels.jsonl")).unwrap()
+    );
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in fs::read_dir(dir).unwrap() {
+        let path = e.unwrap().path();
+        if path.is_dir() {
+            out.extend(walk(&path));
+        } else {
+            out.push(path);
+        }
+    }
+    out
+}
+
+const GOOD: &str = r#"{"format":"stackpick.scene/1","id":"ok","case":0,"shelf":{"width":2.6,"height":2.1,"depth":0.6},"boxes":[{"id":0,"x":0.1,"y":0.0,"w":0.4,"h":0.3,"d":0.4}],"targets":[0]}"#;
+
+/// Bad input: non-zero exit, a message naming file, line, scene and field, and no output.
+#[test]
+fn bad_scene_files_are_refused_clearly_and_nothing_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        ("malformed", "{\"format\":".to_owned(), vec!["line 2", "malformed JSON"]),
+        (
+            "overlap",
+            GOOD.replace(r#""id":"ok""#, r#""id":"lap""#).replace(
+                r#"{"id":0,"x":0.1,"y":0.0,"w":0.4,"h":0.3,"d":0.4}"#,
+                r#"{"id":0,"x":0.1,"y":0.0,"w":0.4,"h":0.3,"d":0.4},{"id":1,"x":0.3,"y":0.1,"w":0.4,"h":0.3,"d":0.4}"#,
+            ),
+            vec!["line 2", "scene \"lap\"", "field `boxes[1]`", "overlaps box 0"],
+        ),
+        (
+            "outside",
+            GOOD.replace(r#""id":"ok""#, r#""id":"out""#).replace(r#""x":0.1"#, r#""x":2.4"#),
+            vec!["line 2", "scene \"out\"", "field `boxes[0].w`", "right of the shelf"],
+        ),
+        (
+            "negative",
+            GOOD.replace(r#""id":"ok""#, r#""id":"neg""#).replace(r#""h":0.3"#, r#""h":-0.3"#),
+            vec!["line 2", "scene \"neg\"", "field `boxes[0].h`"],
+        ),
+        (
+            "target",
+            GOOD.replace(r#""id":"ok""#, r#""id":"tgt""#).replace(r#""targets":[0]"#, r#""targets":[9]"#),
+            vec!["line 2", "scene \"tgt\"", "field `targets[0]`", "target 9 is not a box"],
+        ),
+    ];
+    for (name, bad_line, wanted) in cases {
+        let file = tmp.path().join(format!("{name}.jsonl"));
+        fs::write(&file, format!("{GOOD}\n{bad_line}\n")).unwrap();
+        for cmd in ["label", "render"] {
+            let out = tmp.path().join(format!("{name}-{cmd}.out"));
+            let o = run(&[cmd, "--scenes", p(&file), "--out", p(&out)]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(!o.status.success(), "{name}/{cmd} must fail");
+            assert!(
+                err.contains(&format!("{name}.jsonl")),
+                "{name}/{cmd}: {err}"
+            );
+            for w in &wanted {
+                assert!(err.contains(w), "{name}/{cmd}: wanted {w:?} in {err}");
+            }
+            assert!(!out.exists(), "{name}/{cmd} left output behind");
+        }
+    }
+    let leftovers: Vec<_> = fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.ends_with(".jsonl"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+#[test]
+fn dataset_refuses_to_overwrite_and_odd_counts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    fs::create_dir(&out).unwrap();
+    fs::write(out.join("keep.txt"), "mine").unwrap();
+    let o = run(&["dataset", "--count", "4", "--seed", "1", "--out", p(&out)]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert_eq!(fs::read_to_string(out.join("keep.txt")).unwrap(), "mine");
+    let odd = tmp.path().join("odd");
+    let o = run(&["dataset", "--count", "5", "--seed", "1", "--out", p(&odd)]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("even"));
+    assert!(!odd.exists());
+    let o = run(&[
+        "scenes",
+        "--count",
+        "2",
+        "--seed",
+        "1",
+        "--cases",
+        "5",
+        "--out",
+        p(&odd),
+    ]);
+    assert!(!o.status.success());
+    assert_eq!(
+        fs::read_dir(tmp.path()).unwrap().count(),
+        1,
+        "only the pre-existing folder"
+    );
+}

@@ -1,0 +1,226 @@
+//! Properties of generated scenes: valid, touching, stable with nothing removed (checked with a
+//! stricter simulation than the generator's own), varied, and reproducible.
+
+use proptest::prelude::*;
+use rayon::prelude::*;
+use stackpick_schemas::Scene;
+use stackpick_twin::generate::{MIN_CONTACT_MM, SIDE_CLEARANCE_MM, case_spec};
+use stackpick_twin::support::Support;
+use stackpick_twin::{PhysicsConfig, SupportGraph, generate_scene, label_removal, validate};
+
+fn gen_cfg() -> PhysicsConfig {
+    PhysicsConfig::default()
+}
+
+/// Stricter than the generator's check: twice the solver iterations, 5 s instead of 2 s.
+fn strict_cfg() -> PhysicsConfig {
+    PhysicsConfig {
+        simulate_s: 5.0,
+        solver_iterations: 8,
+        ..PhysicsConfig::default()
+    }
+}
+
+fn check_geometry(s: &Scene) {
+    validate(s).unwrap_or_else(|e| panic!("{}: {e}", s.id));
+    let spec = case_spec(s.case).expect("case 1-4");
+    assert!(
+        (spec.targets.0..=spec.targets.1).contains(&s.targets.len()),
+        "{}: {} targets",
+        s.id,
+        s.targets.len()
+    );
+    for b in &s.boxes {
+        let (w, h) = ((b.w * 1000.0).round() as i64, (b.h * 1000.0).round() as i64);
+        assert!(
+            (spec.face_w_mm.0..=spec.face_w_mm.1).contains(&w),
+            "{}: w {w}",
+            s.id
+        );
+        assert!(
+            (spec.face_h_mm.0..=spec.face_h_mm.1).contains(&h),
+            "{}: h {h}",
+            s.id
+        );
+        assert!(
+            (0.3 - 1e-9..=0.6 + 1e-9).contains(&b.d),
+            "{}: d {}",
+            s.id,
+            b.d
+        );
+    }
+    // Exactly touching: every box rests on something, with contacts long enough.
+    let g = SupportGraph::from_faces(&stackpick_twin::complement_faces(s, &[]), 1e-6);
+    assert!(
+        g.unsupported().is_empty(),
+        "{}: floating {:?}",
+        s.id,
+        g.unsupported()
+    );
+    for b in &s.boxes {
+        for (_, c) in g.supports_of(b.id) {
+            assert!(
+                c.length() >= MIN_CONTACT_MM as f64 / 1000.0 - 1e-9,
+                "{}: {c:?}",
+                s.id
+            );
+        }
+    }
+    // Side clearance between neighbours that share heights, and to the uprights.
+    let c = SIDE_CLEARANCE_MM as f64 / 1000.0 - 1e-9;
+    for a in &s.boxes {
+        assert!(
+            a.x >= c && a.x + a.w <= s.shelf.width - c,
+            "{}: box {} at an upright",
+            s.id,
+            a.id
+        );
+        for b in &s.boxes {
+            let oy = (a.y + a.h).min(b.y + b.h) - a.y.max(b.y);
+            if a.id != b.id && oy > 1e-9 && b.x >= a.x + a.w - 1e-9 {
+                assert!(
+                    b.x - (a.x + a.w) >= c,
+                    "{}: boxes {} and {} wedge",
+                    s.id,
+                    a.id,
+                    b.id
+                );
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
+
+    #[test]
+    fn generated_scenes_stand_with_nothing_removed(seed in any::<u64>(), index in 0u64..1_000_000) {
+        let s = generate_scene(seed, index, &[1, 2, 3, 4], &gen_cfg());
+        check_geometry(&s);
+        let l = label_removal(&s, &[], &strict_cfg());
+        prop_assert!(l.stable, "{}: {:?}", s.id, l);
+    }
+}
+
+#[test]
+fn scenes_do_not_depend_on_thread_count_or_order() {
+    let cfg = gen_cfg();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let a: Vec<Scene> = one.install(|| {
+        (0..24u64)
+            .map(|i| generate_scene(5, i, &[1, 2, 3, 4], &cfg))
+            .collect()
+    });
+    let mut b: Vec<Scene> = two.install(|| {
+        (0..24u64)
+            .rev()
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|i| generate_scene(5, i, &[1, 2, 3, 4], &cfg))
+            .collect()
+    });
+    b.reverse();
+    assert_eq!(a, b);
+    // Another seed gives other scenes; cases take turns.
+    assert_ne!(a[0], generate_scene(6, 0, &[1, 2, 3, 4], &cfg));
+    assert_eq!(
+        a.iter().map(|s| s.case).collect::<Vec<_>>()[..8],
+        [1, 2, 3, 4, 1, 2, 3, 4]
+    );
+}
+
+/// Counts of structural features over many generated walls.
+#[derive(Debug, Default)]
+struct Features {
+    bridge2: usize,
+    bridge3: usize,
+    overhang: usize,
+    gap_under: usize,
+    carried_by_carried: usize,
+    uneven_columns: usize,
+    l_shaped_low_side: usize,
+}
+
+fn depth(g: &SupportGraph, id: u32) -> usize {
+    g.supports_of(id)
+        .iter()
+        .map(|(s, _)| match s {
+            Support::Floor => 0,
+            Support::Box(b) => 1 + depth(g, *b),
+        })
+        .max()
+        .unwrap_or(0)
+}
+
+#[test]
+fn generated_walls_are_multi_directional() {
+    let cfg = gen_cfg();
+    let scenes: Vec<Scene> = (0..200u64)
+        .into_par_iter()
+        .map(|i| generate_scene(77, i, &[1, 2, 3, 4], &cfg))
+        .collect();
+    let mut f = Features::default();
+    for s in &scenes {
+        let g = SupportGraph::from_scene(s);
+        let mut has = [false; 5];
+        for b in &s.boxes {
+            let sup = g.supports_of(b.id);
+            let boxes_under = sup.iter().filter(|(s, _)| *s != Support::Floor).count();
+            has[0] |= boxes_under >= 2;
+            has[1] |= boxes_under >= 3;
+            if boxes_under > 0 {
+                let lo = sup.iter().map(|(_, c)| c.x0).fold(f64::MAX, f64::min);
+                let hi = sup.iter().map(|(_, c)| c.x1).fold(f64::MIN, f64::max);
+                has[2] |= lo - b.x > 0.05 || b.x + b.w - hi > 0.05;
+                let mut iv: Vec<_> = sup.iter().map(|(_, c)| (c.x0, c.x1)).collect();
+                iv.sort_by(|a, b| a.0.total_cmp(&b.0));
+                has[3] |= iv.windows(2).any(|w| w[1].0 - w[0].1 > 0.02);
+            }
+            has[4] |= depth(&g, b.id) >= 2;
+        }
+        f.bridge2 += has[0] as usize;
+        f.bridge3 += has[1] as usize;
+        f.overhang += has[2] as usize;
+        f.gap_under += has[3] as usize;
+        f.carried_by_carried += has[4] as usize;
+        let mut tops: Vec<i64> = s
+            .boxes
+            .iter()
+            .filter(|b| g.carried_by(Support::Box(b.id)).is_empty())
+            .map(|b| ((b.y + b.h) * 100.0).round() as i64)
+            .collect();
+        tops.sort_unstable();
+        tops.dedup();
+        f.uneven_columns += (tops.len() >= 3) as usize;
+        if s.case >= 3 {
+            f.l_shaped_low_side += 1;
+        }
+    }
+    let n = scenes.len();
+    eprintln!("{f:?} over {n} walls");
+    assert!(
+        f.bridge2 * 2 >= n,
+        "boxes on two supports in too few walls: {f:?}"
+    );
+    assert!(
+        f.bridge3 * 25 >= n,
+        "boxes on three supports too rare: {f:?}"
+    );
+    assert!(f.overhang * 2 >= n, "overhangs too rare: {f:?}");
+    assert!(f.gap_under * 5 >= n, "gaps under bridges too rare: {f:?}");
+    assert!(
+        f.carried_by_carried * 2 >= n,
+        "stacks three high too rare: {f:?}"
+    );
+    assert!(
+        f.uneven_columns * 2 >= n,
+        "columns of different heights too rare: {f:?}"
+    );
+}

@@ -1,0 +1,142 @@
+//! Hand-built scenes whose answer follows from geometry, labelled by the rapier twin.
+
+use stackpick_tests::{handmade, handmade_scene};
+use stackpick_twin::support::{Contact, Support};
+use stackpick_twin::{PhysicsConfig, SupportGraph, label_scene};
+
+#[test]
+fn every_handmade_scene_gets_the_answer_geometry_gives() {
+    let cfg = PhysicsConfig::default();
+    let all = handmade();
+    assert!(all.len() >= 12);
+    for h in all {
+        let l = label_scene(&h.scene, &cfg);
+        assert!(
+            l.base_stable,
+            "{}: moved before removal: {:?}",
+            h.scene.id, l.moved_in_settle
+        );
+        assert_eq!(
+            l.stable, h.expect_stable,
+            "{}: expected stable = {} ({}), got {:?}",
+            h.scene.id, h.expect_stable, h.why, l
+        );
+        if l.stable {
+            assert!(l.moved.is_empty());
+            assert!(l.max_displacement_m <= cfg.displacement_threshold_m);
+        } else {
+            assert!(!l.moved.is_empty());
+            // A real collapse, far beyond the threshold, not a borderline wobble.
+            assert!(
+                l.max_displacement_m > 5.0 * cfg.displacement_threshold_m
+                    || l.max_rotation_deg > 5.0 * cfg.rotation_threshold_deg,
+                "{}: {:?}",
+                h.scene.id,
+                l
+            );
+        }
+    }
+}
+
+#[test]
+fn the_boxes_that_fall_are_the_ones_geometry_names() {
+    let cfg = PhysicsConfig::default();
+    let moved = |id: &str| label_scene(&handmade_scene(id), &cfg).moved;
+    // Box 3 loses its support; box 5 rests on it.
+    assert_eq!(moved("pyramid-corner"), vec![3, 5]);
+    assert_eq!(moved("bridge-pillar"), vec![2]);
+    assert_eq!(moved("overhang-outside"), vec![2]);
+    assert_eq!(moved("only-support"), vec![1]);
+    assert_eq!(moved("tower-second"), vec![2, 3]);
+    // Without the counterweight the plank tips; the counterweight itself is gone.
+    assert_eq!(moved("cantilever-counterweight-removed"), vec![2]);
+}
+
+#[test]
+fn support_graph_of_the_pyramid() {
+    let g = SupportGraph::from_scene(&handmade_scene("pyramid-middle"));
+    let sup = g.supports_of(3);
+    assert_eq!(sup.len(), 2);
+    assert_eq!(sup[0].0, Support::Box(0));
+    let Contact { x0, x1 } = sup[0].1;
+    assert!(
+        (x0 - 0.15).abs() < 1e-9 && (x1 - 0.5).abs() < 1e-9,
+        "{sup:?}"
+    );
+    assert_eq!(sup[1].0, Support::Box(1));
+    assert!((sup[1].1.x0 - 0.504).abs() < 1e-9 && (sup[1].1.x1 - 0.55).abs() < 1e-9);
+    assert_eq!(g.carried_by(Support::Floor), vec![0, 1, 2]);
+    assert_eq!(g.carried_by(Support::Box(1)), vec![3, 4]);
+    assert_eq!(g.above(1), vec![3, 4, 5]);
+    assert_eq!(g.above(0), vec![3, 5]);
+    assert_eq!(g.above(5), Vec::<u32>::new());
+    assert_eq!(g.support_count(5), 2);
+    assert!(g.unsupported().is_empty());
+    // The cantilever: the counterweight rests on the plank, the plank on box 0.
+    let g = SupportGraph::from_scene(&handmade_scene("cantilever-held"));
+    assert_eq!(g.above(0), vec![2, 3]);
+    assert_eq!(g.supports_of(3)[0].0, Support::Box(2));
+}
+
+#[test]
+fn labels_are_bit_identical_run_to_run_and_across_thread_counts() {
+    let cfg = PhysicsConfig::default();
+    let scenes: Vec<_> = handmade().into_iter().map(|h| h.scene).collect();
+    let key = |l: &stackpick_schemas::Label| {
+        (
+            l.stable,
+            l.max_displacement_m.to_bits(),
+            l.max_rotation_deg.to_bits(),
+            l.moved.clone(),
+        )
+    };
+    let first: Vec<_> = scenes.iter().map(|s| key(&label_scene(s, &cfg))).collect();
+    let second: Vec<_> = scenes.iter().map(|s| key(&label_scene(s, &cfg))).collect();
+    assert_eq!(first, second);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let parallel: Vec<_> = pool.install(|| {
+        use rayon::prelude::*;
+        scenes
+            .par_iter()
+            .map(|s| key(&label_scene(s, &cfg)))
+            .collect()
+    });
+    assert_eq!(first, parallel);
+}
+
+/// The geometric support graph names the same "rests on" pairs as the load-bearing contacts of
+/// the settled rapier world, on hand-built and on generated walls.
+#[test]
+fn support_graph_matches_the_settled_contacts() {
+    use std::collections::BTreeSet;
+    let cfg = PhysicsConfig::default();
+    let mut scenes: Vec<_> = handmade().into_iter().map(|h| h.scene).collect();
+    scenes.extend((0..40).map(|i| stackpick_twin::generate_scene(31, i, &[1, 2, 3, 4], &cfg)));
+    let mut pairs = 0;
+    for s in &scenes {
+        let g = SupportGraph::from_scene(s);
+        let geometric: BTreeSet<(Support, Support)> = s
+            .boxes
+            .iter()
+            .flat_map(|b| {
+                g.supports_of(b.id)
+                    .into_iter()
+                    .map(move |(sup, _)| (Support::Box(b.id), sup))
+            })
+            .collect();
+        let mut twin = stackpick_twin::Twin::new(s, &cfg);
+        twin.simulate(cfg.settle_s);
+        // A millinewton-second per step: far below any box's weight (≥ 0.5 kg × 9.81 / 60).
+        let physical: BTreeSet<(Support, Support)> = twin
+            .resting_contacts(1e-3)
+            .into_iter()
+            .map(|(u, l, _)| (u, l))
+            .collect();
+        assert_eq!(geometric, physical, "{}", s.id);
+        pairs += geometric.len();
+    }
+    assert!(pairs > 400, "{pairs}");
+}
