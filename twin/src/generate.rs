@@ -231,7 +231,7 @@ fn try_generate(
         for (r, cantilever) in options.into_iter().take(PLACEMENT_TRIES) {
             placed.push(r);
             if !cantilever {
-                if holds_still(&placed, shelf, cfg) {
+                if holds_still(&placed, 1, shelf, cfg) {
                     break;
                 }
                 placed.pop();
@@ -250,7 +250,7 @@ fn try_generate(
                 let mut held = false;
                 for c in on_top.into_iter().take(PLACEMENT_TRIES) {
                     placed.push(c);
-                    if holds_still(&placed, shelf, cfg) {
+                    if holds_still(&placed, 2, shelf, cfg) {
                         held = true;
                         break;
                     }
@@ -451,40 +451,51 @@ fn spots(
     scored.into_iter().map(|(_, r, c)| (r, c)).collect()
 }
 
-/// Whether the wall `placed` holds still for a short while in physics: the check each ordinary
-/// placement passes (a load can tip boxes further down, which the local rule cannot see).
-fn holds_still(placed: &[Rect], shelf: Shelf, cfg: &PhysicsConfig) -> bool {
+/// Whether the wall `placed` holds still for a short while in physics after its last `new`
+/// boxes were put on: the check each placement passes (a load can tip boxes further down, which
+/// the local rule cannot see). Only the new boxes and what carries them, directly or
+/// transitively, are simulated; the rest of the wall is held fixed, since a load only travels
+/// down (side neighbours keep a clearance).
+fn holds_still(placed: &[Rect], new: usize, shelf: Shelf, cfg: &PhysicsConfig) -> bool {
+    let mut free = vec![false; placed.len()];
+    let mut stack: Vec<usize> = (placed.len() - new..placed.len()).collect();
+    while let Some(i) = stack.pop() {
+        if std::mem::replace(&mut free[i], true) {
+            continue;
+        }
+        let r = placed[i];
+        for (j, q) in placed.iter().enumerate() {
+            if !free[j] && q.top() == r.y && q.x < r.right() && q.right() > r.x {
+                stack.push(j);
+            }
+        }
+    }
     let scene = Scene {
         format: SCENE_FORMAT_V1.to_owned(),
         id: String::new(),
         case: 0,
         shelf,
         friction: stackpick_schemas::DEFAULT_FRICTION,
-        boxes: to_boxes(placed),
+        boxes: placed
+            .iter()
+            .enumerate()
+            .map(|(i, r)| BoxSpec {
+                id: i as u32,
+                x: r.x as f64 / 1000.0,
+                y: r.y as f64 / 1000.0,
+                w: r.w as f64 / 1000.0,
+                h: r.h as f64 / 1000.0,
+                d: r.d as f64 / 1000.0,
+                mass: None,
+            })
+            .collect(),
         targets: Vec::new(),
     };
-    let mut twin = Twin::new(&scene, cfg);
+    let mut twin = Twin::with_fixed(&scene, cfg, |id| !free[id as usize]);
     twin.simulate(PLACEMENT_SETTLE_S);
     let start = twin.poses();
     twin.simulate(PLACEMENT_CHECK_S);
-    let ms = twin.motions_since(&start);
-    if std::env::var("GEN_DEBUG2").is_ok() {
-        let md = ms.iter().map(|m| m.displacement_m).fold(0.0, f64::max);
-        let mr = ms.iter().map(|m| m.rotation_deg).fold(0.0, f64::max);
-        eprintln!("CHK {md:.5} {mr:.3}");
-        if md > 0.02 && std::env::var("GEN_DUMP").is_ok() {
-            let worst = ms
-                .iter()
-                .max_by(|a, b| a.displacement_m.total_cmp(&b.displacement_m))
-                .unwrap();
-            eprintln!(
-                "DUMP worst {:?} {}",
-                worst,
-                crate::scene::scene_to_line(&scene)
-            );
-            std::process::exit(3);
-        }
-    }
-    ms.iter()
+    twin.motions_since(&start)
+        .iter()
         .all(|m| m.displacement_m < PLACEMENT_MAX_MOVE_M && m.rotation_deg < PLACEMENT_MAX_TURN_DEG)
 }

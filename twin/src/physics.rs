@@ -110,6 +110,12 @@ impl Twin {
     /// Builds the world: floor, uprights (if the shelf has them) and every box of the scene,
     /// in the order of the file.
     pub fn new(scene: &Scene, cfg: &PhysicsConfig) -> Self {
+        Self::with_fixed(scene, cfg, |_| false)
+    }
+
+    /// As [`Twin::new`], with the boxes for which `fixed(id)` holds made immovable (the rest
+    /// of a wall that a check does not need to simulate). Fixed boxes report no motion.
+    pub fn with_fixed(scene: &Scene, cfg: &PhysicsConfig, fixed: impl Fn(u32) -> bool) -> Self {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, -(cfg.gravity_m_s2 as f32), 0.0);
         world.integration_parameters.dt = cfg.dt as f32;
@@ -157,9 +163,13 @@ impl Twin {
                 (b.d / 2.0) as f32,
             );
             let (handle, collider) = world.insert(
-                RigidBodyBuilder::dynamic()
-                    .translation(centre)
-                    .can_sleep(false),
+                if fixed(b.id) {
+                    RigidBodyBuilder::fixed()
+                } else {
+                    RigidBodyBuilder::dynamic()
+                }
+                .translation(centre)
+                .can_sleep(false),
                 ColliderBuilder::cuboid((b.w / 2.0) as f32, (b.h / 2.0) as f32, (b.d / 2.0) as f32)
                     .mass(box_mass(b) as f32)
                     .friction(mu)
@@ -234,7 +244,7 @@ impl Twin {
             let (upper, lower) = if j.y > 0.0 { (*b, *a) } else { (*a, *b) };
             out.push((upper, lower, mag));
         }
-        out.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+        out.sort_by_key(|x| (x.0, x.1));
         out
     }
 
