@@ -46,6 +46,35 @@ pub struct Scene {
     /// Ids of the boxes to remove (the order's targets).
     #[serde(default)]
     pub targets: Vec<u32>,
+    /// The structure envelope a generated wall was built in (informative; absent in
+    /// hand-made scenes, ignored by physics).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub envelope: Option<Envelope>,
+}
+
+/// The envelope of a generated wall: `width` × `height` from the shelf's lower-left corner,
+/// rectangular or, with `step`, L-shaped.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Envelope {
+    pub width: f64,
+    pub height: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step: Option<EnvelopeStep>,
+}
+
+/// The lower side of an L-shaped envelope: left of `split_x` or right of it, `low_height` tall.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EnvelopeStep {
+    pub split_x: f64,
+    pub low_height: f64,
+    pub low_side: Side,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Side {
+    Left,
+    Right,
 }
 
 /// The shelf bay: floor at y = 0 from x = 0 to `width`, optional uprights at x = 0 and

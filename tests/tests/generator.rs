@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use rayon::prelude::*;
-use stackpick_schemas::Scene;
+use stackpick_schemas::{Scene, Side};
 use stackpick_twin::generate::{MIN_CONTACT_MM, SIDE_CLEARANCE_MM, case_spec};
 use stackpick_twin::support::Support;
 use stackpick_twin::{PhysicsConfig, SupportGraph, generate_scene, label_removal, validate};
@@ -47,6 +47,27 @@ fn check_geometry(s: &Scene) {
             "{}: d {}",
             s.id,
             b.d
+        );
+    }
+    // Inside the envelope; L-shaped walls keep their low side low.
+    let env = s.envelope.expect("generated scenes carry their envelope");
+    assert_eq!(env.step.is_some(), spec.l_shaped, "{}", s.id);
+    for b in &s.boxes {
+        let mut top = env.height;
+        if let Some(st) = env.step {
+            let on_low = match st.low_side {
+                Side::Right => b.x + b.w > st.split_x,
+                Side::Left => b.x < st.split_x,
+            };
+            if on_low {
+                top = st.low_height;
+            }
+        }
+        assert!(
+            b.x + b.w <= env.width + 1e-9 && b.y + b.h <= top + 1e-9,
+            "{}: box {}",
+            s.id,
+            b.id
         );
     }
     // Exactly touching: every box rests on something, with contacts long enough.
@@ -145,7 +166,7 @@ struct Features {
     gap_under: usize,
     carried_by_carried: usize,
     uneven_columns: usize,
-    l_shaped_low_side: usize,
+    l_shape_visible: usize,
 }
 
 fn depth(g: &SupportGraph, id: u32) -> usize {
@@ -199,8 +220,16 @@ fn generated_walls_are_multi_directional() {
         tops.sort_unstable();
         tops.dedup();
         f.uneven_columns += (tops.len() >= 3) as usize;
-        if s.case >= 3 {
-            f.l_shaped_low_side += 1;
+        if let Some(st) = s.envelope.and_then(|e| e.step) {
+            // The L shows: some box on the high side rises above the low side's height.
+            let high_used = s.boxes.iter().any(|b| {
+                let on_high = match st.low_side {
+                    Side::Right => b.x + b.w <= st.split_x,
+                    Side::Left => b.x >= st.split_x,
+                };
+                on_high && b.y + b.h > st.low_height
+            });
+            f.l_shape_visible += high_used as usize;
         }
     }
     let n = scenes.len();

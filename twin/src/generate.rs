@@ -31,7 +31,7 @@
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
+use stackpick_schemas::{BoxSpec, EnvelopeStep, SCENE_FORMAT_V1, Scene, Shelf, Side};
 
 use crate::physics::{PhysicsConfig, Twin, label_removal};
 use crate::scene::validate;
@@ -276,6 +276,15 @@ fn try_generate(
         friction: stackpick_schemas::DEFAULT_FRICTION,
         boxes: to_boxes(&placed),
         targets: Vec::new(),
+        envelope: Some(stackpick_schemas::Envelope {
+            width: width as f64 / 1000.0,
+            height: height as f64 / 1000.0,
+            step: step.map(|(split, low, right_low)| EnvelopeStep {
+                split_x: split as f64 / 1000.0,
+                low_height: low as f64 / 1000.0,
+                low_side: if right_low { Side::Right } else { Side::Left },
+            }),
+        }),
     };
     // Settle in physics with nothing removed; take out what moves; discard if that fails.
     // Acceptance is stricter than a label (half the thresholds), so a generated wall is
@@ -490,6 +499,7 @@ fn holds_still(placed: &[Rect], new: usize, shelf: Shelf, cfg: &PhysicsConfig) -
             })
             .collect(),
         targets: Vec::new(),
+        envelope: None,
     };
     let mut twin = Twin::with_fixed(&scene, cfg, |id| !free[id as usize]);
     twin.simulate(PLACEMENT_SETTLE_S);

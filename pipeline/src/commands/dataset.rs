@@ -74,6 +74,7 @@ pub fn build(
     if !show_progress {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    tracing::info!(count, seed, ?cases, "building a balanced dataset");
     let mut next: u64 = 0;
     let chunk: u64 = 128;
     let limit = (count as u64).saturating_mul(200).max(10_000);
@@ -94,6 +95,11 @@ pub fn build(
             })
             .collect();
         next += chunk;
+        tracing::debug!(
+            candidates = next,
+            accepted = accepted.len(),
+            "batch labelled"
+        );
         for (s, l) in batch {
             let ci = cases.iter().position(|c| *c == s.case).expect("case");
             let slot = &mut need[ci][usize::from(l.stable)];

@@ -26,6 +26,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let scenes = load_scenes(&a.scenes)?;
     let cfg = PhysicsConfig::default();
+    tracing::info!(scenes = scenes.len(), file = %a.scenes.display(), "labelling");
     let pb = progress(scenes.len() as u64, "label");
     let t = Instant::now();
     let labels: Vec<Label> = scenes
