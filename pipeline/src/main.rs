@@ -1,7 +1,10 @@
 //! `stackpick`: the command line of the project.
 
+mod assessors;
+mod cnn;
 mod commands;
 mod output;
+mod plots;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -27,6 +30,10 @@ enum Command {
     Render(commands::render::Args),
     /// A balanced labelled image dataset: images, labels.jsonl, scenes.jsonl, summary.json.
     Dataset(commands::dataset::Args),
+    /// Judge the complement of every scene of a scene file with an assessor.
+    Assess(commands::assess::Args),
+    /// Score an assessor on a balanced test set generated from held-out seeds.
+    Eval(commands::eval::Args),
     /// Benchmarks (medians over repeats, printed as a table or JSON).
     Bench(commands::bench::Args),
     /// The main job on the simulated rack: generate, label and render a small dataset and
@@ -54,6 +61,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Label(a) => commands::label::run(a),
         Command::Render(a) => commands::render::run(a),
         Command::Dataset(a) => commands::dataset::run(a),
+        Command::Assess(a) => commands::assess::run(a),
+        Command::Eval(a) => commands::eval::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Demo(a) => commands::demo::run(a),
     }

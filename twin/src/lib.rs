@@ -4,6 +4,7 @@
 //! A library with no IPC: the stages and the pipeline call it.
 
 pub mod generate;
+pub mod perceive;
 pub mod physics;
 pub mod scene;
 pub mod support;

@@ -44,25 +44,20 @@ fn quota(count: usize, ncases: usize, case_idx: usize) -> usize {
     half / ncases + usize::from(case_idx < half % ncases)
 }
 
-pub struct Built {
-    pub summary: DatasetSummary,
-    pub seconds: f64,
-}
-
-/// Builds the dataset into `dir` (which must exist and be empty).
-pub fn build(
-    dir: &Path,
+/// A balanced set: `count / 2` stable and `count / 2` unstable scenes, spread evenly over
+/// `cases`, taken in index order from scenes 0, 1, 2, … of `seed` (generated and labelled in
+/// parallel batches, accepted in order, so the result does not depend on the thread count).
+/// Returns the scenes with their labels and the number of candidates labelled.
+pub fn balanced(
     count: usize,
     seed: u64,
     cases: &[u8],
-    render: &RenderConfig,
     show_progress: bool,
-) -> Result<Built> {
+) -> Result<(Vec<(Scene, Label)>, usize)> {
     ensure!(
         count >= 2 && count.is_multiple_of(2),
         "--count must be an even number ≥ 2 (half stable, half unstable), got {count}"
     );
-    let t0 = Instant::now();
     let cfg = PhysicsConfig::default();
     let nc = cases.len();
     // need[case_idx][stable as usize]
@@ -70,18 +65,18 @@ pub fn build(
         .map(|i| [quota(count, nc, i), quota(count, nc, i)])
         .collect();
     let mut accepted: Vec<(Scene, Label)> = Vec::with_capacity(count);
-    let pb = progress(count as u64, "dataset");
+    let pb = progress(count as u64, "balanced");
     if !show_progress {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    tracing::info!(count, seed, ?cases, "building a balanced dataset");
+    tracing::info!(count, seed, ?cases, "generating a balanced set");
     let mut next: u64 = 0;
     let chunk: u64 = 128;
     let limit = (count as u64).saturating_mul(200).max(10_000);
     while accepted.len() < count {
         if next >= limit {
             bail!(
-                "after {next} candidate scenes the dataset is still short of {} images; \
+                "after {next} candidate scenes the set is still short of {} scenes; \
                  some case rarely gives one of the classes",
                 count - accepted.len()
             );
@@ -111,6 +106,30 @@ pub fn build(
         }
     }
     pb.finish_and_clear();
+    Ok((accepted, next as usize))
+}
+
+pub struct Built {
+    pub summary: DatasetSummary,
+    pub seconds: f64,
+}
+
+/// Builds the dataset into `dir` (which must exist and be empty).
+pub fn build(
+    dir: &Path,
+    count: usize,
+    seed: u64,
+    cases: &[u8],
+    render: &RenderConfig,
+    show_progress: bool,
+) -> Result<Built> {
+    ensure!(
+        count >= 2 && count.is_multiple_of(2),
+        "--count must be an even number ≥ 2 (half stable, half unstable), got {count}"
+    );
+    let t0 = Instant::now();
+    let cfg = PhysicsConfig::default();
+    let (accepted, next) = balanced(count, seed, cases, show_progress)?;
     let images = dir.join("images");
     std::fs::create_dir_all(&images).with_context(|| format!("creating {}", images.display()))?;
     let records: Vec<DatasetRecord> = accepted
@@ -165,7 +184,7 @@ pub fn build(
         unstable: records.len() - stable,
         cases: cases.to_vec(),
         per_case,
-        candidates_labelled: next as usize,
+        candidates_labelled: next,
         px_per_m: render.px_per_m,
         image_width: render.width_px(),
         image_height: render.height_px(),

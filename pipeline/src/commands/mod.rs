@@ -1,8 +1,10 @@
 //! One module per subcommand.
 
+pub mod assess;
 pub mod bench;
 pub mod dataset;
 pub mod demo;
+pub mod eval;
 pub mod label;
 pub mod render;
 pub mod scenes;

@@ -1,0 +1,279 @@
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+use serde_json::json;
+use stackpick_classify::{Complement, StabilityAssessor};
+use stackpick_complement::{Face, RenderConfig, render_complement};
+use stackpick_schemas::{Label, Scene};
+use stackpick_twin::complement_faces;
+use stackpick_twin::generate::mix_seed;
+use stackpick_twin::perceive::perturb_faces;
+
+use super::dataset::balanced;
+use super::{CasesArg, print_json};
+use crate::assessors;
+use crate::output::{progress, write_lines_atomic};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// cnn, statics, twin or ensemble.
+    #[arg(long)]
+    pub assessor: String,
+    /// Size of the balanced test set (half stable, half unstable, evenly over the cases).
+    #[arg(long, default_value_t = 10_000)]
+    pub count: usize,
+    /// Seed of the test set; must differ from the seed the CNN was trained on.
+    #[arg(long)]
+    pub seed: u64,
+    /// Each front-face edge the assessor sees moves by up to ± this (m); labels stay those of
+    /// the true geometry.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f64,
+    #[command(flatten)]
+    pub cases: CasesArg,
+    #[command(flatten)]
+    pub opts: AssessorOpts,
+    /// Confusion-matrix PNG to write (default out/eval/confusion-<assessor>-noise<M>.png).
+    #[arg(long)]
+    pub confusion: Option<PathBuf>,
+    /// Write every misclassified scene (JSON Lines) here, for analysis.
+    #[arg(long)]
+    pub errors: Option<PathBuf>,
+    /// Folder where generated test sets are kept for reuse.
+    #[arg(long, default_value = "out/cache")]
+    pub cache: PathBuf,
+    /// Print the result as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Options shared by `assess` and `eval` that choose and configure the assessor.
+#[derive(Debug, Clone, clap::Args)]
+pub struct AssessorOpts {
+    /// The ONNX model of the CNN (default: the committed one).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Members of the ensemble.
+    #[arg(long, value_delimiter = ',', default_value = "cnn,statics,twin")]
+    pub members: Vec<String>,
+    /// Ensemble policy: `unanimous` (stable only if all agree) or `mean:THRESHOLD`.
+    #[arg(long, default_value = "unanimous")]
+    pub policy: String,
+}
+
+impl AssessorOpts {
+    pub fn build(&self, name: &str) -> Result<Box<dyn StabilityAssessor>> {
+        assessors::make(
+            name,
+            self.model.as_deref(),
+            &self.members,
+            assessors::parse_policy(&self.policy)?,
+        )
+    }
+}
+
+/// The balanced test set of `seed`, from the cache or generated (and cached).
+pub fn test_set(
+    cache: &Path,
+    count: usize,
+    seed: u64,
+    cases: &[u8],
+) -> Result<Vec<(Scene, Label)>> {
+    let tag: Vec<String> = cases.iter().map(|c| c.to_string()).collect();
+    let path = cache.join(format!("balanced-s{seed}-n{count}-c{}.jsonl", tag.join("")));
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        let parsed: Result<Vec<(Scene, Label)>, _> = text
+            .lines()
+            .map(|l| serde_json::from_str::<(Scene, Label)>(l))
+            .collect();
+        match parsed {
+            Ok(v) if v.len() == count => return Ok(v),
+            _ => tracing::warn!(path = %path.display(), "cached test set unreadable; regenerating"),
+        }
+    }
+    let (set, _) = balanced(count, seed, cases, true)?;
+    write_lines_atomic(
+        &path,
+        set.iter().map(|p| serde_json::to_string(p).expect("json")),
+    )
+    .with_context(|| format!("caching the test set in {}", path.display()))?;
+    Ok(set)
+}
+
+/// What perception gives the assessor for test scene `i`: noisy faces and, if needed, the image.
+pub fn complement_for(
+    scene: &Scene,
+    seed: u64,
+    i: usize,
+    noise: f64,
+    with_image: bool,
+) -> Complement {
+    let faces = perturb_faces(
+        &complement_faces(scene, &scene.targets),
+        noise,
+        mix_seed(seed, i as u64),
+    );
+    let image = with_image.then(|| {
+        let f: Vec<Face> = faces.iter().copied().map(Face::from).collect();
+        render_complement(
+            &f,
+            &RenderConfig::default(),
+            mix_seed(seed ^ 0x5eed, i as u64),
+        )
+    });
+    Complement {
+        faces,
+        shelf: scene.shelf,
+        friction: scene.friction,
+        noise_m: noise,
+        image,
+    }
+}
+
+#[derive(Default, Clone, Copy)]
+struct Counts {
+    /// [truth stable?][said stable?]
+    m: [[usize; 2]; 2],
+}
+
+impl Counts {
+    fn add(&mut self, truth: bool, said: bool) {
+        self.m[usize::from(!truth)][usize::from(!said)] += 1;
+    }
+    fn json(&self) -> serde_json::Value {
+        let [[ss, su], [us, uu]] = self.m;
+        let n = (ss + su + us + uu).max(1) as f64;
+        let r = |a: usize, b: usize| {
+            if a + b == 0 {
+                0.0
+            } else {
+                a as f64 / (a + b) as f64
+            }
+        };
+        json!({
+            "count": ss + su + us + uu,
+            "accuracy": (ss + uu) as f64 / n,
+            "stable_recall": r(ss, su),
+            "unstable_recall": r(uu, us),
+            "false_stable_rate": r(us, uu),
+            "confusion": {"stable_said_stable": ss, "stable_said_unstable": su,
+                          "unstable_said_stable": us, "unstable_said_unstable": uu},
+        })
+    }
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let k = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[k]
+}
+
+pub fn run(a: Args) -> Result<()> {
+    anyhow::ensure!(
+        a.noise.is_finite() && (0.0..=0.1).contains(&a.noise),
+        "--noise must be within [0, 0.1] m, got {}",
+        a.noise
+    );
+    let assessor = a.opts.build(&a.assessor)?;
+    crate::cnn::refuse_training_seed(&a.assessor, &a.opts, a.seed)?;
+    let set = test_set(&a.cache, a.count, a.seed, &a.cases.cases)?;
+    let with_image = assessor.needs_image();
+    let pb = progress(set.len() as u64, "assess");
+    let results: Vec<(bool, f64, f64, Option<String>)> = set
+        .par_iter()
+        .enumerate()
+        .map(
+            |(i, (scene, _))| -> Result<(bool, f64, f64, Option<String>)> {
+                let c = complement_for(scene, a.seed, i, a.noise, with_image);
+                let t = Instant::now();
+                let r = assessor
+                    .assess(&c)
+                    .with_context(|| format!("assessing scene {}", scene.id))?;
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                pb.inc(1);
+                Ok((r.stable, r.p_stable, ms, r.explanation.map(|e| e.reason)))
+            },
+        )
+        .collect::<Result<_>>()?;
+    pb.finish_and_clear();
+    let mut all = Counts::default();
+    let mut per_case: BTreeMap<u8, Counts> = BTreeMap::new();
+    let mut errors = Vec::new();
+    for ((scene, label), (said, p, _, why)) in set.iter().zip(&results) {
+        all.add(label.stable, *said);
+        per_case
+            .entry(scene.case)
+            .or_default()
+            .add(label.stable, *said);
+        if *said != label.stable {
+            errors.push(
+                json!({"id": scene.id, "case": scene.case, "truth_stable": label.stable,
+                "said_stable": said, "p_stable": p, "explanation": why,
+                "label": label}),
+            );
+        }
+    }
+    let mut lat: Vec<f64> = results.iter().map(|r| r.2).collect();
+    lat.sort_by(f64::total_cmp);
+    let m = all.json();
+    let mut out = json!({
+        "assessor": a.assessor, "count": set.len(), "seed": a.seed, "noise_m": a.noise,
+        "accuracy": m["accuracy"], "stable_recall": m["stable_recall"],
+        "unstable_recall": m["unstable_recall"], "false_stable_rate": m["false_stable_rate"],
+        "confusion": m["confusion"],
+        "per_case": per_case.iter().map(|(c, k)| (c.to_string(), k.json())).collect::<serde_json::Map<_, _>>(),
+        "latency_ms_p50": percentile(&lat, 0.5), "latency_ms_p99": percentile(&lat, 0.99),
+        "threads": rayon::current_num_threads(),
+    });
+    if a.assessor == "ensemble" {
+        out["members"] = json!(a.opts.members);
+        out["policy"] = json!(a.opts.policy);
+    }
+    let png = a.confusion.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "out/eval/confusion-{}-noise{}.png",
+            a.assessor, a.noise
+        ))
+    });
+    if let Some(dir) = png.parent() {
+        std::fs::create_dir_all(dir).ok();
+    }
+    crate::plots::confusion_png(
+        &png,
+        &format!(
+            "{} · {} scenes · noise ±{} m · accuracy {:.2} %",
+            a.assessor,
+            set.len(),
+            a.noise,
+            100.0 * m["accuracy"].as_f64().unwrap_or(0.0)
+        ),
+        all.m,
+    )?;
+    out["confusion_png"] = json!(png.display().to_string());
+    if let Some(path) = &a.errors {
+        write_lines_atomic(path, errors.iter().map(|e| e.to_string()))?;
+    }
+    if a.json {
+        print_json(&out);
+    } else {
+        println!(
+            "{}: accuracy {:.2} %, stable recall {:.2} %, unstable recall {:.2} %, false-stable rate {:.2} % over {} scenes (noise ±{} m); latency p50 {:.2} ms, p99 {:.2} ms; {}",
+            a.assessor,
+            100.0 * m["accuracy"].as_f64().unwrap_or(0.0),
+            100.0 * m["stable_recall"].as_f64().unwrap_or(0.0),
+            100.0 * m["unstable_recall"].as_f64().unwrap_or(0.0),
+            100.0 * m["false_stable_rate"].as_f64().unwrap_or(0.0),
+            set.len(),
+            a.noise,
+            percentile(&lat, 0.5),
+            percentile(&lat, 0.99),
+            png.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,309 @@
+//! The reference paper's CNN, run through ONNX Runtime (ort, `load-dynamic`).
+//!
+//! Input: the complement image resized to [`INPUT_W`] × [`INPUT_H`], RGB, CHW, values in
+//! [0, 1] ([`preprocess`]; the trainer uses the same function). Output: P(stable), shape
+//! [N, 1]. The model file is ONNX with its config beside it (`<model>.json`).
+//!
+//! The ONNX Runtime library (1.31, from the PyPI `onnxruntime` wheel) is looked for in, in
+//! order: `ORT_DYLIB_PATH`; the path the build fetched it to (`scripts/fetch-onnxruntime.sh`,
+//! run by this crate's build script); `vendor/onnxruntime/lib` above the executable. A missing
+//! library, a missing or corrupt model, a model with the wrong input shape and a NaN output
+//! are errors that say what to do, never panics.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use image::{RgbImage, imageops};
+use ndarray::Array4;
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
+use ort::value::{TensorElementType, TensorRef, ValueType};
+use serde::{Deserialize, Serialize};
+
+use crate::{AssessError, Assessment, Complement, StabilityAssessor};
+
+/// Input size of the network (pixels): the 160 × 120 complement image halved.
+pub const INPUT_W: usize = 80;
+pub const INPUT_H: usize = 60;
+/// File name of the ONNX Runtime library inside the wheel.
+pub const ORT_LIB_FILE: &str = "libonnxruntime.so.1.31.1";
+
+/// The image as the network sees it: resized (triangle filter), RGB planes, values in [0, 1].
+pub fn preprocess(img: &RgbImage) -> Vec<f32> {
+    let small = if img.width() as usize == INPUT_W && img.height() as usize == INPUT_H {
+        img.clone()
+    } else {
+        imageops::resize(
+            img,
+            INPUT_W as u32,
+            INPUT_H as u32,
+            imageops::FilterType::Triangle,
+        )
+    };
+    let plane = INPUT_W * INPUT_H;
+    let mut out = vec![0f32; 3 * plane];
+    for (i, p) in small.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * plane + i] = p[c] as f32 / 255.0;
+        }
+    }
+    out
+}
+
+/// What is written beside a trained model (`<model>.onnx.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    pub format: String,
+    /// [channels, height, width].
+    pub input: [usize; 3],
+    /// Seed of the training dataset; evaluation must use other seeds.
+    pub dataset_seed: u64,
+    /// Everything else: command, seeds, epochs, metrics.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// The format string of a model card.
+pub const MODEL_CARD_FORMAT: &str = "stackpick.cnn/1";
+
+/// The committed model: `stages/classify/models/cnn.onnx` (found from this crate's source
+/// folder, or from `stages/classify/models` above the executable).
+pub fn default_model_path() -> PathBuf {
+    let near_source = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cnn.onnx");
+    if near_source.is_file() {
+        return near_source;
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        for d in dir.ancestors() {
+            let p = d.join("stages/classify/models/cnn.onnx");
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    near_source
+}
+
+/// Path of the card of `model`.
+pub fn card_path(model: &Path) -> PathBuf {
+    let mut s = model.as_os_str().to_owned();
+    s.push(".json");
+    PathBuf::from(s)
+}
+
+/// Reads the card of `model`.
+pub fn read_card(model: &Path) -> Result<ModelCard, AssessError> {
+    let path = card_path(model);
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        AssessError::Model(format!(
+            "cannot read the model card {}: {e}; it is written by `stackpick train` next to the model",
+            path.display()
+        ))
+    })?;
+    serde_json::from_str(&text)
+        .map_err(|e| AssessError::Model(format!("{}: bad model card: {e}", path.display())))
+}
+
+fn library_candidates() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
+        out.push(PathBuf::from(p));
+    }
+    if let Some(p) = option_env!("STACKPICK_ORT_DYLIB") {
+        out.push(PathBuf::from(p));
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        out.push(dir.join(ORT_LIB_FILE));
+        for d in dir.ancestors() {
+            out.push(d.join("vendor/onnxruntime/lib").join(ORT_LIB_FILE));
+        }
+    }
+    out.push(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../vendor/onnxruntime/lib")
+            .join(ORT_LIB_FILE),
+    );
+    out
+}
+
+static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
+
+/// The process's one ONNX Runtime environment (ort allows one per process); the library is
+/// loaded on first use. Nothing else of ort may be called before this succeeds.
+pub fn environment() -> Result<&'static Environment, AssessError> {
+    ENVIRONMENT
+        .get_or_init(|| {
+            let searched = library_candidates();
+            let Some(lib) = searched.iter().find(|p| p.is_file()) else {
+                let list: Vec<String> = searched.iter().map(|p| p.display().to_string()).collect();
+                return Err(format!(
+                    "the ONNX Runtime library {ORT_LIB_FILE} was not found; run \
+                     scripts/fetch-onnxruntime.sh (it takes it from the PyPI onnxruntime==1.31.1 \
+                     wheel) or set ORT_DYLIB_PATH. Looked in: {}",
+                    list.join(", ")
+                ));
+            };
+            let builder = ort::init_from(lib).map_err(|e| match &e {
+                ort::LoadDynamicError::Dlopen { error, .. } => {
+                    match std::error::Error::source(error) {
+                        Some(why) => format!("{e} ({why})"),
+                        None => e.to_string(),
+                    }
+                }
+                _ => e.to_string(),
+            })?;
+            builder
+                .with_name("stackpick")
+                .with_telemetry(false)
+                .build()
+                .map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(|m| AssessError::Model(m.clone()))
+}
+
+fn ort_err(e: impl std::fmt::Display) -> AssessError {
+    AssessError::Model(e.to_string())
+}
+
+fn builder_err(e: ort::Error<SessionBuilder>) -> AssessError {
+    AssessError::Model(<ort::Error>::from(e).to_string())
+}
+
+/// The CNN assessor: one ONNX Runtime session (guarded; `run` needs `&mut`).
+pub struct CnnAssessor {
+    session: Mutex<Session>,
+    pub path: PathBuf,
+    pub card: Option<ModelCard>,
+    /// P(stable) at or above which the verdict is "stable".
+    pub threshold: f64,
+}
+
+impl CnnAssessor {
+    /// Loads `model` with `threads` intra-op threads and checks its signature:
+    /// one f32 input [N, 3, 60, 80], one f32 output [N, 1].
+    pub fn load(model: &Path, threads: usize) -> Result<Self, AssessError> {
+        if !model.is_file() {
+            return Err(AssessError::Model(format!(
+                "model file {} not found; train one with `stackpick train` or pass --model",
+                model.display()
+            )));
+        }
+        let env = environment()?;
+        let session = Session::builder(env)
+            .map_err(ort_err)?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(builder_err)?
+            .with_intra_threads(threads)
+            .map_err(builder_err)?
+            .with_inter_threads(1)
+            .map_err(builder_err)?
+            .commit_from_file(model)
+            .map_err(|e| {
+                AssessError::Model(format!(
+                    "{}: cannot load the model ({e}); the file is not a valid ONNX model",
+                    model.display()
+                ))
+            })?;
+        check_signature(&session, model)?;
+        let card = read_card(model).ok();
+        Ok(Self {
+            session: Mutex::new(session),
+            path: model.to_path_buf(),
+            card,
+            threshold: 0.5,
+        })
+    }
+
+    /// P(stable) for a batch of preprocessed images (each `3 × 60 × 80` values).
+    pub fn predict(&self, batch: &[Vec<f32>]) -> Result<Vec<f32>, AssessError> {
+        let n = batch.len();
+        let mut data = Vec::with_capacity(n * 3 * INPUT_H * INPUT_W);
+        for x in batch {
+            if x.len() != 3 * INPUT_H * INPUT_W {
+                return Err(AssessError::Model(format!(
+                    "input has {} values, expected {}",
+                    x.len(),
+                    3 * INPUT_H * INPUT_W
+                )));
+            }
+            data.extend_from_slice(x);
+        }
+        let arr = Array4::from_shape_vec((n, 3, INPUT_H, INPUT_W), data).map_err(ort_err)?;
+        let mut session = self.session.lock().expect("session lock");
+        let input = TensorRef::from_array_view(arr.view()).map_err(ort_err)?;
+        let outputs = session.run(ort::inputs![input]).map_err(ort_err)?;
+        let (_, y) = outputs[0].try_extract_tensor::<f32>().map_err(ort_err)?;
+        let y = y.to_vec();
+        if let Some(bad) = y.iter().find(|v| !v.is_finite()) {
+            return Err(AssessError::NotFinite(*bad));
+        }
+        Ok(y)
+    }
+}
+
+fn check_signature(session: &Session, model: &Path) -> Result<(), AssessError> {
+    let (inputs, outputs) = (session.inputs(), session.outputs());
+    let wrong = |what: String| {
+        AssessError::Model(format!(
+            "{}: {what}; expected one input Tensor<f32>(N, 3, {INPUT_H}, {INPUT_W}) and one \
+             output Tensor<f32>(N, 1) — is this a stackpick CNN?",
+            model.display()
+        ))
+    };
+    if inputs.len() != 1 || outputs.len() != 1 {
+        return Err(wrong(format!(
+            "it has {} inputs and {} outputs",
+            inputs.len(),
+            outputs.len()
+        )));
+    }
+    let want = [-1i64, 3, INPUT_H as i64, INPUT_W as i64];
+    match inputs[0].dtype() {
+        ValueType::Tensor {
+            ty: TensorElementType::Float32,
+            shape,
+            ..
+        } if shape.len() == 4 && shape.iter().zip(want).skip(1).all(|(a, b)| *a == b) => {}
+        other => return Err(wrong(format!("its input is {other}"))),
+    }
+    match outputs[0].dtype() {
+        ValueType::Tensor {
+            ty: TensorElementType::Float32,
+            shape,
+            ..
+        } if shape.len() == 2 && shape[1] == 1 => {}
+        other => return Err(wrong(format!("its output is {other}"))),
+    }
+    Ok(())
+}
+
+impl StabilityAssessor for CnnAssessor {
+    fn name(&self) -> &str {
+        "cnn"
+    }
+
+    fn needs_image(&self) -> bool {
+        true
+    }
+
+    fn assess(&self, c: &Complement) -> Result<Assessment, AssessError> {
+        let img = c
+            .image
+            .as_ref()
+            .ok_or(AssessError::NoImage { assessor: "cnn" })?;
+        let p = self.predict(&[preprocess(img)])?[0] as f64;
+        Ok(Assessment {
+            p_stable: p,
+            stable: p >= self.threshold,
+            explanation: None,
+        })
+    }
+}

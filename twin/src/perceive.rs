@@ -1,0 +1,271 @@
+//! From what a camera sees to a world the twin can simulate.
+//!
+//! Perception gives front-face rectangles whose edges are off by a few millimetres to
+//! centimetres: boxes that touch appear to float or to overlap. [`rebuild_scene`] turns such
+//! rectangles into a valid scene — no overlaps, boxes resting on what is within the snap
+//! tolerance below them — so the physics twin and the statics check can run on it.
+//! [`perturb_faces`] simulates segmentation error for evaluation.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use stackpick_schemas::{BoxSpec, FaceRect, SCENE_FORMAT_V1, Scene, Shelf};
+
+use crate::generate::mix_seed;
+
+/// Depth assumed for a box seen only from the front (m): the middle of the generated range.
+pub const ASSUMED_DEPTH_M: f64 = 0.45;
+
+/// Moves every edge of every face by an independent uniform amount in ±`noise_m`, as
+/// segmentation error does. Faces keep at least 1 cm of width and height.
+pub fn perturb_faces(faces: &[FaceRect], noise_m: f64, seed: u64) -> Vec<FaceRect> {
+    if noise_m <= 0.0 {
+        return faces.to_vec();
+    }
+    let mut rng = Pcg64Mcg::seed_from_u64(mix_seed(seed, 0x0015e));
+    faces
+        .iter()
+        .map(|f| {
+            let mut u = || rng.random_range(-noise_m..=noise_m);
+            let (x0, x1, y0, y1) = (f.x + u(), f.x + f.w + u(), f.y + u(), f.y + f.h + u());
+            let (x1, y1) = (x1.max(x0 + 0.01), y1.max(y0 + 0.01));
+            FaceRect {
+                id: f.id,
+                x: x0,
+                y: y0,
+                w: x1 - x0,
+                h: y1 - y0,
+            }
+        })
+        .collect()
+}
+
+/// How perceived faces are made into a scene.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RebuildConfig {
+    /// A box whose bottom is within this of the top of a box under it (or of the floor) is
+    /// set down on it (m). Covers the error of two edges.
+    pub snap_m: f64,
+    /// Side clearance kept between neighbours whose faces overlap sideways (m).
+    pub clearance_m: f64,
+    /// Depth given to every box (m).
+    pub depth_m: f64,
+}
+
+impl RebuildConfig {
+    /// Settings for faces whose edges are off by up to `noise_m`.
+    pub fn for_noise(noise_m: f64) -> Self {
+        Self {
+            snap_m: 2.0 * noise_m + 0.002,
+            clearance_m: 0.004,
+            depth_m: ASSUMED_DEPTH_M,
+        }
+    }
+}
+
+/// A valid scene (no targets) from perceived front faces: faces are taken bottom-up; each is
+/// set down on the highest top under it when that top is within `snap_m` of its bottom (else
+/// left where it is, floating, for physics to drop), and narrowed where it overlaps a
+/// neighbour sideways. Boxes are clipped to the shelf. Masses follow from the assumed depth.
+pub fn rebuild_scene(
+    id: &str,
+    faces: &[FaceRect],
+    shelf: Shelf,
+    friction: f64,
+    cfg: &RebuildConfig,
+) -> Scene {
+    let mut order: Vec<FaceRect> = level_edges(faces, cfg.snap_m);
+    order.sort_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
+    let c = cfg.clearance_m;
+    let mut placed: Vec<FaceRect> = Vec::with_capacity(order.len());
+    for mut f in order {
+        // Clip to the shelf.
+        let x0 = f.x.max(c);
+        let x1 = (f.x + f.w).min(shelf.width - c);
+        f.x = x0;
+        f.w = (x1 - x0).max(0.02);
+        f.h = f.h.min(shelf.height).max(0.02);
+        // Set down: the highest top under it within reach, or the floor.
+        let under = placed
+            .iter()
+            .filter(|p| overlap(p.x, p.x + p.w, f.x, f.x + f.w) > c)
+            .map(|p| p.y + p.h)
+            .filter(|top| *top <= f.y + cfg.snap_m)
+            .fold(f64::NEG_INFINITY, f64::max);
+        if under.is_finite() && (f.y - under).abs() <= cfg.snap_m {
+            f.y = under;
+        } else if f.y <= cfg.snap_m && !under.is_finite() {
+            f.y = 0.0;
+        } else if under.is_finite() && f.y < under {
+            f.y = under;
+        }
+        f.y = f.y.max(0.0);
+        // Overlaps left: narrow sideways against neighbours at the same height, or lift
+        // above boxes it would cut into.
+        for _ in 0..4 {
+            let mut changed = false;
+            for p in &placed {
+                let ox = overlap(p.x, p.x + p.w, f.x, f.x + f.w);
+                let oy = overlap(p.y, p.y + p.h, f.y, f.y + f.h);
+                if ox <= 0.0 || oy <= 1e-9 {
+                    continue;
+                }
+                if ox < 0.5 * f.w.min(p.w) {
+                    // A side neighbour: keep a clearance.
+                    if f.x + f.w / 2.0 >= p.x + p.w / 2.0 {
+                        let right = f.x + f.w;
+                        f.x = p.x + p.w + c;
+                        f.w = (right - f.x).max(0.02);
+                    } else {
+                        f.w = (p.x - c - f.x).max(0.02);
+                    }
+                } else {
+                    f.y = p.y + p.h;
+                }
+                changed = true;
+            }
+            if !changed {
+                break;
+            }
+        }
+        if f.y + f.h > shelf.height {
+            f.h = (shelf.height - f.y).max(0.0);
+        }
+        if f.h > 0.005 && f.w > 0.005 {
+            placed.push(f);
+        }
+    }
+    let boxes = placed
+        .iter()
+        .map(|f| BoxSpec {
+            id: f.id,
+            x: f.x,
+            y: f.y,
+            w: f.w,
+            h: f.h,
+            d: cfg.depth_m.min(shelf.depth),
+            mass: None,
+        })
+        .collect();
+    Scene {
+        format: SCENE_FORMAT_V1.to_owned(),
+        id: id.to_owned(),
+        case: 0,
+        shelf,
+        friction,
+        boxes,
+        targets: Vec::new(),
+        envelope: None,
+    }
+}
+
+/// Horizontal edges (bottoms and tops) that lie within `tol` of each other are taken to be one
+/// level and moved to its mean: two boxes of one size side by side are seen with tops a couple
+/// of centimetres apart, and a box bridging them would otherwise rest on one and tilt onto the
+/// other. Levels are formed greedily bottom-up and span at most `tol`; the floor (y = 0) is a
+/// level of its own that edges within `tol` join.
+pub fn level_edges(faces: &[FaceRect], tol: f64) -> Vec<FaceRect> {
+    if tol <= 0.0 || faces.is_empty() {
+        return faces.to_vec();
+    }
+    // (value, face index, is_top)
+    let mut edges: Vec<(f64, usize, bool)> = Vec::with_capacity(2 * faces.len());
+    for (i, f) in faces.iter().enumerate() {
+        edges.push((f.y, i, false));
+        edges.push((f.y + f.h, i, true));
+    }
+    edges.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = faces.to_vec();
+    let mut bottoms = vec![0.0; faces.len()];
+    let mut tops = vec![0.0; faces.len()];
+    let mut k = 0;
+    while k < edges.len() {
+        let start = edges[k].0;
+        let mut end = k;
+        while end < edges.len() && edges[end].0 - start <= tol {
+            end += 1;
+        }
+        let group = &edges[k..end];
+        let level = if start <= tol {
+            0.0
+        } else {
+            group.iter().map(|e| e.0).sum::<f64>() / group.len() as f64
+        };
+        for &(_, i, is_top) in group {
+            if is_top {
+                tops[i] = level;
+            } else {
+                bottoms[i] = level;
+            }
+        }
+        k = end;
+    }
+    for (i, f) in out.iter_mut().enumerate() {
+        if tops[i] - bottoms[i] > 0.01 {
+            f.y = bottoms[i];
+            f.h = tops[i] - bottoms[i];
+        }
+    }
+    out
+}
+
+fn overlap(a0: f64, a1: f64, b0: f64, b1: f64) -> f64 {
+    a1.min(b1) - a0.max(b0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::validate;
+
+    fn f(id: u32, x: f64, y: f64, w: f64, h: f64) -> FaceRect {
+        FaceRect { id, x, y, w, h }
+    }
+
+    const SHELF: Shelf = Shelf {
+        width: 2.0,
+        height: 2.0,
+        depth: 0.6,
+        side_walls: true,
+    };
+
+    #[test]
+    fn noisy_faces_become_a_valid_touching_wall() {
+        // A tower of two and a neighbour, seen with centimetre errors.
+        let faces = [
+            f(0, 0.108, 0.007, 0.395, 0.29),
+            f(1, 0.495, -0.006, 0.41, 0.31),
+            f(2, 0.15, 0.309, 0.31, 0.28),
+        ];
+        let s = rebuild_scene("t", &faces, SHELF, 0.5, &RebuildConfig::for_noise(0.01));
+        validate(&s).unwrap();
+        let b = |id: u32| *s.boxes.iter().find(|b| b.id == id).unwrap();
+        assert_eq!(b(0).y, 0.0);
+        assert_eq!(b(1).y, 0.0);
+        assert!(
+            (b(2).y - (b(0).y + b(0).h)).abs() < 1e-12,
+            "set down on box 0"
+        );
+        assert!(
+            b(1).x >= b(0).x + b(0).w + 0.004 - 1e-12,
+            "side overlap removed"
+        );
+    }
+
+    #[test]
+    fn a_real_gap_stays_a_gap() {
+        let faces = [f(0, 0.1, 0.0, 0.4, 0.3), f(1, 0.1, 0.45, 0.4, 0.3)];
+        let s = rebuild_scene("t", &faces, SHELF, 0.5, &RebuildConfig::for_noise(0.01));
+        assert!((s.boxes[1].y - 0.45).abs() < 1e-12);
+    }
+
+    #[test]
+    fn perturbation_is_bounded_and_seeded() {
+        let faces = [f(0, 0.1, 0.0, 0.4, 0.3)];
+        let a = perturb_faces(&faces, 0.01, 3);
+        assert_eq!(a, perturb_faces(&faces, 0.01, 3));
+        assert_ne!(a, perturb_faces(&faces, 0.01, 4));
+        assert!((a[0].x - 0.1).abs() <= 0.01 && (a[0].x + a[0].w - 0.5).abs() <= 0.01);
+        assert!((a[0].y).abs() <= 0.01 && (a[0].y + a[0].h - 0.3).abs() <= 0.01);
+        assert_eq!(perturb_faces(&faces, 0.0, 3), faces.to_vec());
+    }
+}
