@@ -9,9 +9,25 @@ use stackpick_twin::{PhysicsConfig, label_removal};
 
 use crate::{AssessError, Assessment, Complement, Explanation, StabilityAssessor};
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct TwinAssessor {
     pub physics: PhysicsConfig,
+}
+
+impl Default for TwinAssessor {
+    /// The labeller's solver and thresholds; the complement is spawned as seen (there are no
+    /// targets to settle with first), so motion is measured from the spawn over the label's
+    /// whole simulated time (0.5 s + 2 s).
+    fn default() -> Self {
+        let label = PhysicsConfig::default();
+        Self {
+            physics: PhysicsConfig {
+                settle_s: 0.0,
+                simulate_s: label.settle_s + label.simulate_s,
+                ..label
+            },
+        }
+    }
 }
 
 impl StabilityAssessor for TwinAssessor {
