@@ -32,6 +32,8 @@ enum Command {
     Dataset(commands::dataset::Args),
     /// Judge the complement of every scene of a scene file with an assessor.
     Assess(commands::assess::Args),
+    /// Train the CNN on a dataset and export it to ONNX (with its card and curves).
+    Train(commands::train::Args),
     /// Score an assessor on a balanced test set generated from held-out seeds.
     Eval(commands::eval::Args),
     /// Benchmarks (medians over repeats, printed as a table or JSON).
@@ -63,6 +65,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Dataset(a) => commands::dataset::run(a),
         Command::Assess(a) => commands::assess::run(a),
         Command::Eval(a) => commands::eval::run(a),
+        Command::Train(a) => commands::train::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Demo(a) => commands::demo::run(a),
     }

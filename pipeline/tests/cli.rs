@@ -298,3 +298,199 @@ fn dataset_refuses_to_overwrite_and_odd_counts() {
         "only the pre-existing folder"
     );
 }
+
+#[test]
+fn assess_judges_handmade_complements_with_each_physics_assessor() {
+    let tmp = tempfile::tempdir().unwrap();
+    let expect: Vec<(String, bool)> = fs::read_to_string(handmade())
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (
+                v["id"].as_str().unwrap().to_owned(),
+                v["expect_stable"].as_bool().unwrap(),
+            )
+        })
+        .collect();
+    for a in ["statics", "twin"] {
+        let out = tmp.path().join(format!("{a}.jsonl"));
+        let v = json_of(&ok(&[
+            "assess",
+            "--assessor",
+            a,
+            "--scenes",
+            p(&handmade()),
+            "--out",
+            p(&out),
+            "--json",
+        ]));
+        assert_eq!(v["count"], expect.len());
+        let lines: Vec<serde_json::Value> = fs::read_to_string(&out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        for (l, (id, stable)) in lines.iter().zip(&expect) {
+            assert_eq!(l["id"], id.as_str());
+            assert_eq!(l["stable"], *stable, "{a} on {id}: {l}");
+            let p = l["p_stable"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&p));
+            if !stable {
+                assert!(
+                    l["explanation"]["reason"].as_str().unwrap().len() > 5,
+                    "{l}"
+                );
+            }
+        }
+    }
+    let o = run(&["assess", "--assessor", "oracle", "--scenes", p(&handmade())]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("statics"),
+        "names the choices"
+    );
+}
+
+#[test]
+fn eval_reports_every_figure_and_draws_the_confusion_matrix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let png = tmp.path().join("cm.png");
+    let cache = tmp.path().join("cache");
+    let args = [
+        "eval",
+        "--assessor",
+        "statics",
+        "--count",
+        "16",
+        "--seed",
+        "5",
+        "--noise",
+        "0.01",
+        "--json",
+        "--cache",
+        p(&cache),
+        "--confusion",
+        p(&png),
+    ];
+    let v = json_of(&ok(&args));
+    for k in [
+        "assessor",
+        "count",
+        "noise_m",
+        "accuracy",
+        "stable_recall",
+        "unstable_recall",
+        "false_stable_rate",
+        "per_case",
+        "latency_ms_p50",
+        "latency_ms_p99",
+    ] {
+        assert!(v.get(k).is_some(), "missing {k}: {v}");
+    }
+    assert_eq!(v["count"], 16);
+    assert_eq!(v["noise_m"], 0.01);
+    let acc = v["accuracy"].as_f64().unwrap();
+    let c = &v["confusion"];
+    let total: u64 = [
+        "stable_said_stable",
+        "stable_said_unstable",
+        "unstable_said_stable",
+        "unstable_said_unstable",
+    ]
+    .iter()
+    .map(|k| c[k].as_u64().unwrap())
+    .sum();
+    assert_eq!(total, 16);
+    let right =
+        c["stable_said_stable"].as_u64().unwrap() + c["unstable_said_unstable"].as_u64().unwrap();
+    assert!((acc - right as f64 / 16.0).abs() < 1e-12);
+    let fsr = v["false_stable_rate"].as_f64().unwrap();
+    let ur = v["unstable_recall"].as_f64().unwrap();
+    assert!(
+        (fsr + ur - 1.0).abs() < 1e-12,
+        "false-stable rate is 1 - unstable recall"
+    );
+    assert_eq!(v["per_case"].as_object().unwrap().len(), 4);
+    let img = image::open(&png).unwrap();
+    assert!(img.width() > 100);
+    // The test set was cached and is reused: a second run gives the same figures.
+    assert_eq!(fs::read_dir(&cache).unwrap().count(), 1);
+    let again = json_of(&ok(&args));
+    assert_eq!(again["accuracy"], v["accuracy"]);
+    // Bad noise is refused.
+    let o = run(&[
+        "eval",
+        "--assessor",
+        "statics",
+        "--count",
+        "4",
+        "--seed",
+        "5",
+        "--noise",
+        "-1",
+    ]);
+    assert!(!o.status.success());
+}
+
+#[test]
+fn cnn_errors_say_what_to_do() {
+    let tmp = tempfile::tempdir().unwrap();
+    // No ONNX Runtime where the user says it is.
+    let o = bin()
+        .args(["assess", "--assessor", "cnn", "--scenes", p(&handmade())])
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so.1.31.1")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("ONNX Runtime library") && e.contains("fetch-onnxruntime.sh"),
+        "{e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+    // A model file that is not there, or is not a model.
+    let o = run(&[
+        "assess",
+        "--assessor",
+        "cnn",
+        "--scenes",
+        p(&handmade()),
+        "--model",
+        p(&tmp.path().join("x.onnx")),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not found"));
+    let junk = tmp.path().join("junk.onnx");
+    fs::write(&junk, b"not a model at all").unwrap();
+    let o = run(&[
+        "assess",
+        "--assessor",
+        "cnn",
+        "--scenes",
+        p(&handmade()),
+        "--model",
+        p(&junk),
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("not a valid ONNX model") && !e.contains("panicked"),
+        "{e}"
+    );
+}
+
+#[test]
+fn the_committed_cnn_is_never_evaluated_on_its_training_seed() {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../stages/classify/models/cnn.onnx");
+    let card: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(model.with_extension("onnx.json")).unwrap())
+            .unwrap();
+    let seed = card["dataset_seed"].as_u64().unwrap().to_string();
+    let o = run(&["eval", "--assessor", "cnn", "--count", "4", "--seed", &seed]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("training data"));
+    // The committed model is small enough to commit and its card says how it was made.
+    assert!(fs::metadata(&model).unwrap().len() <= 16 * 1024 * 1024);
+    assert!(card["command"].as_str().unwrap().contains("train"));
+    assert!(card["dataset"]["count"].as_u64().unwrap() >= 40_000);
+}

@@ -8,6 +8,7 @@ pub mod eval;
 pub mod label;
 pub mod render;
 pub mod scenes;
+pub mod train;
 
 use std::path::Path;
 

@@ -5,7 +5,7 @@
 //! [N, 1]. The model file is ONNX with its config beside it (`<model>.json`).
 //!
 //! The ONNX Runtime library (1.31, from the PyPI `onnxruntime` wheel) is looked for in, in
-//! order: `ORT_DYLIB_PATH`; the path the build fetched it to (`scripts/fetch-onnxruntime.sh`,
+//! order: `ORT_DYLIB_PATH` (if set, nothing else); the path the build fetched it to (`scripts/fetch-onnxruntime.sh`,
 //! run by this crate's build script); `vendor/onnxruntime/lib` above the executable. A missing
 //! library, a missing or corrupt model, a model with the wrong input shape and a NaN output
 //! are errors that say what to do, never panics.
@@ -108,10 +108,11 @@ pub fn read_card(model: &Path) -> Result<ModelCard, AssessError> {
         .map_err(|e| AssessError::Model(format!("{}: bad model card: {e}", path.display())))
 }
 
+/// Where the library is looked for. `ORT_DYLIB_PATH`, when set, is the only place.
 fn library_candidates() -> Vec<PathBuf> {
     let mut out = Vec::new();
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
-        out.push(PathBuf::from(p));
+        return vec![PathBuf::from(p)];
     }
     if let Some(p) = option_env!("STACKPICK_ORT_DYLIB") {
         out.push(PathBuf::from(p));

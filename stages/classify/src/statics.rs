@@ -3,7 +3,9 @@
 //! The complement stands iff contact forces exist that balance every remaining box: at both
 //! ends of every contact interval a normal force ≥ 0 and a friction force within ±μ × normal;
 //! contacts are box-on-box and box-on-floor supports, side contacts between neighbours closer
-//! than `side_gap_m`, and side contacts with the uprights. For each box the forces, its weight
+//! than `side_gap_m`, and side contacts with the uprights. A side contact across a clearance
+//! (the faces do not touch) carries a normal force only: a box can lean on its neighbour, but
+//! it cannot be wedged in by friction, since no pre-stress exists across a gap. For each box the forces, its weight
 //! and the moments about its centre must sum to zero. That is a linear feasibility problem
 //! (the centre-of-gravity-over-support rule is the special case of one box on one support).
 //!
@@ -63,6 +65,8 @@ struct Point {
     p: (f64, f64),
     n: (f64, f64),
     t: (f64, f64),
+    /// Friction coefficient at this point (0 across a clearance).
+    mu: f64,
 }
 
 /// Checks static equilibrium of every box of `scene` (its targets already removed or empty).
@@ -93,7 +97,8 @@ pub fn equilibrium(
                          lo: f64,
                          hi: f64,
                          at: f64,
-                         horizontal: bool| {
+                         horizontal: bool,
+                         mu: f64| {
         // Shorten by the margin; a contact shorter than twice the margin acts at its middle.
         let (lo, hi) = if hi - lo > 2.0 * edge_margin {
             (lo + edge_margin, hi - edge_margin)
@@ -107,13 +112,20 @@ pub fn equilibrium(
             } else {
                 ((at, s), (1.0, 0.0), (0.0, 1.0))
             };
-            points.push(Point { a, b, p, n: nrm, t });
+            points.push(Point {
+                a,
+                b,
+                p,
+                n: nrm,
+                t,
+                mu,
+            });
         }
     };
     for (i, u) in boxes.iter().enumerate() {
         // Supports: the floor and boxes whose top meets this box's bottom.
         if u.y.abs() <= tol {
-            push_interval(&mut points, Some(i), None, u.x, u.x + u.w, 0.0, true);
+            push_interval(&mut points, Some(i), None, u.x, u.x + u.w, 0.0, true, mu);
             has_support[i] = true;
         }
         for (j, l) in boxes.iter().enumerate() {
@@ -123,7 +135,7 @@ pub fn equilibrium(
             let lo = u.x.max(l.x);
             let hi = (u.x + u.w).min(l.x + l.w);
             if hi - lo > tol {
-                push_interval(&mut points, Some(i), Some(j), lo, hi, u.y, true);
+                push_interval(&mut points, Some(i), Some(j), lo, hi, u.y, true, mu);
                 has_support[i] = true;
             }
         }
@@ -137,13 +149,17 @@ pub fn equilibrium(
             let hi = (u.y + u.h).min(r.y + r.h);
             if hi - lo > tol {
                 let at = u.x + u.w + gap / 2.0;
-                push_interval(&mut points, Some(j), Some(i), lo, hi, at, false);
+                // Across a clearance a box must turn to touch its neighbour: it can lean on
+                // it (normal force) but not be wedged in by friction (no pre-stress exists).
+                let m = if gap <= tol { mu } else { 0.0 };
+                push_interval(&mut points, Some(j), Some(i), lo, hi, at, false, m);
             }
         }
         // Uprights.
         if scene.shelf.side_walls {
             let top = scene.shelf.height;
             if u.x <= side_gap {
+                let m = if u.x <= tol { mu } else { 0.0 };
                 push_interval(
                     &mut points,
                     Some(i),
@@ -152,11 +168,17 @@ pub fn equilibrium(
                     (u.y + u.h).min(top),
                     0.0,
                     false,
+                    m,
                 );
             }
             if scene.shelf.width - (u.x + u.w) <= side_gap {
                 // Normal into the box from the right upright points left: flip by making the
                 // box the "b" side of a normal pointing right.
+                let m = if scene.shelf.width - (u.x + u.w) <= tol {
+                    mu
+                } else {
+                    0.0
+                };
                 push_interval(
                     &mut points,
                     None,
@@ -165,6 +187,7 @@ pub fn equilibrium(
                     (u.y + u.h).min(top),
                     scene.shelf.width,
                     false,
+                    m,
                 );
             }
         }
@@ -199,9 +222,9 @@ pub fn equilibrium(
         }
     }
     let mut model = vars.minimise(objective).using(microlp);
-    for k in 0..points.len() {
-        model.add_constraint((ftv[k] - mu * fnv[k]).leq(0.0));
-        model.add_constraint((-1.0 * ftv[k] - mu * fnv[k]).leq(0.0));
+    for (k, pt) in points.iter().enumerate() {
+        model.add_constraint((ftv[k] - pt.mu * fnv[k]).leq(0.0));
+        model.add_constraint((-1.0 * ftv[k] - pt.mu * fnv[k]).leq(0.0));
     }
     for i in 0..n {
         let s = &slack[i];
