@@ -99,7 +99,7 @@ fn bad_models_and_outputs_are_clear_errors() {
     std::fs::write(
         &corrupt,
         (0..4096u32)
-            .map(|i| (i * 2654435761u32 >> 13) as u8)
+            .map(|i| (i.wrapping_mul(2654435761u32) >> 13) as u8)
             .collect::<Vec<_>>(),
     )
     .unwrap();

@@ -30,6 +30,19 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
+    /// CNN inference latency through ONNX Runtime: one image at a time (median, p99), with 1 and
+    /// 2 intra-op threads, plus preprocessing, against the same network in burn.
+    Cnn {
+        /// The ONNX model (default: the committed one).
+        #[arg(long)]
+        model: Option<std::path::PathBuf>,
+        /// Timed single-image runs.
+        #[arg(long, default_value_t = 500)]
+        runs: usize,
+        /// Print a machine-readable result on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -62,12 +75,98 @@ fn throughput(pool: &rayon::ThreadPool, scenes: &[Scene], repeats: usize) -> f64
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let What::Label {
-        count,
-        seed,
-        repeats,
-        json,
-    } = a.what;
+    match a.what {
+        What::Label {
+            count,
+            seed,
+            repeats,
+            json,
+        } => label(count, seed, repeats, json),
+        What::Cnn { model, runs, json } => cnn(model, runs, json),
+    }
+}
+
+fn cnn(model: Option<std::path::PathBuf>, runs: usize, json: bool) -> Result<()> {
+    use stackpick_classify::cnn::{CnnAssessor, default_model_path, preprocess};
+    use stackpick_complement::{Face, RenderConfig, render_complement};
+    anyhow::ensure!(runs >= 10, "--runs must be ≥ 10");
+    let path = model.unwrap_or_else(default_model_path);
+    let cfg = PhysicsConfig::default();
+    let scenes: Vec<Scene> = (0..32)
+        .map(|i| stackpick_twin::generate_scene(9100, i, &[1, 2, 3, 4], &cfg))
+        .collect();
+    let images: Vec<image::RgbImage> = scenes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let f: Vec<Face> = stackpick_twin::complement_faces(s, &s.targets)
+                .into_iter()
+                .map(Face::from)
+                .collect();
+            render_complement(&f, &RenderConfig::default(), i as u64)
+        })
+        .collect();
+    let inputs: Vec<Vec<f32>> = images.iter().map(preprocess).collect();
+    let time = |f: &mut dyn FnMut(usize)| -> (f64, f64) {
+        for i in 0..10 {
+            f(i);
+        }
+        let mut v: Vec<f64> = (0..runs)
+            .map(|i| {
+                let t = Instant::now();
+                f(i);
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        (v[v.len() / 2], v[(v.len() * 99) / 100])
+    };
+    let mut rows = Vec::new();
+    for threads in [1usize, 2] {
+        let a = CnnAssessor::load(&path, threads)?;
+        let (p50, p99) = time(&mut |i| {
+            std::hint::black_box(
+                a.predict(&inputs[i % inputs.len()..i % inputs.len() + 1])
+                    .expect("runs"),
+            );
+        });
+        rows.push(
+            json!({"engine": "onnxruntime", "threads": threads, "ms_p50": p50, "ms_p99": p99}),
+        );
+    }
+    let (pre50, pre99) = time(&mut |i| {
+        std::hint::black_box(preprocess(&images[i % images.len()]));
+    });
+    // The same network in burn (the trainer), as a baseline in the same process.
+    let device = burn::tensor::Device::flex();
+    let burn_model = stackpick_train::untrained(1);
+    let (b50, b99) = time(&mut |i| {
+        std::hint::black_box(
+            burn_model.predict(&inputs[i % inputs.len()..i % inputs.len() + 1], &device),
+        );
+    });
+    rows.push(json!({"engine": "burn-flex (same architecture)", "threads": rayon::current_num_threads(), "ms_p50": b50, "ms_p99": b99}));
+    let result = json!({"bench": "cnn", "model": path.display().to_string(), "runs": runs,
+        "single_image": rows, "preprocess_ms_p50": pre50, "preprocess_ms_p99": pre99});
+    if json {
+        print_json(&result);
+    } else {
+        println!("CNN, one 80×60 image per call, {runs} runs:");
+        for r in &rows {
+            println!(
+                "  {} ({} threads): p50 {:.3} ms, p99 {:.3} ms",
+                r["engine"].as_str().unwrap_or(""),
+                r["threads"],
+                r["ms_p50"].as_f64().unwrap_or(0.0),
+                r["ms_p99"].as_f64().unwrap_or(0.0)
+            );
+        }
+        println!("  preprocessing (resize 160×120 → 80×60): p50 {pre50:.3} ms, p99 {pre99:.3} ms");
+    }
+    Ok(())
+}
+
+fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
     anyhow::ensure!(
         count > 0 && repeats > 0,
         "--count and --repeats must be > 0"

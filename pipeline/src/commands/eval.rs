@@ -87,7 +87,7 @@ pub fn test_set(
     if let Ok(text) = std::fs::read_to_string(&path) {
         let parsed: Result<Vec<(Scene, Label)>, _> = text
             .lines()
-            .map(|l| serde_json::from_str::<(Scene, Label)>(l))
+            .map(serde_json::from_str::<(Scene, Label)>)
             .collect();
         match parsed {
             Ok(v) if v.len() == count => return Ok(v),
