@@ -319,20 +319,22 @@ fn try_generate(
     Some(scene)
 }
 
+/// A box in shelf metres.
+fn box_spec(r: &Rect, id: u32) -> BoxSpec {
+    BoxSpec {
+        id,
+        x: r.x as f64 / 1000.0,
+        y: r.y as f64 / 1000.0,
+        w: r.w as f64 / 1000.0,
+        h: r.h as f64 / 1000.0,
+        d: r.d as f64 / 1000.0,
+        mass: None,
+    }
+}
+
 /// Boxes in shelf metres, ids ascending bottom-to-top, left-to-right.
 fn to_boxes(placed: &[Rect]) -> Vec<BoxSpec> {
-    let mut v: Vec<BoxSpec> = placed
-        .iter()
-        .map(|r| BoxSpec {
-            id: 0,
-            x: r.x as f64 / 1000.0,
-            y: r.y as f64 / 1000.0,
-            w: r.w as f64 / 1000.0,
-            h: r.h as f64 / 1000.0,
-            d: r.d as f64 / 1000.0,
-            mass: None,
-        })
-        .collect();
+    let mut v: Vec<BoxSpec> = placed.iter().map(|r| box_spec(r, 0)).collect();
     renumber(&mut v);
     v
 }
@@ -488,15 +490,7 @@ fn holds_still(placed: &[Rect], new: usize, shelf: Shelf, cfg: &PhysicsConfig) -
         boxes: placed
             .iter()
             .enumerate()
-            .map(|(i, r)| BoxSpec {
-                id: i as u32,
-                x: r.x as f64 / 1000.0,
-                y: r.y as f64 / 1000.0,
-                w: r.w as f64 / 1000.0,
-                h: r.h as f64 / 1000.0,
-                d: r.d as f64 / 1000.0,
-                mass: None,
-            })
+            .map(|(i, r)| box_spec(r, i as u32))
             .collect(),
         targets: Vec::new(),
         envelope: None,

@@ -27,9 +27,8 @@ pub struct Args {
     /// Dataset folder to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// Scale of the images (pixels per metre of shelf).
-    #[arg(long, default_value_t = RenderConfig::default().px_per_m)]
-    pub px_per_m: f64,
+    #[command(flatten)]
+    pub scale: super::ScaleArg,
     /// Replace --out if it exists.
     #[arg(long)]
     pub force: bool,
@@ -201,15 +200,7 @@ pub fn build(
 }
 
 pub fn run(a: Args) -> Result<()> {
-    ensure!(
-        a.px_per_m.is_finite() && a.px_per_m > 0.0 && a.px_per_m <= 1000.0,
-        "--px-per-m must be in (0, 1000], got {}",
-        a.px_per_m
-    );
-    let render = RenderConfig {
-        px_per_m: a.px_per_m,
-        ..RenderConfig::default()
-    };
+    let render = a.scale.render_config()?;
     let staged = StagedDir::new(&a.out, a.force)?;
     let built = build(
         staged.path(),

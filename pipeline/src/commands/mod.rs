@@ -28,6 +28,29 @@ pub struct CasesArg {
     pub cases: Vec<u8>,
 }
 
+/// The `--px-per-m` option of commands that draw complement images.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScaleArg {
+    /// Scale of the images (pixels per metre of shelf).
+    #[arg(long, default_value_t = stackpick_complement::RenderConfig::default().px_per_m)]
+    pub px_per_m: f64,
+}
+
+impl ScaleArg {
+    /// The render settings, or an error for a scale outside (0, 1000].
+    pub fn render_config(&self) -> Result<stackpick_complement::RenderConfig> {
+        anyhow::ensure!(
+            self.px_per_m.is_finite() && self.px_per_m > 0.0 && self.px_per_m <= 1000.0,
+            "--px-per-m must be in (0, 1000], got {}",
+            self.px_per_m
+        );
+        Ok(stackpick_complement::RenderConfig {
+            px_per_m: self.px_per_m,
+            ..Default::default()
+        })
+    }
+}
+
 /// Generates scenes `start..start + count` of `seed` in parallel, in index order.
 pub fn generate(seed: u64, start: u64, count: u64, cases: &[u8], show: bool) -> Vec<Scene> {
     let cfg = PhysicsConfig::default();

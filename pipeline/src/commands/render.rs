@@ -3,7 +3,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde_json::json;
-use stackpick_complement::{Face, RenderConfig, render_complement};
+use stackpick_complement::{Face, render_complement};
 use stackpick_twin::complement_faces;
 
 use super::{load_scenes, print_json};
@@ -17,9 +17,8 @@ pub struct Args {
     /// Folder for the PNGs, one per scene, named after the scene id.
     #[arg(long)]
     pub out: PathBuf,
-    /// Scale of the images (pixels per metre of shelf).
-    #[arg(long, default_value_t = RenderConfig::default().px_per_m)]
-    pub px_per_m: f64,
+    #[command(flatten)]
+    pub scale: super::ScaleArg,
     /// Replace --out if it exists.
     #[arg(long)]
     pub force: bool,
@@ -29,16 +28,8 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    anyhow::ensure!(
-        a.px_per_m.is_finite() && a.px_per_m > 0.0 && a.px_per_m <= 1000.0,
-        "--px-per-m must be in (0, 1000], got {}",
-        a.px_per_m
-    );
+    let cfg = a.scale.render_config()?;
     let scenes = load_scenes(&a.scenes)?;
-    let cfg = RenderConfig {
-        px_per_m: a.px_per_m,
-        ..RenderConfig::default()
-    };
     let staged = StagedDir::new(&a.out, a.force)?;
     let dir = staged.path().to_path_buf();
     let pb = progress(scenes.len() as u64, "render");
