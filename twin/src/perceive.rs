@@ -91,12 +91,12 @@ pub fn rebuild_scene(
             .map(|p| p.y + p.h)
             .filter(|top| *top <= f.y + cfg.snap_m)
             .fold(f64::NEG_INFINITY, f64::max);
+        // (`under` is at most `snap_m` above the bottom, so a finite one farther away is below:
+        // a real gap, left for physics.)
         if under.is_finite() && (f.y - under).abs() <= cfg.snap_m {
             f.y = under;
         } else if f.y <= cfg.snap_m && !under.is_finite() {
             f.y = 0.0;
-        } else if under.is_finite() && f.y < under {
-            f.y = under;
         }
         f.y = f.y.max(0.0);
         // Overlaps left: narrow sideways against neighbours at the same height, or lift
