@@ -47,8 +47,26 @@ pub struct RebuildConfig {
     pub snap_m: f64,
     /// Side clearance kept between neighbours whose faces overlap sideways (m).
     pub clearance_m: f64,
+    /// A box rests on one under it only where they overlap sideways by more than this (m).
+    /// Smaller overlaps are taken for boxes standing side by side that noise made overlap: the
+    /// upper box is narrowed to keep a clearance so it does not hang on the other's corner.
+    /// Two edges' error, as real contacts in these walls are 4 cm or more.
+    pub min_support_m: f64,
     /// Depth given to every box (m).
     pub depth_m: f64,
+    /// How horizontal edges are made consistent before boxes are set down.
+    pub levelling: Levelling,
+}
+
+/// How [`rebuild_scene`] reconciles the noisy horizontal edges of boxes that rest on each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Levelling {
+    /// [`level_contacts`]: only edges in contact are joined (default).
+    Contacts,
+    /// [`level_edges`]: every edge within the tolerance of another is joined, touching or not.
+    Edges,
+    /// Edges are taken as seen.
+    None,
 }
 
 impl RebuildConfig {
@@ -57,7 +75,9 @@ impl RebuildConfig {
         Self {
             snap_m: 2.0 * noise_m + 0.002,
             clearance_m: 0.004,
+            min_support_m: (2.0 * noise_m).max(0.004),
             depth_m: ASSUMED_DEPTH_M,
+            levelling: Levelling::Contacts,
         }
     }
 }
@@ -73,7 +93,11 @@ pub fn rebuild_scene(
     friction: f64,
     cfg: &RebuildConfig,
 ) -> Scene {
-    let mut order: Vec<FaceRect> = level_edges(faces, cfg.snap_m);
+    let mut order: Vec<FaceRect> = match cfg.levelling {
+        Levelling::Contacts => level_contacts(faces, cfg.snap_m, cfg.min_support_m),
+        Levelling::Edges => level_edges(faces, cfg.snap_m),
+        Levelling::None => faces.to_vec(),
+    };
     order.sort_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
     let c = cfg.clearance_m;
     let mut placed: Vec<FaceRect> = Vec::with_capacity(order.len());
@@ -87,7 +111,7 @@ pub fn rebuild_scene(
         // Set down: the highest top under it within reach, or the floor.
         let under = placed
             .iter()
-            .filter(|p| overlap(p.x, p.x + p.w, f.x, f.x + f.w) > c)
+            .filter(|p| overlap(p.x, p.x + p.w, f.x, f.x + f.w) > cfg.min_support_m)
             .map(|p| p.y + p.h)
             .filter(|top| *top <= f.y + cfg.snap_m)
             .fold(f64::NEG_INFINITY, f64::max);
@@ -99,6 +123,19 @@ pub fn rebuild_scene(
             f.y = 0.0;
         }
         f.y = f.y.max(0.0);
+        // Slivers: a box under it by less than the minimum support is a side neighbour.
+        for p in &placed {
+            let ox = overlap(p.x, p.x + p.w, f.x, f.x + f.w);
+            if ox > 0.0 && ox <= cfg.min_support_m && (p.y + p.h - f.y).abs() <= 1e-9 {
+                if f.x + f.w / 2.0 >= p.x + p.w / 2.0 {
+                    let right = f.x + f.w;
+                    f.x = p.x + p.w + c;
+                    f.w = (right - f.x).max(0.02);
+                } else {
+                    f.w = (p.x - c - f.x).max(0.02);
+                }
+            }
+        }
         // Overlaps left: narrow sideways against neighbours at the same height, or lift
         // above boxes it would cut into.
         for _ in 0..4 {
@@ -156,6 +193,90 @@ pub fn rebuild_scene(
         targets: Vec::new(),
         envelope: None,
     }
+}
+
+/// The horizontal edges that touch are made one level: a box's bottom and the tops of the boxes
+/// it rests on (those under it, overlapping it sideways by more than `min_overlap`, whose tops
+/// are within `tol` of the highest such top and of its bottom), and the floor for a bottom
+/// within `tol` of it. Joined edges form classes (union-find), each moved to the mean of its
+/// observed edges (the floor's class to 0). Unlike [`level_edges`], edges that merely lie at
+/// similar heights in different places stay apart, so a box resting on one support is not
+/// lowered to the level of an unrelated neighbour.
+pub fn level_contacts(faces: &[FaceRect], tol: f64, min_overlap: f64) -> Vec<FaceRect> {
+    if tol <= 0.0 || faces.is_empty() {
+        return faces.to_vec();
+    }
+    let n = faces.len();
+    // Edge 2i: bottom of face i; 2i + 1: its top; 2n: the floor.
+    let floor = 2 * n;
+    let mut parent: Vec<usize> = (0..=floor).collect();
+    fn find(p: &mut [usize], mut a: usize) -> usize {
+        while p[a] != a {
+            p[a] = p[p[a]];
+            a = p[a];
+        }
+        a
+    }
+    let union = |p: &mut Vec<usize>, a: usize, b: usize| {
+        let (ra, rb) = (find(p, a), find(p, b));
+        if ra != rb {
+            // The floor stays a root so its class is recognisable.
+            if rb == floor {
+                p[ra] = rb;
+            } else {
+                p[rb] = ra;
+            }
+        }
+    };
+    for (i, f) in faces.iter().enumerate() {
+        let under: Vec<(usize, f64)> = faces
+            .iter()
+            .enumerate()
+            .filter(|(j, g)| {
+                *j != i
+                    && overlap(g.x, g.x + g.w, f.x, f.x + f.w) > min_overlap
+                    && (g.y + g.h - f.y).abs() <= tol
+                    && g.y < f.y
+            })
+            .map(|(j, g)| (j, g.y + g.h))
+            .collect();
+        let highest = under.iter().map(|u| u.1).fold(f64::NEG_INFINITY, f64::max);
+        for &(j, top) in &under {
+            if top >= highest - tol {
+                union(&mut parent, 2 * i, 2 * j + 1);
+            }
+        }
+        if f.y.abs() <= tol && (under.is_empty() || highest <= tol) {
+            union(&mut parent, 2 * i, floor);
+        }
+    }
+    let mut sum = vec![0.0; floor + 1];
+    let mut count = vec![0usize; floor + 1];
+    for (i, f) in faces.iter().enumerate() {
+        for (e, v) in [(2 * i, f.y), (2 * i + 1, f.y + f.h)] {
+            let r = find(&mut parent, e);
+            sum[r] += v;
+            count[r] += 1;
+        }
+    }
+    let floor_root = find(&mut parent, floor);
+    let level = |p: &mut Vec<usize>, e: usize| {
+        let r = find(p, e);
+        if r == floor_root {
+            0.0
+        } else {
+            sum[r] / count[r] as f64
+        }
+    };
+    let mut out = faces.to_vec();
+    for (i, f) in out.iter_mut().enumerate() {
+        let (b, t) = (level(&mut parent, 2 * i), level(&mut parent, 2 * i + 1));
+        if t - b > 0.01 {
+            f.y = b;
+            f.h = t - b;
+        }
+    }
+    out
 }
 
 /// Horizontal edges (bottoms and tops) that lie within `tol` of each other are taken to be one
@@ -256,6 +377,65 @@ mod tests {
         let faces = [f(0, 0.1, 0.0, 0.4, 0.3), f(1, 0.1, 0.45, 0.4, 0.3)];
         let s = rebuild_scene("t", &faces, SHELF, 0.5, &RebuildConfig::for_noise(0.01));
         assert!((s.boxes[1].y - 0.45).abs() < 1e-12);
+    }
+
+    #[test]
+    fn only_touching_edges_are_levelled() {
+        // Box 2 rests on box 1 (top seen at 0.316, box 2's bottom at 0.334); box 0 stands apart
+        // with its top seen at 0.300. Levelling every nearby edge groups 0.300 with 0.316 and
+        // leaves box 2 hanging 2.6 cm above box 1; levelling contacts keeps 1 and 2 together
+        // and leaves box 0 alone.
+        let faces = [
+            f(0, 0.10, 0.0, 0.30, 0.300),
+            f(1, 0.60, 0.0, 0.30, 0.316),
+            f(2, 0.62, 0.334, 0.25, 0.30),
+        ];
+        let e = level_edges(&faces, 0.022);
+        assert!(
+            e[2].y - (e[1].y + e[1].h) > 0.022,
+            "the failure this prevents"
+        );
+        let l = level_contacts(&faces, 0.022, 0.02);
+        assert!((l[1].y + l[1].h - l[2].y).abs() < 1e-12, "1 and 2 touch");
+        assert!(
+            (l[2].y - 0.325).abs() < 1e-9,
+            "at the mean of the joined edges"
+        );
+        assert!((l[0].y + l[0].h - 0.300).abs() < 1e-12, "box 0 untouched");
+        assert!(l[0].y == 0.0 && l[1].y == 0.0, "floor stays at 0");
+        let s = rebuild_scene("t", &faces, SHELF, 0.5, &RebuildConfig::for_noise(0.01));
+        let b = |id: u32| *s.boxes.iter().find(|b| b.id == id).unwrap();
+        assert!((b(2).y - (b(1).y + b(1).h)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_sliver_of_overlap_is_not_a_support() {
+        // Box 1 stands beside box 0 (4 mm apart in truth) on box 2; noise makes it overlap
+        // box 0 by 7 mm. It must not hang on box 0's corner: it is narrowed to a clearance.
+        let faces = [
+            f(0, 0.10, 0.0, 0.40, 0.40),
+            f(2, 0.60, 0.0, 0.40, 0.40),
+            f(1, 0.493, 0.40, 0.40, 0.30),
+        ];
+        let s = rebuild_scene("t", &faces, SHELF, 0.5, &RebuildConfig::for_noise(0.01));
+        validate(&s).unwrap();
+        let b = |id: u32| *s.boxes.iter().find(|b| b.id == id).unwrap();
+        assert!(
+            b(1).x >= 0.5 + 0.004 - 1e-12,
+            "narrowed off box 0: {:?}",
+            b(1)
+        );
+        assert!((b(1).y - 0.40).abs() < 1e-12);
+        let g = crate::SupportGraph::from_scene(&s);
+        let carried: Vec<u32> = g
+            .supports_of(1)
+            .iter()
+            .filter_map(|(s, _)| match s {
+                crate::support::Support::Box(id) => Some(*id),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(carried, vec![2]);
     }
 
     #[test]
