@@ -36,6 +36,11 @@ enum Command {
     Train(commands::train::Args),
     /// Score an assessor on a balanced test set generated from held-out seeds.
     Eval(commands::eval::Args),
+    /// Plan the targets of every scene of a scene file (graph-g, paper or min), optionally
+    /// executing each plan in physics.
+    Plan(commands::plan::Args),
+    /// Every planner on generated structures, every plan executed in the true physics.
+    PlanBench(commands::plan_bench::Args),
     /// Benchmarks (medians over repeats, printed as a table or JSON).
     Bench(commands::bench::Args),
     /// The main job on the simulated rack: generate, label and render a small dataset and
@@ -66,6 +71,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Assess(a) => commands::assess::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::Train(a) => commands::train::run(a),
+        Command::Plan(a) => commands::plan::run(a),
+        Command::PlanBench(a) => commands::plan_bench::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Demo(a) => commands::demo::run(a),
     }

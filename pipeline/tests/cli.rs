@@ -494,3 +494,103 @@ fn the_committed_cnn_is_never_evaluated_on_its_training_seed() {
     assert!(card["command"].as_str().unwrap().contains("train"));
     assert!(card["dataset"]["count"].as_u64().unwrap() >= 40_000);
 }
+
+#[test]
+fn plan_bench_reports_every_method_and_its_ratios() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rows = tmp.path().join("rows.jsonl");
+    let v = json_of(&ok(&[
+        "plan-bench",
+        "--structures",
+        "8",
+        "--seed",
+        "5",
+        "--noise",
+        "0.01",
+        "--members",
+        "statics,twin",
+        "--out",
+        p(&rows),
+        "--json",
+    ]));
+    assert_eq!(v["structures"], 8);
+    let m = &v["methods"];
+    for name in ["graph-g", "paper", "min"] {
+        for key in [
+            "removed",
+            "collapses",
+            "plan_ms_p95",
+            "pick_time_s",
+            "fallbacks",
+            "refused",
+        ] {
+            assert!(!m[name][key].is_null(), "{name}.{key} missing: {v}");
+        }
+    }
+    let (g, mi) = (
+        m["graph-g"]["removed"].as_f64().unwrap(),
+        m["min"]["removed"].as_f64().unwrap(),
+    );
+    assert!((v["ratio_total"].as_f64().unwrap() - mi / g.max(1.0)).abs() < 1e-12);
+    assert!(v["forced_set_asides"].as_f64().unwrap() <= mi);
+    // 10 s per pick, 10 + 10 s per set-aside.
+    let targets = v["targets"].as_f64().unwrap();
+    assert_eq!(
+        m["graph-g"]["pick_time_s"].as_f64().unwrap(),
+        10.0 * targets + 20.0 * g
+    );
+    let lines = fs::read_to_string(&rows).unwrap();
+    assert_eq!(lines.lines().count(), 8);
+    let first: serde_json::Value = serde_json::from_str(lines.lines().next().unwrap()).unwrap();
+    assert_eq!(first["plans"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn plan_explains_each_step_and_names_a_bad_target() {
+    let out = ok(&[
+        "plan",
+        "--scenes",
+        p(&handmade()),
+        "--planner",
+        "min",
+        "--members",
+        "statics,twin",
+        "--execute",
+    ]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 12);
+    // A scene without targets gets no plan; every other one is planned and executed.
+    assert_eq!(lines.iter().filter(|l| l["plan"].is_null()).count(), 1);
+    for l in lines.iter().filter(|l| !l["plan"].is_null()) {
+        assert!(
+            l["plan"]["explanation"]
+                .as_str()
+                .unwrap()
+                .starts_with("min")
+        );
+        if l["plan"]["refused"] == false {
+            assert!(l["executed"]["collapsed_at"].is_null(), "{l}");
+        }
+    }
+    // An order for a box that is not there.
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.jsonl");
+    let first = fs::read_to_string(handmade()).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(first.lines().next().unwrap()).unwrap();
+    v["targets"] = serde_json::json!([42]);
+    fs::write(&bad, format!("{v}\n")).unwrap();
+    let o = run(&["plan", "--scenes", p(&bad), "--members", "statics,twin"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad.jsonl")
+            && err.contains("line 1")
+            && err.contains("targets")
+            && err.contains("42"),
+        "{err}"
+    );
+}

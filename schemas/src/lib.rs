@@ -204,3 +204,44 @@ pub struct PhysicsSettings {
     pub density_kg_m3: f64,
     pub gravity_m_s2: f64,
 }
+
+/// What a step of a picking plan does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepKind {
+    /// Pull the box out and put it in the buffer; it is returned after the order.
+    SetAside,
+    /// Pull a target out: the order's purpose.
+    Pick,
+}
+
+/// One step of a picking plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanStep {
+    pub kind: StepKind,
+    #[serde(rename = "box")]
+    pub box_id: u32,
+    /// Why the step is there, in words.
+    pub reason: String,
+}
+
+/// A picking plan for the targets of one order: steps in execution order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// The planner that made it (`graph-g`, `paper`, `min`).
+    pub planner: String,
+    pub targets: Vec<u32>,
+    pub steps: Vec<PlanStep>,
+    /// How the plan was found, in words.
+    pub explanation: String,
+    /// True when the planner fell back to another one (min → graph-g).
+    #[serde(default)]
+    pub fallback: bool,
+    /// True when the planner found no plan it can call safe: `steps` is empty and the order
+    /// goes to a person.
+    #[serde(default)]
+    pub refused: bool,
+    /// Stability assessments made while planning.
+    #[serde(default)]
+    pub assessments: usize,
+}

@@ -187,4 +187,13 @@ fn ensemble_policies_lean_to_unstable() {
         Policy::Unanimous,
     );
     assert!(e.assess(&c).is_err());
+    // Unanimous stops at the first "unstable": the members after it are not asked (here one
+    // that would fail), and the verdict is the same as if they had been.
+    let e = Ensemble::new(
+        vec![Box::new(Fixed("b", 0.3)), Box::new(Failing)],
+        Policy::Unanimous,
+    );
+    let r = e.assess(&c).unwrap();
+    assert!(!r.stable);
+    assert!(!r.explanation.unwrap().reason.contains("failing"));
 }

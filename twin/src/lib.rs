@@ -10,6 +10,6 @@ pub mod scene;
 pub mod support;
 
 pub use generate::{case_spec, generate_scene, scene_id};
-pub use physics::{PhysicsConfig, Twin, label_removal, label_scene};
+pub use physics::{Execution, PhysicsConfig, Twin, execute_removals, label_removal, label_scene};
 pub use scene::{DENSITY_KG_M3, box_mass, complement_faces, read_scenes, validate};
 pub use support::{Support, SupportGraph};

@@ -59,6 +59,18 @@ impl Default for PhysicsConfig {
 }
 
 impl PhysicsConfig {
+    /// The world plans are executed in (and rehearsed in): the labeller's, with 8 solver
+    /// iterations instead of 4. A plan runs for several removals of `simulate_s` each, and
+    /// with 4 iterations a generated wall left alone creeps: on development walls, past 1 cm
+    /// within 6 s; with 8, none moved 0.1 mm in 12 s. (The generator's property test accepts
+    /// walls under the same 8 iterations.)
+    pub fn execution() -> Self {
+        Self {
+            solver_iterations: 8,
+            ..Self::default()
+        }
+    }
+
     /// The settings as written next to a dataset.
     pub fn settings(&self) -> PhysicsSettings {
         PhysicsSettings {
@@ -352,4 +364,83 @@ pub fn label_removal(scene: &Scene, removed: &[u32], cfg: &PhysicsConfig) -> Lab
 /// Physics label of a scene: its targets removed.
 pub fn label_scene(scene: &Scene, cfg: &PhysicsConfig) -> Label {
     label_removal(scene, &scene.targets, cfg)
+}
+
+/// One removal executed in a world: what moved because of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExecutedStep {
+    pub removed: u32,
+    /// Boxes still in the world that moved beyond the thresholds during this step, from their
+    /// pose before it (the label's rule, applied to one removal), ascending.
+    pub moved: Vec<u32>,
+    /// Boxes that are beyond the thresholds from their settled pose by the end of this step
+    /// although no single step moved them that far (creep over several steps), ascending.
+    pub drifted: Vec<u32>,
+    /// Largest motion during this step (m, degrees).
+    pub max_displacement_m: f64,
+    pub max_rotation_deg: f64,
+    /// Largest motion from the settled pose by the end of this step (m, degrees).
+    pub max_drift_m: f64,
+    pub max_drift_deg: f64,
+}
+
+/// A sequence of removals executed in the physics world of a scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Execution {
+    /// Boxes that moved while settling, before anything was removed.
+    pub moved_in_settle: Vec<u32>,
+    /// The steps executed, up to and including the first that moved a box.
+    pub steps: Vec<ExecutedStep>,
+    /// Index of the step during which boxes not being moved moved beyond the thresholds (a
+    /// collapse), if any.
+    pub collapsed_at: Option<usize>,
+    /// Index of the first step after which a box had crept beyond the thresholds from its
+    /// settled pose without any one step moving it that far, if any.
+    pub drifted_at: Option<usize>,
+}
+
+/// Executes `order` (box ids, removed one at a time as a robot pulling them out would) in the
+/// world of `scene`: settle `settle_s`, then for every removal simulate `simulate_s` and judge
+/// every remaining box against the thresholds from its pose before the step (a collapse) and
+/// from its settled pose (drift). Stops at the first collapse. Unknown ids are removed as
+/// no-ops.
+pub fn execute_removals(scene: &Scene, order: &[u32], cfg: &PhysicsConfig) -> Execution {
+    let mut twin = Twin::new(scene, cfg);
+    let spawn = twin.poses();
+    twin.simulate(cfg.settle_s);
+    let (_, _, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
+    let settled = twin.poses();
+    let mut steps = Vec::with_capacity(order.len());
+    let (mut collapsed_at, mut drifted_at) = (None, None);
+    for (k, &id) in order.iter().enumerate() {
+        let before = twin.poses();
+        twin.remove(&[id]);
+        twin.simulate(cfg.simulate_s);
+        let (d1, r1, moved) = judge(&twin.motions_since(&before), cfg);
+        let (d2, r2, crept) = judge(&twin.motions_since(&settled), cfg);
+        let drifted: Vec<u32> = crept.into_iter().filter(|b| !moved.contains(b)).collect();
+        if drifted_at.is_none() && !drifted.is_empty() {
+            drifted_at = Some(k);
+        }
+        let collapsed = !moved.is_empty();
+        steps.push(ExecutedStep {
+            removed: id,
+            moved,
+            drifted,
+            max_displacement_m: d1,
+            max_rotation_deg: r1,
+            max_drift_m: d2,
+            max_drift_deg: r2,
+        });
+        if collapsed {
+            collapsed_at = Some(k);
+            break;
+        }
+    }
+    Execution {
+        moved_in_settle,
+        steps,
+        collapsed_at,
+        drifted_at,
+    }
 }

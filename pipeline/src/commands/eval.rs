@@ -57,7 +57,7 @@ pub struct AssessorOpts {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Members of the ensemble.
-    #[arg(long, value_delimiter = ',', default_value = "cnn,statics,twin")]
+    #[arg(long, value_delimiter = ',', default_value = "statics,cnn,twin")]
     pub members: Vec<String>,
     /// Ensemble policy: `unanimous` (stable only if all agree) or `mean:THRESHOLD`.
     #[arg(long, default_value = "unanimous")]

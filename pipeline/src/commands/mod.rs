@@ -6,6 +6,8 @@ pub mod dataset;
 pub mod demo;
 pub mod eval;
 pub mod label;
+pub mod plan;
+pub mod plan_bench;
 pub mod render;
 pub mod scenes;
 pub mod train;

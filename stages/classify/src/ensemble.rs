@@ -2,7 +2,9 @@
 //!
 //! Safety first: a false "stable" drops boxes, an unneeded set-aside costs seconds. The default
 //! policy, [`Policy::Unanimous`], calls a complement stable only when every member does;
-//! P(stable) is the smallest member's. [`Policy::Mean`] averages P(stable) and compares it with
+//! P(stable) is the smallest member's. Members are asked in the order given and the ensemble
+//! stops at the first that says unstable (the verdict cannot change), so put cheap members
+//! first: a planner asks about many intermediate walls, most of them unstable. [`Policy::Mean`] averages P(stable) and compares it with
 //! a threshold (default 0.5). A member that fails (a missing image, a solver error) makes the
 //! ensemble fail rather than decide without it.
 
@@ -42,11 +44,15 @@ impl StabilityAssessor for Ensemble {
     }
 
     fn assess(&self, c: &Complement) -> Result<Assessment, AssessError> {
-        let answers: Vec<(String, Assessment)> = self
-            .members
-            .iter()
-            .map(|m| m.assess(c).map(|a| (m.name().to_owned(), a)))
-            .collect::<Result<_, _>>()?;
+        let mut answers: Vec<(String, Assessment)> = Vec::with_capacity(self.members.len());
+        for m in &self.members {
+            let a = m.assess(c)?;
+            let stop = self.policy == Policy::Unanimous && !a.stable;
+            answers.push((m.name().to_owned(), a));
+            if stop {
+                break;
+            }
+        }
         let (p_stable, stable) = match self.policy {
             Policy::Unanimous => (
                 answers.iter().map(|(_, a)| a.p_stable).fold(1.0, f64::min),

@@ -1,0 +1,96 @@
+//! `stackpick plan`: plan the targets of every scene of a scene file, and optionally execute
+//! each plan in the scene's own physics world.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use serde_json::json;
+use stackpick_twin::{PhysicsConfig, execute_removals};
+
+use super::eval::AssessorOpts;
+use super::load_scenes;
+use super::plan_bench::{MinArgs, planners, removal_order, wall_for};
+use crate::output::write_lines_atomic;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// graph-g, paper or min.
+    #[arg(long, default_value = "min")]
+    pub planner: String,
+    /// Assessor of the `paper` and `min` planners.
+    #[arg(long, default_value = "ensemble")]
+    pub assessor: String,
+    /// Scene file (JSON Lines); each scene's `targets` are the order.
+    #[arg(long)]
+    pub scenes: PathBuf,
+    /// Perturb each face edge by up to ± this (m) first, as segmentation error would.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f64,
+    /// Also execute every plan in the physics world of the scene's true geometry.
+    #[arg(long)]
+    pub execute: bool,
+    #[command(flatten)]
+    pub opts: AssessorOpts,
+    #[command(flatten)]
+    pub min: MinArgs,
+    /// Output file (JSON Lines); stdout if absent.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    anyhow::ensure!(
+        a.noise.is_finite() && (0.0..=0.1).contains(&a.noise),
+        "--noise must be within [0, 0.1] m, got {}",
+        a.noise
+    );
+    let scenes = load_scenes(&a.scenes)?;
+    let assessor = Arc::from(a.opts.build(&a.assessor)?);
+    let Some(planner) = planners(assessor, a.min.config())
+        .into_iter()
+        .find(|p| p.name() == a.planner)
+    else {
+        bail!(
+            "unknown planner {:?}; choose graph-g, paper or min",
+            a.planner
+        );
+    };
+    let cfg = PhysicsConfig::execution();
+    let mut lines = Vec::with_capacity(scenes.len());
+    for (i, s) in scenes.iter().enumerate() {
+        if s.targets.is_empty() {
+            lines.push(json!({"id": s.id, "plan": null, "skipped": "the scene names no targets"}));
+            continue;
+        }
+        let wall = wall_for(s, 0, i as u64, a.noise);
+        let plan = planner.plan(&wall, &s.targets).with_context(|| {
+            format!(
+                "{}: line {}, scene {:?}, field \"targets\"",
+                a.scenes.display(),
+                i + 1,
+                s.id
+            )
+        })?;
+        let mut line = json!({"id": s.id, "plan": plan});
+        if a.execute {
+            let e = execute_removals(s, &removal_order(&plan), &cfg);
+            line["executed"] = json!({
+                "collapsed_at": e.collapsed_at,
+                "drifted_at": e.drifted_at,
+                "moved": e.steps.last().map(|s| s.moved.clone()).unwrap_or_default(),
+                "steps": e.steps.len(),
+            });
+        }
+        lines.push(line);
+    }
+    match &a.out {
+        Some(path) => write_lines_atomic(path, lines.iter().map(|l| l.to_string()))?,
+        None => {
+            for l in &lines {
+                println!("{l}");
+            }
+        }
+    }
+    Ok(())
+}

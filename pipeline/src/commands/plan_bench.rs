@@ -1,0 +1,385 @@
+//! `stackpick plan-bench`: every planner on generated structures, every plan executed step by
+//! step in the ground-truth physics world.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+use serde_json::json;
+use stackpick_plan::{GraphG, Min, MinConfig, Paper, Planner, Wall, forced_set_asides};
+use stackpick_schemas::{Plan, Scene, StepKind};
+use stackpick_twin::generate::mix_seed;
+use stackpick_twin::perceive::perturb_faces;
+use stackpick_twin::{Execution, PhysicsConfig, complement_faces, execute_removals};
+
+use super::eval::AssessorOpts;
+use super::{CasesArg, generate, print_json};
+use crate::output::{progress, write_lines_atomic};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Number of generated structures.
+    #[arg(long, default_value_t = 300)]
+    pub structures: u64,
+    /// Seed of the structures (and of the perception noise).
+    #[arg(long)]
+    pub seed: u64,
+    /// Assessor of the `paper` and `min` planners: cnn, statics, twin or ensemble.
+    #[arg(long, default_value = "ensemble")]
+    pub assessor: String,
+    /// Each front-face edge the planners see moves by up to ± this (m); execution is in the
+    /// true geometry.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f64,
+    /// Most targets per structure (the generator draws 1–3 or 1–2 by case; extra ones are
+    /// dropped).
+    #[arg(long, default_value_t = 2)]
+    pub max_targets: usize,
+    #[command(flatten)]
+    pub cases: CasesArg,
+    #[command(flatten)]
+    pub opts: AssessorOpts,
+    #[command(flatten)]
+    pub min: MinArgs,
+    #[command(flatten)]
+    pub cycle: CycleTime,
+    /// Write every structure's plans and executions (JSON Lines) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the result as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Budget of the `min` planner.
+#[derive(Debug, Clone, clap::Args)]
+pub struct MinArgs {
+    /// Most stability assessments per plan of the `min` planner.
+    #[arg(long, default_value_t = MinConfig::default().max_assessments)]
+    pub max_assessments: usize,
+    /// Most candidate subsets the `min` planner enumerates per plan.
+    #[arg(long, default_value_t = MinConfig::default().max_subsets)]
+    pub max_subsets: usize,
+    /// Most rehearsals in the twin per plan of the `min` planner (0: none).
+    #[arg(long, default_value_t = MinConfig::default().max_rehearsals)]
+    pub max_rehearsals: usize,
+    /// The rehearsal's motion thresholds as a fraction of the label's.
+    #[arg(long, default_value_t = MinConfig::default().rehearsal_strictness)]
+    pub rehearsal_strictness: f64,
+}
+
+impl MinArgs {
+    pub fn config(&self) -> MinConfig {
+        MinConfig {
+            max_assessments: self.max_assessments,
+            max_subsets: self.max_subsets,
+            max_rehearsals: self.max_rehearsals,
+            rehearsal_strictness: self.rehearsal_strictness,
+        }
+    }
+}
+
+/// The cycle-time model: a pick cycle of a robot arm at a rack is ~10 s; a set-aside is the
+/// same pull-and-place motion to a buffer, and the box is put back after the order (a second
+/// motion). Linear, so total time ratios are bounded by the removal ratios.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CycleTime {
+    /// Seconds per target pick.
+    #[arg(long, default_value_t = 10.0)]
+    pub pick_s: f64,
+    /// Seconds per set-aside (rack → buffer).
+    #[arg(long, default_value_t = 10.0)]
+    pub set_aside_s: f64,
+    /// Seconds per return (buffer → rack) of a set-aside box.
+    #[arg(long, default_value_t = 10.0)]
+    pub return_s: f64,
+}
+
+impl CycleTime {
+    pub fn of(&self, plan: &Plan) -> f64 {
+        plan.steps
+            .iter()
+            .map(|s| match s.kind {
+                StepKind::Pick => self.pick_s,
+                StepKind::SetAside => self.set_aside_s + self.return_s,
+            })
+            .sum()
+    }
+}
+
+/// What perception gives the planners for structure `i`: every face off by up to `noise`.
+pub fn wall_for(scene: &Scene, seed: u64, i: u64, noise: f64) -> Wall {
+    Wall {
+        faces: perturb_faces(
+            &complement_faces(scene, &[]),
+            noise,
+            mix_seed(seed ^ 0x91a7, i),
+        ),
+        shelf: scene.shelf,
+        friction: scene.friction,
+        noise_m: noise,
+    }
+}
+
+/// The three planners, `assessor` deciding for `paper` and `min`.
+pub fn planners(
+    assessor: Arc<dyn stackpick_classify::StabilityAssessor>,
+    min: MinConfig,
+) -> Vec<Box<dyn Planner>> {
+    vec![
+        Box::new(GraphG),
+        Box::new(Paper {
+            assessor: assessor.clone(),
+        }),
+        Box::new(Min { assessor, cfg: min }),
+    ]
+}
+
+/// The boxes a plan removes, in order.
+pub fn removal_order(plan: &Plan) -> Vec<u32> {
+    plan.steps.iter().map(|s| s.box_id).collect()
+}
+
+fn set_asides(plan: &Plan) -> usize {
+    plan.steps
+        .iter()
+        .filter(|s| s.kind == StepKind::SetAside)
+        .count()
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[i]
+}
+
+/// The plan whose work counts for method `m`: its own, or graph G's (planner 0) when it
+/// refused the order (a person then does graph G's work by hand).
+fn counted(r: &Row, m: usize) -> &Plan {
+    if r.plans[m].0.refused {
+        &r.plans[0].0
+    } else {
+        &r.plans[m].0
+    }
+}
+
+struct Row {
+    scene: Scene,
+    /// Set-asides that no planner can avoid (from the true geometry).
+    forced: usize,
+    plans: Vec<(Plan, f64)>,
+    executions: Vec<Execution>,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    anyhow::ensure!(
+        a.noise.is_finite() && (0.0..=0.1).contains(&a.noise),
+        "--noise must be within [0, 0.1] m, got {}",
+        a.noise
+    );
+    anyhow::ensure!(a.structures > 0, "--structures must be at least 1");
+    anyhow::ensure!(a.max_targets > 0, "--max-targets must be at least 1");
+    let assessor: Arc<dyn stackpick_classify::StabilityAssessor> =
+        Arc::from(a.opts.build(&a.assessor)?);
+    crate::cnn::refuse_training_seed(&a.assessor, &a.opts, a.seed)?;
+    let planners = planners(assessor, a.min.config());
+    let mut scenes = generate(a.seed, 0, a.structures, &a.cases.cases, !a.json);
+    for s in &mut scenes {
+        s.targets.truncate(a.max_targets);
+    }
+    // Planning one structure at a time, so the latency is that of one order on this machine.
+    let pb = progress(scenes.len() as u64, "plan");
+    let mut rows = Vec::with_capacity(scenes.len());
+    for (i, scene) in scenes.into_iter().enumerate() {
+        let wall = wall_for(&scene, a.seed, i as u64, a.noise);
+        let mut plans = Vec::new();
+        for p in &planners {
+            let t = Instant::now();
+            let plan = p
+                .plan(&wall, &scene.targets)
+                .with_context(|| format!("planning {} with {}", scene.id, p.name()))?;
+            plans.push((plan, t.elapsed().as_secs_f64() * 1e3));
+        }
+        let forced = forced_set_asides(
+            &stackpick_twin::SupportGraph::from_scene(&scene),
+            &scene.targets,
+        )
+        .len();
+        rows.push(Row {
+            forced,
+            scene,
+            plans,
+            executions: Vec::new(),
+        });
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    // Execution in the ground truth, in parallel.
+    let cfg = PhysicsConfig::execution();
+    let pb = progress(rows.len() as u64, "execute");
+    rows.par_iter_mut().for_each(|r| {
+        r.executions = r
+            .plans
+            .iter()
+            .map(|(p, _)| execute_removals(&r.scene, &removal_order(p), &cfg))
+            .collect();
+        pb.inc(1);
+    });
+    pb.finish_and_clear();
+
+    let names: Vec<String> = planners.iter().map(|p| p.name().to_owned()).collect();
+    let mut methods = serde_json::Map::new();
+    for (m, name) in names.iter().enumerate() {
+        let mut ms: Vec<f64> = rows.iter().map(|r| r.plans[m].1).collect();
+        ms.sort_by(f64::total_cmp);
+        let removed: usize = rows.iter().map(|r| set_asides(counted(r, m))).sum();
+        let collapses = rows
+            .iter()
+            .filter(|r| r.executions[m].collapsed_at.is_some())
+            .count();
+        let collapsed_boxes: usize = rows
+            .iter()
+            .filter_map(|r| r.executions[m].steps.last().map(|s| s.moved.len()))
+            .sum();
+        let drifts = rows
+            .iter()
+            .filter(|r| {
+                r.executions[m].drifted_at.is_some() && r.executions[m].collapsed_at.is_none()
+            })
+            .count();
+        let fallbacks = rows.iter().filter(|r| r.plans[m].0.fallback).count();
+        let refused = rows.iter().filter(|r| r.plans[m].0.refused).count();
+        let direct = rows
+            .iter()
+            .filter(|r| !r.plans[m].0.refused && set_asides(&r.plans[m].0) == 0)
+            .count();
+        let assessments: usize = rows.iter().map(|r| r.plans[m].0.assessments).sum();
+        let pick_time: f64 = rows.iter().map(|r| a.cycle.of(counted(r, m))).sum();
+        let mut per_case: BTreeMap<u8, (usize, usize, usize)> = BTreeMap::new();
+        for r in &rows {
+            let e = per_case.entry(r.scene.case).or_default();
+            e.0 += 1;
+            e.1 += set_asides(counted(r, m));
+            e.2 += usize::from(r.executions[m].collapsed_at.is_some());
+        }
+        methods.insert(
+            name.clone(),
+            json!({
+                "removed": removed,
+                "collapses": collapses,
+                "collapsed_boxes": collapsed_boxes,
+                "drifts": drifts,
+                "direct_picks": direct,
+                "fallbacks": fallbacks,
+                "refused": refused,
+                "assessments_mean": assessments as f64 / rows.len() as f64,
+                "plan_ms_p50": percentile(&ms, 0.5),
+                "plan_ms_p95": percentile(&ms, 0.95),
+                "plan_ms_max": ms.last().copied().unwrap_or(f64::NAN),
+                "pick_time_s": pick_time,
+                "per_case": per_case.iter().map(|(c, (n, rem, col))| (c.to_string(),
+                    json!({"structures": n, "removed": rem, "collapses": col})))
+                    .collect::<serde_json::Map<_, _>>(),
+            }),
+        );
+    }
+    let idx = |n: &str| names.iter().position(|x| x == n).expect("planner");
+    let (g, mi) = (idx("graph-g"), idx("min"));
+    let total = |m: usize| -> (f64, f64) {
+        rows.iter().fold((0.0, 0.0), |acc, r| {
+            (
+                acc.0 + set_asides(counted(r, m)) as f64,
+                acc.1 + a.cycle.of(counted(r, m)),
+            )
+        })
+    };
+    let ((gr, gt), (mr, mt)) = (total(g), total(mi));
+    let with_removals: Vec<&Row> = rows
+        .iter()
+        .filter(|r| set_asides(&r.plans[g].0) > 0)
+        .collect();
+    let mean = |f: &dyn Fn(&Row) -> f64| -> f64 {
+        with_removals.iter().map(|r| f(r)).sum::<f64>() / with_removals.len().max(1) as f64
+    };
+    let ratio_mean =
+        mean(&|r| set_asides(counted(r, mi)) as f64 / set_asides(&r.plans[g].0) as f64);
+    let ratio_time_mean = mean(&|r| a.cycle.of(counted(r, mi)) / a.cycle.of(&r.plans[g].0));
+    let out = json!({
+        "structures": rows.len(),
+        "seed": a.seed,
+        "noise_m": a.noise,
+        "assessor": a.assessor,
+        "members": if a.assessor == "ensemble" { json!(a.opts.members) } else { json!(null) },
+        "targets": rows.iter().map(|r| r.scene.targets.len()).sum::<usize>(),
+        "structures_graph_g_removes": with_removals.len(),
+        "forced_set_asides": rows.iter().map(|r| r.forced).sum::<usize>(),
+        "ratio_forced_total": rows.iter().map(|r| r.forced).sum::<usize>() as f64 / gr.max(1.0),
+        "ratio_forced_mean": mean(&|r| r.forced as f64 / set_asides(&r.plans[g].0) as f64),
+        "methods": methods,
+        "ratio_total": mr / gr.max(1.0),
+        "ratio_mean": ratio_mean,
+        "ratio_pick_time_total": mt / gt.max(1e-9),
+        "ratio_pick_time_mean": ratio_time_mean,
+        "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness},
+    });
+    if let Some(path) = &a.out {
+        write_lines_atomic(
+            path,
+            rows.iter().map(|r| {
+                json!({
+                    "id": r.scene.id, "case": r.scene.case, "targets": r.scene.targets,
+                    "forced_set_asides": r.forced,
+                    "plans": r.plans.iter().zip(&r.executions).map(|((p, ms), e)| json!({
+                        "plan": p, "plan_ms": ms,
+                        "collapsed_at": e.collapsed_at,
+                        "drifted_at": e.drifted_at,
+                        "moved": e.steps.last().map(|s| s.moved.clone()).unwrap_or_default(),
+                    })).collect::<Vec<_>>(),
+                })
+                .to_string()
+            }),
+        )?;
+    }
+    if a.json {
+        print_json(&out);
+    } else {
+        println!(
+            "{} structures, seed {}, noise ±{} m, assessor {}",
+            rows.len(),
+            a.seed,
+            a.noise,
+            a.assessor
+        );
+        println!(
+            "{:<8} {:>8} {:>10} {:>10} {:>8} {:>12} {:>12}",
+            "method", "removed", "collapses", "fallbacks", "refused", "plan p95 ms", "pick time s"
+        );
+        for n in &names {
+            let m = &out["methods"][n];
+            println!(
+                "{:<8} {:>8} {:>10} {:>10} {:>8} {:>12.1} {:>12.0}",
+                n,
+                m["removed"],
+                m["collapses"],
+                m["fallbacks"],
+                m["refused"],
+                m["plan_ms_p95"].as_f64().unwrap_or(f64::NAN),
+                m["pick_time_s"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        println!(
+            "min / graph-g removals: {:.3} (totals), {:.3} (mean per structure); pick time {:.3} / {:.3}",
+            out["ratio_total"].as_f64().unwrap_or(f64::NAN),
+            ratio_mean,
+            out["ratio_pick_time_total"].as_f64().unwrap_or(f64::NAN),
+            ratio_time_mean
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,233 @@
+//! The planners on hand-built walls whose answers follow from geometry, every plan executed in
+//! the physics world of the true wall, and on generated walls (invariants).
+
+use std::sync::Arc;
+
+use stackpick_classify::StabilityAssessor;
+use stackpick_classify::ensemble::{Ensemble, Policy};
+use stackpick_classify::statics::StaticsAssessor;
+use stackpick_classify::twin::TwinAssessor;
+use stackpick_plan::{
+    GraphG, Min, MinConfig, Paper, PlanError, Planner, Wall, forced_set_asides, support_graph,
+};
+use stackpick_schemas::{Plan, Scene, StepKind};
+use stackpick_tests::handmade_scene;
+use stackpick_twin::perceive::perturb_faces;
+use stackpick_twin::{
+    PhysicsConfig, SupportGraph, complement_faces, execute_removals, generate_scene,
+};
+
+fn physics() -> Arc<dyn StabilityAssessor> {
+    Arc::new(Ensemble::new(
+        vec![
+            Box::new(StaticsAssessor::default()),
+            Box::new(TwinAssessor::default()),
+        ],
+        Policy::Unanimous,
+    ))
+}
+
+fn wall(s: &Scene) -> Wall {
+    Wall {
+        faces: complement_faces(s, &[]),
+        shelf: s.shelf,
+        friction: s.friction,
+        noise_m: 0.0,
+    }
+}
+
+fn min() -> Min {
+    Min {
+        assessor: physics(),
+        cfg: MinConfig::default(),
+    }
+}
+
+fn set_asides(p: &Plan) -> Vec<u32> {
+    p.steps
+        .iter()
+        .filter(|s| s.kind == StepKind::SetAside)
+        .map(|s| s.box_id)
+        .collect()
+}
+
+fn picks(p: &Plan) -> Vec<u32> {
+    p.steps
+        .iter()
+        .filter(|s| s.kind == StepKind::Pick)
+        .map(|s| s.box_id)
+        .collect()
+}
+
+fn collapses(s: &Scene, p: &Plan) -> Option<usize> {
+    let order: Vec<u32> = p.steps.iter().map(|s| s.box_id).collect();
+    execute_removals(s, &order, &PhysicsConfig::execution()).collapsed_at
+}
+
+fn sorted(mut v: Vec<u32>) -> Vec<u32> {
+    v.sort_unstable();
+    v
+}
+
+#[test]
+fn a_bridged_target_is_picked_directly_by_min_but_not_by_graph_g() {
+    // pyramid-middle: boxes 3 and 4 bridge target 1 with their centres over boxes 0 and 2;
+    // box 5 rests on 3 and 4.
+    let s = handmade_scene("pyramid-middle");
+    let w = wall(&s);
+    let g = GraphG.plan(&w, &s.targets).unwrap();
+    assert_eq!(sorted(set_asides(&g)), vec![3, 4, 5]);
+    assert_eq!(set_asides(&g)[0], 5, "top-down: box 5 first");
+    assert_eq!(picks(&g), vec![1]);
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(set_asides(&m).is_empty(), "{m:?}");
+    assert_eq!(picks(&m), vec![1]);
+    assert!(!m.fallback && !m.refused);
+    let p = Paper {
+        assessor: physics(),
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(set_asides(&p).is_empty());
+    for plan in [&g, &m, &p] {
+        assert_eq!(collapses(&s, plan), None, "{}", plan.planner);
+        assert!(plan.steps.iter().all(|st| !st.reason.is_empty()));
+    }
+}
+
+#[test]
+fn min_sets_aside_only_what_must_go_and_in_a_safe_order() {
+    // pyramid-corner: removing box 0 tips box 3 (its centre 15 cm beyond box 1); box 5 rests
+    // on 3 and 4 with its centre left of box 4, so it must go first.
+    let s = handmade_scene("pyramid-corner");
+    let w = wall(&s);
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert_eq!(set_asides(&m), vec![5, 3], "{m:#?}");
+    assert_eq!(picks(&m), vec![0]);
+    assert_eq!(collapses(&s, &m), None);
+    // Picking directly collapses the wall in physics: the plan is not trivially safe.
+    let direct = Plan {
+        steps: vec![m.steps[2].clone()],
+        ..m.clone()
+    };
+    assert!(collapses(&s, &direct).is_some());
+    // Each set-aside says why it is needed.
+    for st in &m.steps[..2] {
+        assert!(st.reason.contains("without it"), "{}", st.reason);
+    }
+}
+
+#[test]
+fn targets_of_one_order_are_planned_jointly() {
+    // A tower 0–1–2–3: picking 1 and 2 sets aside 3 once, then picks 2 and 1.
+    let mut s = handmade_scene("tower-second");
+    s.targets = vec![1, 2];
+    let w = wall(&s);
+    for plan in [
+        GraphG.plan(&w, &s.targets).unwrap(),
+        min().plan(&w, &s.targets).unwrap(),
+    ] {
+        assert_eq!(set_asides(&plan), vec![3], "{}", plan.planner);
+        assert_eq!(picks(&plan), vec![2, 1], "{}", plan.planner);
+        assert_eq!(collapses(&s, &plan), None);
+    }
+}
+
+#[test]
+fn min_refuses_what_no_order_of_pulls_can_do_safely() {
+    // The target is the counterweight of a plank that sticks out 0.5 m: whatever is pulled
+    // first, the plank tips. Graph G picks it directly (nothing rests on it) and the wall
+    // collapses; min refuses the order.
+    let s = handmade_scene("cantilever-counterweight-removed");
+    let w = wall(&s);
+    let g = GraphG.plan(&w, &s.targets).unwrap();
+    assert!(set_asides(&g).is_empty());
+    assert!(collapses(&s, &g).is_some(), "graph G's pick collapses");
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(m.refused, "{m:#?}");
+    assert!(m.steps.is_empty());
+    assert!(m.explanation.contains("refused"));
+}
+
+#[test]
+fn bad_orders_are_refused_with_a_reason() {
+    let s = handmade_scene("tower-second");
+    let w = wall(&s);
+    for p in [&GraphG as &dyn Planner, &min()] {
+        assert!(matches!(p.plan(&w, &[]), Err(PlanError::NoTargets)));
+        let e = p.plan(&w, &[99]).unwrap_err();
+        assert!(matches!(e, PlanError::UnknownTarget(99, _)));
+        assert!(e.to_string().contains("99") && e.to_string().contains("known ids"));
+        assert!(matches!(
+            p.plan(&w, &[1, 1]),
+            Err(PlanError::DuplicateTarget(1))
+        ));
+    }
+}
+
+#[test]
+fn on_generated_walls_min_is_valid_never_worse_than_graph_g_and_above_the_bound() {
+    let cfg = PhysicsConfig::default();
+    let m = min();
+    let mut fewer = 0;
+    for i in 0..16 {
+        let mut s = generate_scene(41, i, &[1, 2, 3, 4], &cfg);
+        s.targets.truncate(2);
+        let w = wall(&s);
+        let g = GraphG.plan(&w, &s.targets).unwrap();
+        let p = m.plan(&w, &s.targets).unwrap();
+        let forced = forced_set_asides(&SupportGraph::from_scene(&s), &s.targets);
+        // Every target picked once, every box at most once.
+        assert_eq!(sorted(picks(&g)), s.targets);
+        let mut all: Vec<u32> = p.steps.iter().map(|st| st.box_id).collect();
+        let n = all.len();
+        all.sort_unstable();
+        all.dedup();
+        assert_eq!(all.len(), n, "{}: a box twice in {p:?}", s.id);
+        if p.refused {
+            continue;
+        }
+        assert_eq!(sorted(picks(&p)), s.targets);
+        let (ng, nm) = (set_asides(&g).len(), set_asides(&p).len());
+        if !p.fallback {
+            assert!(nm <= ng, "{}: min {nm} > graph-g {ng}", s.id);
+        }
+        assert!(
+            forced.iter().all(|b| set_asides(&p).contains(b)),
+            "{}: a box left resting only on removed boxes",
+            s.id
+        );
+        fewer += usize::from(nm < ng);
+        // A box is never pulled out from under one still resting on it only.
+        let gr = support_graph(&w);
+        let mut gone = std::collections::BTreeSet::new();
+        for st in &p.steps {
+            gone.insert(st.box_id);
+            for c in gr.carried_by(stackpick_twin::Support::Box(st.box_id)) {
+                if !gone.contains(&c) {
+                    assert!(
+                        gr.supports_of(c).iter().any(|(sup, _)| match sup {
+                            stackpick_twin::Support::Floor => true,
+                            stackpick_twin::Support::Box(b) => !gone.contains(b),
+                        }),
+                        "{}: box {c} left with no support",
+                        s.id
+                    );
+                }
+            }
+        }
+    }
+    assert!(fewer > 0, "min saved nothing on 16 walls");
+}
+
+#[test]
+fn planning_is_deterministic_and_works_on_noisy_faces() {
+    let s = generate_scene(43, 2, &[1, 2, 3, 4], &PhysicsConfig::default());
+    let mut w = wall(&s);
+    w.faces = perturb_faces(&w.faces, 0.01, 7);
+    w.noise_m = 0.01;
+    let a = min().plan(&w, &s.targets).unwrap();
+    let b = min().plan(&w, &s.targets).unwrap();
+    assert_eq!(a, b);
+    assert!(a.assessments >= 1);
+}
