@@ -3,6 +3,7 @@
 mod assessors;
 mod cnn;
 mod commands;
+mod live;
 mod output;
 mod plots;
 
@@ -41,11 +42,19 @@ enum Command {
     Plan(commands::plan::Args),
     /// Every planner on generated structures, every plan executed in the true physics.
     PlanBench(commands::plan_bench::Args),
+    /// The pipeline on the simulated rack (capture → segment → complement → classify → plan →
+    /// execute), every event recorded to MCAP.
+    Run(commands::run::Args),
+    /// Recorded frames and orders through the current stages; `--check` compares every
+    /// decision with the recording.
+    Replay(commands::replay::Args),
     /// Benchmarks (medians over repeats, printed as a table or JSON).
     Bench(commands::bench::Args),
-    /// The main job on the simulated rack: generate, label and render a small dataset and
-    /// print its summary.
+    /// The main job: the pipeline on the simulated rack, a handful of orders end to end, each
+    /// decision printed, a recording written.
     Demo(commands::demo::Args),
+    /// Generate, label and render a small dataset and judge it with every assessor.
+    DemoDataset(commands::demo_dataset::Args),
 }
 
 fn main() {
@@ -72,8 +81,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => commands::eval::run(a),
         Command::Train(a) => commands::train::run(a),
         Command::Plan(a) => commands::plan::run(a),
+        Command::Run(a) => commands::run::run(a),
+        Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Demo(a) => commands::demo::run(a),
+        Command::DemoDataset(a) => commands::demo_dataset::run(a),
     }
 }

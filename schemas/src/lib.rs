@@ -9,6 +9,9 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod events;
+pub mod msg;
+
 /// The `format` string of a scene file line, version 1.
 pub const SCENE_FORMAT_V1: &str = "stackpick.scene/1";
 /// The `format` string of a label line.
@@ -79,7 +82,7 @@ pub enum Side {
 
 /// The shelf bay: floor at y = 0 from x = 0 to `width`, optional uprights at x = 0 and
 /// x = `width` up to `height`, no back wall.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Shelf {
     pub width: f64,
     pub height: f64,
@@ -104,7 +107,7 @@ pub struct BoxSpec {
 
 /// A front-face rectangle in shelf coordinates (metres): what the complement stage sees of a
 /// box, from the scene or from a camera frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct FaceRect {
     pub id: u32,
     pub x: f64,
@@ -206,7 +209,7 @@ pub struct PhysicsSettings {
 }
 
 /// What a step of a picking plan does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StepKind {
     /// Pull the box out and put it in the buffer; it is returned after the order.
@@ -216,7 +219,7 @@ pub enum StepKind {
 }
 
 /// One step of a picking plan.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PlanStep {
     pub kind: StepKind,
     #[serde(rename = "box")]
@@ -226,7 +229,7 @@ pub struct PlanStep {
 }
 
 /// A picking plan for the targets of one order: steps in execution order.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Plan {
     /// The planner that made it (`graph-g`, `paper`, `min`).
     pub planner: String,

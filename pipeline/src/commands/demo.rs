@@ -1,95 +1,111 @@
+//! `stackpick demo`: the main job — the pipeline on the simulated rack, a handful of orders
+//! end to end, each decision printed, a recording written and replayed.
+
 use std::path::PathBuf;
 
 use anyhow::Result;
-use rayon::prelude::*;
 use serde_json::json;
-use stackpick_complement::RenderConfig;
+use stackpick_capture::Camera;
+use stackpick_schemas::events::Order;
 
-use super::dataset::{build, report};
-use super::eval::{AssessorOpts, complement_for};
-use super::{load_scenes, print_json};
-use crate::output::StagedDir;
+use super::print_json;
+use super::run::{print_summary, run_config};
+use crate::live::RunConfig;
+use crate::live::config::{CameraSection, RackConfig, RecordConfig, StagesConfig};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Where to write the demo dataset (replaced if it exists).
-    #[arg(long, default_value = "out/demo")]
-    pub out: PathBuf,
-    /// Number of images.
-    #[arg(long, default_value_t = 48)]
-    pub count: usize,
-    /// Seed of the demo walls (not 1: that seed made the CNN's training data).
+    /// Where to write the recording.
+    #[arg(long, default_value = "out/demo.mcap")]
+    pub record: PathBuf,
+    /// Seed of the generated wall (not 1: that seed made the CNN's training data).
     #[arg(long, default_value_t = 11)]
     pub seed: u64,
-    /// Print the summary as JSON on stdout.
+    /// Print the outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let staged = StagedDir::new(&a.out, true)?;
-    let built = build(
-        staged.path(),
-        a.count,
-        a.seed,
-        &[1, 2, 3, 4],
-        &RenderConfig::default(),
-        true,
-    )?;
-    staged.commit()?;
-    if !a.json {
-        report(&built, &a.out, false);
-    }
-    // Judge every complement with each assessor, against its physics label.
-    let scenes = load_scenes(&a.out.join("scenes.jsonl"))?;
-    let labels: Vec<bool> = std::fs::read_to_string(a.out.join("labels.jsonl"))?
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).map(|v| v["stable"] == true))
-        .collect::<Result<_, _>>()?;
-    let opts = AssessorOpts {
-        model: None,
-        members: vec!["cnn".into(), "statics".into(), "twin".into()],
-        policy: "unanimous".into(),
+    let mut c = RunConfig {
+        rack: RackConfig {
+            seed: Some(a.seed),
+            index: 1,
+            scene_file: None,
+            scene_id: None,
+            camera_seed: 7,
+        },
+        camera: CameraSection::default(),
+        stages: StagesConfig::default(),
+        record: RecordConfig {
+            path: a.record.clone(),
+        },
+        orders: vec![],
     };
-    let mut rows = Vec::new();
-    for name in ["cnn", "statics", "twin", "ensemble"] {
-        let assessor = match opts.build(name) {
-            Ok(x) => x,
-            Err(e) => {
-                eprintln!("  {name}: not available ({e:#})");
-                continue;
-            }
-        };
-        let with_image = assessor.needs_image();
-        let said: Vec<bool> = scenes
-            .par_iter()
-            .enumerate()
-            .map(|(i, s)| {
-                assessor
-                    .assess(&complement_for(s, a.seed, i, 0.0, with_image))
-                    .map(|r| r.stable)
-            })
-            .collect::<Result<_, _>>()?;
-        let right = said.iter().zip(&labels).filter(|(x, y)| x == y).count();
-        let false_stable = said
-            .iter()
-            .zip(&labels)
-            .filter(|(x, y)| **x && !**y)
-            .count();
-        rows.push(json!({"assessor": name, "right": right, "of": said.len(), "false_stable": false_stable}));
-        if !a.json {
-            println!(
-                "  {name:>8}: {right}/{} complements judged as physics labels them, {false_stable} unstable ones called stable",
-                said.len()
-            );
-        }
+    // Orders on this wall: the highest box (nothing rests on it), the generator's first target,
+    // a box chosen by pixel (the middle of its front face on the nominal camera), and a box
+    // that is not there.
+    let scene = c.scene()?;
+    let top = scene
+        .boxes
+        .iter()
+        .max_by(|x, y| (x.y + x.h).total_cmp(&(y.y + y.h)))
+        .map(|b| b.id)
+        .unwrap_or(0);
+    let first = scene.targets.first().copied().unwrap_or(0);
+    let cam = Camera::facing(
+        scene.shelf.width,
+        scene.shelf.height,
+        c.camera.width,
+        c.camera.height,
+    );
+    let by_pixel = scene
+        .boxes
+        .iter()
+        .filter(|b| b.y == 0.0 && b.id != first && b.id != top)
+        .max_by(|x, y| x.w.total_cmp(&y.w))
+        .and_then(|b| cam.project([b.x + b.w / 2.0, b.y + b.h / 2.0, 0.0]))
+        .map(|(u, v)| [u as u32, v as u32]);
+    c.orders.push(Order {
+        id: 1,
+        targets: vec![top],
+        pixels: vec![],
+    });
+    c.orders.push(Order {
+        id: 2,
+        targets: vec![first],
+        pixels: vec![],
+    });
+    if let Some(p) = by_pixel {
+        c.orders.push(Order {
+            id: 3,
+            targets: vec![],
+            pixels: vec![p],
+        });
     }
+    c.orders.push(Order {
+        id: 4,
+        targets: vec![999],
+        pixels: vec![],
+    });
+    let (out, path) = run_config(&c, None)?;
     if a.json {
-        let mut v = serde_json::to_value(&built.summary)?;
-        v["out"] = a.out.display().to_string().into();
-        v["seconds"] = built.seconds.into();
-        v["assessors"] = json!(rows);
-        print_json(&v);
+        print_json(&json!({"orders": out, "recording": path.display().to_string()}));
+    } else {
+        println!(
+            "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter sim-truth (test oracle), assessor ensemble (statics, cnn, twin), planner min",
+            scene.id,
+            scene.boxes.len(),
+            scene.case,
+            c.camera.width,
+            c.camera.height
+        );
+        print_summary(&out);
+        println!(
+            "recording: {} (replay: cargo run --release -- replay {} --check)",
+            path.display(),
+            path.display()
+        );
     }
     Ok(())
 }

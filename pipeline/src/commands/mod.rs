@@ -4,11 +4,14 @@ pub mod assess;
 pub mod bench;
 pub mod dataset;
 pub mod demo;
+pub mod demo_dataset;
 pub mod eval;
 pub mod label;
 pub mod plan;
 pub mod plan_bench;
 pub mod render;
+pub mod replay;
+pub mod run;
 pub mod scenes;
 pub mod train;
 

@@ -1,0 +1,103 @@
+//! `stackpick run --config rack.toml`: the pipeline on the simulated rack, every event
+//! recorded to MCAP.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use serde_json::json;
+use stackpick_capture::{CameraConfig, SimRack};
+
+use super::print_json;
+use crate::live::record::{Recorder, read};
+use crate::live::{OrderSummary, RunConfig, build_steps, fold, run_in_process, run_started};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The rack, stages, orders and recording (TOML; see `recordings/*.toml`).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Write the recording here instead of the config's `[record] path`.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Print the orders' outcomes as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs a config; returns the outcomes and where the recording went.
+pub fn run_config(c: &RunConfig, record: Option<PathBuf>) -> Result<(Vec<OrderSummary>, PathBuf)> {
+    let scene = c.scene()?;
+    let steps = build_steps(
+        &c.stages.segmenter,
+        &c.stages.assessor,
+        &c.stages.members,
+        &c.stages.planner,
+        c.stages.noise_m,
+        scene.shelf,
+        scene.friction,
+    )?;
+    let rack = SimRack::new(
+        &scene,
+        CameraConfig {
+            width: c.camera.width,
+            height: c.camera.height,
+            jitter_m: c.camera.jitter_m,
+            jitter_rad: c.camera.jitter_rad,
+        },
+        c.rack.camera_seed,
+    );
+    let path = record.unwrap_or_else(|| c.record.path.clone());
+    let recorder = Recorder::create(&path)?;
+    let started = run_started(c, scene.shelf, scene.friction);
+    let live = run_in_process(rack, steps, started, c.orders.clone(), recorder)?;
+    // What is printed comes from the recording alone: the state of an order is a fold over
+    // its events.
+    let out = fold(&read(&path)?.events);
+    anyhow::ensure!(
+        out.len() == live.len(),
+        "the recording holds {} orders, the run made {}",
+        out.len(),
+        live.len()
+    );
+    Ok((out, path))
+}
+
+/// Prints one line per order.
+pub fn print_summary(out: &[OrderSummary]) {
+    for s in out {
+        match &s.failed {
+            Some(f) => println!("order {}: FAILED at {f}", s.order),
+            None => println!(
+                "order {}: targets {:?}; complement {} (p {:.2}); {}; set aside {:?}, picked {:?}{}",
+                s.order,
+                s.targets,
+                match s.stable {
+                    Some(true) => "stable",
+                    Some(false) => "unstable",
+                    None => "?",
+                },
+                s.p_stable.unwrap_or(f64::NAN),
+                if s.refused {
+                    "REFUSED (needs a person)"
+                } else {
+                    "plan executed"
+                },
+                s.set_aside,
+                s.picked,
+                if s.collapsed { " — COLLAPSE" } else { "" }
+            ),
+        }
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let c = RunConfig::read(&a.config)?;
+    let (out, path) = run_config(&c, a.record)?;
+    if a.json {
+        print_json(&json!({"orders": out, "recording": path.display().to_string()}));
+    } else {
+        print_summary(&out);
+        println!("recording: {}", path.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,225 @@
+//! `rack.toml`: what `stackpick run` starts.
+//!
+//! ```toml
+//! [rack]            # the simulated rack: generated wall `index` of `seed` …
+//! seed = 11
+//! index = 0
+//! # scene_file = "tests/scenes/handmade.jsonl"   # … or a scene from a file
+//! # scene_id = "pyramid-corner"
+//! [camera]
+//! width = 1280
+//! height = 720
+//! [stages]
+//! segmenter = "sim-truth"      # test oracle until the YOLOv8-seg model lands
+//! assessor = "ensemble"        # cnn, statics, twin, ensemble
+//! members = ["statics", "cnn", "twin"]
+//! planner = "min"              # graph-g, paper, min
+//! noise_m = 0.005              # error expected on each face edge
+//! [record]
+//! path = "out/run.mcap"
+//! [[orders]]
+//! id = 1
+//! targets = [3]
+//! [[orders]]
+//! id = 2
+//! pixels = [[640, 400]]        # the box seen at this pixel of the frame
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+use stackpick_schemas::Scene;
+use stackpick_schemas::events::Order;
+use stackpick_twin::{PhysicsConfig, generate_scene, read_scenes};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub rack: RackConfig,
+    #[serde(default)]
+    pub camera: CameraSection,
+    #[serde(default)]
+    pub stages: StagesConfig,
+    #[serde(default)]
+    pub record: RecordConfig,
+    #[serde(default)]
+    pub orders: Vec<Order>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RackConfig {
+    #[serde(default)]
+    pub seed: Option<u64>,
+    #[serde(default)]
+    pub index: u64,
+    #[serde(default)]
+    pub scene_file: Option<PathBuf>,
+    #[serde(default)]
+    pub scene_id: Option<String>,
+    /// Seed of the camera-pose jitter and textures.
+    #[serde(default = "default_camera_seed")]
+    pub camera_seed: u64,
+}
+
+fn default_camera_seed() -> u64 {
+    7
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSection {
+    pub width: u32,
+    pub height: u32,
+    #[serde(default = "default_jitter_m")]
+    pub jitter_m: f64,
+    #[serde(default = "default_jitter_rad")]
+    pub jitter_rad: f64,
+}
+
+fn default_jitter_m() -> f64 {
+    0.01
+}
+fn default_jitter_rad() -> f64 {
+    0.004
+}
+
+impl Default for CameraSection {
+    fn default() -> Self {
+        Self {
+            width: 1280,
+            height: 720,
+            jitter_m: default_jitter_m(),
+            jitter_rad: default_jitter_rad(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StagesConfig {
+    #[serde(default = "default_segmenter")]
+    pub segmenter: String,
+    #[serde(default = "default_assessor")]
+    pub assessor: String,
+    #[serde(default = "default_members")]
+    pub members: Vec<String>,
+    #[serde(default = "default_planner")]
+    pub planner: String,
+    #[serde(default = "default_noise")]
+    pub noise_m: f64,
+}
+
+fn default_segmenter() -> String {
+    "sim-truth".into()
+}
+fn default_assessor() -> String {
+    "ensemble".into()
+}
+fn default_members() -> Vec<String> {
+    vec!["statics".into(), "cnn".into(), "twin".into()]
+}
+fn default_planner() -> String {
+    "min".into()
+}
+fn default_noise() -> f64 {
+    0.005
+}
+
+impl Default for StagesConfig {
+    fn default() -> Self {
+        Self {
+            segmenter: default_segmenter(),
+            assessor: default_assessor(),
+            members: default_members(),
+            planner: default_planner(),
+            noise_m: default_noise(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordConfig {
+    pub path: PathBuf,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            path: PathBuf::from("out/run.mcap"),
+        }
+    }
+}
+
+impl RunConfig {
+    /// Reads and checks a config file; errors name the file, the line and the field.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let c: RunConfig =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        c.check()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(c)
+    }
+
+    pub fn check(&self) -> Result<()> {
+        if self.rack.seed.is_none() && self.rack.scene_file.is_none() {
+            bail!("[rack]: give `seed` (a generated wall) or `scene_file`");
+        }
+        if self.camera.width < 64 || self.camera.height < 64 || self.camera.width > 8192 {
+            bail!(
+                "[camera]: {}×{} is not a usable frame size",
+                self.camera.width,
+                self.camera.height
+            );
+        }
+        if !(0.0..=0.1).contains(&self.stages.noise_m) {
+            bail!(
+                "[stages] noise_m: {} is outside [0, 0.1] m",
+                self.stages.noise_m
+            );
+        }
+        if self.stages.segmenter != "sim-truth" {
+            bail!(
+                "[stages] segmenter: {:?} is unknown (only `sim-truth`, a test oracle, exists yet)",
+                self.stages.segmenter
+            );
+        }
+        for (i, o) in self.orders.iter().enumerate() {
+            if o.targets.is_empty() && o.pixels.is_empty() {
+                bail!(
+                    "[[orders]] #{} (id {}): give `targets` or `pixels`",
+                    i + 1,
+                    o.id
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The wall the simulated rack holds.
+    pub fn scene(&self) -> Result<Scene> {
+        if let Some(file) = &self.rack.scene_file {
+            let scenes = read_scenes(file)?;
+            return match &self.rack.scene_id {
+                Some(id) => scenes.into_iter().find(|s| &s.id == id).with_context(|| {
+                    format!("[rack] scene_id: no scene {id:?} in {}", file.display())
+                }),
+                None => scenes
+                    .into_iter()
+                    .next()
+                    .with_context(|| format!("{} holds no scene", file.display())),
+            };
+        }
+        let seed = self.rack.seed.expect("checked");
+        Ok(generate_scene(
+            seed,
+            self.rack.index,
+            &[1, 2, 3, 4],
+            &PhysicsConfig::default(),
+        ))
+    }
+}

@@ -1,0 +1,293 @@
+//! Replay: the recorded frames and orders through the current stages, in process, every
+//! decision compared with the recording.
+
+use anyhow::{Context, Result, bail};
+use stackpick_capture::{Camera, Frame};
+use stackpick_schemas::events::{Body, Event, Order};
+
+use super::record::Recording;
+use super::{Steps, classified_body, segmented_body};
+
+/// One difference between the recording and now.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diff {
+    pub order: u64,
+    pub stage: String,
+    pub recorded: String,
+    pub now: String,
+    /// The differing fields, `path: recorded → now`.
+    pub fields: Vec<String>,
+}
+
+/// What a replay found.
+#[derive(Debug, Default)]
+pub struct ReplayReport {
+    pub orders: usize,
+    pub decisions: usize,
+    pub diffs: Vec<Diff>,
+}
+
+/// The recorded settings of the decision side.
+pub fn settings(rec: &Recording) -> Result<&Body> {
+    rec.events
+        .iter()
+        .map(|e| &e.body)
+        .find(|b| matches!(b, Body::RunStarted { .. }))
+        .context("the recording has no run_started event: it was not written by `stackpick run`")
+}
+
+/// Same decision? Floats within `tol`, everything else exactly.
+fn same(a: &serde_json::Value, b: &serde_json::Value, tol: f64) -> bool {
+    use serde_json::Value::*;
+    match (a, b) {
+        (Number(x), Number(y)) => match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => (x - y).abs() <= tol * (1.0 + x.abs().max(y.abs())),
+            _ => x == y,
+        },
+        (Array(x), Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same(x, y, tol)),
+        (Object(x), Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| same(v, w, tol)))
+        }
+        _ => a == b,
+    }
+}
+
+fn compare(
+    report: &mut ReplayReport,
+    order: u64,
+    stage: &str,
+    rec_body: Option<&Body>,
+    now: Option<Body>,
+) {
+    report.decisions += 1;
+    let (r, n) = (
+        rec_body.map(|b| serde_json::to_value(b).expect("json")),
+        now.as_ref().map(|b| serde_json::to_value(b).expect("json")),
+    );
+    let equal = match (&r, &n) {
+        (Some(a), Some(b)) => same(a, b, 1e-9),
+        (None, None) => true,
+        _ => false,
+    };
+    if !equal {
+        let mut fields = Vec::new();
+        if let (Some(a), Some(b)) = (&r, &n) {
+            paths("", a, b, &mut fields);
+        }
+        report.diffs.push(Diff {
+            order,
+            stage: stage.to_owned(),
+            recorded: r
+                .map(|v| v.to_string())
+                .unwrap_or_else(|| "(nothing)".into()),
+            now: n
+                .map(|v| v.to_string())
+                .unwrap_or_else(|| "(nothing)".into()),
+            fields,
+        });
+    }
+}
+
+/// The fields where two values differ: `path: recorded → now`.
+fn paths(at: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value::*;
+    if same(a, b, 1e-9) {
+        return;
+    }
+    match (a, b) {
+        (Object(x), Object(y)) => {
+            let mut keys: Vec<&std::string::String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let p = if at.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{at}.{k}")
+                };
+                match (x.get(k), y.get(k)) {
+                    (Some(v), Some(w)) => paths(&p, v, w, out),
+                    (v, w) => out.push(format!(
+                        "{p}: {} → {}",
+                        v.map(|v| v.to_string())
+                            .unwrap_or_else(|| "(absent)".into()),
+                        w.map(|v| v.to_string())
+                            .unwrap_or_else(|| "(absent)".into())
+                    )),
+                }
+            }
+        }
+        (Array(x), Array(y)) if x.len() == y.len() => {
+            for (i, (v, w)) in x.iter().zip(y).enumerate() {
+                paths(&format!("{at}[{i}]"), v, w, out);
+            }
+        }
+        _ => out.push(format!("{at}: {a} → {b}")),
+    }
+}
+
+/// Replays every order of `rec` through `steps`.
+pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
+    let mut report = ReplayReport::default();
+    let by_order =
+        |id: u64| -> Vec<&Event> { rec.events.iter().filter(|e| e.meta.order == id).collect() };
+    let orders: Vec<Order> = rec
+        .events
+        .iter()
+        .filter_map(|e| match &e.body {
+            Body::OrderReceived { order } => Some(order.clone()),
+            _ => None,
+        })
+        .collect();
+    for order in orders {
+        report.orders += 1;
+        let events = by_order(order.id);
+        let Some((frame_no, w, h, cam)) = events.iter().find_map(|e| match &e.body {
+            Body::FrameCaptured {
+                frame,
+                width,
+                height,
+                f_px,
+                cam_pos,
+                yaw,
+                pitch,
+                ..
+            } => Some((
+                *frame,
+                *width,
+                *height,
+                Camera {
+                    width: *width,
+                    height: *height,
+                    f_px: *f_px,
+                    pos: *cam_pos,
+                    yaw: *yaw,
+                    pitch: *pitch,
+                },
+            )),
+            _ => None,
+        }) else {
+            continue;
+        };
+        let image = rec.frames.get(&frame_no).with_context(|| {
+            format!(
+                "order {}: frame {frame_no} is not in the recording",
+                order.id
+            )
+        })?;
+        if image.width() != w || image.height() != h {
+            bail!(
+                "order {}: frame {frame_no} is {}×{} but its event says {w}×{h}",
+                order.id,
+                image.width(),
+                image.height()
+            );
+        }
+        let frame = Frame {
+            seq: frame_no,
+            image: (**image).clone(),
+            instance_ids: rec.ids.get(&frame_no).map(|v| (**v).clone()),
+            camera: cam,
+        };
+        let recorded =
+            |pred: fn(&Body) -> bool| events.iter().find(|e| pred(&e.body)).map(|e| &e.body);
+        let failed_at = events.iter().find_map(|e| match &e.body {
+            Body::OrderFailed { stage, error } => Some((stage.clone(), error.clone())),
+            _ => None,
+        });
+        let seg = match steps.segment(&frame, &order) {
+            Ok(s) => s,
+            Err(f) => {
+                let now = Body::OrderFailed {
+                    stage: f.stage.to_owned(),
+                    error: f.error,
+                };
+                let rec_fail = failed_at.as_ref().map(|(stage, error)| Body::OrderFailed {
+                    stage: stage.clone(),
+                    error: error.clone(),
+                });
+                compare(
+                    &mut report,
+                    order.id,
+                    "segment",
+                    rec_fail.as_ref(),
+                    Some(now),
+                );
+                continue;
+            }
+        };
+        compare(
+            &mut report,
+            order.id,
+            "segment",
+            recorded(|b| matches!(b, Body::Segmented { .. })),
+            Some(segmented_body(&seg)),
+        );
+        let comp = steps.complement(&seg);
+        if let Some(img) = rec.complements.get(&frame_no) {
+            report.decisions += 1;
+            if **img != comp.image {
+                let differ = img
+                    .pixels()
+                    .zip(comp.image.pixels())
+                    .filter(|(a, b)| a != b)
+                    .count();
+                report.diffs.push(Diff {
+                    fields: vec![format!("image: {differ} pixels differ")],
+                    order: order.id,
+                    stage: "complement".into(),
+                    recorded: format!("image {}×{}", img.width(), img.height()),
+                    now: format!(
+                        "image {}×{}, {differ} pixels differ",
+                        comp.image.width(),
+                        comp.image.height()
+                    ),
+                });
+            }
+        }
+        match steps.classify(&comp) {
+            Ok(a) => compare(
+                &mut report,
+                order.id,
+                "classify",
+                recorded(|b| matches!(b, Body::Classified { .. })),
+                Some(classified_body(steps.assessor.name(), &a)),
+            ),
+            Err(f) => compare(
+                &mut report,
+                order.id,
+                "classify",
+                recorded(|b| matches!(b, Body::Classified { .. })),
+                Some(Body::OrderFailed {
+                    stage: f.stage.into(),
+                    error: f.error,
+                }),
+            ),
+        }
+        match steps.plan(&seg) {
+            Ok(p) => compare(
+                &mut report,
+                order.id,
+                "plan",
+                recorded(|b| matches!(b, Body::Planned { .. })),
+                Some(Body::Planned {
+                    frame: frame_no,
+                    plan: p,
+                }),
+            ),
+            Err(f) => compare(
+                &mut report,
+                order.id,
+                "plan",
+                recorded(|b| matches!(b, Body::Planned { .. })),
+                Some(Body::OrderFailed {
+                    stage: f.stage.into(),
+                    error: f.error,
+                }),
+            ),
+        }
+    }
+    Ok(report)
+}

@@ -1,0 +1,154 @@
+//! Messages between stage processes (iceoryx2, zero-copy): `#[repr(C)]`, `ZeroCopySend`, no
+//! heap pointers. Images travel as byte slices behind a [`FrameHeader`]; everything else in
+//! fixed-capacity records. Each carries a [`MsgHeader`]: sequence number, timestamp, order id,
+//! the messages it was derived from, and the layout version.
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+/// Layout version of every message; the same number as the event schema.
+pub const MSG_SCHEMA_VERSION: u32 = crate::events::EVENT_SCHEMA_VERSION;
+/// Most parents a message names.
+pub const MAX_PARENTS: usize = 4;
+/// Most faces in one segmentation.
+pub const MAX_FACES: usize = 96;
+/// Most targets in one order.
+pub const MAX_TARGETS: usize = 8;
+/// Most steps in one plan.
+pub const MAX_STEPS: usize = 96;
+
+/// Common header.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::MsgHeader")]
+pub struct MsgHeader {
+    pub schema_version: u32,
+    pub n_parents: u32,
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub order: u64,
+    pub parents: [u64; MAX_PARENTS],
+}
+
+/// User header of an image slice (RGB8 rows, top to bottom).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::FrameHeader")]
+pub struct FrameHeader {
+    pub msg: MsgHeader,
+    pub frame: u64,
+    pub width: u32,
+    pub height: u32,
+    /// Camera: focal length (px), position (m), yaw and pitch (rad).
+    pub f_px: f64,
+    pub cam_pos: [f64; 3],
+    pub yaw: f64,
+    pub pitch: f64,
+    /// Bytes of RGB8 pixels in the slice; an instance-id plane (u16 per pixel) may follow.
+    pub rgb_len: u64,
+    pub ids_len: u64,
+}
+
+/// An order.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::OrderMsg")]
+pub struct OrderMsg {
+    pub msg: MsgHeader,
+    pub n_targets: u32,
+    pub n_pixels: u32,
+    pub targets: [u32; MAX_TARGETS],
+    pub pixels: [[u32; 2]; MAX_TARGETS],
+}
+
+/// One face.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::FaceRecord")]
+pub struct FaceRecord {
+    pub id: u32,
+    pub _pad: u32,
+    pub x: f64,
+    pub y: f64,
+    pub w: f64,
+    pub h: f64,
+}
+
+/// Output of the segment stage.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("stackpick::FacesMsg")]
+pub struct FacesMsg {
+    pub msg: MsgHeader,
+    pub frame: u64,
+    pub oracle: u32,
+    pub n_faces: u32,
+    pub n_targets: u32,
+    pub _pad: u32,
+    pub targets: [u32; MAX_TARGETS],
+    pub faces: [FaceRecord; MAX_FACES],
+}
+
+/// Output of the classify stage.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::VerdictMsg")]
+pub struct VerdictMsg {
+    pub msg: MsgHeader,
+    pub frame: u64,
+    pub stable: u32,
+    pub _pad: u32,
+    pub p_stable: f64,
+}
+
+/// One plan step: kind 0 = set aside, 1 = pick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::StepRecord")]
+pub struct StepRecord {
+    pub kind: u32,
+    pub box_id: u32,
+}
+
+/// Output of the plan stage.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("stackpick::PlanMsg")]
+pub struct PlanMsg {
+    pub msg: MsgHeader,
+    pub frame: u64,
+    pub refused: u32,
+    pub n_steps: u32,
+    pub steps: [StepRecord; MAX_STEPS],
+}
+
+/// Output of the execute stage.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("stackpick::ExecutedMsg")]
+pub struct ExecutedMsg {
+    pub msg: MsgHeader,
+    pub n_steps: u32,
+    /// Index of the step after which boxes moved, or u32::MAX.
+    pub collapsed_at: u32,
+    pub steps: [StepRecord; MAX_STEPS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn zero_copy<T: ZeroCopySend>() -> &'static str {
+        unsafe { <T as ZeroCopySend>::type_name() }
+    }
+
+    #[test]
+    fn every_message_is_zero_copy_with_a_stable_name() {
+        assert_eq!(zero_copy::<FrameHeader>(), "stackpick::FrameHeader");
+        assert_eq!(zero_copy::<FacesMsg>(), "stackpick::FacesMsg");
+        assert_eq!(zero_copy::<PlanMsg>(), "stackpick::PlanMsg");
+        assert_eq!(zero_copy::<OrderMsg>(), "stackpick::OrderMsg");
+        assert_eq!(zero_copy::<VerdictMsg>(), "stackpick::VerdictMsg");
+        assert_eq!(zero_copy::<ExecutedMsg>(), "stackpick::ExecutedMsg");
+    }
+}

@@ -1,0 +1,562 @@
+//! The capture stage: frames of the rack.
+//!
+//! - [`SimRack`] — a simulated rack: a ground-truth rapier world holding a wall (separate from
+//!   anything the decision side sees), viewed by a perspective [`Camera`] facing the shelf from
+//!   the aisle, a little above its middle, so front, top and side faces show; Lambert lighting,
+//!   a cardboard texture per box, and a slight camera-pose variation per frame. Next to the
+//!   picture it renders the simulator's instance ids (which box each pixel shows, front faces
+//!   only): the input of the `sim-truth` segmenter, a test oracle. A simulated robot acts on
+//!   the same world ([`SimRack::remove`]).
+//! - [`read_dir_frames`] — frames from a folder of PNG images.
+//!
+//! Frames from a recording are read by the pipeline (it owns MCAP).
+
+use std::path::{Path, PathBuf};
+
+use image::{Rgb, RgbImage};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use stackpick_schemas::{BoxSpec, Scene};
+use stackpick_twin::generate::mix_seed;
+use stackpick_twin::physics::{BoxPose, motion};
+use stackpick_twin::{PhysicsConfig, Twin};
+
+/// A pinhole camera looking into the rack (+z), image rows downwards.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub width: u32,
+    pub height: u32,
+    /// Focal length in pixels.
+    pub f_px: f64,
+    /// Centre of projection in shelf coordinates (m); z < 0 is the aisle.
+    pub pos: [f64; 3],
+    /// Turn about the vertical axis and tilt about the horizontal one (radians).
+    pub yaw: f64,
+    pub pitch: f64,
+}
+
+impl Camera {
+    /// The nominal camera for a shelf: 2.6 m in front of it, centred, 0.15 m above its middle,
+    /// with a focal length that fits the shelf's front plus 0.2 m on each side and 0.2 m above
+    /// and below (a 3 m × 2.4 m bay at 1280 × 720: 267 px per metre, 3.7 mm per pixel, as a
+    /// camera at rack distance sees).
+    pub fn facing(shelf_w: f64, shelf_h: f64, width: u32, height: u32) -> Self {
+        let dist = 2.6;
+        let f_px = (width as f64 * dist / (shelf_w + 0.4))
+            .min(height as f64 * dist / (shelf_h + 0.3 + 0.4));
+        Self {
+            width,
+            height,
+            f_px,
+            pos: [shelf_w / 2.0, shelf_h / 2.0 + 0.15, -dist],
+            yaw: 0.0,
+            pitch: 0.0,
+        }
+    }
+
+    fn rot(&self, v: [f64; 3]) -> [f64; 3] {
+        // World → camera axes (x right, y down, z forward): yaw about y, then pitch about x.
+        let (cy, sy) = (self.yaw.cos(), self.yaw.sin());
+        let (cp, sp) = (self.pitch.cos(), self.pitch.sin());
+        let x = cy * v[0] - sy * v[2];
+        let z = sy * v[0] + cy * v[2];
+        let y = cp * v[1] - sp * z;
+        let z = sp * v[1] + cp * z;
+        [x, -y, z]
+    }
+
+    fn rot_inv(&self, c: [f64; 3]) -> [f64; 3] {
+        let (cy, sy) = (self.yaw.cos(), self.yaw.sin());
+        let (cp, sp) = (self.pitch.cos(), self.pitch.sin());
+        let (x, y, z) = (c[0], -c[1], c[2]);
+        let y2 = cp * y + sp * z;
+        let z2 = -sp * y + cp * z;
+        [cy * x + sy * z2, y2, -sy * x + cy * z2]
+    }
+
+    /// Pixel of a point in shelf coordinates, or None behind the camera.
+    pub fn project(&self, p: [f64; 3]) -> Option<(f64, f64)> {
+        let c = self.rot([p[0] - self.pos[0], p[1] - self.pos[1], p[2] - self.pos[2]]);
+        (c[2] > 1e-6).then(|| {
+            (
+                self.width as f64 / 2.0 + self.f_px * c[0] / c[2],
+                self.height as f64 / 2.0 + self.f_px * c[1] / c[2],
+            )
+        })
+    }
+
+    /// Where the ray through pixel (u, v) meets the shelf front plane z = 0 (shelf x, y).
+    pub fn unproject_front(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+        let d = self.rot_inv([
+            (u - self.width as f64 / 2.0) / self.f_px,
+            (v - self.height as f64 / 2.0) / self.f_px,
+            1.0,
+        ]);
+        if d[2] <= 1e-9 {
+            return None;
+        }
+        let t = -self.pos[2] / d[2];
+        Some((self.pos[0] + t * d[0], self.pos[1] + t * d[1]))
+    }
+}
+
+/// One picture of the rack, with what the simulator knows of it.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub seq: u64,
+    pub image: RgbImage,
+    /// Box id + 1 shown by each pixel's front face (0: none), row-major; simulated frames only.
+    pub instance_ids: Option<Vec<u16>>,
+    pub camera: Camera,
+}
+
+/// Errors of the capture stage.
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    #[error("{path}: {source}")]
+    Image {
+        path: PathBuf,
+        source: image::ImageError,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: frame is {got_w}×{got_h}, the camera is {want_w}×{want_h}")]
+    WrongSize {
+        path: PathBuf,
+        got_w: u32,
+        got_h: u32,
+        want_w: u32,
+        want_h: u32,
+    },
+}
+
+/// Settings of the simulated camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraConfig {
+    pub width: u32,
+    pub height: u32,
+    /// Largest random offset of the camera position per frame (m).
+    pub jitter_m: f64,
+    /// Largest random turn / tilt per frame (radians).
+    pub jitter_rad: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            width: 1280,
+            height: 720,
+            jitter_m: 0.01,
+            jitter_rad: 0.004,
+        }
+    }
+}
+
+/// What a removal did in the ground-truth world.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RemovalOutcome {
+    pub removed: u32,
+    /// Boxes still on the shelf that moved beyond the label thresholds (a collapse).
+    pub moved: Vec<u32>,
+    pub max_displacement_m: f64,
+}
+
+/// The simulated rack: ground-truth physics and a camera.
+pub struct SimRack {
+    scene: Scene,
+    twin: Twin,
+    spawn: Vec<(u32, BoxPose)>,
+    physics: PhysicsConfig,
+    camera: CameraConfig,
+    seed: u64,
+    frames: u64,
+}
+
+impl SimRack {
+    /// A rack holding `scene`'s wall (its targets are ignored), settled.
+    pub fn new(scene: &Scene, camera: CameraConfig, seed: u64) -> Self {
+        let physics = PhysicsConfig::execution();
+        let mut twin = Twin::new(scene, &physics);
+        let spawn = twin.poses();
+        twin.simulate(physics.settle_s);
+        Self {
+            scene: scene.clone(),
+            twin,
+            spawn,
+            physics,
+            camera,
+            seed,
+            frames: 0,
+        }
+    }
+
+    /// The ground truth (tests and the bench only; the decision side never sees it).
+    pub fn truth(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// Box ids still on the shelf.
+    pub fn box_ids(&self) -> Vec<u32> {
+        self.twin.box_ids()
+    }
+
+    /// Boxes where the physics world has them now (moved by their centre's displacement).
+    pub fn current_boxes(&self) -> Vec<BoxSpec> {
+        let spawn: std::collections::HashMap<u32, BoxPose> = self.spawn.iter().copied().collect();
+        self.twin
+            .poses()
+            .into_iter()
+            .filter_map(|(id, now)| {
+                let b = self.scene.boxes.iter().find(|b| b.id == id)?;
+                let s = spawn.get(&id)?;
+                Some(BoxSpec {
+                    x: b.x + now.centre[0] - s.centre[0],
+                    y: b.y + now.centre[1] - s.centre[1],
+                    ..*b
+                })
+            })
+            .collect()
+    }
+
+    /// The robot pulls box `id` out; the world runs `simulate_s` and reports what moved.
+    pub fn remove(&mut self, id: u32) -> Option<RemovalOutcome> {
+        if !self.twin.box_ids().contains(&id) {
+            return None;
+        }
+        let before = self.twin.poses();
+        self.twin.remove(&[id]);
+        self.twin.simulate(self.physics.simulate_s);
+        let now = self.twin.poses();
+        let mut moved = Vec::new();
+        let mut max_d: f64 = 0.0;
+        for (bid, p) in &now {
+            if let Some((_, b)) = before.iter().find(|(i, _)| i == bid) {
+                let m = motion(*bid, b, p);
+                max_d = max_d.max(m.displacement_m);
+                if m.displacement_m > self.physics.displacement_threshold_m
+                    || m.rotation_deg > self.physics.rotation_threshold_deg
+                {
+                    moved.push(*bid);
+                }
+            }
+        }
+        Some(RemovalOutcome {
+            removed: id,
+            moved,
+            max_displacement_m: max_d,
+        })
+    }
+
+    /// The camera of frame `seq`: nominal pose plus a seeded jitter.
+    pub fn camera_for(&self, seq: u64) -> Camera {
+        let mut c = Camera::facing(
+            self.scene.shelf.width,
+            self.scene.shelf.height,
+            self.camera.width,
+            self.camera.height,
+        );
+        let mut rng = Pcg64Mcg::seed_from_u64(mix_seed(self.seed, seq));
+        let j = self.camera.jitter_m;
+        let r = self.camera.jitter_rad;
+        if j > 0.0 {
+            for p in &mut c.pos {
+                *p += rng.random_range(-j..=j);
+            }
+        }
+        if r > 0.0 {
+            c.yaw = rng.random_range(-r..=r);
+            c.pitch = rng.random_range(-r..=r);
+        }
+        c
+    }
+
+    /// Takes a picture.
+    pub fn capture(&mut self) -> Frame {
+        let seq = self.frames;
+        self.frames += 1;
+        let camera = self.camera_for(seq);
+        let boxes = self.current_boxes();
+        let (image, ids) = render(&self.scene, &boxes, &camera, self.seed);
+        Frame {
+            seq,
+            image,
+            instance_ids: Some(ids),
+            camera,
+        }
+    }
+}
+
+fn hash(a: u64, b: u64) -> f64 {
+    (mix_seed(a, b) >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Base colour of a box: kraft, white or printed cartons.
+fn box_colour(seed: u64, id: u32) -> [f64; 3] {
+    let palette = [
+        [176.0, 134.0, 88.0],
+        [196.0, 158.0, 108.0],
+        [150.0, 112.0, 72.0],
+        [222.0, 220.0, 212.0],
+        [120.0, 140.0, 160.0],
+        [170.0, 60.0, 50.0],
+    ];
+    let k = (hash(seed, id as u64) * palette.len() as f64) as usize % palette.len();
+    let v = 0.9 + 0.2 * hash(seed ^ 7, id as u64);
+    palette[k].map(|c| c * v)
+}
+
+struct Quad {
+    corners: [[f64; 3]; 4],
+    normal: [f64; 3],
+    colour: [f64; 3],
+    /// Box id for the instance buffer (front faces only).
+    id: Option<u32>,
+    /// Tape across the face (fraction of its width), for front and top faces of boxes.
+    tape: bool,
+    depth: f64,
+}
+
+/// Renders the picture and the instance ids: shelf (back wall, floor, uprights), then every
+/// box's visible top and side faces far to near, then the front faces (which never overlap).
+pub fn render(scene: &Scene, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (RgbImage, Vec<u16>) {
+    let (w, h) = (cam.width, cam.height);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
+    let mut ids = vec![0u16; (w * h) as usize];
+    let s = scene.shelf;
+    let mut quads: Vec<Quad> = Vec::new();
+    let grey = [110.0, 112.0, 118.0];
+    // Back wall, floor and ceiling of the bay, uprights.
+    quads.push(Quad {
+        corners: [
+            [0.0, 0.0, s.depth],
+            [s.width, 0.0, s.depth],
+            [s.width, s.height, s.depth],
+            [0.0, s.height, s.depth],
+        ],
+        normal: [0.0, 0.0, -1.0],
+        colour: [70.0, 72.0, 80.0],
+        id: None,
+        tape: false,
+        depth: 1e3,
+    });
+    quads.push(Quad {
+        corners: [
+            [-0.1, 0.0, 0.0],
+            [s.width + 0.1, 0.0, 0.0],
+            [s.width + 0.1, 0.0, s.depth],
+            [-0.1, 0.0, s.depth],
+        ],
+        normal: [0.0, 1.0, 0.0],
+        colour: grey,
+        id: None,
+        tape: false,
+        depth: 999.0,
+    });
+    if s.side_walls {
+        for x in [0.0, s.width] {
+            quads.push(Quad {
+                corners: [
+                    [x, 0.0, 0.0],
+                    [x, 0.0, s.depth],
+                    [x, s.height, s.depth],
+                    [x, s.height, 0.0],
+                ],
+                normal: [if x == 0.0 { 1.0 } else { -1.0 }, 0.0, 0.0],
+                colour: [60.0, 90.0, 150.0],
+                id: None,
+                tape: false,
+                depth: 998.0,
+            });
+        }
+    }
+    let mut fronts = Vec::new();
+    for b in boxes {
+        let c = box_colour(seed, b.id);
+        let (x0, x1, y0, y1, d) = (b.x, b.x + b.w, b.y, b.y + b.h, b.d);
+        if cam.pos[1] > y1 {
+            quads.push(Quad {
+                corners: [[x0, y1, 0.0], [x1, y1, 0.0], [x1, y1, d], [x0, y1, d]],
+                normal: [0.0, 1.0, 0.0],
+                colour: c,
+                id: None,
+                tape: true,
+                depth: d / 2.0 + (cam.pos[1] - y1) * 0.01,
+            });
+        }
+        let side = if cam.pos[0] < x0 {
+            Some(x0)
+        } else if cam.pos[0] > x1 {
+            Some(x1)
+        } else {
+            None
+        };
+        if let Some(x) = side {
+            quads.push(Quad {
+                corners: [[x, y0, 0.0], [x, y0, d], [x, y1, d], [x, y1, 0.0]],
+                normal: [if x == x0 { -1.0 } else { 1.0 }, 0.0, 0.0],
+                colour: c,
+                id: None,
+                tape: false,
+                depth: d / 2.0 + (cam.pos[0] - x).abs() * 0.01,
+            });
+        }
+        fronts.push(Quad {
+            corners: [[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]],
+            normal: [0.0, 0.0, -1.0],
+            colour: c,
+            id: Some(b.id),
+            tape: true,
+            depth: 0.0,
+        });
+    }
+    // Far to near for the faces that can overlap; fronts last.
+    quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
+    quads.extend(fronts);
+    let light = {
+        let l = [-0.35, 0.8, -0.5];
+        let n: f64 = l[0] * l[0] + l[1] * l[1] + l[2] * l[2];
+        let n = n.sqrt();
+        [l[0] / n, l[1] / n, l[2] / n]
+    };
+    for q in &quads {
+        let Some(px): Option<Vec<(f64, f64)>> = q.corners.iter().map(|c| cam.project(*c)).collect()
+        else {
+            continue;
+        };
+        let lambert =
+            (q.normal[0] * light[0] + q.normal[1] * light[1] + q.normal[2] * light[2]).max(0.0);
+        let shade = 0.35 + 0.65 * lambert;
+        let (umin, umax) = px
+            .iter()
+            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+        let (vmin, vmax) = px
+            .iter()
+            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+        let u0 = umin.floor().max(0.0) as u32;
+        let u1 = (umax.ceil().min(w as f64)).max(0.0) as u32;
+        let v0 = vmin.floor().max(0.0) as u32;
+        let v1 = (vmax.ceil().min(h as f64)).max(0.0) as u32;
+        let id = q.id.map(|i| (i + 1).min(u16::MAX as u32) as u16);
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
+                let Some((a, b)) = quad_coords(&px, pu, pv) else {
+                    continue;
+                };
+                let mut col = q.colour;
+                // Cardboard fibre: faint stripes along the face.
+                let fibre = 1.0 + 0.04 * ((b * 90.0).sin() * (a * 7.0).cos());
+                if q.tape && (a - 0.5).abs() < 0.06 {
+                    col = [200.0, 180.0, 140.0];
+                }
+                let rgb = col.map(|c| (c * shade * fibre).clamp(0.0, 255.0) as u8);
+                img.put_pixel(u, v, Rgb(rgb));
+                let k = (v * w + u) as usize;
+                ids[k] = id.unwrap_or(0);
+            }
+        }
+    }
+    (img, ids)
+}
+
+/// Coordinates (a along edge 0→1, b along edge 0→3) of a pixel inside a convex quad, or None.
+fn quad_coords(p: &[(f64, f64)], u: f64, v: f64) -> Option<(f64, f64)> {
+    // Inside test: same side of all four edges.
+    let mut sign = 0.0;
+    for i in 0..4 {
+        let (ax, ay) = p[i];
+        let (bx, by) = p[(i + 1) % 4];
+        let cross = (bx - ax) * (v - ay) - (by - ay) * (u - ax);
+        if cross.abs() < 1e-12 {
+            continue;
+        }
+        if sign == 0.0 {
+            sign = cross.signum();
+        } else if cross.signum() != sign {
+            return None;
+        }
+    }
+    // Approximate bilinear coordinates from the parallelogram of edges 0→1 and 0→3.
+    let (ox, oy) = p[0];
+    let (ex, ey) = (p[1].0 - ox, p[1].1 - oy);
+    let (fx, fy) = (p[3].0 - ox, p[3].1 - oy);
+    let det = ex * fy - ey * fx;
+    if det.abs() < 1e-12 {
+        return None;
+    }
+    let (dx, dy) = (u - ox, v - oy);
+    Some(((dx * fy - dy * fx) / det, (ex * dy - ey * dx) / det))
+}
+
+/// Frames from a folder: every `.png` in name order, each checked against the camera size.
+pub fn read_dir_frames(dir: &Path, camera: Camera) -> Result<Vec<Frame>, CaptureError> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|source| CaptureError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .collect();
+    paths.sort();
+    paths
+        .into_iter()
+        .enumerate()
+        .map(|(i, path)| {
+            let image = image::open(&path)
+                .map_err(|source| CaptureError::Image {
+                    path: path.clone(),
+                    source,
+                })?
+                .to_rgb8();
+            if image.width() != camera.width || image.height() != camera.height {
+                return Err(CaptureError::WrongSize {
+                    path,
+                    got_w: image.width(),
+                    got_h: image.height(),
+                    want_w: camera.width,
+                    want_h: camera.height,
+                });
+            }
+            Ok(Frame {
+                seq: i as u64,
+                image,
+                instance_ids: None,
+                camera,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn projection_and_unprojection_agree_on_the_front_plane() {
+        let mut c = Camera::facing(2.8, 2.2, 1280, 720);
+        c.yaw = 0.004;
+        c.pitch = -0.003;
+        c.pos[0] += 0.01;
+        for p in [[0.1, 0.2], [1.4, 1.1], [2.7, 2.0]] {
+            let (u, v) = c.project([p[0], p[1], 0.0]).unwrap();
+            let (x, y) = c.unproject_front(u, v).unwrap();
+            assert!((x - p[0]).abs() < 1e-9 && (y - p[1]).abs() < 1e-9);
+        }
+        // 2–5 mm per pixel on the front plane.
+        let (u0, _) = c.project([1.0, 1.0, 0.0]).unwrap();
+        let (u1, _) = c.project([2.0, 1.0, 0.0]).unwrap();
+        assert!((200.0..500.0).contains(&(u1 - u0)), "{}", u1 - u0);
+        // The whole shelf is in view.
+        for p in [[0.0, 0.0, 0.0], [2.8, 2.2, 0.0], [0.0, 2.2, 0.6]] {
+            let (u, v) = c.project(p).unwrap();
+            assert!(
+                (0.0..1280.0).contains(&u) && (0.0..720.0).contains(&v),
+                "{p:?} at {u},{v}"
+            );
+        }
+    }
+}

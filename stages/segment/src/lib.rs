@@ -1,0 +1,138 @@
+//! The segment stage: the front faces of the boxes in a frame, in pixels and in shelf
+//! coordinates.
+//!
+//! [`Segmenter::SimTruth`] reads the simulator's instance ids — a **test oracle**, not
+//! perception: every output says so (`oracle: true`). The real model (YOLOv8-seg through ort)
+//! is the next issue. A face's shelf rectangle is its pixel box mapped onto the front plane
+//! through the calibrated camera, so it carries the pixel quantisation (~2.5 mm at rack
+//! distance) like a real segmenter's output would.
+
+use stackpick_capture::Frame;
+use stackpick_schemas::FaceRect;
+
+/// One detected front face.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// Pixel box `[u0, u1) × [v0, v1)`.
+    pub px: [u32; 4],
+    /// The face on the shelf front plane (m).
+    pub face: FaceRect,
+    /// Pixels of the face's mask.
+    pub area_px: u32,
+}
+
+/// What the segment stage says of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segmentation {
+    pub frame_seq: u64,
+    pub segmenter: &'static str,
+    /// True for a test oracle (simulator ground truth), never for a model.
+    pub oracle: bool,
+    pub detections: Vec<Detection>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SegmentError {
+    #[error(
+        "frame {0} carries no instance ids: the sim-truth segmenter only works on simulated frames"
+    )]
+    NoInstanceIds(u64),
+    #[error("frame {seq}: instance buffer has {got} entries for a {w}×{h} image")]
+    BadInstanceBuffer {
+        seq: u64,
+        got: usize,
+        w: u32,
+        h: u32,
+    },
+}
+
+/// The segmenters there are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Segmenter {
+    /// The simulator's instance ids (test oracle).
+    SimTruth,
+}
+
+impl Segmenter {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Segmenter::SimTruth => "sim-truth",
+        }
+    }
+
+    pub fn segment(&self, frame: &Frame) -> Result<Segmentation, SegmentError> {
+        match self {
+            Segmenter::SimTruth => sim_truth(frame),
+        }
+    }
+}
+
+/// Faces from the instance ids: each id's pixel bounding box, mapped to the front plane.
+pub fn sim_truth(frame: &Frame) -> Result<Segmentation, SegmentError> {
+    let ids = frame
+        .instance_ids
+        .as_ref()
+        .ok_or(SegmentError::NoInstanceIds(frame.seq))?;
+    let (w, h) = (frame.image.width(), frame.image.height());
+    if ids.len() != (w * h) as usize {
+        return Err(SegmentError::BadInstanceBuffer {
+            seq: frame.seq,
+            got: ids.len(),
+            w,
+            h,
+        });
+    }
+    let mut boxes: std::collections::BTreeMap<u16, [u32; 5]> = Default::default();
+    for v in 0..h {
+        for u in 0..w {
+            let id = ids[(v * w + u) as usize];
+            if id == 0 {
+                continue;
+            }
+            let e = boxes.entry(id).or_insert([u32::MAX, u32::MAX, 0, 0, 0]);
+            e[0] = e[0].min(u);
+            e[1] = e[1].min(v);
+            e[2] = e[2].max(u + 1);
+            e[3] = e[3].max(v + 1);
+            e[4] += 1;
+        }
+    }
+    let cam = frame.camera;
+    let detections = boxes
+        .into_iter()
+        .filter_map(|(id, [u0, v0, u1, v1, n])| {
+            // Pixel edges onto the plane: left/right from the middle row, top/bottom from the
+            // middle column (the camera is nearly square to the shelf).
+            let (um, vm) = ((u0 + u1) as f64 / 2.0, (v0 + v1) as f64 / 2.0);
+            let (xl, _) = cam.unproject_front(u0 as f64, vm)?;
+            let (xr, _) = cam.unproject_front(u1 as f64, vm)?;
+            let (_, yt) = cam.unproject_front(um, v0 as f64)?;
+            let (_, yb) = cam.unproject_front(um, v1 as f64)?;
+            Some(Detection {
+                px: [u0, v0, u1, v1],
+                face: FaceRect {
+                    id: id as u32 - 1,
+                    x: xl,
+                    y: yb,
+                    w: xr - xl,
+                    h: yt - yb,
+                },
+                area_px: n,
+            })
+        })
+        .collect();
+    Ok(Segmentation {
+        frame_seq: frame.seq,
+        segmenter: "sim-truth",
+        oracle: true,
+        detections,
+    })
+}
+
+/// The box whose face contains pixel (u, v) — the paper's "direct teaching" selection.
+pub fn box_at(seg: &Segmentation, u: u32, v: u32) -> Option<u32> {
+    seg.detections
+        .iter()
+        .find(|d| u >= d.px[0] && u < d.px[2] && v >= d.px[1] && v < d.px[3])
+        .map(|d| d.face.id)
+}
