@@ -231,8 +231,11 @@ pub fn read(path: &Path) -> Result<Recording> {
                     rec.truncated = true;
                     break;
                 }
+                if k == 0 && matches!(e, mcap::McapError::BadMagic) {
+                    bail!("{}: not an MCAP file ({e})", path.display());
+                }
                 bail!(
-                    "{}: record after message {k} is unreadable: {e}",
+                    "{}: the record after message {k} is unreadable ({e}); the file is corrupt",
                     path.display()
                 );
             }

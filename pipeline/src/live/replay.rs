@@ -8,6 +8,10 @@ use stackpick_schemas::events::{Body, Event, Order};
 use super::record::Recording;
 use super::{Steps, classified_body, segmented_body};
 
+/// Relative tolerance on numbers when comparing decisions (verdicts, ids and plans compare
+/// exactly): ONNX Runtime may pick other kernels on another CPU.
+pub const FLOAT_TOLERANCE: f64 = 1e-6;
+
 /// One difference between the recording and now.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Diff {
@@ -67,7 +71,7 @@ fn compare(
         now.as_ref().map(|b| serde_json::to_value(b).expect("json")),
     );
     let equal = match (&r, &n) {
-        (Some(a), Some(b)) => same(a, b, 1e-9),
+        (Some(a), Some(b)) => same(a, b, FLOAT_TOLERANCE),
         (None, None) => true,
         _ => false,
     };
@@ -93,7 +97,7 @@ fn compare(
 /// The fields where two values differ: `path: recorded → now`.
 fn paths(at: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
     use serde_json::Value::*;
-    if same(a, b, 1e-9) {
+    if same(a, b, FLOAT_TOLERANCE) {
         return;
     }
     match (a, b) {

@@ -560,3 +560,24 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod dir_tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_of_the_wrong_size_is_refused_naming_the_file() {
+        let tmp = std::env::temp_dir().join(format!("stackpick-frames-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp).unwrap();
+        let cam = Camera::facing(2.0, 2.0, 64, 48);
+        RgbImage::new(64, 48).save(tmp.join("a.png")).unwrap();
+        assert_eq!(read_dir_frames(&tmp, cam).unwrap().len(), 1);
+        RgbImage::new(32, 48).save(tmp.join("b.png")).unwrap();
+        let e = read_dir_frames(&tmp, cam).unwrap_err().to_string();
+        assert!(
+            e.contains("b.png") && e.contains("32×48") && e.contains("64×48"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&tmp).ok();
+    }
+}

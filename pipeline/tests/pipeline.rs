@@ -1,0 +1,280 @@
+//! The pipeline end to end (in process): runs on the simulated rack, golden recordings
+//! replayed as regression tests, an independent MCAP reader, and bad input.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_stackpick"))
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().current_dir(root()).args(args).output().expect("runs")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    o
+}
+
+fn json_of(o: &Output) -> serde_json::Value {
+    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
+}
+
+const GOLDEN: [&str; 3] = ["direct", "set-aside", "multi-target"];
+
+#[test]
+fn golden_recordings_replay_without_a_difference() {
+    for g in GOLDEN {
+        let path = format!("recordings/{g}.mcap");
+        let v = json_of(&ok(&["replay", &path, "--check", "--json"]));
+        assert_eq!(v["orders"], 1, "{g}: {v}");
+        assert!(v["decisions"].as_u64().unwrap() >= 4, "{g}: {v}");
+        assert_eq!(v["diffs"].as_array().unwrap().len(), 0, "{g}: {v}");
+        assert_eq!(v["truncated"], false);
+    }
+}
+
+#[test]
+fn the_goldens_show_what_they_are_named_for() {
+    let fold = |g: &str| -> serde_json::Value {
+        let tmp = tempfile::tempdir().unwrap();
+        let rec = tmp.path().join("r.mcap");
+        let v = json_of(&ok(&[
+            "run",
+            "--config",
+            &format!("recordings/{g}.toml"),
+            "--record",
+            rec.to_str().unwrap(),
+            "--json",
+        ]));
+        v["orders"][0].clone()
+    };
+    let d = fold("direct");
+    assert_eq!(d["stable"], true);
+    assert!(d["set_aside"].as_array().unwrap().is_empty());
+    let s = fold("set-aside");
+    assert_eq!(s["stable"], false);
+    assert!(!s["set_aside"].as_array().unwrap().is_empty());
+    assert_eq!(s["collapsed"], false);
+    let m = fold("multi-target");
+    assert_eq!(m["picked"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn a_replay_names_the_order_and_stage_that_changed() {
+    let o = run(&[
+        "replay",
+        "recordings/set-aside.mcap",
+        "--check",
+        "--planner",
+        "graph-g",
+    ]);
+    assert!(!o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("order 1 · stage plan differs"), "{out}");
+    assert!(out.contains("plan.planner: \"min\" → \"graph-g\""), "{out}");
+}
+
+fn python_mcap() -> Option<PathBuf> {
+    // The independent reader: the PyPI `mcap` package, installed next to the build.
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pymcap");
+    if !dir.join("mcap").exists() {
+        let st = Command::new("python3")
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "--target",
+            ])
+            .arg(&dir)
+            .arg("mcap==1.2.2")
+            .status()
+            .ok()?;
+        if !st.success() {
+            return None;
+        }
+    }
+    Some(dir)
+}
+
+#[test]
+fn recordings_open_with_an_independent_reader() {
+    let dir = python_mcap().expect("pip install mcap (PyPI) for the independent reader");
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], 'rb') as f:
+    r = make_reader(f)
+    s = r.get_summary()
+    chans = {c.topic: (c.message_encoding, s.schemas[c.schema_id].name) for c in s.channels.values()}
+    types = []
+    for schema, channel, message in r.iter_messages():
+        if channel.topic.startswith('/events/'):
+            types.append(json.loads(message.data)['body']['type'])
+    print(json.dumps({"channels": chans, "types": types}))
+"#;
+    for g in GOLDEN {
+        let o = Command::new("python3")
+            .env("PYTHONPATH", &dir)
+            .arg("-c")
+            .arg(script)
+            .arg(root().join(format!("recordings/{g}.mcap")))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let ch = &v["channels"];
+        assert_eq!(ch["/rack/frame"][0], "protobuf");
+        assert_eq!(ch["/rack/frame"][1], "foxglove.RawImage");
+        assert_eq!(ch["/complement/image"][1], "foxglove.RawImage");
+        assert_eq!(ch["/events/plan"][0], "json");
+        let types: Vec<&str> = v["types"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t.as_str().unwrap())
+            .collect();
+        for t in [
+            "run_started",
+            "order_received",
+            "frame_captured",
+            "segmented",
+            "complement_made",
+            "classified",
+            "planned",
+            "executed",
+            "order_done",
+        ] {
+            assert_eq!(
+                types.iter().filter(|x| **x == t).count(),
+                1,
+                "{g}: {t} in {types:?}"
+            );
+        }
+    }
+}
+
+fn config(dir: &Path, orders: &str) -> PathBuf {
+    let p = dir.join("rack.toml");
+    fs::write(
+        &p,
+        format!(
+            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
+            dir.join("run.mcap").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [99]\n[[orders]]\nid = 3\npixels = [[320, 300]]\n[[orders]]\nid = 4\npixels = [[2, 2]]\n",
+    );
+    let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
+    let orders = v["orders"].as_array().unwrap();
+    assert_eq!(orders.len(), 4);
+    assert!(orders[0]["failed"].is_null());
+    assert_eq!(orders[0]["picked"], serde_json::json!([15]));
+    let f = orders[1]["failed"].as_str().unwrap();
+    assert!(
+        f.contains("segment") && f.contains("99") && f.contains("not in frame"),
+        "{f}"
+    );
+    assert!(
+        orders[2]["failed"].is_null(),
+        "the next order still runs: {}",
+        orders[2]
+    );
+    assert!(!orders[2]["picked"].as_array().unwrap().is_empty());
+    let f = orders[3]["failed"].as_str().unwrap();
+    assert!(
+        f.contains("pixel (2, 2)") && f.contains("shows no box"),
+        "{f}"
+    );
+    // The recording replays, failures included.
+    let rec = tmp.path().join("run.mcap");
+    let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
+    assert_eq!(r["orders"], 4);
+    assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
+}
+
+#[test]
+fn cut_off_and_corrupt_recordings_are_reported_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [3]\n[[orders]]\nid = 3\ntargets = [14]\n",
+    );
+    ok(&["run", "--config", cfg.to_str().unwrap()]);
+    let full = fs::read(tmp.path().join("run.mcap")).unwrap();
+    // Cut off as a crash would leave it: everything up to the last complete chunk reads.
+    let cut = tmp.path().join("cut.mcap");
+    fs::write(&cut, &full[..full.len() * 7 / 10]).unwrap();
+    let v = json_of(&ok(&["replay", cut.to_str().unwrap(), "--json"]));
+    assert_eq!(v["truncated"], true, "{v}");
+    assert!(v["orders"].as_u64().unwrap() >= 1, "{v}");
+    // Not an MCAP file at all.
+    let bad = tmp.path().join("bad.mcap");
+    fs::write(&bad, b"this is not a recording").unwrap();
+    let o = run(&["replay", bad.to_str().unwrap(), "--check"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad.mcap") && err.contains("not an MCAP file"),
+        "{err}"
+    );
+    // Garbage in the middle of a good one.
+    let mut broken = full.clone();
+    let mid = broken.len() / 2;
+    for b in &mut broken[mid..mid + 64] {
+        *b = 0xA5;
+    }
+    let p = tmp.path().join("broken.mcap");
+    fs::write(&p, &broken).unwrap();
+    let o = run(&["replay", p.to_str().unwrap(), "--check"]);
+    assert!(
+        !o.status.success(),
+        "a corrupted recording must not replay as good"
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("broken.mcap"), "{err}");
+}
+
+#[test]
+fn bad_configs_name_the_file_and_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("rack.toml");
+    fs::write(&p, "[rack]\nseed = 11\ncolour = 3\n").unwrap();
+    let o = run(&["run", "--config", p.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("rack.toml") && err.contains("colour"), "{err}");
+    fs::write(&p, "[rack]\nseed = 11\n[stages]\nnoise_m = 2.0\n").unwrap();
+    let err =
+        String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
+    assert!(err.contains("noise_m"), "{err}");
+    fs::write(&p, "[rack]\nseed = 11\n[[orders]]\nid = 5\n").unwrap();
+    let err =
+        String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
+    assert!(err.contains("orders") && err.contains("id 5"), "{err}");
+    // Nothing half-written.
+    assert!(!Path::new("out/run.mcap.partial").exists());
+}
