@@ -3,6 +3,7 @@
 mod assessors;
 mod cnn;
 mod commands;
+mod ipc;
 mod live;
 mod output;
 mod plots;
@@ -45,6 +46,8 @@ enum Command {
     /// The pipeline on the simulated rack (capture → segment → complement → classify → plan →
     /// execute), every event recorded to MCAP.
     Run(commands::run::Args),
+    /// One stage process of `run --processes` (started by the supervisor).
+    Stage(ipc::StageArgs),
     /// Recorded frames and orders through the current stages; `--check` compares every
     /// decision with the recording.
     Replay(commands::replay::Args),
@@ -82,6 +85,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => commands::train::run(a),
         Command::Plan(a) => commands::plan::run(a),
         Command::Run(a) => commands::run::run(a),
+        Command::Stage(a) => ipc::run_stage(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),
         Command::Bench(a) => commands::bench::run(a),

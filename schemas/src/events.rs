@@ -10,6 +10,10 @@ use crate::{FaceRect, Plan, Shelf, StepKind};
 /// Version of the event and message layouts; bumped on any change.
 pub const EVENT_SCHEMA_VERSION: u32 = 1;
 
+fn one() -> u32 {
+    1
+}
+
 /// What every event carries.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Meta {
@@ -20,6 +24,9 @@ pub struct Meta {
     pub stamp_ns: u64,
     /// The order it belongs to.
     pub order: u64,
+    /// Attempt of the order (1, or more after a stage crashed mid-order).
+    #[serde(default = "one")]
+    pub attempt: u32,
     /// Sequence numbers of the events it was derived from.
     pub parents: Vec<u64>,
     /// The stage that emitted it.
@@ -104,6 +111,17 @@ pub enum Body {
     Executed {
         steps: Vec<StepResult>,
         collapsed_at: Option<usize>,
+    },
+    /// A stage process is up and listening.
+    StageReady {
+        stage: String,
+        pid: u32,
+    },
+    /// A stage process died and was started again; its in-flight order is retried.
+    StageRestarted {
+        stage: String,
+        status: String,
+        retry_attempt: u32,
     },
     /// The order failed at a stage; nothing after it ran.
     OrderFailed {

@@ -23,10 +23,13 @@ pub const MAX_STEPS: usize = 96;
 #[type_name("stackpick::MsgHeader")]
 pub struct MsgHeader {
     pub schema_version: u32,
-    pub n_parents: u32,
+    /// Attempt of the order (a retry after a stage crashed is attempt 2, …).
+    pub attempt: u32,
     pub seq: u64,
     pub stamp_ns: u64,
     pub order: u64,
+    pub n_parents: u32,
+    pub _pad: u32,
     pub parents: [u64; MAX_PARENTS],
 }
 
@@ -47,6 +50,11 @@ pub struct FrameHeader {
     /// Bytes of RGB8 pixels in the slice; an instance-id plane (u16 per pixel) may follow.
     pub rgb_len: u64,
     pub ids_len: u64,
+    /// The order the frame was taken for.
+    pub n_targets: u32,
+    pub n_pixels: u32,
+    pub targets: [u32; MAX_TARGETS],
+    pub pixels: [[u32; 2]; MAX_TARGETS],
 }
 
 /// An order.
@@ -87,6 +95,74 @@ pub struct FacesMsg {
     pub _pad: u32,
     pub targets: [u32; MAX_TARGETS],
     pub faces: [FaceRecord; MAX_FACES],
+}
+
+/// User header of a complement image slice (RGB8): the faces that remain, for the assessors.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("stackpick::ComplementHeader")]
+pub struct ComplementHeader {
+    pub msg: MsgHeader,
+    pub frame: u64,
+    pub width: u32,
+    pub height: u32,
+    pub n_faces: u32,
+    pub _pad: u32,
+    pub faces: [FaceRecord; MAX_FACES],
+}
+
+/// One box of the simulated world, as the camera is to draw it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::WorldBox")]
+pub struct WorldBox {
+    pub id: u32,
+    pub _pad: u32,
+    pub x: f64,
+    pub y: f64,
+    pub w: f64,
+    pub h: f64,
+    pub d: f64,
+}
+
+/// The simulated world's boxes, sent to the capture stage to draw a frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("stackpick::WorldState")]
+pub struct WorldState {
+    pub msg: MsgHeader,
+    pub shelf: [f64; 3],
+    pub side_walls: u32,
+    pub n_boxes: u32,
+    pub boxes: [WorldBox; MAX_FACES],
+    /// The order the frame is for (copied into the frame).
+    pub order: OrderMsg,
+}
+
+/// A robot command: kind 0 = set aside, 1 = pick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::RobotCmd")]
+pub struct RobotCmd {
+    pub msg: MsgHeader,
+    pub kind: u32,
+    pub box_id: u32,
+}
+
+/// Most boxes a robot acknowledgement reports as moved.
+pub const MAX_MOVED: usize = 32;
+
+/// What a robot command did. `ok` 0: refused (stale attempt, unknown box).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("stackpick::RobotAck")]
+pub struct RobotAck {
+    pub msg: MsgHeader,
+    pub box_id: u32,
+    pub ok: u32,
+    pub n_moved: u32,
+    pub _pad: u32,
+    pub moved: [u32; MAX_MOVED],
 }
 
 /// Output of the classify stage.
@@ -132,6 +208,20 @@ pub struct ExecutedMsg {
     /// Index of the step after which boxes moved, or u32::MAX.
     pub collapsed_at: u32,
     pub steps: [StepRecord; MAX_STEPS],
+}
+
+impl Default for ComplementHeader {
+    fn default() -> Self {
+        Self {
+            msg: MsgHeader::default(),
+            frame: 0,
+            width: 0,
+            height: 0,
+            n_faces: 0,
+            _pad: 0,
+            faces: [FaceRecord::default(); MAX_FACES],
+        }
+    }
 }
 
 #[cfg(test)]

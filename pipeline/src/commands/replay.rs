@@ -61,6 +61,7 @@ pub fn run(a: Args) -> Result<()> {
         "diffs": report.diffs.iter().map(|d| json!({"order": d.order, "stage": d.stage,
             "fields": d.fields, "recorded": d.recorded, "now": d.now})).collect::<Vec<_>>(),
         "truncated": rec.truncated,
+        "incomplete_orders": report.incomplete_orders,
         "replay_s": wall,
         "recorded_s": recorded_s,
         "speed_vs_real_time": if wall > 0.0 { recorded_s / wall } else { f64::NAN },

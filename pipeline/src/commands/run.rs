@@ -19,6 +19,16 @@ pub struct Args {
     /// Write the recording here instead of the config's `[record] path`.
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Run every stage as its own process on iceoryx2 (supervised, restarted on a crash);
+    /// without it the stages run as threads of this process over crossbeam channels.
+    #[arg(long)]
+    pub processes: bool,
+    /// Fault injection for tests (with --processes): SIGKILL this stage mid-order …
+    #[arg(long, requires = "processes")]
+    pub kill_stage: Option<String>,
+    /// … during this order.
+    #[arg(long, requires = "kill_stage")]
+    pub kill_at_order: Option<u64>,
     /// Print the orders' outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -67,6 +77,7 @@ pub fn print_summary(out: &[OrderSummary]) {
     for s in out {
         match &s.failed {
             Some(f) => println!("order {}: FAILED at {f}", s.order),
+            None if !s.finished => println!("order {}: INCOMPLETE (stopped mid-order)", s.order),
             None => println!(
                 "order {}: targets {:?}; complement {} (p {:.2}); {}; set aside {:?}, picked {:?}{}",
                 s.order,
@@ -92,9 +103,30 @@ pub fn print_summary(out: &[OrderSummary]) {
 
 pub fn run(a: Args) -> Result<()> {
     let c = RunConfig::read(&a.config)?;
-    let (out, path) = run_config(&c, a.record)?;
+    let mut restarts = 0;
+    let (out, path) = if a.processes {
+        let path = a.record.clone().unwrap_or_else(|| c.record.path.clone());
+        let chaos = a.kill_stage.clone().map(|stage| crate::ipc::Chaos {
+            stage,
+            order: a.kill_at_order.unwrap_or(1),
+        });
+        let r = crate::ipc::run_processes(&a.config, &c, &path, chaos)?;
+        restarts = r.restarts;
+        if r.interrupted {
+            eprintln!(
+                "stopped by a signal; every stage shut down, the recording is complete up to here"
+            );
+        }
+        (fold(&read(&r.recording)?.events), r.recording)
+    } else {
+        run_config(&c, a.record)?
+    };
     if a.json {
-        print_json(&json!({"orders": out, "recording": path.display().to_string()}));
+        print_json(
+            &json!({"orders": out, "recording": path.display().to_string(),
+                           "transport": if a.processes { "iceoryx2" } else { "crossbeam" },
+                           "restarts": restarts}),
+        );
     } else {
         print_summary(&out);
         println!("recording: {}", path.display());

@@ -179,6 +179,7 @@ impl Clock {
                 seq: self.seq.fetch_add(1, Ordering::SeqCst),
                 stamp_ns: self.start.elapsed().as_nanos() as u64,
                 order,
+                attempt: 1,
                 parents: parents.to_vec(),
                 stage: stage.to_owned(),
             },
@@ -264,6 +265,9 @@ pub struct OrderSummary {
     pub collapsed: bool,
     pub failed: Option<String>,
     pub explanation: Option<String>,
+    /// The order reached its end (done or failed).
+    #[serde(default)]
+    pub finished: bool,
 }
 
 /// Runs `orders` one after the other through the stages as threads joined by crossbeam
@@ -385,6 +389,7 @@ pub fn run_in_process(
                 collapsed: false,
                 failed: Some(format!("{}: {}", f.stage, f.error)),
                 explanation: None,
+                finished: true,
             })
             .ok();
         }
@@ -577,6 +582,7 @@ pub fn run_in_process(
                             collapsed: x.collapsed_at.is_some(),
                             failed: None,
                             explanation: Some(plan.explanation.clone()),
+                            finished: true,
                         })
                         .ok();
                     }
@@ -666,9 +672,19 @@ pub fn run_started(c: &RunConfig, shelf: Shelf, friction: f64) -> Body {
 /// The state of every order, folded from the events alone (in sequence order).
 pub fn fold(events: &[Event]) -> Vec<OrderSummary> {
     let mut orders: std::collections::BTreeMap<u64, OrderSummary> = Default::default();
+    // Only the latest attempt of an order counts (earlier ones were given up after a crash).
+    let mut latest: std::collections::BTreeMap<u64, u32> = Default::default();
+    for e in events {
+        let a = latest.entry(e.meta.order).or_insert(0);
+        *a = (*a).max(e.meta.attempt);
+    }
     let mut sorted: Vec<&Event> = events.iter().collect();
     sorted.sort_by_key(|e| e.meta.seq);
     for e in sorted {
+        if e.meta.attempt != latest[&e.meta.order] && !matches!(e.body, Body::OrderReceived { .. })
+        {
+            continue;
+        }
         let id = e.meta.order;
         let entry = || OrderSummary {
             order: id,
@@ -681,6 +697,7 @@ pub fn fold(events: &[Event]) -> Vec<OrderSummary> {
             collapsed: false,
             failed: None,
             explanation: None,
+            finished: false,
         };
         match &e.body {
             Body::OrderReceived { order } => {
@@ -716,14 +733,20 @@ pub fn fold(events: &[Event]) -> Vec<OrderSummary> {
                 if let Some(s) = orders.get_mut(&id) {
                     s.picked = picked.clone();
                     s.set_aside = set_aside.clone();
+                    s.finished = true;
                 }
             }
             Body::OrderFailed { stage, error } => {
                 if let Some(s) = orders.get_mut(&id) {
                     s.failed = Some(format!("{stage}: {error}"));
+                    s.finished = true;
                 }
             }
-            Body::RunStarted { .. } | Body::FrameCaptured { .. } | Body::ComplementMade { .. } => {}
+            Body::RunStarted { .. }
+            | Body::FrameCaptured { .. }
+            | Body::ComplementMade { .. }
+            | Body::StageReady { .. }
+            | Body::StageRestarted { .. } => {}
         }
     }
     orders.into_values().collect()

@@ -27,6 +27,8 @@ pub struct Diff {
 #[derive(Debug, Default)]
 pub struct ReplayReport {
     pub orders: usize,
+    /// Orders the recording holds no outcome for (stopped or cut off mid-order).
+    pub incomplete_orders: Vec<u64>,
     pub decisions: usize,
     pub diffs: Vec<Diff>,
 }
@@ -65,6 +67,10 @@ fn compare(
     rec_body: Option<&Body>,
     now: Option<Body>,
 ) {
+    if rec_body.is_none() && report.incomplete_orders.contains(&order) {
+        // The recording stops before this stage (stopped by a signal or cut off).
+        return;
+    }
     report.decisions += 1;
     let (r, n) = (
         rec_body.map(|b| serde_json::to_value(b).expect("json")),
@@ -147,7 +153,16 @@ pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
         .collect();
     for order in orders {
         report.orders += 1;
-        let events = by_order(order.id);
+        // The latest attempt of the order (earlier ones were given up after a crash).
+        let all = by_order(order.id);
+        let last = all.iter().map(|e| e.meta.attempt).max().unwrap_or(1);
+        let events: Vec<&Event> = all.into_iter().filter(|e| e.meta.attempt == last).collect();
+        if !events
+            .iter()
+            .any(|e| matches!(e.body, Body::OrderDone { .. } | Body::OrderFailed { .. }))
+        {
+            report.incomplete_orders.push(order.id);
+        }
         let Some((frame_no, w, h, cam)) = events.iter().find_map(|e| match &e.body {
             Body::FrameCaptured {
                 frame,

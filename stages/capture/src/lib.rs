@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use stackpick_schemas::{BoxSpec, Scene};
+use stackpick_schemas::{BoxSpec, Scene, Shelf};
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::physics::{BoxPose, motion};
 use stackpick_twin::{PhysicsConfig, Twin};
@@ -250,27 +250,19 @@ impl SimRack {
         })
     }
 
-    /// The camera of frame `seq`: nominal pose plus a seeded jitter.
+    /// The camera of frame `seq`.
     pub fn camera_for(&self, seq: u64) -> Camera {
-        let mut c = Camera::facing(
-            self.scene.shelf.width,
-            self.scene.shelf.height,
-            self.camera.width,
-            self.camera.height,
-        );
-        let mut rng = Pcg64Mcg::seed_from_u64(mix_seed(self.seed, seq));
-        let j = self.camera.jitter_m;
-        let r = self.camera.jitter_rad;
-        if j > 0.0 {
-            for p in &mut c.pos {
-                *p += rng.random_range(-j..=j);
-            }
-        }
-        if r > 0.0 {
-            c.yaw = rng.random_range(-r..=r);
-            c.pitch = rng.random_range(-r..=r);
-        }
-        c
+        camera_for(&self.scene.shelf, &self.camera, self.seed, seq)
+    }
+
+    /// The camera settings.
+    pub fn camera_config(&self) -> CameraConfig {
+        self.camera
+    }
+
+    /// Seed of the camera jitter and textures.
+    pub fn seed(&self) -> u64 {
+        self.seed
     }
 
     /// Takes a picture.
@@ -279,7 +271,7 @@ impl SimRack {
         self.frames += 1;
         let camera = self.camera_for(seq);
         let boxes = self.current_boxes();
-        let (image, ids) = render(&self.scene, &boxes, &camera, self.seed);
+        let (image, ids) = render(&self.scene.shelf, &boxes, &camera, self.seed);
         Frame {
             seq,
             image,
@@ -287,6 +279,24 @@ impl SimRack {
             camera,
         }
     }
+}
+
+/// The camera of frame `seq`: the nominal pose for the shelf plus a seeded jitter.
+pub fn camera_for(shelf: &Shelf, cfg: &CameraConfig, seed: u64, seq: u64) -> Camera {
+    let mut c = Camera::facing(shelf.width, shelf.height, cfg.width, cfg.height);
+    let mut rng = Pcg64Mcg::seed_from_u64(mix_seed(seed, seq));
+    let j = cfg.jitter_m;
+    let r = cfg.jitter_rad;
+    if j > 0.0 {
+        for p in &mut c.pos {
+            *p += rng.random_range(-j..=j);
+        }
+    }
+    if r > 0.0 {
+        c.yaw = rng.random_range(-r..=r);
+        c.pitch = rng.random_range(-r..=r);
+    }
+    c
 }
 
 fn hash(a: u64, b: u64) -> f64 {
@@ -321,11 +331,11 @@ struct Quad {
 
 /// Renders the picture and the instance ids: shelf (back wall, floor, uprights), then every
 /// box's visible top and side faces far to near, then the front faces (which never overlap).
-pub fn render(scene: &Scene, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (RgbImage, Vec<u16>) {
+pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (RgbImage, Vec<u16>) {
     let (w, h) = (cam.width, cam.height);
     let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
     let mut ids = vec![0u16; (w * h) as usize];
-    let s = scene.shelf;
+    let s = *shelf;
     let mut quads: Vec<Quad> = Vec::new();
     let grey = [110.0, 112.0, 118.0];
     // Back wall, floor and ceiling of the bay, uprights.

@@ -35,7 +35,7 @@ pub enum ExecuteError {
 }
 
 /// A robot at the rack.
-pub trait Robot: Send {
+pub trait Robot {
     /// Pulls box `id` out and puts it in the buffer.
     fn set_aside(&mut self, id: u32) -> Result<StepDone, ExecuteError>;
     /// Pulls target `id` out for the order.

@@ -1,0 +1,250 @@
+//! The pipeline as real processes on iceoryx2 (each run in its own iceoryx2 prefix): same
+//! outcomes as in process, a stage killed with SIGKILL mid-order, SIGTERM shutdown.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_stackpick"))
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = bin().current_dir(root()).args(args).output().expect("runs");
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    o
+}
+
+fn json_of(o: &Output) -> serde_json::Value {
+    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
+}
+
+fn config(dir: &Path, orders: &str) -> PathBuf {
+    let p = dir.join("rack.toml");
+    fs::write(
+        &p,
+        format!(
+            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
+            dir.join("run.mcap").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+const ORDERS: &str = "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [3]\n[[orders]]\nid = 3\ntargets = [99]\n[[orders]]\nid = 4\npixels = [[320, 300]]\n";
+
+fn outcomes(v: &serde_json::Value) -> Vec<(u64, String, String, String)> {
+    v["orders"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            (
+                o["order"].as_u64().unwrap(),
+                o["picked"].to_string(),
+                o["set_aside"].to_string(),
+                // The stage that failed, not the message (frame numbers move with a retry).
+                o["failed"]
+                    .as_str()
+                    .map(|f| f.split(':').next().unwrap_or("").to_owned())
+                    .unwrap_or_default(),
+            )
+        })
+        .collect()
+}
+
+/// Events of a recording counted by (order, attempt, type), read through `replay`'s reader
+/// (the independent reader is exercised in `pipeline.rs`).
+fn event_counts(rec: &Path) -> BTreeMap<(u64, u64, String), usize> {
+    let bytes = fs::read(rec).unwrap();
+    let mut out = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if !m.channel.topic.starts_with("/events/") {
+            continue;
+        }
+        let e: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let k = (
+            e["meta"]["order"].as_u64().unwrap(),
+            e["meta"]["attempt"].as_u64().unwrap(),
+            e["body"]["type"].as_str().unwrap().to_owned(),
+        );
+        *out.entry(k).or_default() += 1;
+    }
+    out
+}
+
+#[test]
+fn processes_decide_as_the_in_process_pipeline_does() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let inproc = json_of(&ok(&[
+        "run",
+        "--config",
+        config(a.path(), ORDERS).to_str().unwrap(),
+        "--json",
+    ]));
+    let procs = json_of(&ok(&[
+        "run",
+        "--config",
+        config(b.path(), ORDERS).to_str().unwrap(),
+        "--processes",
+        "--json",
+    ]));
+    assert_eq!(procs["transport"], "iceoryx2");
+    assert_eq!(inproc["transport"], "crossbeam");
+    assert_eq!(outcomes(&inproc), outcomes(&procs));
+    assert!(
+        !procs["orders"][1]["set_aside"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+    // The process recording replays (in process) without a difference.
+    let r = json_of(&ok(&[
+        "replay",
+        b.path().join("run.mcap").to_str().unwrap(),
+        "--check",
+        "--json",
+    ]));
+    assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
+    assert_eq!(r["orders"], 4);
+    // Every stage started once; every event of an order once.
+    let counts = event_counts(&b.path().join("run.mcap"));
+    assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 6);
+    for ((order, _, t), n) in &counts {
+        if *order > 0 {
+            assert_eq!(*n, 1, "order {order}: {t} recorded {n} times");
+        }
+    }
+}
+
+#[test]
+fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let clean = tempfile::tempdir().unwrap();
+    let baseline = json_of(&ok(&[
+        "run",
+        "--config",
+        config(clean.path(), ORDERS).to_str().unwrap(),
+        "--json",
+    ]));
+    for stage in ["classify", "segment"] {
+        let v = json_of(&ok(&[
+            "run",
+            "--config",
+            config(tmp.path(), ORDERS).to_str().unwrap(),
+            "--processes",
+            "--kill-stage",
+            stage,
+            "--kill-at-order",
+            "2",
+            "--json",
+        ]));
+        assert_eq!(v["restarts"], 1, "{stage}: {v}");
+        // Nothing lost: every order ends as without the crash.
+        assert_eq!(outcomes(&v), outcomes(&baseline), "{stage}");
+        let counts = event_counts(&tmp.path().join("run.mcap"));
+        assert_eq!(
+            counts.get(&(2, 2, "stage_restarted".to_owned())),
+            Some(&1),
+            "{stage}: {counts:?}"
+        );
+        // Every event exactly once; order 2 executed once (attempt 2), never by attempt 1.
+        for ((order, attempt, t), n) in &counts {
+            if *order > 0 {
+                assert_eq!(*n, 1, "{stage}: order {order} attempt {attempt}: {t} × {n}");
+            }
+        }
+        assert_eq!(counts.get(&(2, 2, "executed".to_owned())), Some(&1));
+        assert_eq!(
+            counts.get(&(2, 1, "executed".to_owned())),
+            None,
+            "{stage}: {counts:?}"
+        );
+        assert_eq!(counts.get(&(2, 2, "order_done".to_owned())), Some(&1));
+        // The 7 stage starts: 6, plus the restarted one.
+        assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 7);
+    }
+}
+
+#[test]
+fn sigterm_stops_every_process_and_finalises_the_recording() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut orders = String::new();
+    for i in 1..=40 {
+        orders.push_str(&format!("[[orders]]\nid = {i}\ntargets = [{}]\n", i % 16));
+    }
+    let cfg = config(tmp.path(), &orders);
+    let mut child = bin()
+        .current_dir(root())
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--processes",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let it get going, then ask it to stop.
+    let rec = tmp.path().join("run.mcap.partial");
+    let t = Instant::now();
+    while !rec.exists() && t.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(20),
+            "did not stop within 20 s of SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    assert!(status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("stopped by a signal"));
+    // Finalised (no longer .partial) and complete: it replays.
+    let done = tmp.path().join("run.mcap");
+    assert!(done.exists() && !rec.exists());
+    let r = json_of(&ok(&[
+        "replay",
+        done.to_str().unwrap(),
+        "--check",
+        "--json",
+    ]));
+    assert_eq!(r["truncated"], false);
+    assert!(
+        r["orders"].as_u64().unwrap() < 40,
+        "stopped before the end: {r}"
+    );
+    // No stage process of this run is left.
+    let ps = Command::new("ps").args(["-eo", "args"]).output().unwrap();
+    let ps = String::from_utf8_lossy(&ps.stdout);
+    assert!(
+        !ps.lines()
+            .any(|l| l.contains("stackpick stage") && l.contains(cfg.to_str().unwrap())),
+        "stage processes left behind"
+    );
+}
