@@ -48,6 +48,9 @@ const MAX_FRAME_BYTES: usize = 1920 * 1080 * 5;
 
 /// A node under the run's prefix.
 pub fn node(prefix: &str) -> Result<Node<Svc>> {
+    // iceoryx2 warns that it found no config file: it is not meant to (the defaults, and the
+    // prefix, are set here).
+    set_log_level(LogLevel::Error);
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes())
         .map_err(|e| anyhow!("iceoryx2 prefix {prefix:?}: {e:?}"))?;
@@ -1109,10 +1112,20 @@ pub fn run_processes(
             Ok(got)
         };
         let wait_ready = |pump: &mut dyn FnMut(&mut BTreeMap<String, bool>) -> Result<()>,
-                          ready: &mut BTreeMap<String, bool>|
+                          ready: &mut BTreeMap<String, bool>,
+                          kids: &mut Children|
          -> Result<()> {
             let t = Instant::now();
             while ready.values().any(|r| !r) {
+                for (stage, child) in kids.procs.iter_mut() {
+                    if !ready[stage]
+                        && let Ok(Some(status)) = child.try_wait()
+                    {
+                        bail!(
+                            "the {stage} stage exited ({status}) before it was ready; its error is above"
+                        );
+                    }
+                }
                 if t.elapsed() > Duration::from_secs(60) {
                     bail!(
                         "stages not ready after 60 s: {:?}",
@@ -1132,6 +1145,7 @@ pub fn run_processes(
         wait_ready(
             &mut |ready| pump(&mut recorder, &mut rack, ready, None, &mut clock).map(|_| ()),
             &mut ready,
+            &mut kids,
         )?;
         for order in &cfg.orders {
             let mut attempt = 1u32;
@@ -1214,6 +1228,7 @@ pub fn run_processes(
                                 pump(&mut recorder, &mut rack, ready, None, &mut clock).map(|_| ())
                             },
                             &mut ready,
+                            &mut kids,
                         )?;
                         attempt += 1;
                         let h = clock.header(order.id, attempt, &[parent]);
@@ -1242,7 +1257,7 @@ pub fn run_processes(
     })();
     kids.stop_all();
     let count = recorder.finish()?;
-    tracing::info!(messages = count, "recording finished");
+    tracing::debug!(messages = count, "recording finished");
     let interrupted = match result {
         Ok(()) => false,
         Err(e) if e.is::<Interrupted>() => true,

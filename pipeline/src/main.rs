@@ -46,6 +46,9 @@ enum Command {
     /// The pipeline on the simulated rack (capture → segment → complement → classify → plan →
     /// execute), every event recorded to MCAP.
     Run(commands::run::Args),
+    /// The receiving process of `bench ipc`.
+    #[command(hide = true)]
+    BenchPeer(commands::bench_ipc::PeerArgs),
     /// One stage process of `run --processes` (started by the supervisor).
     Stage(ipc::StageArgs),
     /// Recorded frames and orders through the current stages; `--check` compares every
@@ -86,6 +89,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Plan(a) => commands::plan::run(a),
         Command::Run(a) => commands::run::run(a),
         Command::Stage(a) => ipc::run_stage(a),
+        Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),
         Command::Bench(a) => commands::bench::run(a),

@@ -94,13 +94,13 @@ fn processes_decide_as_the_in_process_pipeline_does() {
         "run",
         "--config",
         config(a.path(), ORDERS).to_str().unwrap(),
+        "--in-process",
         "--json",
     ]));
     let procs = json_of(&ok(&[
         "run",
         "--config",
         config(b.path(), ORDERS).to_str().unwrap(),
-        "--processes",
         "--json",
     ]));
     assert_eq!(procs["transport"], "iceoryx2");
@@ -139,6 +139,7 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
         "run",
         "--config",
         config(clean.path(), ORDERS).to_str().unwrap(),
+        "--in-process",
         "--json",
     ]));
     for stage in ["classify", "segment"] {
@@ -146,7 +147,6 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
             "run",
             "--config",
             config(tmp.path(), ORDERS).to_str().unwrap(),
-            "--processes",
             "--kill-stage",
             stage,
             "--kill-at-order",
@@ -190,13 +190,7 @@ fn sigterm_stops_every_process_and_finalises_the_recording() {
     let cfg = config(tmp.path(), &orders);
     let mut child = bin()
         .current_dir(root())
-        .args([
-            "run",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--processes",
-            "--json",
-        ])
+        .args(["run", "--config", cfg.to_str().unwrap(), "--json"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -247,4 +241,17 @@ fn sigterm_stops_every_process_and_finalises_the_recording() {
             .any(|l| l.contains("stackpick stage") && l.contains(cfg.to_str().unwrap())),
         "stage processes left behind"
     );
+}
+
+#[test]
+fn the_ipc_and_pipeline_benchmarks_run_and_report_their_figures() {
+    let v = json_of(&ok(&["bench", "ipc", "--frames", "20", "--json"]));
+    assert_eq!(v["received"]["iceoryx2"], 20);
+    assert_eq!(v["received"]["unix_socket"], 20);
+    assert!(v["iceoryx2_us"]["p99"].as_f64().unwrap() > 0.0);
+    assert!(v["unix_socket_us"]["p50"].as_f64().unwrap() > 0.0);
+    let v = json_of(&ok(&["bench", "pipeline", "--walls", "1", "--json"]));
+    assert!(v["orders"].as_u64().unwrap() >= 1);
+    assert!(v["frame_to_plan_ms"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(v["replay_speed_vs_recording"].as_f64().unwrap() > 0.0);
 }

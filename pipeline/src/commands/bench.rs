@@ -30,6 +30,25 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
+    /// One 1280×720 RGB frame from one process to another: iceoryx2 (zero-copy) against a
+    /// Unix socket, in the same run (p50, p99).
+    Ipc {
+        #[arg(long, default_value_t = 500)]
+        frames: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Frame-to-plan latency over the stage processes (1280×720, default stages), and replay
+    /// speed of the recordings against their own span.
+    Pipeline {
+        /// Generated walls (one run of the process pipeline each, two orders per wall).
+        #[arg(long, default_value_t = 25)]
+        walls: u64,
+        #[arg(long, default_value_t = 21)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// CNN inference latency through ONNX Runtime: one image at a time (median, p99), with 1 and
     /// 2 intra-op threads, plus preprocessing, against the same network in burn.
     Cnn {
@@ -76,6 +95,8 @@ fn throughput(pool: &rayon::ThreadPool, scenes: &[Scene], repeats: usize) -> f64
 
 pub fn run(a: Args) -> Result<()> {
     match a.what {
+        What::Ipc { frames, json } => super::bench_ipc::ipc(frames, json),
+        What::Pipeline { walls, seed, json } => super::bench_ipc::pipeline(walls, seed, json),
         What::Label {
             count,
             seed,

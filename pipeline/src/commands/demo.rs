@@ -21,6 +21,9 @@ pub struct Args {
     /// Seed of the generated wall (not 1: that seed made the CNN's training data).
     #[arg(long, default_value_t = 11)]
     pub seed: u64,
+    /// Run the stages as threads of this process instead of one process each.
+    #[arg(long)]
+    pub in_process: bool,
     /// Print the outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -88,17 +91,34 @@ pub fn run(a: Args) -> Result<()> {
         targets: vec![999],
         pixels: vec![],
     });
-    let (out, path) = run_config(&c, None)?;
+    let (out, path) = if a.in_process {
+        run_config(&c, None)?
+    } else {
+        // The supervisor starts the stage processes with the config, so write it down.
+        std::fs::create_dir_all(a.record.parent().unwrap_or(std::path::Path::new(".")))?;
+        let cfg_path = a.record.with_extension("toml");
+        std::fs::write(&cfg_path, super::bench_ipc::toml_of(&c))?;
+        let r = crate::ipc::run_processes(&cfg_path, &c, &a.record, None)?;
+        (
+            crate::live::fold(&crate::live::record::read(&r.recording)?.events),
+            r.recording,
+        )
+    };
     if a.json {
         print_json(&json!({"orders": out, "recording": path.display().to_string()}));
     } else {
         println!(
-            "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter sim-truth (test oracle), assessor ensemble (statics, cnn, twin), planner min",
+            "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter sim-truth (test oracle), assessor ensemble (statics, cnn, twin), planner min, stages as {}",
             scene.id,
             scene.boxes.len(),
             scene.case,
             c.camera.width,
-            c.camera.height
+            c.camera.height,
+            if a.in_process {
+                "threads (crossbeam)"
+            } else {
+                "processes (iceoryx2)"
+            }
         );
         print_summary(&out);
         println!(

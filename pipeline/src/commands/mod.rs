@@ -2,6 +2,7 @@
 
 pub mod assess;
 pub mod bench;
+pub mod bench_ipc;
 pub mod dataset;
 pub mod demo;
 pub mod demo_dataset;

@@ -19,12 +19,12 @@ pub struct Args {
     /// Write the recording here instead of the config's `[record] path`.
     #[arg(long)]
     pub record: Option<PathBuf>,
-    /// Run every stage as its own process on iceoryx2 (supervised, restarted on a crash);
-    /// without it the stages run as threads of this process over crossbeam channels.
+    /// Run the stages as threads of this process over crossbeam channels instead of one
+    /// iceoryx2 process each (the default: supervised, restarted on a crash).
     #[arg(long)]
-    pub processes: bool,
-    /// Fault injection for tests (with --processes): SIGKILL this stage mid-order …
-    #[arg(long, requires = "processes")]
+    pub in_process: bool,
+    /// Fault injection for tests (processes only): SIGKILL this stage mid-order …
+    #[arg(long, conflicts_with = "in_process")]
     pub kill_stage: Option<String>,
     /// … during this order.
     #[arg(long, requires = "kill_stage")]
@@ -104,7 +104,8 @@ pub fn print_summary(out: &[OrderSummary]) {
 pub fn run(a: Args) -> Result<()> {
     let c = RunConfig::read(&a.config)?;
     let mut restarts = 0;
-    let (out, path) = if a.processes {
+    let processes = !a.in_process;
+    let (out, path) = if processes {
         let path = a.record.clone().unwrap_or_else(|| c.record.path.clone());
         let chaos = a.kill_stage.clone().map(|stage| crate::ipc::Chaos {
             stage,
@@ -124,7 +125,7 @@ pub fn run(a: Args) -> Result<()> {
     if a.json {
         print_json(
             &json!({"orders": out, "recording": path.display().to_string(),
-                           "transport": if a.processes { "iceoryx2" } else { "crossbeam" },
+                           "transport": if processes { "iceoryx2" } else { "crossbeam" },
                            "restarts": restarts}),
         );
     } else {

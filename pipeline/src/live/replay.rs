@@ -190,12 +190,19 @@ pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
         }) else {
             continue;
         };
-        let image = rec.frames.get(&frame_no).with_context(|| {
-            format!(
+        let Some(image) = rec.frames.get(&frame_no) else {
+            if rec.truncated {
+                // Cut off before the frame was written: nothing of this order to replay.
+                if !report.incomplete_orders.contains(&order.id) {
+                    report.incomplete_orders.push(order.id);
+                }
+                continue;
+            }
+            bail!(
                 "order {}: frame {frame_no} is not in the recording",
                 order.id
-            )
-        })?;
+            );
+        };
         if image.width() != w || image.height() != h {
             bail!(
                 "order {}: frame {frame_no} is {}×{} but its event says {w}×{h}",
