@@ -22,7 +22,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use image::RgbImage;
 use stackpick_capture::{CameraConfig, Frame, SimRack, camera_for, render};
 use stackpick_execute::{ExecuteError, Robot, StepDone, execute};
-use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, Order, StepResult};
+use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, Order};
 use stackpick_schemas::msg::*;
 use stackpick_schemas::{BoxSpec, FaceRect, Plan, PlanStep, Shelf, StepKind};
 
@@ -95,6 +95,40 @@ pub fn slices<H: std::fmt::Debug + ZeroCopySend + 'static>(
         .history_size(0)
         .open_or_create()
         .map_err(|e| anyhow!("service {service}: {e:?}"))
+}
+
+/// A subscriber of a fixed-size service.
+fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    service: &str,
+) -> Result<iceoryx2::port::subscriber::Subscriber<Svc, T, ()>> {
+    fixed::<T>(node, service)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow!("subscribing to {service}: {e:?}"))
+}
+
+/// A publisher of a fixed-size service.
+fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    service: &str,
+) -> Result<iceoryx2::port::publisher::Publisher<Svc, T, ()>> {
+    fixed::<T>(node, service)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow!("publishing on {service}: {e:?}"))
+}
+
+/// A subscriber of a byte-slice service.
+fn slice_subscriber<H: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    service: &str,
+    publishers: usize,
+) -> Result<iceoryx2::port::subscriber::Subscriber<Svc, [u8], H>> {
+    slices::<H>(node, service, publishers)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow!("subscribing to {service}: {e:?}"))
 }
 
 fn unix_ns() -> u64 {
@@ -308,10 +342,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
     };
     match a.name.as_str() {
         "capture" => {
-            let sub = fixed::<WorldState>(&node, "world")?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let sub = subscriber::<WorldState>(&node, "world")?;
             let publ = slices::<FrameHeader>(&node, "frames", 2)?
                 .publisher_builder()
                 .initial_max_slice_len(MAX_FRAME_BYTES)
@@ -401,14 +432,8 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
         }
         "segment" => {
             let steps = steps.expect("steps");
-            let sub = slices::<FrameHeader>(&node, "frames", 2)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let publ = fixed::<FacesMsg>(&node, "faces")?
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let sub = slice_subscriber::<FrameHeader>(&node, "frames", 2)?;
+            let publ = publisher::<FacesMsg>(&node, "faces")?;
             events.send(&h, &ready)?;
             while node.wait(cycle).is_ok() {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
@@ -502,10 +527,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
         }
         "complement" => {
             let steps = steps.expect("steps");
-            let sub = fixed::<FacesMsg>(&node, "faces")?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let sub = subscriber::<FacesMsg>(&node, "faces")?;
             let publ = slices::<ComplementHeader>(&node, "complement", 2)?
                 .publisher_builder()
                 .initial_max_slice_len(1024 * 1024)
@@ -556,14 +578,8 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
         }
         "classify" => {
             let steps = steps.expect("steps");
-            let sub = slices::<ComplementHeader>(&node, "complement", 2)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let publ = fixed::<VerdictMsg>(&node, "verdicts")?
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let sub = slice_subscriber::<ComplementHeader>(&node, "complement", 2)?;
+            let publ = publisher::<VerdictMsg>(&node, "verdicts")?;
             events.send(&h, &ready)?;
             while node.wait(cycle).is_ok() {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
@@ -611,18 +627,9 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
         }
         "plan" => {
             let steps = steps.expect("steps");
-            let faces = fixed::<FacesMsg>(&node, "faces")?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let verdicts = fixed::<VerdictMsg>(&node, "verdicts")?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let publ = fixed::<PlanMsg>(&node, "plans")?
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let faces = subscriber::<FacesMsg>(&node, "faces")?;
+            let verdicts = subscriber::<VerdictMsg>(&node, "verdicts")?;
+            let publ = publisher::<PlanMsg>(&node, "plans")?;
             let mut seen: BTreeMap<(u64, u32), FacesMsg> = BTreeMap::new();
             let mut pending: Vec<VerdictMsg> = Vec::new();
             events.send(&h, &ready)?;
@@ -691,18 +698,9 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             }
         }
         "execute" => {
-            let plans = fixed::<PlanMsg>(&node, "plans")?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let cmd = fixed::<RobotCmd>(&node, "robot/cmd")?
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let ack = fixed::<RobotAck>(&node, "robot/ack")?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let plans = subscriber::<PlanMsg>(&node, "plans")?;
+            let cmd = publisher::<RobotCmd>(&node, "robot/cmd")?;
+            let ack = subscriber::<RobotAck>(&node, "robot/ack")?;
             events.send(&h, &ready)?;
             while node.wait(cycle).is_ok() {
                 while let Some(s) = plans.receive().map_err(|e| anyhow!("{e:?}"))? {
@@ -741,46 +739,11 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                     let r = execute(&mut robot, pm.msg.order, &plan, pm.frame, pm.frame);
                     match r {
                         Ok(x) => {
-                            let steps: Vec<StepResult> = x
-                                .steps
-                                .iter()
-                                .map(|s| StepResult {
-                                    kind: s.kind,
-                                    box_id: s.box_id,
-                                    moved: s.moved.clone(),
-                                })
-                                .collect();
+                            let (executed, order_done) = crate::live::executed_bodies(&x);
                             let hdr = clock.header(pm.msg.order, pm.msg.attempt, &[pm.msg.seq]);
-                            events.send(
-                                &hdr,
-                                &clock.event(
-                                    &hdr,
-                                    "execute",
-                                    Body::Executed {
-                                        steps: steps.clone(),
-                                        collapsed_at: x.collapsed_at,
-                                    },
-                                ),
-                            )?;
-                            let of = |k: StepKind| -> Vec<u32> {
-                                steps
-                                    .iter()
-                                    .filter(|s| s.kind == k)
-                                    .map(|s| s.box_id)
-                                    .collect()
-                            };
+                            events.send(&hdr, &clock.event(&hdr, "execute", executed))?;
                             let hdr2 = clock.header(pm.msg.order, pm.msg.attempt, &[hdr.seq]);
-                            events.send(
-                                &hdr2,
-                                &clock.event(
-                                    &hdr2,
-                                    "execute",
-                                    Body::OrderDone {
-                                        picked: of(StepKind::Pick),
-                                        set_aside: of(StepKind::SetAside),
-                                    },
-                                ),
-                            )?;
+                            events.send(&hdr2, &clock.event(&hdr2, "execute", order_done))?;
                         }
                         Err(e) => fail(
                             &mut clock,
@@ -989,33 +952,15 @@ pub fn run_processes(
     let prefix = format!("sp{}_{}_", std::process::id(), epoch_ns % 1_000_000);
     let node = node(&prefix)?;
     // The supervisor creates every service first: the first opener's limits hold.
-    let world = fixed::<WorldState>(&node, "world")?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
-    let frames = slices::<FrameHeader>(&node, "frames", 2)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
+    let world = publisher::<WorldState>(&node, "world")?;
+    let frames = slice_subscriber::<FrameHeader>(&node, "frames", 2)?;
     fixed::<FacesMsg>(&node, "faces")?;
-    let complements = slices::<ComplementHeader>(&node, "complement", 2)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
+    let complements = slice_subscriber::<ComplementHeader>(&node, "complement", 2)?;
     fixed::<VerdictMsg>(&node, "verdicts")?;
     fixed::<PlanMsg>(&node, "plans")?;
-    let cmds = fixed::<RobotCmd>(&node, "robot/cmd")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
-    let acks = fixed::<RobotAck>(&node, "robot/ack")?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
-    let events = slices::<MsgHeader>(&node, "events", 16)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
+    let cmds = subscriber::<RobotCmd>(&node, "robot/cmd")?;
+    let acks = publisher::<RobotAck>(&node, "robot/ack")?;
+    let events = slice_subscriber::<MsgHeader>(&node, "events", 16)?;
     let mut clock = ProcClock::new(epoch_ns, "pipeline");
     let mut rack = SimRack::new(
         &scene,

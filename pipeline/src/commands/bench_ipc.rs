@@ -226,27 +226,12 @@ pub fn ipc(frames: usize, json_out: bool) -> Result<()> {
 /// Frame-to-plan latency over the stage processes, and replay speed of what they recorded.
 pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
     use crate::live::RunConfig;
-    use crate::live::config::{CameraSection, RackConfig, RecordConfig, StagesConfig};
     let dir = tempfile::tempdir()?;
     let mut f2p = Vec::new();
     let (mut recorded_s, mut replay_s, mut physical_s) = (0.0, 0.0, 0.0);
     let pb = crate::output::progress(walls, "walls");
     for k in 0..walls {
-        let mut c = RunConfig {
-            rack: RackConfig {
-                seed: Some(seed),
-                index: k,
-                scene_file: None,
-                scene_id: None,
-                camera_seed: 7,
-            },
-            camera: CameraSection::default(),
-            stages: StagesConfig::default(),
-            record: RecordConfig {
-                path: dir.path().join(format!("w{k}.mcap")),
-            },
-            orders: vec![],
-        };
+        let mut c = RunConfig::generated(seed, k, dir.path().join(format!("w{k}.mcap")));
         let scene = c.scene()?;
         let top = scene
             .boxes
@@ -290,21 +275,7 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
         }
         // Replay in process, against the recording's own span.
         let t = Instant::now();
-        let Body::RunStarted {
-            shelf,
-            friction,
-            segmenter,
-            assessor,
-            members,
-            planner,
-            noise_m,
-        } = crate::live::replay::settings(&rec)?.clone()
-        else {
-            unreachable!()
-        };
-        let steps = crate::live::build_steps(
-            &segmenter, &assessor, &members, &planner, noise_m, shelf, friction,
-        )?;
+        let steps = crate::live::replay::steps_of(&rec, None, None)?;
         let report = crate::live::replay::replay(&rec, &steps)?;
         anyhow::ensure!(report.diffs.is_empty(), "wall {k}: replay differs");
         replay_s += t.elapsed().as_secs_f64();

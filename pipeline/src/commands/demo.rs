@@ -11,7 +11,6 @@ use stackpick_schemas::events::Order;
 use super::print_json;
 use super::run::{print_summary, run_config};
 use crate::live::RunConfig;
-use crate::live::config::{CameraSection, RackConfig, RecordConfig, StagesConfig};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -30,21 +29,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let mut c = RunConfig {
-        rack: RackConfig {
-            seed: Some(a.seed),
-            index: 1,
-            scene_file: None,
-            scene_id: None,
-            camera_seed: 7,
-        },
-        camera: CameraSection::default(),
-        stages: StagesConfig::default(),
-        record: RecordConfig {
-            path: a.record.clone(),
-        },
-        orders: vec![],
-    };
+    let mut c = RunConfig::generated(a.seed, 1, a.record.clone());
     // Orders on this wall: the highest box (nothing rests on it), the generator's first target,
     // a box chosen by pixel (the middle of its front face on the nominal camera), and a box
     // that is not there.

@@ -6,12 +6,10 @@ use std::time::Instant;
 
 use anyhow::{Result, bail};
 use serde_json::json;
-use stackpick_schemas::events::Body;
 
 use super::print_json;
-use crate::live::build_steps;
 use crate::live::record::read;
-use crate::live::replay::{replay, settings};
+use crate::live::replay::{replay, steps_of};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -34,23 +32,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let t = Instant::now();
     let rec = read(&a.recording)?;
-    let Body::RunStarted {
-        shelf,
-        friction,
-        segmenter,
-        assessor,
-        members,
-        planner,
-        noise_m,
-    } = settings(&rec)?.clone()
-    else {
-        unreachable!()
-    };
-    let assessor = a.assessor.clone().unwrap_or(assessor);
-    let planner = a.planner.clone().unwrap_or(planner);
-    let steps = build_steps(
-        &segmenter, &assessor, &members, &planner, noise_m, shelf, friction,
-    )?;
+    let steps = steps_of(&rec, a.planner.as_deref(), a.assessor.as_deref())?;
     let report = replay(&rec, &steps)?;
     let wall = t.elapsed().as_secs_f64();
     let recorded_s = rec.events.last().map(|e| e.meta.stamp_ns).unwrap_or(0) as f64 / 1e9;

@@ -154,6 +154,23 @@ impl Default for RecordConfig {
 }
 
 impl RunConfig {
+    /// Wall `index` of generator seed `seed`, default camera and stages, no orders yet.
+    pub fn generated(seed: u64, index: u64, record: PathBuf) -> Self {
+        Self {
+            rack: RackConfig {
+                seed: Some(seed),
+                index,
+                scene_file: None,
+                scene_id: None,
+                camera_seed: default_camera_seed(),
+            },
+            camera: CameraSection::default(),
+            stages: StagesConfig::default(),
+            record: RecordConfig { path: record },
+            orders: vec![],
+        }
+    }
+
     /// Reads and checks a config file; errors name the file, the line and the field.
     pub fn read(path: &Path) -> Result<Self> {
         let text =

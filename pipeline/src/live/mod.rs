@@ -240,6 +240,37 @@ pub fn classified_body(name: &str, a: &Assessment) -> Body {
     }
 }
 
+/// The `executed` and `order_done` bodies of an execution.
+pub fn executed_bodies(x: &stackpick_execute::Executed) -> (Body, Body) {
+    let steps: Vec<StepResult> = x
+        .steps
+        .iter()
+        .map(|s| StepResult {
+            kind: s.kind,
+            box_id: s.box_id,
+            moved: s.moved.clone(),
+        })
+        .collect();
+    let of = |k: StepKind| -> Vec<u32> {
+        steps
+            .iter()
+            .filter(|s| s.kind == k)
+            .map(|s| s.box_id)
+            .collect()
+    };
+    let done = Body::OrderDone {
+        picked: of(StepKind::Pick),
+        set_aside: of(StepKind::SetAside),
+    };
+    (
+        Body::Executed {
+            steps,
+            collapsed_at: x.collapsed_at,
+        },
+        done,
+    )
+}
+
 /// In flight between stages, in one process.
 struct Job {
     order: Order,
@@ -529,43 +560,14 @@ pub fn run_in_process(
                 );
                 match r {
                     Ok(x) => {
-                        let steps: Vec<StepResult> = x
-                            .steps
-                            .iter()
-                            .map(|s| StepResult {
-                                kind: s.kind,
-                                box_id: s.box_id,
-                                moved: s.moved.clone(),
-                            })
-                            .collect();
-                        let e = clock.event(
-                            "execute",
-                            job.order.id,
-                            &[job.last],
-                            Body::Executed {
-                                steps: steps.clone(),
-                                collapsed_at: x.collapsed_at,
-                            },
-                        );
+                        let (executed, order_done) = executed_bodies(&x);
+                        let e = clock.event("execute", job.order.id, &[job.last], executed);
                         let last = e.meta.seq;
                         rec.send(Record::Event(e)).ok();
-                        let of = |k: StepKind| -> Vec<u32> {
-                            steps
-                                .iter()
-                                .filter(|s| s.kind == k)
-                                .map(|s| s.box_id)
-                                .collect()
+                        let Body::OrderDone { picked, set_aside } = order_done.clone() else {
+                            unreachable!()
                         };
-                        let (picked, set_aside) = (of(StepKind::Pick), of(StepKind::SetAside));
-                        let e = clock.event(
-                            "execute",
-                            job.order.id,
-                            &[last],
-                            Body::OrderDone {
-                                picked: picked.clone(),
-                                set_aside: set_aside.clone(),
-                            },
-                        );
+                        let e = clock.event("execute", job.order.id, &[last], order_done);
                         rec.send(Record::Event(e)).ok();
                         done.send(OrderSummary {
                             order: job.order.id,

@@ -42,6 +42,31 @@ pub fn settings(rec: &Recording) -> Result<&Body> {
         .context("the recording has no run_started event: it was not written by `stackpick run`")
 }
 
+/// The decision side as recorded, with the planner and assessor optionally replaced.
+pub fn steps_of(rec: &Recording, planner: Option<&str>, assessor: Option<&str>) -> Result<Steps> {
+    let Body::RunStarted {
+        shelf,
+        friction,
+        segmenter,
+        assessor: a,
+        members,
+        planner: p,
+        noise_m,
+    } = settings(rec)?
+    else {
+        unreachable!("settings returns run_started")
+    };
+    super::build_steps(
+        segmenter,
+        assessor.unwrap_or(a),
+        members,
+        planner.unwrap_or(p),
+        *noise_m,
+        *shelf,
+        *friction,
+    )
+}
+
 /// Same decision? Floats within `tol`, everything else exactly.
 fn same(a: &serde_json::Value, b: &serde_json::Value, tol: f64) -> bool {
     use serde_json::Value::*;
