@@ -78,6 +78,7 @@ impl MinArgs {
             max_subsets: self.max_subsets,
             max_rehearsals: self.max_rehearsals,
             rehearsal_strictness: self.rehearsal_strictness,
+            ..MinConfig::default()
         }
     }
 }

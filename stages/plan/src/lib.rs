@@ -23,7 +23,7 @@ use std::sync::Arc;
 use stackpick_classify::{AssessError, Assessment, Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
 use stackpick_schemas::{FaceRect, Plan, PlanStep, Scene, Shelf, StepKind};
-use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
+use stackpick_twin::perceive::{RebuildConfig, perturb_faces, rebuild_scene};
 use stackpick_twin::{PhysicsConfig, Support, SupportGraph, execute_removals};
 
 /// The wall as the planner sees it.
@@ -332,6 +332,10 @@ pub struct MinConfig {
     /// The rehearsal's thresholds as a fraction of the label's (1 cm, 2°): below 1 it rejects
     /// plans whose twin only just holds, since the twin sees the wall with perception error.
     pub rehearsal_strictness: f64,
+    /// When the assessor accepts no plan and graph G's is the fallback, it is also rehearsed
+    /// on this many variants of the perceived wall (every edge moved again within the noise);
+    /// all must pass, or the order is refused.
+    pub fallback_variants: usize,
 }
 
 impl Default for MinConfig {
@@ -341,6 +345,7 @@ impl Default for MinConfig {
             max_subsets: 20_000,
             max_rehearsals: 8,
             rehearsal_strictness: 0.5,
+            fallback_variants: 2,
         }
     }
 }
@@ -705,9 +710,30 @@ impl Planner for Min {
             // Graph G's plan, if it passes a rehearsal in the twin; otherwise refuse.
             let mut p = GraphG.plan_with(wall, &targets, &g);
             let order: Vec<u32> = p.steps.iter().map(|st| st.box_id).collect();
+            // The assessor accepted no plan, graph G's included, so its rehearsal must pass on
+            // the wall as seen and on `fallback_variants` other walls the same faces could be
+            // (each edge moved again within the noise).
             let rehearsal = if self.cfg.max_rehearsals > 0 {
                 s.max_rehearsals = usize::MAX;
-                s.rehearse(&order).flatten()
+                let mut bad = s.rehearse(&order).flatten();
+                for v in 0..self.cfg.fallback_variants {
+                    if bad.is_some() || wall.noise_m <= 0.0 {
+                        break;
+                    }
+                    let variant = Wall {
+                        faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + v as u64),
+                        ..wall.clone()
+                    };
+                    let e = execute_removals(&rebuilt(&variant), &order, &s.physics);
+                    bad = e.collapsed_at.or(e.drifted_at).map(|k| {
+                        let st = &e.steps[k];
+                        let mut m: Vec<u32> = st.moved.iter().chain(&st.drifted).copied().collect();
+                        m.sort_unstable();
+                        m.dedup();
+                        (k, m)
+                    });
+                }
+                bad
             } else {
                 None
             };
