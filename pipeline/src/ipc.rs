@@ -354,7 +354,6 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                 jitter_m: cfg.camera.jitter_m,
                 jitter_rad: cfg.camera.jitter_rad,
             };
-            let mut frames = 0u64;
             events.send(&h, &ready)?;
             while node.wait(cycle).is_ok() {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
@@ -379,7 +378,6 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                         .collect();
                     // Frame numbers come from the world, so a restarted capture continues them.
                     let seq = w.msg.seq;
-                    frames += 1;
                     let cam = camera_for(&shelf, &cam_cfg, cfg.rack.camera_seed, seq);
                     let (img, ids) = render(&shelf, &boxes, &cam, cfg.rack.camera_seed);
                     let frame = Frame {
@@ -428,7 +426,6 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                     events.send(&hdr, &e)?;
                 }
             }
-            let _ = frames;
         }
         "segment" => {
             let steps = steps.expect("steps");

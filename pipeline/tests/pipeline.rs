@@ -278,3 +278,62 @@ fn bad_configs_name_the_file_and_the_field() {
     // Nothing half-written.
     assert!(!Path::new("out/run.mcap.partial").exists());
 }
+
+#[test]
+fn frames_from_a_recording_or_a_folder_feed_the_stages() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The frames of a golden recording, decided again (a dry run: no robot).
+    let cfg = tmp.path().join("rec.toml");
+    fs::write(
+        &cfg,
+        format!(
+            "[rack]\nsource = \"recording\"\npath = \"recordings/set-aside.mcap\"\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [3]\n[[orders]]\nid = 2\ntargets = [3]\n",
+            tmp.path().join("a.mcap").display()
+        ),
+    )
+    .unwrap();
+    let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
+    assert_eq!(v["transport"], "crossbeam");
+    let golden = json_of(&ok(&[
+        "run",
+        "--config",
+        "recordings/set-aside.toml",
+        "--record",
+        tmp.path().join("g.mcap").to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(
+        v["orders"][0]["set_aside"],
+        golden["orders"][0]["set_aside"]
+    );
+    assert_eq!(v["orders"][0]["picked"], serde_json::json!([3]));
+    let f = v["orders"][1]["failed"].as_str().unwrap();
+    assert!(f.contains("no more frames"), "{f}");
+    // PNG frames from a folder: the sim-truth oracle cannot segment them, and says so.
+    let dir = tmp.path().join("frames");
+    fs::create_dir_all(&dir).unwrap();
+    image::RgbImage::new(640, 360)
+        .save(dir.join("000.png"))
+        .unwrap();
+    let cfg = tmp.path().join("dir.toml");
+    fs::write(
+        &cfg,
+        format!(
+            "[rack]\nseed = 11\nindex = 1\nsource = \"dir\"\npath = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [3]\n",
+            dir.display(),
+            tmp.path().join("b.mcap").display()
+        ),
+    )
+    .unwrap();
+    let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
+    let f = v["orders"][0]["failed"].as_str().unwrap();
+    assert!(f.contains("no instance ids"), "{f}");
+    // A frame of the wrong size in the folder is refused, naming it.
+    image::RgbImage::new(320, 360)
+        .save(dir.join("001.png"))
+        .unwrap();
+    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("001.png") && err.contains("320×360"), "{err}");
+}

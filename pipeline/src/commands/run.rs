@@ -5,11 +5,14 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde_json::json;
-use stackpick_capture::{CameraConfig, SimRack};
+use stackpick_capture::{Camera, CameraConfig, SimRack, read_dir_frames};
+use stackpick_schemas::events::Body;
 
 use super::print_json;
 use crate::live::record::{Recorder, read};
-use crate::live::{OrderSummary, RunConfig, build_steps, fold, run_in_process, run_started};
+use crate::live::{
+    OrderSummary, RunConfig, Source, build_steps, fold, run_in_process, run_started,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -36,30 +39,72 @@ pub struct Args {
 
 /// Runs a config; returns the outcomes and where the recording went.
 pub fn run_config(c: &RunConfig, record: Option<PathBuf>) -> Result<(Vec<OrderSummary>, PathBuf)> {
-    let scene = c.scene()?;
+    let (source, shelf, friction) = match c.rack.source.as_str() {
+        "recording" => {
+            let path = c.rack.path.as_ref().expect("checked");
+            let rec = read(path)?;
+            let Body::RunStarted {
+                shelf, friction, ..
+            } = crate::live::replay::settings(&rec)?.clone()
+            else {
+                unreachable!()
+            };
+            let frames = crate::live::replay::frames_of(&rec)?;
+            (
+                Source::Frames {
+                    name: "recording",
+                    frames,
+                },
+                shelf,
+                friction,
+            )
+        }
+        "dir" => {
+            let scene = c.scene()?;
+            let cam = Camera::facing(
+                scene.shelf.width,
+                scene.shelf.height,
+                c.camera.width,
+                c.camera.height,
+            );
+            let frames = read_dir_frames(c.rack.path.as_ref().expect("checked"), cam)?;
+            (
+                Source::Frames {
+                    name: "dir",
+                    frames,
+                },
+                scene.shelf,
+                scene.friction,
+            )
+        }
+        _ => {
+            let scene = c.scene()?;
+            let rack = SimRack::new(
+                &scene,
+                CameraConfig {
+                    width: c.camera.width,
+                    height: c.camera.height,
+                    jitter_m: c.camera.jitter_m,
+                    jitter_rad: c.camera.jitter_rad,
+                },
+                c.rack.camera_seed,
+            );
+            (Source::Sim(Box::new(rack)), scene.shelf, scene.friction)
+        }
+    };
     let steps = build_steps(
         &c.stages.segmenter,
         &c.stages.assessor,
         &c.stages.members,
         &c.stages.planner,
         c.stages.noise_m,
-        scene.shelf,
-        scene.friction,
+        shelf,
+        friction,
     )?;
-    let rack = SimRack::new(
-        &scene,
-        CameraConfig {
-            width: c.camera.width,
-            height: c.camera.height,
-            jitter_m: c.camera.jitter_m,
-            jitter_rad: c.camera.jitter_rad,
-        },
-        c.rack.camera_seed,
-    );
     let path = record.unwrap_or_else(|| c.record.path.clone());
     let recorder = Recorder::create(&path)?;
-    let started = run_started(c, scene.shelf, scene.friction);
-    let live = run_in_process(rack, steps, started, c.orders.clone(), recorder)?;
+    let started = run_started(c, shelf, friction);
+    let live = run_in_process(source, steps, started, c.orders.clone(), recorder)?;
     // What is printed comes from the recording alone: the state of an order is a fold over
     // its events.
     let out = fold(&read(&path)?.events);
@@ -104,7 +149,13 @@ pub fn print_summary(out: &[OrderSummary]) {
 pub fn run(a: Args) -> Result<()> {
     let c = RunConfig::read(&a.config)?;
     let mut restarts = 0;
-    let processes = !a.in_process;
+    let processes = !a.in_process && c.rack.source == "sim";
+    if !a.in_process && !processes {
+        eprintln!(
+            "frames from a {} run in process (the stage processes need the simulated rack)",
+            c.rack.source
+        );
+    }
     let (out, path) = if processes {
         let path = a.record.clone().unwrap_or_else(|| c.record.path.clone());
         let chaos = a.kill_stage.clone().map(|stage| crate::ipc::Chaos {

@@ -61,6 +61,17 @@ pub struct RackConfig {
     /// Seed of the camera-pose jitter and textures.
     #[serde(default = "default_camera_seed")]
     pub camera_seed: u64,
+    /// Where frames come from: `sim` (the simulated rack, default), `dir` (PNG frames from
+    /// the folder `path`, one per order; the shelf from `seed`/`scene_file`) or `recording`
+    /// (the frames of the MCAP file `path`). Only `sim` has a robot; the others are dry runs.
+    #[serde(default = "default_source")]
+    pub source: String,
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+}
+
+fn default_source() -> String {
+    "sim".into()
 }
 
 fn default_camera_seed() -> u64 {
@@ -163,6 +174,8 @@ impl RunConfig {
                 scene_file: None,
                 scene_id: None,
                 camera_seed: default_camera_seed(),
+                source: default_source(),
+                path: None,
             },
             camera: CameraSection::default(),
             stages: StagesConfig::default(),
@@ -183,8 +196,20 @@ impl RunConfig {
     }
 
     pub fn check(&self) -> Result<()> {
-        if self.rack.seed.is_none() && self.rack.scene_file.is_none() {
-            bail!("[rack]: give `seed` (a generated wall) or `scene_file`");
+        match self.rack.source.as_str() {
+            "sim" | "dir" => {
+                if self.rack.seed.is_none() && self.rack.scene_file.is_none() {
+                    bail!("[rack]: give `seed` (a generated wall) or `scene_file`");
+                }
+            }
+            "recording" => {}
+            other => bail!("[rack] source: {other:?} is not one of sim, dir, recording"),
+        }
+        if self.rack.source != "sim" && self.rack.path.is_none() {
+            bail!(
+                "[rack] path: source {:?} needs the folder or file to read",
+                self.rack.source
+            );
         }
         if self.camera.width < 64 || self.camera.height < 64 || self.camera.width > 8192 {
             bail!(

@@ -271,6 +271,36 @@ pub fn executed_bodies(x: &stackpick_execute::Executed) -> (Body, Body) {
     )
 }
 
+/// Where the frames of `run_in_process` come from.
+pub enum Source {
+    /// The simulated rack: frames of its world, and a simulated robot acting on it.
+    Sim(Box<SimRack>),
+    /// Frames from a folder (`dir`) or a recording (`recording`), one per order; there is no
+    /// robot (a dry run: steps are recorded, nothing moves).
+    Frames {
+        name: &'static str,
+        frames: Vec<Frame>,
+    },
+}
+
+impl OrderSummary {
+    fn failed(order: u64, why: String) -> Self {
+        Self {
+            order,
+            targets: vec![],
+            stable: None,
+            p_stable: None,
+            set_aside: vec![],
+            picked: vec![],
+            refused: false,
+            collapsed: false,
+            failed: Some(why),
+            explanation: None,
+            finished: true,
+        }
+    }
+}
+
 /// In flight between stages, in one process.
 struct Job {
     order: Order,
@@ -304,13 +334,24 @@ pub struct OrderSummary {
 /// Runs `orders` one after the other through the stages as threads joined by crossbeam
 /// channels, the simulated rack and robot at the ends, recording everything to `recorder`.
 pub fn run_in_process(
-    rack: SimRack,
+    source: Source,
     steps: Steps,
     started: Body,
     orders: Vec<Order>,
     recorder: Recorder,
 ) -> Result<Vec<OrderSummary>> {
-    let rack = Arc::new(Mutex::new(rack));
+    let (rack, frames, source_name) = match source {
+        Source::Sim(r) => (Some(Arc::new(Mutex::new(*r))), None, "sim"),
+        Source::Frames { name, frames } => (
+            None,
+            Some(Arc::new(Mutex::new(
+                frames
+                    .into_iter()
+                    .collect::<std::collections::VecDeque<Frame>>(),
+            ))),
+            name,
+        ),
+    };
     let clock = Arc::new(Clock::default());
     let steps = Arc::new(steps);
     let (rec_tx, rec_rx) = unbounded::<Record>();
@@ -330,11 +371,13 @@ pub fn run_in_process(
     let mut handles = Vec::new();
     // capture
     {
-        let (rack, clock, rec, latest) = (
+        let (rack, frames, clock, rec, latest, done) = (
             rack.clone(),
+            frames.clone(),
             clock.clone(),
             rec_tx.clone(),
             latest_frame.clone(),
+            done_tx.clone(),
         );
         handles.push(thread::spawn(move || {
             for order in cap_rx {
@@ -348,13 +391,35 @@ pub fn run_in_process(
                 );
                 let order_seq = e.meta.seq;
                 rec.send(Record::Event(e)).ok();
-                let frame = rack.lock().expect("rack").capture();
+                let frame = match (&rack, &frames) {
+                    (Some(r), _) => r.lock().expect("rack").capture(),
+                    (None, Some(f)) => match f.lock().expect("frames").pop_front() {
+                        Some(f) => f,
+                        None => {
+                            let error = format!("the {source_name} source has no more frames");
+                            let e = clock.event(
+                                "capture",
+                                order.id,
+                                &[order_seq],
+                                Body::OrderFailed {
+                                    stage: "capture".into(),
+                                    error: error.clone(),
+                                },
+                            );
+                            rec.send(Record::Event(e)).ok();
+                            done.send(OrderSummary::failed(order.id, format!("capture: {error}")))
+                                .ok();
+                            continue;
+                        }
+                    },
+                    (None, None) => unreachable!("a source"),
+                };
                 latest.store(frame.seq, Ordering::SeqCst);
                 let e = clock.event(
                     "capture",
                     order.id,
                     &[order_seq],
-                    frame_event(&frame, "sim"),
+                    frame_event(&frame, source_name),
                 );
                 let stamp = e.meta.stamp_ns;
                 let seq = e.meta.seq;
@@ -548,11 +613,14 @@ pub fn run_in_process(
             done_tx.clone(),
         );
         handles.push(thread::spawn(move || {
-            let mut robot = SimRobot { rack };
+            let mut robot: Box<dyn Robot> = match rack {
+                Some(rack) => Box::new(SimRobot { rack }),
+                None => Box::new(stackpick_execute::DryRun),
+            };
             for job in exe_rx {
                 let plan = job.plan.as_ref().expect("plan");
                 let r = execute(
-                    &mut robot as &mut dyn Robot,
+                    robot.as_mut(),
                     job.order.id,
                     plan,
                     job.frame.seq,

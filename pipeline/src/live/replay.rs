@@ -42,6 +42,44 @@ pub fn settings(rec: &Recording) -> Result<&Body> {
         .context("the recording has no run_started event: it was not written by `stackpick run`")
 }
 
+/// Every recorded frame (with its instance ids and camera), in frame order.
+pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
+    let mut out = Vec::new();
+    for e in &rec.events {
+        if let Body::FrameCaptured {
+            frame,
+            width,
+            height,
+            f_px,
+            cam_pos,
+            yaw,
+            pitch,
+            ..
+        } = &e.body
+        {
+            let Some(image) = rec.frames.get(frame) else {
+                continue;
+            };
+            out.push(Frame {
+                seq: *frame,
+                image: (**image).clone(),
+                instance_ids: rec.ids.get(frame).map(|v| (**v).clone()),
+                camera: Camera {
+                    width: *width,
+                    height: *height,
+                    f_px: *f_px,
+                    pos: *cam_pos,
+                    yaw: *yaw,
+                    pitch: *pitch,
+                },
+            });
+        }
+    }
+    out.sort_by_key(|f| f.seq);
+    out.dedup_by_key(|f| f.seq);
+    Ok(out)
+}
+
 /// The decision side as recorded, with the planner and assessor optionally replaced.
 pub fn steps_of(rec: &Recording, planner: Option<&str>, assessor: Option<&str>) -> Result<Steps> {
     let Body::RunStarted {

@@ -115,3 +115,24 @@ pub fn execute(
         collapsed_at,
     })
 }
+
+/// No robot: for frames from a folder or a recording, where nothing can be moved. Every step
+/// is accepted and reported as moving nothing.
+pub struct DryRun;
+
+impl Robot for DryRun {
+    fn set_aside(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
+        Ok(StepDone {
+            kind: StepKind::SetAside,
+            box_id: id,
+            moved: vec![],
+        })
+    }
+    fn pick(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
+        Ok(StepDone {
+            kind: StepKind::Pick,
+            box_id: id,
+            moved: vec![],
+        })
+    }
+}
