@@ -42,7 +42,7 @@ pub enum What {
     /// speed of the recordings against their own span.
     Pipeline {
         /// Generated walls (one run of the process pipeline each, two orders per wall).
-        #[arg(long, default_value_t = 25)]
+        #[arg(long, default_value_t = 50)]
         walls: u64,
         #[arg(long, default_value_t = 21)]
         seed: u64,

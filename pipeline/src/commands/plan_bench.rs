@@ -66,6 +66,9 @@ pub struct MinArgs {
     /// Most rehearsals in the twin per plan of the `min` planner (0: none).
     #[arg(long, default_value_t = MinConfig::default().max_rehearsals)]
     pub max_rehearsals: usize,
+    /// Simulated seconds after each removal in a rehearsal.
+    #[arg(long, default_value_t = MinConfig::default().rehearsal_step_s)]
+    pub rehearsal_step_s: f64,
     /// The rehearsal's motion thresholds as a fraction of the label's.
     #[arg(long, default_value_t = MinConfig::default().rehearsal_strictness)]
     pub rehearsal_strictness: f64,
@@ -78,6 +81,7 @@ impl MinArgs {
             max_subsets: self.max_subsets,
             max_rehearsals: self.max_rehearsals,
             rehearsal_strictness: self.rehearsal_strictness,
+            rehearsal_step_s: self.rehearsal_step_s,
             ..MinConfig::default()
         }
     }

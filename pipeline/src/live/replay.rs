@@ -2,6 +2,7 @@
 //! decision compared with the recording.
 
 use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
 use stackpick_capture::{Camera, Frame};
 use stackpick_schemas::events::{Body, Event, Order};
 
@@ -203,9 +204,6 @@ fn paths(at: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<S
 
 /// Replays every order of `rec` through `steps`.
 pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
-    let mut report = ReplayReport::default();
-    let by_order =
-        |id: u64| -> Vec<&Event> { rec.events.iter().filter(|e| e.meta.order == id).collect() };
     let orders: Vec<Order> = rec
         .events
         .iter()
@@ -214,169 +212,190 @@ pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
             _ => None,
         })
         .collect();
-    for order in orders {
-        report.orders += 1;
-        // The latest attempt of the order (earlier ones were given up after a crash).
-        let all = by_order(order.id);
-        let last = all.iter().map(|e| e.meta.attempt).max().unwrap_or(1);
-        let events: Vec<&Event> = all.into_iter().filter(|e| e.meta.attempt == last).collect();
-        if !events
-            .iter()
-            .any(|e| matches!(e.body, Body::OrderDone { .. } | Body::OrderFailed { .. }))
-        {
-            report.incomplete_orders.push(order.id);
-        }
-        let Some((frame_no, w, h, cam)) = events.iter().find_map(|e| match &e.body {
-            Body::FrameCaptured {
-                frame,
-                width,
-                height,
-                f_px,
-                cam_pos,
-                yaw,
-                pitch,
-                ..
-            } => Some((
-                *frame,
-                *width,
-                *height,
-                Camera {
-                    width: *width,
-                    height: *height,
-                    f_px: *f_px,
-                    pos: *cam_pos,
-                    yaw: *yaw,
-                    pitch: *pitch,
-                },
-            )),
-            _ => None,
-        }) else {
-            continue;
-        };
-        let Some(image) = rec.frames.get(&frame_no) else {
-            if rec.truncated {
-                // Cut off before the frame was written: nothing of this order to replay.
-                if !report.incomplete_orders.contains(&order.id) {
-                    report.incomplete_orders.push(order.id);
-                }
-                continue;
+    // Orders are independent given their recorded frames: replay them in parallel.
+    let parts: Vec<ReplayReport> = orders
+        .into_par_iter()
+        .map(|o| replay_order(rec, steps, o))
+        .collect::<Result<_>>()?;
+    let mut report = ReplayReport::default();
+    for p in parts {
+        report.orders += p.orders;
+        report.decisions += p.decisions;
+        report.diffs.extend(p.diffs);
+        report.incomplete_orders.extend(p.incomplete_orders);
+    }
+    Ok(report)
+}
+
+/// Replays one order.
+fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayReport> {
+    let mut report = ReplayReport {
+        orders: 1,
+        ..Default::default()
+    };
+    // The latest attempt of the order (earlier ones were given up after a crash).
+    let all: Vec<&Event> = rec
+        .events
+        .iter()
+        .filter(|e| e.meta.order == order.id)
+        .collect();
+    let last = all.iter().map(|e| e.meta.attempt).max().unwrap_or(1);
+    let events: Vec<&Event> = all.into_iter().filter(|e| e.meta.attempt == last).collect();
+    if !events
+        .iter()
+        .any(|e| matches!(e.body, Body::OrderDone { .. } | Body::OrderFailed { .. }))
+    {
+        report.incomplete_orders.push(order.id);
+    }
+    let Some((frame_no, w, h, cam)) = events.iter().find_map(|e| match &e.body {
+        Body::FrameCaptured {
+            frame,
+            width,
+            height,
+            f_px,
+            cam_pos,
+            yaw,
+            pitch,
+            ..
+        } => Some((
+            *frame,
+            *width,
+            *height,
+            Camera {
+                width: *width,
+                height: *height,
+                f_px: *f_px,
+                pos: *cam_pos,
+                yaw: *yaw,
+                pitch: *pitch,
+            },
+        )),
+        _ => None,
+    }) else {
+        return Ok(report);
+    };
+    let Some(image) = rec.frames.get(&frame_no) else {
+        if rec.truncated {
+            // Cut off before the frame was written: nothing of this order to replay.
+            if !report.incomplete_orders.contains(&order.id) {
+                report.incomplete_orders.push(order.id);
             }
-            bail!(
-                "order {}: frame {frame_no} is not in the recording",
-                order.id
-            );
-        };
-        if image.width() != w || image.height() != h {
-            bail!(
-                "order {}: frame {frame_no} is {}×{} but its event says {w}×{h}",
+            return Ok(report);
+        }
+        bail!(
+            "order {}: frame {frame_no} is not in the recording",
+            order.id
+        );
+    };
+    if image.width() != w || image.height() != h {
+        bail!(
+            "order {}: frame {frame_no} is {}×{} but its event says {w}×{h}",
+            order.id,
+            image.width(),
+            image.height()
+        );
+    }
+    let frame = Frame {
+        seq: frame_no,
+        image: (**image).clone(),
+        instance_ids: rec.ids.get(&frame_no).map(|v| (**v).clone()),
+        camera: cam,
+    };
+    let recorded = |pred: fn(&Body) -> bool| events.iter().find(|e| pred(&e.body)).map(|e| &e.body);
+    let failed_at = events.iter().find_map(|e| match &e.body {
+        Body::OrderFailed { stage, error } => Some((stage.clone(), error.clone())),
+        _ => None,
+    });
+    let seg = match steps.segment(&frame, &order) {
+        Ok(s) => s,
+        Err(f) => {
+            let now = Body::OrderFailed {
+                stage: f.stage.to_owned(),
+                error: f.error,
+            };
+            let rec_fail = failed_at.as_ref().map(|(stage, error)| Body::OrderFailed {
+                stage: stage.clone(),
+                error: error.clone(),
+            });
+            compare(
+                &mut report,
                 order.id,
-                image.width(),
-                image.height()
+                "segment",
+                rec_fail.as_ref(),
+                Some(now),
             );
+            return Ok(report);
         }
-        let frame = Frame {
-            seq: frame_no,
-            image: (**image).clone(),
-            instance_ids: rec.ids.get(&frame_no).map(|v| (**v).clone()),
-            camera: cam,
-        };
-        let recorded =
-            |pred: fn(&Body) -> bool| events.iter().find(|e| pred(&e.body)).map(|e| &e.body);
-        let failed_at = events.iter().find_map(|e| match &e.body {
-            Body::OrderFailed { stage, error } => Some((stage.clone(), error.clone())),
-            _ => None,
-        });
-        let seg = match steps.segment(&frame, &order) {
-            Ok(s) => s,
-            Err(f) => {
-                let now = Body::OrderFailed {
-                    stage: f.stage.to_owned(),
-                    error: f.error,
-                };
-                let rec_fail = failed_at.as_ref().map(|(stage, error)| Body::OrderFailed {
-                    stage: stage.clone(),
-                    error: error.clone(),
-                });
-                compare(
-                    &mut report,
-                    order.id,
-                    "segment",
-                    rec_fail.as_ref(),
-                    Some(now),
-                );
-                continue;
-            }
-        };
-        compare(
+    };
+    compare(
+        &mut report,
+        order.id,
+        "segment",
+        recorded(|b| matches!(b, Body::Segmented { .. })),
+        Some(segmented_body(&seg)),
+    );
+    let comp = steps.complement(&seg);
+    if let Some(img) = rec.complements.get(&frame_no) {
+        report.decisions += 1;
+        if **img != comp.image {
+            let differ = img
+                .pixels()
+                .zip(comp.image.pixels())
+                .filter(|(a, b)| a != b)
+                .count();
+            report.diffs.push(Diff {
+                fields: vec![format!("image: {differ} pixels differ")],
+                order: order.id,
+                stage: "complement".into(),
+                recorded: format!("image {}×{}", img.width(), img.height()),
+                now: format!(
+                    "image {}×{}, {differ} pixels differ",
+                    comp.image.width(),
+                    comp.image.height()
+                ),
+            });
+        }
+    }
+    match steps.classify(&comp) {
+        Ok(a) => compare(
             &mut report,
             order.id,
-            "segment",
-            recorded(|b| matches!(b, Body::Segmented { .. })),
-            Some(segmented_body(&seg)),
-        );
-        let comp = steps.complement(&seg);
-        if let Some(img) = rec.complements.get(&frame_no) {
-            report.decisions += 1;
-            if **img != comp.image {
-                let differ = img
-                    .pixels()
-                    .zip(comp.image.pixels())
-                    .filter(|(a, b)| a != b)
-                    .count();
-                report.diffs.push(Diff {
-                    fields: vec![format!("image: {differ} pixels differ")],
-                    order: order.id,
-                    stage: "complement".into(),
-                    recorded: format!("image {}×{}", img.width(), img.height()),
-                    now: format!(
-                        "image {}×{}, {differ} pixels differ",
-                        comp.image.width(),
-                        comp.image.height()
-                    ),
-                });
-            }
-        }
-        match steps.classify(&comp) {
-            Ok(a) => compare(
-                &mut report,
-                order.id,
-                "classify",
-                recorded(|b| matches!(b, Body::Classified { .. })),
-                Some(classified_body(steps.assessor.name(), &a)),
-            ),
-            Err(f) => compare(
-                &mut report,
-                order.id,
-                "classify",
-                recorded(|b| matches!(b, Body::Classified { .. })),
-                Some(Body::OrderFailed {
-                    stage: f.stage.into(),
-                    error: f.error,
-                }),
-            ),
-        }
-        match steps.plan(&seg) {
-            Ok(p) => compare(
-                &mut report,
-                order.id,
-                "plan",
-                recorded(|b| matches!(b, Body::Planned { .. })),
-                Some(Body::Planned {
-                    frame: frame_no,
-                    plan: p,
-                }),
-            ),
-            Err(f) => compare(
-                &mut report,
-                order.id,
-                "plan",
-                recorded(|b| matches!(b, Body::Planned { .. })),
-                Some(Body::OrderFailed {
-                    stage: f.stage.into(),
-                    error: f.error,
-                }),
-            ),
-        }
+            "classify",
+            recorded(|b| matches!(b, Body::Classified { .. })),
+            Some(classified_body(steps.assessor.name(), &a)),
+        ),
+        Err(f) => compare(
+            &mut report,
+            order.id,
+            "classify",
+            recorded(|b| matches!(b, Body::Classified { .. })),
+            Some(Body::OrderFailed {
+                stage: f.stage.into(),
+                error: f.error,
+            }),
+        ),
+    }
+    match steps.plan(&seg) {
+        Ok(p) => compare(
+            &mut report,
+            order.id,
+            "plan",
+            recorded(|b| matches!(b, Body::Planned { .. })),
+            Some(Body::Planned {
+                frame: frame_no,
+                plan: p,
+            }),
+        ),
+        Err(f) => compare(
+            &mut report,
+            order.id,
+            "plan",
+            recorded(|b| matches!(b, Body::Planned { .. })),
+            Some(Body::OrderFailed {
+                stage: f.stage.into(),
+                error: f.error,
+            }),
+        ),
     }
     Ok(report)
 }

@@ -336,6 +336,8 @@ pub struct MinConfig {
     /// on this many variants of the perceived wall (every edge moved again within the noise);
     /// all must pass, or the order is refused.
     pub fallback_variants: usize,
+    /// Simulated time after each removal in a rehearsal (s); the label's is 2 s.
+    pub rehearsal_step_s: f64,
 }
 
 impl Default for MinConfig {
@@ -346,6 +348,7 @@ impl Default for MinConfig {
             max_rehearsals: 8,
             rehearsal_strictness: 0.5,
             fallback_variants: 2,
+            rehearsal_step_s: 1.0,
         }
     }
 }
@@ -562,6 +565,7 @@ impl Planner for Min {
                         * self.cfg.rehearsal_strictness,
                     rotation_threshold_deg: x.rotation_threshold_deg
                         * self.cfg.rehearsal_strictness,
+                    simulate_s: self.cfg.rehearsal_step_s,
                     ..x
                 }
             },
