@@ -1050,6 +1050,23 @@ pub fn run_processes(
                     }
                 }
                 acks.send_copy(a).map_err(|e| anyhow!("{e:?}"))?;
+                let kind = if c.kind == 1 {
+                    StepKind::Pick
+                } else {
+                    StepKind::SetAside
+                };
+                let step = clock.event(
+                    &h,
+                    "rack",
+                    Body::RackStep {
+                        kind,
+                        box_id: c.box_id,
+                        moved: a.moved[..a.n_moved as usize].to_vec(),
+                        accepted: a.ok == 1,
+                    },
+                );
+                recorder.event(&step)?;
+                got.push(step);
             }
             Ok(got)
         };

@@ -76,10 +76,17 @@ fn event_counts(rec: &Path) -> BTreeMap<(u64, u64, String), usize> {
             continue;
         }
         let e: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let t = e["body"]["type"].as_str().unwrap();
+        // The rack logs one step per box: key those by box.
+        let t = if t == "rack_step" {
+            format!("rack_step:{}:{}", e["body"]["box"], e["body"]["accepted"])
+        } else {
+            t.to_owned()
+        };
         let k = (
             e["meta"]["order"].as_u64().unwrap(),
             e["meta"]["attempt"].as_u64().unwrap(),
-            e["body"]["type"].as_str().unwrap().to_owned(),
+            t,
         );
         *out.entry(k).or_default() += 1;
     }
@@ -142,7 +149,7 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
         "--in-process",
         "--json",
     ]));
-    for stage in ["classify", "segment"] {
+    for stage in ["classify", "segment", "execute"] {
         let v = json_of(&ok(&[
             "run",
             "--config",

@@ -123,6 +123,15 @@ pub enum Body {
         status: String,
         retry_attempt: u32,
     },
+    /// The rack's own record of a robot action (the ground truth's log): what was pulled out
+    /// and what moved; `accepted: false` for a command of a given-up attempt (not executed).
+    RackStep {
+        kind: StepKind,
+        #[serde(rename = "box")]
+        box_id: u32,
+        moved: Vec<u32>,
+        accepted: bool,
+    },
     /// The order failed at a stage; nothing after it ran.
     OrderFailed {
         stage: String,

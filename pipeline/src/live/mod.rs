@@ -748,8 +748,25 @@ pub fn fold(events: &[Event]) -> Vec<OrderSummary> {
         let a = latest.entry(e.meta.order).or_insert(0);
         *a = (*a).max(e.meta.attempt);
     }
+    // What the rack itself logged (processes only): every accepted action of every attempt.
+    let mut rack_log: std::collections::BTreeMap<u64, (Vec<u32>, Vec<u32>)> = Default::default();
     let mut sorted: Vec<&Event> = events.iter().collect();
     sorted.sort_by_key(|e| e.meta.seq);
+    for e in &sorted {
+        if let Body::RackStep {
+            kind,
+            box_id,
+            accepted: true,
+            ..
+        } = &e.body
+        {
+            let l = rack_log.entry(e.meta.order).or_default();
+            match kind {
+                StepKind::Pick => l.0.push(*box_id),
+                StepKind::SetAside => l.1.push(*box_id),
+            }
+        }
+    }
     for e in sorted {
         if e.meta.attempt != latest[&e.meta.order] && !matches!(e.body, Body::OrderReceived { .. })
         {
@@ -801,8 +818,13 @@ pub fn fold(events: &[Event]) -> Vec<OrderSummary> {
             }
             Body::OrderDone { picked, set_aside } => {
                 if let Some(s) = orders.get_mut(&id) {
-                    s.picked = picked.clone();
-                    s.set_aside = set_aside.clone();
+                    // The rack's log holds the actions of earlier attempts too.
+                    let (p, a) = rack_log
+                        .get(&id)
+                        .cloned()
+                        .unwrap_or_else(|| (picked.clone(), set_aside.clone()));
+                    s.picked = p;
+                    s.set_aside = a;
                     s.finished = true;
                 }
             }
@@ -816,7 +838,8 @@ pub fn fold(events: &[Event]) -> Vec<OrderSummary> {
             | Body::FrameCaptured { .. }
             | Body::ComplementMade { .. }
             | Body::StageReady { .. }
-            | Body::StageRestarted { .. } => {}
+            | Body::StageRestarted { .. }
+            | Body::RackStep { .. } => {}
         }
     }
     orders.into_values().collect()
