@@ -1190,6 +1190,8 @@ pub fn run_processes(
                             &mut kids,
                         )?;
                         attempt += 1;
+                        // Targets already picked are not picked again.
+                        remaining.targets.retain(|t| !picked.contains(t));
                         let h = clock.header(order.id, attempt, &[parent]);
                         let e = clock.event(
                             &h,
@@ -1198,12 +1200,11 @@ pub fn run_processes(
                                 stage,
                                 status,
                                 retry_attempt: attempt,
+                                retry: remaining.clone(),
                             },
                         );
                         recorder.event(&e)?;
                         parent = e.meta.seq;
-                        // Targets already picked are not picked again.
-                        remaining.targets.retain(|t| !picked.contains(t));
                         continue 'attempts;
                     }
                     if t.elapsed() > Duration::from_secs(120) {

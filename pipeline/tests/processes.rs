@@ -182,6 +182,14 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
             "{stage}: {counts:?}"
         );
         assert_eq!(counts.get(&(2, 2, "order_done".to_owned())), Some(&1));
+        // The recording of a run with a crash replays too (its orders' last attempts).
+        let r = json_of(&ok(&[
+            "replay",
+            tmp.path().join("run.mcap").to_str().unwrap(),
+            "--check",
+            "--json",
+        ]));
+        assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{stage}: {r}");
         // The 7 stage starts: 6, plus the restarted one.
         assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 7);
     }

@@ -122,6 +122,8 @@ pub enum Body {
         stage: String,
         status: String,
         retry_attempt: u32,
+        /// The order as the retry sends it (targets already picked dropped).
+        retry: Order,
     },
     /// The rack's own record of a robot action (the ground truth's log): what was pulled out
     /// and what moved; `accepted: false` for a command of a given-up attempt (not executed).

@@ -241,6 +241,14 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
         .collect();
     let last = all.iter().map(|e| e.meta.attempt).max().unwrap_or(1);
     let events: Vec<&Event> = all.into_iter().filter(|e| e.meta.attempt == last).collect();
+    // A retry sends the order without the targets already picked.
+    let order = events
+        .iter()
+        .find_map(|e| match &e.body {
+            Body::StageRestarted { retry, .. } => Some(retry.clone()),
+            _ => None,
+        })
+        .unwrap_or(order);
     if !events
         .iter()
         .any(|e| matches!(e.body, Body::OrderDone { .. } | Body::OrderFailed { .. }))
