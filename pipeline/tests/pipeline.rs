@@ -1,36 +1,12 @@
 //! The pipeline end to end (in process): runs on the simulated rack, golden recordings
 //! replayed as regression tests, an independent MCAP reader, and bad input.
 
+mod common;
+
+use common::*;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_stackpick"))
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().current_dir(root()).args(args).output().expect("runs")
-}
-
-fn ok(args: &[&str]) -> Output {
-    let o = run(args);
-    assert!(
-        o.status.success(),
-        "{args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&o.stderr),
-        String::from_utf8_lossy(&o.stdout)
-    );
-    o
-}
-
-fn json_of(o: &Output) -> serde_json::Value {
-    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
-}
+use std::process::Command;
 
 const GOLDEN: [&str; 3] = ["direct", "set-aside", "multi-target"];
 
@@ -166,19 +142,6 @@ with open(sys.argv[1], 'rb') as f:
             );
         }
     }
-}
-
-fn config(dir: &Path, orders: &str) -> PathBuf {
-    let p = dir.join("rack.toml");
-    fs::write(
-        &p,
-        format!(
-            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
-            dir.join("run.mcap").display()
-        ),
-    )
-    .unwrap();
-    p
 }
 
 #[test]

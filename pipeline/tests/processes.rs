@@ -1,47 +1,14 @@
 //! The pipeline as real processes on iceoryx2 (each run in its own iceoryx2 prefix): same
 //! outcomes as in process, a stage killed with SIGKILL mid-order, SIGTERM shutdown.
 
+mod common;
+
+use common::*;
 use std::collections::BTreeMap;
 use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_stackpick"))
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn ok(args: &[&str]) -> Output {
-    let o = bin().current_dir(root()).args(args).output().expect("runs");
-    assert!(
-        o.status.success(),
-        "{args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&o.stderr),
-        String::from_utf8_lossy(&o.stdout)
-    );
-    o
-}
-
-fn json_of(o: &Output) -> serde_json::Value {
-    serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
-}
-
-fn config(dir: &Path, orders: &str) -> PathBuf {
-    let p = dir.join("rack.toml");
-    fs::write(
-        &p,
-        format!(
-            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
-            dir.join("run.mcap").display()
-        ),
-    )
-    .unwrap();
-    p
-}
 
 const ORDERS: &str = "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [3]\n[[orders]]\nid = 3\ntargets = [99]\n[[orders]]\nid = 4\npixels = [[320, 300]]\n";
 

@@ -198,18 +198,6 @@ pub struct PlanMsg {
     pub steps: [StepRecord; MAX_STEPS],
 }
 
-/// Output of the execute stage.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("stackpick::ExecutedMsg")]
-pub struct ExecutedMsg {
-    pub msg: MsgHeader,
-    pub n_steps: u32,
-    /// Index of the step after which boxes moved, or u32::MAX.
-    pub collapsed_at: u32,
-    pub steps: [StepRecord; MAX_STEPS],
-}
-
 impl Default for ComplementHeader {
     fn default() -> Self {
         Self {
@@ -239,6 +227,5 @@ mod tests {
         assert_eq!(zero_copy::<PlanMsg>(), "stackpick::PlanMsg");
         assert_eq!(zero_copy::<OrderMsg>(), "stackpick::OrderMsg");
         assert_eq!(zero_copy::<VerdictMsg>(), "stackpick::VerdictMsg");
-        assert_eq!(zero_copy::<ExecutedMsg>(), "stackpick::ExecutedMsg");
     }
 }

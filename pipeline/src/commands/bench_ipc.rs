@@ -233,12 +233,7 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
     for k in 0..walls {
         let mut c = RunConfig::generated(seed, k, dir.path().join(format!("w{k}.mcap")));
         let scene = c.scene()?;
-        let top = scene
-            .boxes
-            .iter()
-            .max_by(|x, y| (x.y + x.h).total_cmp(&(y.y + y.h)))
-            .map(|b| b.id)
-            .unwrap_or(0);
+        let top = RunConfig::top_box(&scene);
         let mut t = scene.targets.clone();
         t.truncate(2);
         t.retain(|x| *x != top);

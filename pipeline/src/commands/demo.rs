@@ -34,12 +34,7 @@ pub fn run(a: Args) -> Result<()> {
     // a box chosen by pixel (the middle of its front face on the nominal camera), and a box
     // that is not there.
     let scene = c.scene()?;
-    let top = scene
-        .boxes
-        .iter()
-        .max_by(|x, y| (x.y + x.h).total_cmp(&(y.y + y.h)))
-        .map(|b| b.id)
-        .unwrap_or(0);
+    let top = RunConfig::top_box(&scene);
     let first = scene.targets.first().copied().unwrap_or(0);
     let cam = Camera::facing(
         scene.shelf.width,

@@ -10,7 +10,7 @@ use stackpick_twin::{PhysicsConfig, execute_removals};
 
 use super::eval::AssessorOpts;
 use super::load_scenes;
-use super::plan_bench::{MinArgs, planners, removal_order, wall_for};
+use super::plan_bench::{MinArgs, removal_order, wall_for};
 use crate::output::write_lines_atomic;
 
 #[derive(Debug, clap::Args)]
@@ -47,13 +47,11 @@ pub fn run(a: Args) -> Result<()> {
     );
     let scenes = load_scenes(&a.scenes)?;
     let assessor = Arc::from(a.opts.build(&a.assessor)?);
-    let Some(planner) = planners(assessor, a.min.config())
-        .into_iter()
-        .find(|p| p.name() == a.planner)
-    else {
+    let Some(planner) = stackpick_plan::planner(&a.planner, assessor, a.min.config()) else {
         bail!(
-            "unknown planner {:?}; choose graph-g, paper or min",
-            a.planner
+            "unknown planner {:?}; choose one of {:?}",
+            a.planner,
+            stackpick_plan::PLANNERS
         );
     };
     let cfg = PhysicsConfig::execution();

@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde_json::json;
-use stackpick_plan::{GraphG, Min, MinConfig, Paper, Planner, Wall, forced_set_asides};
+use stackpick_plan::{MinConfig, Wall, forced_set_asides, planners};
 use stackpick_schemas::{Plan, Scene, StepKind};
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::perceive::perturb_faces;
@@ -127,20 +127,6 @@ pub fn wall_for(scene: &Scene, seed: u64, i: u64, noise: f64) -> Wall {
         friction: scene.friction,
         noise_m: noise,
     }
-}
-
-/// The three planners, `assessor` deciding for `paper` and `min`.
-pub fn planners(
-    assessor: Arc<dyn stackpick_classify::StabilityAssessor>,
-    min: MinConfig,
-) -> Vec<Box<dyn Planner>> {
-    vec![
-        Box::new(GraphG),
-        Box::new(Paper {
-            assessor: assessor.clone(),
-        }),
-        Box::new(Min { assessor, cfg: min }),
-    ]
 }
 
 /// The boxes a plan removes, in order.

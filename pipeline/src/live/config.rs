@@ -242,6 +242,17 @@ impl RunConfig {
         Ok(())
     }
 
+    /// The box of `scene` whose top is highest (nothing rests on it): an order that needs no
+    /// set-aside, used by the demo and the pipeline bench.
+    pub fn top_box(scene: &Scene) -> u32 {
+        scene
+            .boxes
+            .iter()
+            .max_by(|x, y| (x.y + x.h).total_cmp(&(y.y + y.h)))
+            .map(|b| b.id)
+            .unwrap_or(0)
+    }
+
     /// The wall the simulated rack holds.
     pub fn scene(&self) -> Result<Scene> {
         if let Some(file) = &self.rack.scene_file {

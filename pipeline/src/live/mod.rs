@@ -709,11 +709,11 @@ pub fn build_steps(
         members,
         stackpick_classify::ensemble::Policy::Unanimous,
     )?);
-    let Some(planner) = crate::commands::plan_bench::planners(a.clone(), Default::default())
-        .into_iter()
-        .find(|p| p.name() == planner)
-    else {
-        anyhow::bail!("unknown planner {planner:?}; choose graph-g, paper or min");
+    let Some(planner) = stackpick_plan::planner(planner, a.clone(), Default::default()) else {
+        anyhow::bail!(
+            "unknown planner {planner:?}; choose one of {:?}",
+            stackpick_plan::PLANNERS
+        );
     };
     Ok(Steps {
         segmenter: Segmenter::SimTruth,

@@ -43,11 +43,10 @@ pub fn settings(rec: &Recording) -> Result<&Body> {
         .context("the recording has no run_started event: it was not written by `stackpick run`")
 }
 
-/// Every recorded frame (with its instance ids and camera), in frame order.
-pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
-    let mut out = Vec::new();
-    for e in &rec.events {
-        if let Body::FrameCaptured {
+/// The frame number and calibrated camera of a `frame_captured` event.
+fn captured(b: &Body) -> Option<(u64, Camera)> {
+    match b {
+        Body::FrameCaptured {
             frame,
             width,
             height,
@@ -56,25 +55,34 @@ pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
             yaw,
             pitch,
             ..
-        } = &e.body
-        {
-            let Some(image) = rec.frames.get(frame) else {
-                continue;
-            };
-            out.push(Frame {
-                seq: *frame,
-                image: (**image).clone(),
-                instance_ids: rec.ids.get(frame).map(|v| (**v).clone()),
-                camera: Camera {
-                    width: *width,
-                    height: *height,
-                    f_px: *f_px,
-                    pos: *cam_pos,
-                    yaw: *yaw,
-                    pitch: *pitch,
-                },
-            });
-        }
+        } => Some((
+            *frame,
+            Camera {
+                width: *width,
+                height: *height,
+                f_px: *f_px,
+                pos: *cam_pos,
+                yaw: *yaw,
+                pitch: *pitch,
+            },
+        )),
+        _ => None,
+    }
+}
+
+/// Every recorded frame (with its instance ids and camera), in frame order.
+pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
+    let mut out = Vec::new();
+    for (frame, camera) in rec.events.iter().filter_map(|e| captured(&e.body)) {
+        let Some(image) = rec.frames.get(&frame) else {
+            continue;
+        };
+        out.push(Frame {
+            seq: frame,
+            image: (**image).clone(),
+            instance_ids: rec.ids.get(&frame).map(|v| (**v).clone()),
+            camera,
+        });
     }
     out.sort_by_key(|f| f.seq);
     out.dedup_by_key(|f| f.seq);
@@ -255,33 +263,10 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
     {
         report.incomplete_orders.push(order.id);
     }
-    let Some((frame_no, w, h, cam)) = events.iter().find_map(|e| match &e.body {
-        Body::FrameCaptured {
-            frame,
-            width,
-            height,
-            f_px,
-            cam_pos,
-            yaw,
-            pitch,
-            ..
-        } => Some((
-            *frame,
-            *width,
-            *height,
-            Camera {
-                width: *width,
-                height: *height,
-                f_px: *f_px,
-                pos: *cam_pos,
-                yaw: *yaw,
-                pitch: *pitch,
-            },
-        )),
-        _ => None,
-    }) else {
+    let Some((frame_no, cam)) = events.iter().find_map(|e| captured(&e.body)) else {
         return Ok(report);
     };
+    let (w, h) = (cam.width, cam.height);
     let Some(image) = rec.frames.get(&frame_no) else {
         if rec.truncated {
             // Cut off before the frame was written: nothing of this order to replay.

@@ -57,6 +57,31 @@ pub trait Planner: Send + Sync {
     fn plan(&self, wall: &Wall, targets: &[u32]) -> Result<Plan, PlanError>;
 }
 
+/// Names of the planners, as on the command line.
+pub const PLANNERS: [&str; 3] = ["graph-g", "paper", "min"];
+
+/// The three planners, `assessor` deciding for `paper` and `min`, in the order of [`PLANNERS`].
+pub fn planners(assessor: Arc<dyn StabilityAssessor>, min: MinConfig) -> Vec<Box<dyn Planner>> {
+    vec![
+        Box::new(GraphG),
+        Box::new(Paper {
+            assessor: assessor.clone(),
+        }),
+        Box::new(Min { assessor, cfg: min }),
+    ]
+}
+
+/// The planner called `name`, or None.
+pub fn planner(
+    name: &str,
+    assessor: Arc<dyn StabilityAssessor>,
+    min: MinConfig,
+) -> Option<Box<dyn Planner>> {
+    planners(assessor, min)
+        .into_iter()
+        .find(|p| p.name() == name)
+}
+
 /// The targets, checked: at least one, each a box of the wall, none twice. Ascending.
 pub fn check_targets(wall: &Wall, targets: &[u32]) -> Result<Vec<u32>, PlanError> {
     if targets.is_empty() {

@@ -136,3 +136,57 @@ pub fn box_at(seg: &Segmentation, u: u32, v: u32) -> Option<u32> {
         .find(|d| u >= d.px[0] && u < d.px[2] && v >= d.px[1] && v < d.px[3])
         .map(|d| d.face.id)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_capture::{CameraConfig, SimRack};
+    use stackpick_twin::{PhysicsConfig, generate_scene};
+
+    #[test]
+    fn sim_truth_faces_are_the_true_faces_within_about_a_pixel() {
+        let mut worst: f64 = 0.0;
+        for k in 0..4 {
+            let s = generate_scene(11, k, &[1, 2, 3, 4], &PhysicsConfig::default());
+            let mut rack = SimRack::new(&s, CameraConfig::default(), 5);
+            let frame = rack.capture();
+            let seg = sim_truth(&frame).unwrap();
+            assert!(seg.oracle);
+            assert_eq!(
+                seg.detections.len(),
+                s.boxes.len(),
+                "{}: every box seen",
+                s.id
+            );
+            for d in &seg.detections {
+                let b = s.boxes.iter().find(|b| b.id == d.face.id).unwrap();
+                for e in [
+                    d.face.x - b.x,
+                    d.face.y - b.y,
+                    d.face.x + d.face.w - (b.x + b.w),
+                    d.face.y + d.face.h - (b.y + b.h),
+                ] {
+                    worst = worst.max(e.abs());
+                }
+            }
+            // Pixel → box, the "direct teaching" selection.
+            let d = seg.detections[0];
+            let (u, v) = ((d.px[0] + d.px[2]) / 2, (d.px[1] + d.px[3]) / 2);
+            assert_eq!(box_at(&seg, u, v), Some(d.face.id));
+        }
+        // 1280 × 720 on a ~3 m bay: 3.7 mm per pixel; settling moves boxes a millimetre or so.
+        assert!(worst < 0.006, "worst edge error {worst} m");
+        eprintln!("worst edge error {worst:.4} m");
+    }
+
+    #[test]
+    fn a_frame_without_instance_ids_is_refused() {
+        let s = generate_scene(11, 0, &[1], &PhysicsConfig::default());
+        let mut frame = SimRack::new(&s, CameraConfig::default(), 5).capture();
+        frame.instance_ids = None;
+        assert!(matches!(
+            sim_truth(&frame),
+            Err(SegmentError::NoInstanceIds(_))
+        ));
+    }
+}
