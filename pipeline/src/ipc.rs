@@ -21,14 +21,15 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use image::RgbImage;
 use stackpick_capture::{CameraConfig, Frame, SimRack, camera_for, render};
-use stackpick_execute::{ExecuteError, Robot, StepDone, execute};
+use stackpick_execute::{ExecuteError, Motion, Robot, StepDone, execute};
 use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, Order};
 use stackpick_schemas::msg::*;
 use stackpick_schemas::{BoxSpec, FaceRect, Plan, PlanStep, Shelf, StepKind};
 
 use crate::live::record::{Recorder, Topic};
 use crate::live::{
-    RunConfig, Segmented, Steps, build_steps, classified_body, frame_event, segmented_body,
+    RunConfig, Segmented, Steps, build_steps, classified_body, decision_context, frame_event,
+    load_frames, segmented_body,
 };
 
 type Svc = ipc::Service;
@@ -289,7 +290,7 @@ pub struct StageArgs {
 /// event, until SIGINT / SIGTERM.
 pub fn run_stage(a: StageArgs) -> Result<()> {
     let cfg = RunConfig::read(&a.config)?;
-    let scene = cfg.scene()?;
+    let (shelf, friction) = decision_context(&cfg)?;
     let node = node(&a.prefix)?;
     let events = EventPub::new(&node)?;
     let mut clock = ProcClock::new(a.epoch_ns, &a.name);
@@ -304,8 +305,8 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             &cfg.stages.members,
             &cfg.stages.planner,
             cfg.stages.noise_m,
-            scene.shelf,
-            scene.friction,
+            shelf,
+            friction,
         )?)
     } else {
         None
@@ -348,48 +349,83 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                 .initial_max_slice_len(MAX_FRAME_BYTES)
                 .create()
                 .map_err(|e| anyhow!("{e:?}"))?;
+            let source_name = match cfg.rack.source.as_str() {
+                "dir" => "dir",
+                "recording" => "recording",
+                _ => "sim",
+            };
             let cam_cfg = CameraConfig {
                 width: cfg.camera.width,
                 height: cfg.camera.height,
                 jitter_m: cfg.camera.jitter_m,
                 jitter_rad: cfg.camera.jitter_rad,
             };
+            // Frames from a folder or a recording, loaded before the stage says it is ready
+            // (a bad file stops the run with its error before any order).
+            let loaded = load_frames(&cfg)?;
             events.send(&h, &ready)?;
             while node.wait(cycle).is_ok() {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let w = *s.payload();
-                    let shelf = Shelf {
-                        width: w.shelf[0],
-                        height: w.shelf[1],
-                        depth: w.shelf[2],
-                        side_walls: w.side_walls != 0,
-                    };
-                    let boxes: Vec<BoxSpec> = w.boxes[..w.n_boxes as usize]
-                        .iter()
-                        .map(|b| BoxSpec {
-                            id: b.id,
-                            x: b.x,
-                            y: b.y,
-                            w: b.w,
-                            h: b.h,
-                            d: b.d,
-                            mass: None,
-                        })
-                        .collect();
-                    // Frame numbers come from the world, so a restarted capture continues them.
-                    let seq = w.msg.seq;
-                    let cam = camera_for(&shelf, &cam_cfg, cfg.rack.camera_seed, seq);
-                    let (img, ids) = render(&shelf, &boxes, &cam, cfg.rack.camera_seed);
-                    let frame = Frame {
-                        seq,
-                        image: img,
-                        instance_ids: Some(ids),
-                        camera: cam,
-                    };
                     let hdr = clock.header(w.msg.order, w.msg.attempt, &[w.msg.parents[0]]);
-                    let e = clock.event(&hdr, "capture", frame_event(&frame, "sim"));
+                    let frame = match &loaded {
+                        // The world names the order's frame by its index in the source.
+                        Some(l) => match l.frames.get(w.msg.seq as usize) {
+                            Some(f) => f.clone(),
+                            None => {
+                                fail(
+                                    &mut clock,
+                                    w.msg.order,
+                                    w.msg.attempt,
+                                    w.msg.parents[0],
+                                    "capture",
+                                    format!(
+                                        "no more frames: the {} source holds {}",
+                                        l.name,
+                                        l.frames.len()
+                                    ),
+                                )?;
+                                continue;
+                            }
+                        },
+                        None => {
+                            let shelf = Shelf {
+                                width: w.shelf[0],
+                                height: w.shelf[1],
+                                depth: w.shelf[2],
+                                side_walls: w.side_walls != 0,
+                            };
+                            let boxes: Vec<BoxSpec> = w.boxes[..w.n_boxes as usize]
+                                .iter()
+                                .map(|b| BoxSpec {
+                                    id: b.id,
+                                    x: b.x,
+                                    y: b.y,
+                                    w: b.w,
+                                    h: b.h,
+                                    d: b.d,
+                                    mass: None,
+                                })
+                                .collect();
+                            // Frame numbers come from the world, so a restarted capture
+                            // continues them.
+                            let seq = w.msg.seq;
+                            let cam = camera_for(&shelf, &cam_cfg, cfg.rack.camera_seed, seq);
+                            let (img, ids) = render(&shelf, &boxes, &cam, cfg.rack.camera_seed);
+                            Frame {
+                                seq,
+                                image: img,
+                                instance_ids: Some(ids),
+                                camera: cam,
+                            }
+                        }
+                    };
+                    let seq = frame.seq;
+                    let cam = frame.camera;
+                    let e = clock.event(&hdr, "capture", frame_event(&frame, source_name));
                     let rgb = frame.image.as_raw();
-                    let ids = frame.instance_ids.as_ref().expect("sim frame");
+                    let no_ids = Vec::new();
+                    let ids = frame.instance_ids.as_ref().unwrap_or(&no_ids);
                     let n = rgb.len() + ids.len() * 2;
                     let mut sample = publ
                         .loan_slice_uninit(n)
@@ -730,6 +766,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                         order: pm.msg.order,
                         attempt: pm.msg.attempt,
                         parent: pm.msg.seq,
+                        motion: cfg.robot.motion(),
                     };
                     // The world refuses commands of a stale attempt, so a plan is never
                     // executed twice; frames are newer only after a retry.
@@ -782,6 +819,8 @@ struct IpcRobot<'a> {
     order: u64,
     attempt: u32,
     parent: u64,
+    /// The robot's motion times: how long an acknowledgement may take.
+    motion: Motion,
 }
 
 impl IpcRobot<'_> {
@@ -795,7 +834,8 @@ impl IpcRobot<'_> {
             })
             .map_err(|e| ExecuteError::Robot(format!("{e:?}")))?;
         let t = Instant::now();
-        while t.elapsed() < Duration::from_secs(30) {
+        let limit = Duration::from_secs(30) + self.motion.duration(kind);
+        while t.elapsed() < limit {
             if self.node.wait(Duration::from_micros(200)).is_err() {
                 return Err(ExecuteError::Robot("shutting down".into()));
             }
@@ -825,7 +865,8 @@ impl IpcRobot<'_> {
             }
         }
         Err(ExecuteError::Robot(format!(
-            "no acknowledgement for box {id} in 30 s"
+            "no acknowledgement for box {id} in {:.0} s",
+            limit.as_secs_f64()
         )))
     }
 }
@@ -892,9 +933,41 @@ impl Children {
     }
 }
 
-fn world_state(rack: &SimRack, h: MsgHeader, order: OrderMsg) -> WorldState {
-    let s = rack.truth().shelf;
-    let boxes = rack.current_boxes();
+/// A robot action the rack has carried out, acknowledged when its motion ends.
+type Pending = (Instant, RobotCmd, RobotAck);
+
+fn kind_of(c: &RobotCmd) -> StepKind {
+    if c.kind == 1 {
+        StepKind::Pick
+    } else {
+        StepKind::SetAside
+    }
+}
+
+/// Sends the acknowledgement of command `c` and returns the rack's log entry of it.
+fn ack_action(
+    clock: &mut ProcClock,
+    acks: &iceoryx2::port::publisher::Publisher<Svc, RobotAck, ()>,
+    c: RobotCmd,
+    mut a: RobotAck,
+) -> Result<Event> {
+    let h = clock.header(c.msg.order, c.msg.attempt, &[c.msg.seq]);
+    a.msg = h;
+    acks.send_copy(a).map_err(|e| anyhow!("{e:?}"))?;
+    Ok(clock.event(
+        &h,
+        "rack",
+        Body::RackStep {
+            kind: kind_of(&c),
+            box_id: c.box_id,
+            moved: a.moved[..a.n_moved as usize].to_vec(),
+            accepted: a.ok == 1,
+        },
+    ))
+}
+
+fn world_state(rack: Option<&SimRack>, s: Shelf, h: MsgHeader, order: OrderMsg) -> WorldState {
+    let boxes = rack.map(|r| r.current_boxes()).unwrap_or_default();
     let mut w = WorldState {
         msg: h,
         shelf: [s.width, s.height, s.depth],
@@ -944,7 +1017,10 @@ pub fn run_processes(
     record: &Path,
     chaos: Option<Chaos>,
 ) -> Result<ProcRun> {
-    let scene = cfg.scene()?;
+    let (shelf, friction) = decision_context(cfg)?;
+    // The simulated rack, or none for frames from a folder or a recording (a dry run: every
+    // robot command is accepted and nothing moves).
+    let frames_source = cfg.rack.source != "sim";
     let epoch_ns = unix_ns();
     let prefix = format!("sp{}_{}_", std::process::id(), epoch_ns % 1_000_000);
     let node = node(&prefix)?;
@@ -959,22 +1035,26 @@ pub fn run_processes(
     let acks = publisher::<RobotAck>(&node, "robot/ack")?;
     let events = slice_subscriber::<MsgHeader>(&node, "events", 16)?;
     let mut clock = ProcClock::new(epoch_ns, "pipeline");
-    let mut rack = SimRack::new(
-        &scene,
-        CameraConfig {
-            width: cfg.camera.width,
-            height: cfg.camera.height,
-            jitter_m: cfg.camera.jitter_m,
-            jitter_rad: cfg.camera.jitter_rad,
-        },
-        cfg.rack.camera_seed,
-    );
-    let mut recorder = Recorder::create(record)?;
+    let mut rack: Option<SimRack> = if frames_source {
+        None
+    } else {
+        Some(SimRack::new(
+            &cfg.scene()?,
+            CameraConfig {
+                width: cfg.camera.width,
+                height: cfg.camera.height,
+                jitter_m: cfg.camera.jitter_m,
+                jitter_rad: cfg.camera.jitter_rad,
+            },
+            cfg.rack.camera_seed,
+        ))
+    };
+    let mut recorder = Recorder::for_run(record, cfg.record.rerun.as_deref())?;
     let h = clock.header(0, 0, &[]);
     recorder.event(&clock.event(
         &h,
         "pipeline",
-        crate::live::run_started(cfg, scene.shelf, scene.friction),
+        crate::live::run_started(cfg, shelf, friction),
     ))?;
     let mut kids = Children {
         exe: std::env::current_exe().context("finding the stackpick executable")?,
@@ -990,14 +1070,18 @@ pub fn run_processes(
     }
     let mut restarts = 0usize;
     let mut chaos = chaos;
+    let motion = cfg.robot.motion();
+    // Robot actions whose motion is still under way: acknowledged (and logged) when it ends.
+    let mut pending: Vec<Pending> = Vec::new();
     let mut frame_no = 0u64;
     let result: Result<()> = (|| {
         // Pump: record what arrives, serve the robot, watch the children.
         let pump = |recorder: &mut Recorder,
-                    rack: &mut SimRack,
+                    rack: &mut Option<SimRack>,
                     ready: &mut BTreeMap<String, bool>,
                     current: Option<(u64, u32)>,
-                    clock: &mut ProcClock|
+                    clock: &mut ProcClock,
+                    pending: &mut Vec<Pending>|
          -> Result<Vec<Event>> {
             let mut got = Vec::new();
             while let Some(s) = events.receive().map_err(|e| anyhow!("{e:?}"))? {
@@ -1016,6 +1100,9 @@ pub fn run_processes(
                     RgbImage::from_raw(fh.width, fh.height, b[..fh.rgb_len as usize].to_vec())
                 {
                     recorder.image(Topic::Frame, fh.frame as u32, fh.msg.stamp_ns, &img)?;
+                }
+                // Instance ids exist only for frames of the simulated rack.
+                if fh.ids_len > 0 {
                     let ids: Vec<u16> = b[fh.rgb_len as usize..(fh.rgb_len + fh.ids_len) as usize]
                         .chunks_exact(2)
                         .map(|c| u16::from_le_bytes([c[0], c[1]]))
@@ -1031,17 +1118,18 @@ pub fn run_processes(
             }
             while let Some(s) = cmds.receive().map_err(|e| anyhow!("{e:?}"))? {
                 let c = *s.payload();
-                let h = clock.header(c.msg.order, c.msg.attempt, &[c.msg.seq]);
+                let started = Instant::now();
                 let mut a = RobotAck {
-                    msg: h,
                     box_id: c.box_id,
                     ..Default::default()
                 };
                 if current.is_some_and(|(o, a)| o == c.msg.order && a != c.msg.attempt) {
                     // A plan of an attempt given up after a crash: never executed.
                     a.ok = 2;
+                } else if current == Some((c.msg.order, c.msg.attempt)) && rack.is_none() {
+                    a.ok = 1; // dry run: nothing to move
                 } else if current == Some((c.msg.order, c.msg.attempt))
-                    && let Some(o) = rack.remove(c.box_id)
+                    && let Some(o) = rack.as_mut().and_then(|r| r.remove(c.box_id))
                 {
                     a.ok = 1;
                     a.n_moved = o.moved.len().min(MAX_MOVED) as u32;
@@ -1049,22 +1137,23 @@ pub fn run_processes(
                         a.moved[i] = *m;
                     }
                 }
-                acks.send_copy(a).map_err(|e| anyhow!("{e:?}"))?;
-                let kind = if c.kind == 1 {
-                    StepKind::Pick
+                // An action the rack carries out ends when the robot's motion does.
+                let due = if a.ok == 1 {
+                    started + motion.duration(kind_of(&c))
                 } else {
-                    StepKind::SetAside
+                    started
                 };
-                let step = clock.event(
-                    &h,
-                    "rack",
-                    Body::RackStep {
-                        kind,
-                        box_id: c.box_id,
-                        moved: a.moved[..a.n_moved as usize].to_vec(),
-                        accepted: a.ok == 1,
-                    },
-                );
+                pending.push((due, c, a));
+            }
+            let now = Instant::now();
+            let mut k = 0;
+            while k < pending.len() {
+                if pending[k].0 > now {
+                    k += 1;
+                    continue;
+                }
+                let (_, c, a) = pending.remove(k);
+                let step = ack_action(clock, &acks, c, a)?;
                 recorder.event(&step)?;
                 got.push(step);
             }
@@ -1102,11 +1191,21 @@ pub fn run_processes(
             Ok(())
         };
         wait_ready(
-            &mut |ready| pump(&mut recorder, &mut rack, ready, None, &mut clock).map(|_| ()),
+            &mut |ready| {
+                pump(
+                    &mut recorder,
+                    &mut rack,
+                    ready,
+                    None,
+                    &mut clock,
+                    &mut pending,
+                )
+                .map(|_| ())
+            },
             &mut ready,
             &mut kids,
         )?;
-        for order in &cfg.orders {
+        for (order_index, order) in (0u64..).zip(&cfg.orders) {
             let mut attempt = 1u32;
             let mut remaining = order.clone();
             let mut picked: Vec<u32> = Vec::new();
@@ -1122,14 +1221,17 @@ pub fn run_processes(
             let mut parent = e.meta.seq;
             'attempts: loop {
                 let mut wh = clock.header(order.id, attempt, &[parent]);
-                wh.seq = frame_no;
+                // The frame to capture: a new one of the simulated rack, or the order's own
+                // frame of a folder or recording (the same one again on a retry).
+                wh.seq = if frames_source { order_index } else { frame_no };
                 frame_no += 1;
                 wh.parents[0] = parent;
                 let om = order_msg(clock.header(order.id, attempt, &[parent]), &remaining);
                 world
-                    .send_copy(world_state(&rack, wh, om))
+                    .send_copy(world_state(rack.as_ref(), shelf, wh, om))
                     .map_err(|e| anyhow!("{e:?}"))?;
-                let t = Instant::now();
+                // Time since the order last made progress (robot motions can be long).
+                let mut t = Instant::now();
                 loop {
                     if node.wait(Duration::from_micros(500)).is_err() {
                         return Err(anyhow!(Interrupted));
@@ -1140,11 +1242,13 @@ pub fn run_processes(
                         &mut ready,
                         Some((order.id, attempt)),
                         &mut clock,
+                        &mut pending,
                     )?;
                     for e in &got {
                         if e.meta.order != order.id || e.meta.attempt != attempt {
                             continue;
                         }
+                        t = Instant::now();
                         if let Body::Executed { steps, .. } = &e.body {
                             picked.extend(
                                 steps
@@ -1184,7 +1288,15 @@ pub fn run_processes(
                         kids.spawn(&stage)?;
                         wait_ready(
                             &mut |ready| {
-                                pump(&mut recorder, &mut rack, ready, None, &mut clock).map(|_| ())
+                                pump(
+                                    &mut recorder,
+                                    &mut rack,
+                                    ready,
+                                    None,
+                                    &mut clock,
+                                    &mut pending,
+                                )
+                                .map(|_| ())
                             },
                             &mut ready,
                             &mut kids,
@@ -1208,7 +1320,7 @@ pub fn run_processes(
                         continue 'attempts;
                     }
                     if t.elapsed() > Duration::from_secs(120) {
-                        bail!("order {} did not finish in 120 s", order.id);
+                        bail!("order {} made no progress in 120 s", order.id);
                     }
                 }
             }
@@ -1216,6 +1328,11 @@ pub fn run_processes(
         Ok(())
     })();
     kids.stop_all();
+    // Actions the rack carried out whose motion a stop cut short are still logged.
+    for (_, c, a) in pending.drain(..) {
+        let step = ack_action(&mut clock, &acks, c, a)?;
+        recorder.event(&step)?;
+    }
     let count = recorder.finish()?;
     tracing::debug!(messages = count, "recording finished");
     let interrupted = match result {

@@ -54,6 +54,9 @@ enum Command {
     /// Recorded frames and orders through the current stages; `--check` compares every
     /// decision with the recording.
     Replay(commands::replay::Args),
+    /// A recording as a rerun stream (an .rrd file or a running viewer): frames with the
+    /// segmented faces and the plan drawn on them, complement images, the twin's wall in 3-D.
+    View(commands::view::Args),
     /// Benchmarks (medians over repeats, printed as a table or JSON).
     Bench(commands::bench::Args),
     /// The main job: the pipeline on the simulated rack, a handful of orders end to end, each
@@ -92,6 +95,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),
+        Command::View(a) => commands::view::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::DemoDataset(a) => commands::demo_dataset::run(a),

@@ -255,8 +255,27 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
         ),
     )
     .unwrap();
+    // Over the stage processes (the default) and in process: the same decisions.
     let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
-    assert_eq!(v["transport"], "crossbeam");
+    assert_eq!(v["transport"], "iceoryx2");
+    let w = json_of(&ok(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--in-process",
+        "--json",
+    ]));
+    assert_eq!(w["transport"], "crossbeam");
+    for k in 0..2 {
+        for field in ["picked", "set_aside", "stable"] {
+            assert_eq!(
+                v["orders"][k][field], w["orders"][k][field],
+                "{field}: {v} {w}"
+            );
+        }
+    }
+    let f = w["orders"][1]["failed"].as_str().unwrap();
+    assert!(f.contains("no more frames"), "{f}");
     let golden = json_of(&ok(&[
         "run",
         "--config",
@@ -288,15 +307,149 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
         ),
     )
     .unwrap();
-    let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
-    let f = v["orders"][0]["failed"].as_str().unwrap();
-    assert!(f.contains("no instance ids"), "{f}");
+    for mode in [None, Some("--in-process")] {
+        let mut args = vec!["run", "--config", cfg.to_str().unwrap(), "--json"];
+        args.extend(mode);
+        let v = json_of(&ok(&args));
+        let f = v["orders"][0]["failed"].as_str().unwrap();
+        assert!(f.contains("no instance ids"), "{mode:?}: {f}");
+    }
     // A frame of the wrong size in the folder is refused, naming it.
     image::RgbImage::new(320, 360)
         .save(dir.join("001.png"))
         .unwrap();
-    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+    for mode in [None, Some("--in-process")] {
+        let mut args = vec!["run", "--config", cfg.to_str().unwrap()];
+        args.extend(mode);
+        let o = run(&args);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("001.png") && err.contains("320×360"),
+            "{mode:?}: {err}"
+        );
+    }
+}
+
+#[test]
+fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rrd = tmp.path().join("set-aside.rrd");
+    let v = json_of(&ok(&[
+        "view",
+        "recordings/set-aside.mcap",
+        "--rerun",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["frames"], 1, "{v}");
+    assert_eq!(v["complements"], 1, "{v}");
+    let ent = rrd_entities(&rrd);
+    for path in [
+        "camera/frame",
+        "camera/faces",
+        "complement/image",
+        "twin/shelf",
+        "twin/boxes",
+        "classify/p_stable",
+        "plan",
+        "events/segment",
+        "events/plan",
+        "events/execute",
+    ] {
+        assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
+    }
+    // The faces on the frame carry the plan: the target and each set-aside box, in order.
+    let faces = ent["camera/faces"].join("\n");
+    assert!(faces.contains("3 target"), "{faces}");
+    assert!(faces.contains("set aside #1"), "{faces}");
+    let plan = ent["plan"].join("\n");
+    assert!(plan.contains("SetAside box"), "{plan}");
+    // The twin's wall: first every box with the target marked, then the plan's set-asides
+    // numbered, and at the end the wall without the boxes the robot took (the golden sets
+    // aside 13, 10 and 7, then picks 3).
+    let walls = ent["twin/boxes"].join("\n");
+    assert!(
+        walls.contains("[0, 1, 2, 3 target, 4, 5, 6, 7, 8,"),
+        "{walls}"
+    );
+    assert!(walls.contains("7 set aside #3"), "{walls}");
+    assert!(walls.contains("13 set aside #1"), "{walls}");
+    assert!(
+        walls.contains("[0, 1, 2, 4, 5, 6, 8, 9, 11, 12, 14, 15]"),
+        "{walls}"
+    );
+}
+
+#[test]
+fn a_run_streams_to_rerun_and_a_bad_target_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(tmp.path(), "[[orders]]\nid = 1\ntargets = [3]\n");
+    let rrd = tmp.path().join("live.rrd");
+    ok(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--in-process",
+        "--rerun",
+        rrd.to_str().unwrap(),
+    ]);
+    let ent = rrd_entities(&rrd);
+    assert!(ent.contains_key("camera/frame") && ent.contains_key("events/execute"));
+    fs::remove_file(tmp.path().join("run.mcap")).unwrap();
+    let o = run(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--in-process",
+        "--rerun",
+        tmp.path().join("live.txt").to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("001.png") && err.contains("320×360"), "{err}");
+    assert!(err.contains("live.txt") && err.contains(".rrd"), "{err}");
+    let left: Vec<_> = fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("run.mcap") || n.starts_with("live.txt"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn a_timed_robot_takes_its_motion_times_and_replay_does_not_wait_for_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 10 s a motion at 25× speed: 0.4 s each.
+    let cfg = config(
+        tmp.path(),
+        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [3]\n",
+    );
+    let v = json_of(&ok(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--in-process",
+        "--json",
+    ]));
+    let o = &v["orders"][0];
+    let motions = o["picked"].as_array().unwrap().len() + o["set_aside"].as_array().unwrap().len();
+    assert!(motions >= 2, "{o}");
+    let r = json_of(&ok(&[
+        "replay",
+        tmp.path().join("run.mcap").to_str().unwrap(),
+        "--check",
+        "--json",
+    ]));
+    assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
+    let recorded = r["recorded_s"].as_f64().unwrap();
+    assert!(
+        recorded >= 0.4 * motions as f64,
+        "{motions} motions of 0.4 s in a recording of {recorded} s"
+    );
+    // A speed of zero is refused with the field named.
+    let bad = config(tmp.path(), "[robot]\ntimed = true\nspeed = 0.0\n");
+    let o = run(&["run", "--config", bad.to_str().unwrap(), "--in-process"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("[robot] speed"), "{err}");
 }

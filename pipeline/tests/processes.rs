@@ -237,3 +237,67 @@ fn the_ipc_and_pipeline_benchmarks_run_and_report_their_figures() {
     assert!(v["frame_to_plan_ms"]["p50"].as_f64().unwrap() > 0.0);
     assert!(v["replay_speed_vs_recording"].as_f64().unwrap() > 0.0);
 }
+
+/// (stamp s, body) of every event of a recording, in stamp order.
+fn events(rec: &Path) -> Vec<(f64, serde_json::Value)> {
+    let bytes = fs::read(rec).unwrap();
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic.starts_with("/events/") {
+            let e: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            out.push((e["meta"]["stamp_ns"].as_f64().unwrap() / 1e9, e));
+        }
+    }
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out
+}
+
+#[test]
+fn a_timed_robot_paces_the_rack_and_the_run_streams_to_rerun() {
+    let d = tempfile::tempdir().unwrap();
+    // 10 s a motion at 25× speed: 0.4 s each.
+    let cfg = config(
+        d.path(),
+        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [3]\n",
+    );
+    let rrd = d.path().join("run.rrd");
+    let v = json_of(&ok(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--rerun",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["transport"], "iceoryx2");
+    let o = &v["orders"][0];
+    let motions = o["picked"].as_array().unwrap().len() + o["set_aside"].as_array().unwrap().len();
+    assert!(motions >= 2, "{o}");
+    let ev = events(&d.path().join("run.mcap"));
+    let planned = ev
+        .iter()
+        .find(|(_, e)| e["body"]["type"] == "planned")
+        .map(|(t, _)| *t)
+        .unwrap();
+    let steps: Vec<f64> = ev
+        .iter()
+        .filter(|(_, e)| e["body"]["type"] == "rack_step" && e["body"]["accepted"] == true)
+        .map(|(t, _)| *t)
+        .collect();
+    assert_eq!(steps.len(), motions, "the rack logs each action once");
+    // Each action ends a motion after the one before it (the first after the plan).
+    let mut prev = planned;
+    for t in &steps {
+        assert!(
+            t - prev >= 0.39,
+            "an action ended {:.3} s after the last",
+            t - prev
+        );
+        prev = *t;
+    }
+    let ent = rrd_entities(&rrd);
+    for path in ["camera/frame", "camera/faces", "twin/boxes", "events/rack"] {
+        assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
+    }
+}

@@ -46,6 +46,11 @@ pub enum What {
         walls: u64,
         #[arg(long, default_value_t = 21)]
         seed: u64,
+        /// Let the simulated robot take its modelled motion times (10 s a motion) divided by
+        /// this speed-up, so a recording spans what a live run beside a rack does (1 = real
+        /// time); without it the robot moves instantly.
+        #[arg(long)]
+        robot_speed: Option<f64>,
         #[arg(long)]
         json: bool,
     },
@@ -96,7 +101,12 @@ fn throughput(pool: &rayon::ThreadPool, scenes: &[Scene], repeats: usize) -> f64
 pub fn run(a: Args) -> Result<()> {
     match a.what {
         What::Ipc { frames, json } => super::bench_ipc::ipc(frames, json),
-        What::Pipeline { walls, seed, json } => super::bench_ipc::pipeline(walls, seed, json),
+        What::Pipeline {
+            walls,
+            seed,
+            robot_speed,
+            json,
+        } => super::bench_ipc::pipeline(walls, seed, robot_speed, json),
         What::Label {
             count,
             seed,

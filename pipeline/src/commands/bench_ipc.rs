@@ -224,7 +224,7 @@ pub fn ipc(frames: usize, json_out: bool) -> Result<()> {
 }
 
 /// Frame-to-plan latency over the stage processes, and replay speed of what they recorded.
-pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
+pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool) -> Result<()> {
     use crate::live::RunConfig;
     let dir = tempfile::tempdir()?;
     let mut f2p = Vec::new();
@@ -232,6 +232,11 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
     let pb = crate::output::progress(walls, "walls");
     for k in 0..walls {
         let mut c = RunConfig::generated(seed, k, dir.path().join(format!("w{k}.mcap")));
+        if let Some(speed) = robot_speed {
+            c.robot.timed = true;
+            c.robot.speed = speed;
+        }
+        c.check()?;
         let scene = c.scene()?;
         let top = RunConfig::top_box(&scene);
         let mut t = scene.targets.clone();
@@ -250,7 +255,7 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
             });
         }
         let cfg_path = dir.path().join(format!("w{k}.toml"));
-        std::fs::write(&cfg_path, toml_of(&c))?;
+        std::fs::write(&cfg_path, c.to_toml()?)?;
         let r = crate::ipc::run_processes(&cfg_path, &c, &c.record.path, None)?;
         let rec = crate::live::record::read(&r.recording)?;
         for o in [1u64, 2] {
@@ -275,7 +280,7 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
         anyhow::ensure!(report.diffs.is_empty(), "wall {k}: replay differs");
         replay_s += t.elapsed().as_secs_f64();
         // What the same orders take at a real rack (10 s per pick, 10 + 10 s per set-aside and
-        // its return; the simulated robot moves instantly).
+        // its return).
         for o in crate::live::fold(&rec.events) {
             physical_s += 10.0 * o.picked.len() as f64 + 20.0 * o.set_aside.len() as f64;
         }
@@ -304,13 +309,21 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
         "robot_time_s": physical_s,
         "replay_speed_vs_robot_time": physical_s / replay_s,
         "camera": "1280x720", "transport": "iceoryx2 processes",
+        "robot": match robot_speed {
+            Some(s) => format!("timed: 10 s a motion / {s}"),
+            None => "instant".into(),
+        },
     });
     if json_out {
         print_json(&out);
     } else {
         println!(
-            "{} orders on {walls} walls: frame-to-plan p50 {:.1} ms, p99 {:.1} ms; replay {:.1}× the recording's span, {:.0}× the robot time of its orders",
+            "{} orders on {walls} walls ({} robot): frame-to-plan p50 {:.1} ms, p99 {:.1} ms; recorded {recorded_s:.1} s, replayed in {replay_s:.2} s: {:.1}× the recording's span, {:.0}× the robot time of its orders",
             f2p.len(),
+            match robot_speed {
+                Some(s) => format!("timed ÷{s}"),
+                None => "instant".into(),
+            },
             pct(&f2p, 0.5),
             pct(&f2p, 0.99),
             recorded_s / replay_s,
@@ -318,29 +331,4 @@ pub fn pipeline(walls: u64, seed: u64, json_out: bool) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// A config as TOML (the stage processes read it).
-pub fn toml_of(c: &crate::live::RunConfig) -> String {
-    let mut s = format!(
-        "[rack]\nseed = {}\nindex = {}\ncamera_seed = {}\n[camera]\nwidth = {}\nheight = {}\n[stages]\nsegmenter = \"{}\"\nassessor = \"{}\"\nmembers = {:?}\nplanner = \"{}\"\nnoise_m = {}\n[record]\npath = {:?}\n",
-        c.rack.seed.unwrap_or(0),
-        c.rack.index,
-        c.rack.camera_seed,
-        c.camera.width,
-        c.camera.height,
-        c.stages.segmenter,
-        c.stages.assessor,
-        c.stages.members,
-        c.stages.planner,
-        c.stages.noise_m,
-        c.record.path.display().to_string(),
-    );
-    for o in &c.orders {
-        s.push_str(&format!(
-            "[[orders]]\nid = {}\ntargets = {:?}\npixels = {:?}\n",
-            o.id, o.targets, o.pixels
-        ));
-    }
-    s
 }

@@ -23,6 +23,13 @@ pub struct Args {
     /// Run the stages as threads of this process instead of one process each.
     #[arg(long)]
     pub in_process: bool,
+    /// Also stream to rerun: a `.rrd` file, or a running viewer's `rerun+http://…/proxy`.
+    #[arg(long)]
+    pub rerun: Option<String>,
+    /// Let the simulated robot take its modelled motion times (10 s a motion) divided by
+    /// this speed-up, instead of moving instantly.
+    #[arg(long)]
+    pub robot_speed: Option<f64>,
     /// Print the outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -30,6 +37,12 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<()> {
     let mut c = RunConfig::generated(a.seed, 1, a.record.clone());
+    c.record.rerun = a.rerun.clone();
+    if let Some(speed) = a.robot_speed {
+        c.robot.timed = true;
+        c.robot.speed = speed;
+    }
+    c.check()?;
     // Orders on this wall: the highest box (nothing rests on it), the generator's first target,
     // a box chosen by pixel (the middle of its front face on the nominal camera), and a box
     // that is not there.
@@ -77,7 +90,7 @@ pub fn run(a: Args) -> Result<()> {
         // The supervisor starts the stage processes with the config, so write it down.
         std::fs::create_dir_all(a.record.parent().unwrap_or(std::path::Path::new(".")))?;
         let cfg_path = a.record.with_extension("toml");
-        std::fs::write(&cfg_path, super::bench_ipc::toml_of(&c))?;
+        std::fs::write(&cfg_path, c.to_toml()?)?;
         let r = crate::ipc::run_processes(&cfg_path, &c, &a.record, None)?;
         (
             crate::live::fold(&crate::live::record::read(&r.recording)?.events),

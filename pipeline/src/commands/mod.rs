@@ -15,6 +15,7 @@ pub mod replay;
 pub mod run;
 pub mod scenes;
 pub mod train;
+pub mod view;
 
 use std::path::Path;
 

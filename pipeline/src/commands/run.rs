@@ -5,13 +5,12 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde_json::json;
-use stackpick_capture::{Camera, CameraConfig, SimRack, read_dir_frames};
-use stackpick_schemas::events::Body;
+use stackpick_capture::{CameraConfig, SimRack};
 
 use super::print_json;
 use crate::live::record::{Recorder, read};
 use crate::live::{
-    OrderSummary, RunConfig, Source, build_steps, fold, run_in_process, run_started,
+    OrderSummary, RunConfig, Source, build_steps, fold, load_frames, run_in_process, run_started,
 };
 
 #[derive(Debug, clap::Args)]
@@ -32,6 +31,10 @@ pub struct Args {
     /// … during this order.
     #[arg(long, requires = "kill_stage")]
     pub kill_at_order: Option<u64>,
+    /// Also stream to rerun: a `.rrd` file to open in the viewer, or the address of a running
+    /// viewer (`rerun+http://127.0.0.1:9876/proxy`); overrides `[record] rerun`.
+    #[arg(long)]
+    pub rerun: Option<String>,
     /// Print the orders' outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -39,45 +42,16 @@ pub struct Args {
 
 /// Runs a config; returns the outcomes and where the recording went.
 pub fn run_config(c: &RunConfig, record: Option<PathBuf>) -> Result<(Vec<OrderSummary>, PathBuf)> {
-    let (source, shelf, friction) = match c.rack.source.as_str() {
-        "recording" => {
-            let path = c.rack.path.as_ref().expect("checked");
-            let rec = read(path)?;
-            let Body::RunStarted {
-                shelf, friction, ..
-            } = crate::live::replay::settings(&rec)?.clone()
-            else {
-                unreachable!()
-            };
-            let frames = crate::live::replay::frames_of(&rec)?;
-            (
-                Source::Frames {
-                    name: "recording",
-                    frames,
-                },
-                shelf,
-                friction,
-            )
-        }
-        "dir" => {
-            let scene = c.scene()?;
-            let cam = Camera::facing(
-                scene.shelf.width,
-                scene.shelf.height,
-                c.camera.width,
-                c.camera.height,
-            );
-            let frames = read_dir_frames(c.rack.path.as_ref().expect("checked"), cam)?;
-            (
-                Source::Frames {
-                    name: "dir",
-                    frames,
-                },
-                scene.shelf,
-                scene.friction,
-            )
-        }
-        _ => {
+    let (source, shelf, friction) = match load_frames(c)? {
+        Some(f) => (
+            Source::Frames {
+                name: f.name,
+                frames: f.frames,
+            },
+            f.shelf,
+            f.friction,
+        ),
+        None => {
             let scene = c.scene()?;
             let rack = SimRack::new(
                 &scene,
@@ -89,7 +63,11 @@ pub fn run_config(c: &RunConfig, record: Option<PathBuf>) -> Result<(Vec<OrderSu
                 },
                 c.rack.camera_seed,
             );
-            (Source::Sim(Box::new(rack)), scene.shelf, scene.friction)
+            (
+                Source::Sim(Box::new(rack), c.robot.motion()),
+                scene.shelf,
+                scene.friction,
+            )
         }
     };
     let steps = build_steps(
@@ -102,7 +80,7 @@ pub fn run_config(c: &RunConfig, record: Option<PathBuf>) -> Result<(Vec<OrderSu
         friction,
     )?;
     let path = record.unwrap_or_else(|| c.record.path.clone());
-    let recorder = Recorder::create(&path)?;
+    let recorder = Recorder::for_run(&path, c.record.rerun.as_deref())?;
     let started = run_started(c, shelf, friction);
     let live = run_in_process(source, steps, started, c.orders.clone(), recorder)?;
     // What is printed comes from the recording alone: the state of an order is a fold over
@@ -147,15 +125,12 @@ pub fn print_summary(out: &[OrderSummary]) {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let c = RunConfig::read(&a.config)?;
-    let mut restarts = 0;
-    let processes = !a.in_process && c.rack.source == "sim";
-    if !a.in_process && !processes {
-        eprintln!(
-            "frames from a {} run in process (the stage processes need the simulated rack)",
-            c.rack.source
-        );
+    let mut c = RunConfig::read(&a.config)?;
+    if a.rerun.is_some() {
+        c.record.rerun = a.rerun.clone();
     }
+    let mut restarts = 0;
+    let processes = !a.in_process;
     let (out, path) = if processes {
         let path = a.record.clone().unwrap_or_else(|| c.record.path.clone());
         let chaos = a.kill_stage.clone().map(|stage| crate::ipc::Chaos {

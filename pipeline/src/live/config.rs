@@ -15,8 +15,14 @@
 //! members = ["statics", "cnn", "twin"]
 //! planner = "min"              # graph-g, paper, min
 //! noise_m = 0.005              # error expected on each face edge
+//! [robot]           # the simulated robot (optional)
+//! timed = false                # true: each motion takes pick_s / set_aside_s ÷ speed
+//! pick_s = 10.0
+//! set_aside_s = 10.0
+//! speed = 1.0
 //! [record]
 //! path = "out/run.mcap"
+//! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
 //! [[orders]]
 //! id = 1
 //! targets = [3]
@@ -28,12 +34,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
+use stackpick_execute::Motion;
 use stackpick_schemas::Scene;
 use stackpick_schemas::events::Order;
 use stackpick_twin::{PhysicsConfig, generate_scene, read_scenes};
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
     pub rack: RackConfig,
@@ -42,12 +49,57 @@ pub struct RunConfig {
     #[serde(default)]
     pub stages: StagesConfig,
     #[serde(default)]
+    pub robot: RobotConfig,
+    #[serde(default)]
     pub record: RecordConfig,
     #[serde(default)]
     pub orders: Vec<Order>,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+/// `[robot]`: how long the simulated robot's motions take (`stackpick_execute::Motion`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    #[serde(default)]
+    pub timed: bool,
+    #[serde(default = "default_motion_s")]
+    pub pick_s: f64,
+    #[serde(default = "default_motion_s")]
+    pub set_aside_s: f64,
+    #[serde(default = "default_speed")]
+    pub speed: f64,
+}
+
+fn default_motion_s() -> f64 {
+    10.0
+}
+fn default_speed() -> f64 {
+    1.0
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            timed: false,
+            pick_s: default_motion_s(),
+            set_aside_s: default_motion_s(),
+            speed: default_speed(),
+        }
+    }
+}
+
+impl RobotConfig {
+    pub fn motion(&self) -> Motion {
+        Motion {
+            timed: self.timed,
+            pick_s: self.pick_s,
+            set_aside_s: self.set_aside_s,
+            speed: self.speed,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RackConfig {
     #[serde(default)]
@@ -78,7 +130,7 @@ fn default_camera_seed() -> u64 {
     7
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSection {
     pub width: u32,
@@ -107,7 +159,7 @@ impl Default for CameraSection {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StagesConfig {
     #[serde(default = "default_segmenter")]
@@ -150,16 +202,20 @@ impl Default for StagesConfig {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecordConfig {
     pub path: PathBuf,
+    /// Also stream to rerun: a `.rrd` file or a `rerun+http://…/proxy` viewer address.
+    #[serde(default)]
+    pub rerun: Option<String>,
 }
 
 impl Default for RecordConfig {
     fn default() -> Self {
         Self {
             path: PathBuf::from("out/run.mcap"),
+            rerun: None,
         }
     }
 }
@@ -179,9 +235,18 @@ impl RunConfig {
             },
             camera: CameraSection::default(),
             stages: StagesConfig::default(),
-            record: RecordConfig { path: record },
+            robot: RobotConfig::default(),
+            record: RecordConfig {
+                path: record,
+                rerun: None,
+            },
             orders: vec![],
         }
+    }
+
+    /// The config as TOML (what the supervisor hands its stage processes).
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string(self).context("writing the config as TOML")
     }
 
     /// Reads and checks a config file; errors name the file, the line and the field.
@@ -222,6 +287,18 @@ impl RunConfig {
             bail!(
                 "[stages] noise_m: {} is outside [0, 0.1] m",
                 self.stages.noise_m
+            );
+        }
+        let r = &self.robot;
+        for (field, v) in [("pick_s", r.pick_s), ("set_aside_s", r.set_aside_s)] {
+            if !(0.0..=600.0).contains(&v) {
+                bail!("[robot] {field}: {v} s is outside [0, 600]");
+            }
+        }
+        if !(r.speed > 0.0 && r.speed <= 1e6) {
+            bail!(
+                "[robot] speed: {} must be above 0 (1 = the modelled robot)",
+                r.speed
             );
         }
         if self.stages.segmenter != "sim-truth" {

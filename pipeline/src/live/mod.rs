@@ -8,6 +8,7 @@
 pub mod config;
 pub mod record;
 pub mod replay;
+pub mod viewer;
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -17,10 +18,10 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use crossbeam_channel::unbounded;
 use image::RgbImage;
-use stackpick_capture::{Frame, SimRack};
+use stackpick_capture::{Camera, Frame, SimRack, read_dir_frames};
 use stackpick_classify::{Assessment, Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
-use stackpick_execute::{Robot, SimRobot, execute};
+use stackpick_execute::{Motion, Robot, SimRobot, execute};
 use stackpick_plan::{Planner, Wall};
 use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, Order, StepResult};
 use stackpick_schemas::{FaceRect, Plan, Shelf, StepKind};
@@ -273,14 +274,73 @@ pub fn executed_bodies(x: &stackpick_execute::Executed) -> (Body, Body) {
 
 /// Where the frames of `run_in_process` come from.
 pub enum Source {
-    /// The simulated rack: frames of its world, and a simulated robot acting on it.
-    Sim(Box<SimRack>),
+    /// The simulated rack: frames of its world, and a simulated robot acting on it with these
+    /// motion times.
+    Sim(Box<SimRack>, Motion),
     /// Frames from a folder (`dir`) or a recording (`recording`), one per order; there is no
     /// robot (a dry run: steps are recorded, nothing moves).
     Frames {
         name: &'static str,
         frames: Vec<Frame>,
     },
+}
+
+/// Frames of a `dir` or `recording` source, with the shelf and friction the decisions assume.
+pub struct LoadedFrames {
+    pub name: &'static str,
+    pub frames: Vec<Frame>,
+    pub shelf: Shelf,
+    pub friction: f64,
+}
+
+/// The frames of the config's source, or None for the simulated rack (`sim`).
+pub fn load_frames(c: &RunConfig) -> Result<Option<LoadedFrames>> {
+    match c.rack.source.as_str() {
+        "recording" => {
+            let path = c.rack.path.as_ref().context("[rack] path")?;
+            let rec = record::read(path)?;
+            let Body::RunStarted {
+                shelf, friction, ..
+            } = replay::settings(&rec)?.clone()
+            else {
+                unreachable!("settings returns run_started")
+            };
+            Ok(Some(LoadedFrames {
+                name: "recording",
+                frames: replay::frames_of(&rec)?,
+                shelf,
+                friction,
+            }))
+        }
+        "dir" => {
+            let scene = c.scene()?;
+            let cam = Camera::facing(
+                scene.shelf.width,
+                scene.shelf.height,
+                c.camera.width,
+                c.camera.height,
+            );
+            let dir = c.rack.path.as_ref().context("[rack] path")?;
+            Ok(Some(LoadedFrames {
+                name: "dir",
+                frames: read_dir_frames(dir, cam)?,
+                shelf: scene.shelf,
+                friction: scene.friction,
+            }))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// The shelf and friction the decision stages assume: the simulated or configured wall's, or
+/// the recording's settings.
+pub fn decision_context(c: &RunConfig) -> Result<(Shelf, f64)> {
+    if c.rack.source == "recording" {
+        let f = load_frames(c)?.context("a recording source")?;
+        return Ok((f.shelf, f.friction));
+    }
+    let scene = c.scene()?;
+    Ok((scene.shelf, scene.friction))
 }
 
 impl OrderSummary {
@@ -340,8 +400,8 @@ pub fn run_in_process(
     orders: Vec<Order>,
     recorder: Recorder,
 ) -> Result<Vec<OrderSummary>> {
-    let (rack, frames, source_name) = match source {
-        Source::Sim(r) => (Some(Arc::new(Mutex::new(*r))), None, "sim"),
+    let (rack, frames, source_name, motion) = match source {
+        Source::Sim(r, m) => (Some(Arc::new(Mutex::new(*r))), None, "sim", m),
         Source::Frames { name, frames } => (
             None,
             Some(Arc::new(Mutex::new(
@@ -350,6 +410,7 @@ pub fn run_in_process(
                     .collect::<std::collections::VecDeque<Frame>>(),
             ))),
             name,
+            Motion::instant(),
         ),
     };
     let clock = Arc::new(Clock::default());
@@ -614,7 +675,7 @@ pub fn run_in_process(
         );
         handles.push(thread::spawn(move || {
             let mut robot: Box<dyn Robot> = match rack {
-                Some(rack) => Box::new(SimRobot { rack }),
+                Some(rack) => Box::new(SimRobot { rack, motion }),
                 None => Box::new(stackpick_execute::DryRun),
             };
             for job in exe_rx {

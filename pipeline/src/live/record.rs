@@ -20,6 +20,7 @@ use image::RgbImage;
 use stackpick_schemas::events::Event;
 
 use super::Record;
+use super::viewer::Viewer;
 
 /// Image topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,6 +51,9 @@ pub struct Recorder {
     event_schema: u16,
     channels: BTreeMap<String, u16>,
     count: u64,
+    /// A rerun stream fed with the same records; a failure there is reported once and the
+    /// stream dropped — the recording goes on.
+    viewer: Option<Viewer>,
 }
 
 fn ts(ns: u64) -> Timestamp {
@@ -86,7 +90,35 @@ impl Recorder {
             event_schema,
             channels: BTreeMap::new(),
             count: 0,
+            viewer: None,
         })
+    }
+
+    /// A recorder that also streams to rerun when `rerun` names a target (see [`Viewer::open`]).
+    /// The stream is opened first, so a bad target leaves no recording behind.
+    pub fn for_run(dest: &Path, rerun: Option<&str>) -> Result<Self> {
+        let viewer = match rerun {
+            Some(t) => {
+                let name = dest
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "run".into());
+                Some(Viewer::open(t, &name)?)
+            }
+            None => None,
+        };
+        let mut r = Self::create(dest)?;
+        r.viewer = viewer;
+        Ok(r)
+    }
+
+    fn tee(&mut self, f: impl FnOnce(&mut Viewer) -> Result<()>) {
+        if let Some(v) = self.viewer.as_mut()
+            && let Err(e) = f(v)
+        {
+            tracing::warn!("rerun stream stopped (the recording goes on): {e:#}");
+            self.viewer = None;
+        }
     }
 
     fn channel(&mut self, topic: &str, image: bool) -> Result<u16> {
@@ -122,7 +154,9 @@ impl Recorder {
     pub fn event(&mut self, e: &Event) -> Result<()> {
         let topic = format!("{EVENT_PREFIX}{}", e.meta.stage);
         let data = serde_json::to_vec(e)?;
-        self.write(&topic, false, e.meta.seq as u32, e.meta.stamp_ns, &data)
+        self.write(&topic, false, e.meta.seq as u32, e.meta.stamp_ns, &data)?;
+        self.tee(|v| v.event(e));
+        Ok(())
     }
 
     pub fn image(&mut self, topic: Topic, seq: u32, ns: u64, img: &RgbImage) -> Result<()> {
@@ -137,7 +171,9 @@ impl Recorder {
         };
         let mut buf = Vec::with_capacity(img.as_raw().len() + 64);
         msg.encode(&mut buf)?;
-        self.write(topic.name(), true, seq, ns, &buf)
+        self.write(topic.name(), true, seq, ns, &buf)?;
+        self.tee(|v| v.image(topic, seq as u64, ns, img));
+        Ok(())
     }
 
     pub fn ids(&mut self, seq: u32, ns: u64, width: u32, height: u32, ids: &[u16]) -> Result<()> {
@@ -180,6 +216,11 @@ impl Recorder {
     }
 
     pub fn finish(mut self) -> Result<u64> {
+        if let Some(v) = self.viewer.take()
+            && let Err(e) = v.finish()
+        {
+            tracing::warn!("{e:#}");
+        }
         self.writer.finish().context("finishing the MCAP file")?;
         drop(self.writer);
         std::fs::rename(&self.partial, &self.dest)

@@ -2,6 +2,7 @@
 //! a small run config on generated wall 1 of seed 11.
 #![allow(dead_code)]
 
+use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -44,4 +45,22 @@ pub fn config(dir: &Path, orders: &str) -> PathBuf {
     )
     .unwrap();
     p
+}
+
+/// What a rerun `.rrd` file holds: for each entity path, the text of its chunks (the chunk
+/// tables as rerun prints them: components, labels, values). Decoded with rerun's own decoder.
+pub fn rrd_entities(path: &Path) -> BTreeMap<String, Vec<String>> {
+    let f = std::io::BufReader::new(fs::File::open(path).expect("the .rrd file exists"));
+    let mut out: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for msg in re_log_encoding::DecoderApp::decode_lazy(f) {
+        let msg = msg.expect("a valid rrd message");
+        if let re_log_types::LogMsg::ArrowMsg(_, a) = msg {
+            let chunk = re_chunk::Chunk::from_arrow_msg(&a).expect("a valid chunk");
+            let path = chunk.entity_path().to_string();
+            out.entry(path.trim_start_matches('/').to_owned())
+                .or_default()
+                .push(format!("{chunk}"));
+        }
+    }
+    out
 }

@@ -5,6 +5,7 @@
 //! changed since), and stops at the first step after which boxes moved.
 
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use stackpick_capture::SimRack;
 use stackpick_schemas::{Plan, StepKind};
@@ -42,18 +43,69 @@ pub trait Robot {
     fn pick(&mut self, id: u32) -> Result<StepDone, ExecuteError>;
 }
 
+/// How long the robot's motions take. `instant` (the default for simulation) moves at once;
+/// `timed` takes the modelled seconds per motion divided by `speed`, so the simulated rack runs
+/// on a robot's clock (cycle times, supervision and recordings as beside a real rack).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    pub timed: bool,
+    /// Seconds to pull a target out and hand it over.
+    pub pick_s: f64,
+    /// Seconds to pull a box out and put it in the buffer.
+    pub set_aside_s: f64,
+    /// 1 = the modelled robot; 10 = ten times as fast (demos, tests).
+    pub speed: f64,
+}
+
+impl Default for Motion {
+    fn default() -> Self {
+        Self::instant()
+    }
+}
+
+impl Motion {
+    pub const fn instant() -> Self {
+        Self {
+            timed: false,
+            pick_s: 10.0,
+            set_aside_s: 10.0,
+            speed: 1.0,
+        }
+    }
+
+    /// The time one action takes (zero when instant).
+    pub fn duration(&self, kind: StepKind) -> Duration {
+        if !self.timed || self.speed <= 0.0 {
+            return Duration::ZERO;
+        }
+        let s = match kind {
+            StepKind::Pick => self.pick_s,
+            StepKind::SetAside => self.set_aside_s,
+        };
+        Duration::from_secs_f64((s / self.speed).max(0.0))
+    }
+}
+
 /// A simulated robot on a simulated rack.
 pub struct SimRobot {
     pub rack: Arc<Mutex<SimRack>>,
+    pub motion: Motion,
 }
 
 impl SimRobot {
     fn take(&mut self, kind: StepKind, id: u32) -> Result<StepDone, ExecuteError> {
-        let mut rack = self
-            .rack
-            .lock()
-            .map_err(|_| ExecuteError::Robot("the rack's lock is poisoned".into()))?;
-        let o = rack.remove(id).ok_or(ExecuteError::NoSuchBox(id))?;
+        let start = Instant::now();
+        let o = {
+            let mut rack = self
+                .rack
+                .lock()
+                .map_err(|_| ExecuteError::Robot("the rack's lock is poisoned".into()))?;
+            rack.remove(id).ok_or(ExecuteError::NoSuchBox(id))?
+        };
+        // The motion ends no sooner than its modelled time (the physics ran inside it).
+        if let Some(rest) = self.motion.duration(kind).checked_sub(start.elapsed()) {
+            std::thread::sleep(rest);
+        }
         Ok(StepDone {
             kind,
             box_id: id,
@@ -134,5 +186,25 @@ impl Robot for DryRun {
             box_id: id,
             moved: vec![],
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn motion_times_follow_the_model_and_the_speed() {
+        let m = Motion {
+            timed: true,
+            pick_s: 10.0,
+            set_aside_s: 20.0,
+            speed: 4.0,
+        };
+        assert_eq!(m.duration(StepKind::Pick), Duration::from_millis(2500));
+        assert_eq!(m.duration(StepKind::SetAside), Duration::from_secs(5));
+        assert_eq!(Motion::instant().duration(StepKind::Pick), Duration::ZERO);
+        let paused = Motion { speed: 0.0, ..m };
+        assert_eq!(paused.duration(StepKind::SetAside), Duration::ZERO);
     }
 }
