@@ -367,7 +367,6 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             while node.wait(cycle).is_ok() {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let w = *s.payload();
-                    let hdr = clock.header(w.msg.order, w.msg.attempt, &[w.msg.parents[0]]);
                     let frame = match &loaded {
                         // The world names the order's frame by its index in the source.
                         Some(l) => match l.frames.get(w.msg.seq as usize) {
@@ -420,6 +419,8 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                             }
                         }
                     };
+                    // Stamped once the frame exists (after the simulated camera rendered it).
+                    let hdr = clock.header(w.msg.order, w.msg.attempt, &[w.msg.parents[0]]);
                     let seq = frame.seq;
                     let cam = frame.camera;
                     let e = clock.event(&hdr, "capture", frame_event(&frame, source_name));

@@ -347,7 +347,7 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
     let ent = rrd_entities(&rrd);
     for path in [
         "camera/frame",
-        "camera/faces",
+        "camera/frame/faces",
         "complement/image",
         "twin/shelf",
         "twin/boxes",
@@ -360,7 +360,7 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
         assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
     }
     // The faces on the frame carry the plan: the target and each set-aside box, in order.
-    let faces = ent["camera/faces"].join("\n");
+    let faces = ent["camera/frame/faces"].join("\n");
     assert!(faces.contains("3 target"), "{faces}");
     assert!(faces.contains("set aside #1"), "{faces}");
     let plan = ent["plan"].join("\n");

@@ -297,7 +297,12 @@ fn a_timed_robot_paces_the_rack_and_the_run_streams_to_rerun() {
         prev = *t;
     }
     let ent = rrd_entities(&rrd);
-    for path in ["camera/frame", "camera/faces", "twin/boxes", "events/rack"] {
+    for path in [
+        "camera/frame",
+        "camera/frame/faces",
+        "twin/boxes",
+        "events/rack",
+    ] {
         assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
     }
 }

@@ -26,6 +26,9 @@ use stackpick_schemas::{FaceRect, Shelf, StepKind};
 
 use super::record::Topic;
 
+/// The faces are a child of the frame, so the viewer's default view of the frame shows them.
+const FACES: &str = "camera/frame/faces";
+
 const GREY: [u8; 3] = [150, 160, 170];
 const RED: [u8; 3] = [230, 40, 40];
 const ORANGE: [u8; 3] = [255, 150, 20];
@@ -133,11 +136,17 @@ impl Viewer {
             Body::RunStarted { shelf, .. } => {
                 self.shelf = Some(*shelf);
                 let s = *shelf;
+                // Shelf coordinates are x right, y up, z into the rack (left-handed); the
+                // viewer's 3-D space is right-handed, so z is drawn mirrored (towards the aisle
+                // is +z), which keeps the picture as the camera sees it.
+                self.rec
+                    .log_static("twin", &rerun::ViewCoordinates::RIGHT_HAND_Y_UP())
+                    .context("logging the twin's axes to rerun")?;
                 self.rec
                     .log_static(
                         "twin/shelf",
                         &Boxes3D::from_mins_and_sizes(
-                            [(0.0, 0.0, 0.0)],
+                            [(0.0, 0.0, -s.depth as f32)],
                             [(s.width as f32, s.height as f32, s.depth as f32)],
                         )
                         .with_colors([color(GREY)])
@@ -165,6 +174,9 @@ impl Viewer {
                     yaw: *yaw,
                     pitch: *pitch,
                 });
+                // A new frame: the faces of the last one no longer apply (this frame's are
+                // drawn if they are already known, else when its segmentation arrives).
+                self.log(FACES, &rerun::Clear::flat())?;
                 self.draw(*frame)?;
             }
             Body::Segmented {
@@ -303,7 +315,7 @@ impl Viewer {
             .with_colors(colors)
             .with_labels(labels);
         self.rec.set_time_sequence("frame", frame as i64);
-        self.log("camera/faces", &boxes)
+        self.log(FACES, &boxes)
     }
 
     /// The twin's wall in 3-D (shelf coordinates, metres, y up).
@@ -311,7 +323,7 @@ impl Viewer {
         let depth = self.shelf.map(|s| s.depth).unwrap_or(0.4) as f32;
         let (mut mins, mut sizes, mut colors, mut labels) = (vec![], vec![], vec![], vec![]);
         for f in &self.wall {
-            mins.push((f.x as f32, f.y as f32, 0.0));
+            mins.push((f.x as f32, f.y as f32, -depth));
             sizes.push((f.w as f32, f.h as f32, depth));
             let (c, l) = role(f.id, targets, aside, moved);
             colors.push(c);
