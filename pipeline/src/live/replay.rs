@@ -44,7 +44,7 @@ pub fn settings(rec: &Recording) -> Result<&Body> {
 }
 
 /// The frame number and calibrated camera of a `frame_captured` event.
-fn captured(b: &Body) -> Option<(u64, Camera)> {
+pub(crate) fn captured(b: &Body) -> Option<(u64, Camera)> {
     match b {
         Body::FrameCaptured {
             frame,

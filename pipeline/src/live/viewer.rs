@@ -154,30 +154,15 @@ impl Viewer {
                     )
                     .context("logging the shelf to rerun")?;
             }
-            Body::FrameCaptured {
-                frame,
-                width,
-                height,
-                f_px,
-                cam_pos,
-                yaw,
-                pitch,
-                ..
-            } => {
-                self.rec.set_time_sequence("frame", *frame as i64);
-                self.order_frame.insert(key, *frame);
-                self.frames.entry(*frame).or_default().camera = Some(Camera {
-                    width: *width,
-                    height: *height,
-                    f_px: *f_px,
-                    pos: *cam_pos,
-                    yaw: *yaw,
-                    pitch: *pitch,
-                });
+            Body::FrameCaptured { .. } => {
+                let (frame, camera) = super::replay::captured(&e.body).expect("a frame event");
+                self.rec.set_time_sequence("frame", frame as i64);
+                self.order_frame.insert(key, frame);
+                self.frames.entry(frame).or_default().camera = Some(camera);
                 // A new frame: the faces of the last one no longer apply (this frame's are
                 // drawn if they are already known, else when its segmentation arrives).
                 self.log(FACES, &rerun::Clear::flat())?;
-                self.draw(*frame)?;
+                self.draw(frame)?;
             }
             Body::Segmented {
                 frame,
