@@ -14,6 +14,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
+use std::rc::Rc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -132,6 +133,77 @@ fn slice_subscriber<H: std::fmt::Debug + ZeroCopySend + 'static>(
         .map_err(|e| anyhow!("subscribing to {service}: {e:?}"))
 }
 
+/// Every process of a run, for its wake-up service.
+const PROCS: [&str; 7] = [
+    "pipeline",
+    "capture",
+    "segment",
+    "complement",
+    "classify",
+    "plan",
+    "execute",
+];
+
+/// Longest a stage sleeps without a notification (it then looks at its inputs and for a
+/// signal anyway).
+const IDLE: Duration = Duration::from_millis(20);
+
+/// Wakes processes when there is something for them: one iceoryx2 event service per process
+/// (`wake/<name>`, subscribers cannot block on data), notified after every message sent, so
+/// an idle pipeline sleeps instead of polling and the cores stay with the decisions.
+pub struct Wake {
+    me: iceoryx2::port::listener::Listener<Svc>,
+    others: Vec<iceoryx2::port::notifier::Notifier<Svc>>,
+}
+
+impl Wake {
+    /// The wake-up ports of process `me` (the supervisor, `pipeline`, opens them first).
+    pub fn new(node: &Node<Svc>, me: &str) -> Result<Self> {
+        let mut listener = None;
+        let mut others = Vec::new();
+        for p in PROCS {
+            let service = format!("wake/{p}");
+            let f = node
+                .service_builder(&name(&service)?)
+                .event()
+                .max_notifiers(32)
+                .max_listeners(4)
+                .open_or_create()
+                .map_err(|e| anyhow!("service {service}: {e:?}"))?;
+            if p == me {
+                listener = Some(
+                    f.listener_builder()
+                        .create()
+                        .map_err(|e| anyhow!("listening on {service}: {e:?}"))?,
+                );
+            } else {
+                others.push(
+                    f.notifier_builder()
+                        .create()
+                        .map_err(|e| anyhow!("notifying on {service}: {e:?}"))?,
+                );
+            }
+        }
+        Ok(Self {
+            me: listener.with_context(|| format!("{me} is not a process of the pipeline"))?,
+            others,
+        })
+    }
+
+    /// Tells every other process to look at its inputs (a process that is gone is skipped).
+    pub fn notify(&self) {
+        for n in &self.others {
+            let _ = n.notify();
+        }
+    }
+
+    /// Sleeps until notified or `max` passed; false once SIGINT / SIGTERM arrived.
+    pub fn wait(&self, node: &Node<Svc>, max: Duration) -> bool {
+        let _ = self.me.timed_wait(|_| {}, max);
+        node.wait(Duration::ZERO).is_ok()
+    }
+}
+
 fn unix_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -199,17 +271,19 @@ impl ProcClock {
 /// Publishes events as JSON.
 pub struct EventPub {
     publisher: iceoryx2::port::publisher::Publisher<Svc, [u8], MsgHeader>,
+    /// Every stage sends an event after each output: that is when the others are woken.
+    wake: Rc<Wake>,
 }
 
 impl EventPub {
-    pub fn new(node: &Node<Svc>) -> Result<Self> {
+    pub fn new(node: &Node<Svc>, wake: Rc<Wake>) -> Result<Self> {
         let publisher = slices::<MsgHeader>(node, "events", 16)?
             .publisher_builder()
             .initial_max_slice_len(4096)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(|e| anyhow!("events publisher: {e:?}"))?;
-        Ok(Self { publisher })
+        Ok(Self { publisher, wake })
     }
 
     pub fn send(&self, h: &MsgHeader, e: &Event) -> Result<()> {
@@ -222,6 +296,7 @@ impl EventPub {
         s.write_from_slice(&bytes)
             .send()
             .map_err(|e| anyhow!("sending an event: {e:?}"))?;
+        self.wake.notify();
         Ok(())
     }
 }
@@ -292,7 +367,8 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
     let cfg = RunConfig::read(&a.config)?;
     let (shelf, friction) = decision_context(&cfg)?;
     let node = node(&a.prefix)?;
-    let events = EventPub::new(&node)?;
+    let wake = Rc::new(Wake::new(&node, &a.name)?);
+    let events = EventPub::new(&node, wake.clone())?;
     let mut clock = ProcClock::new(a.epoch_ns, &a.name);
     let needs_steps = matches!(
         a.name.as_str(),
@@ -320,7 +396,6 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             pid: std::process::id(),
         },
     );
-    let cycle = Duration::from_micros(200);
     let fail = |clock: &mut ProcClock,
                 order: u64,
                 attempt: u32,
@@ -364,7 +439,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             // (a bad file stops the run with its error before any order).
             let loaded = load_frames(&cfg)?;
             events.send(&h, &ready)?;
-            while node.wait(cycle).is_ok() {
+            while wake.wait(&node, IDLE) {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let w = *s.payload();
                     let frame = match &loaded {
@@ -469,7 +544,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             let sub = slice_subscriber::<FrameHeader>(&node, "frames", 2)?;
             let publ = publisher::<FacesMsg>(&node, "faces")?;
             events.send(&h, &ready)?;
-            while node.wait(cycle).is_ok() {
+            while wake.wait(&node, IDLE) {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let fh = *s.user_header();
                     let bytes = s.payload();
@@ -569,7 +644,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                 .create()
                 .map_err(|e| anyhow!("{e:?}"))?;
             events.send(&h, &ready)?;
-            while node.wait(cycle).is_ok() {
+            while wake.wait(&node, IDLE) {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let m = *s.payload();
                     let seg = segmented_of(&m);
@@ -615,7 +690,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             let sub = slice_subscriber::<ComplementHeader>(&node, "complement", 2)?;
             let publ = publisher::<VerdictMsg>(&node, "verdicts")?;
             events.send(&h, &ready)?;
-            while node.wait(cycle).is_ok() {
+            while wake.wait(&node, IDLE) {
                 while let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let ch = *s.user_header();
                     let img = RgbImage::from_raw(ch.width, ch.height, s.payload().to_vec())
@@ -667,7 +742,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             let mut seen: BTreeMap<(u64, u32), FacesMsg> = BTreeMap::new();
             let mut pending: Vec<VerdictMsg> = Vec::new();
             events.send(&h, &ready)?;
-            while node.wait(cycle).is_ok() {
+            while wake.wait(&node, IDLE) {
                 while let Some(s) = faces.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let m = *s.payload();
                     seen.insert((m.msg.order, m.msg.attempt), m);
@@ -736,7 +811,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
             let cmd = publisher::<RobotCmd>(&node, "robot/cmd")?;
             let ack = subscriber::<RobotAck>(&node, "robot/ack")?;
             events.send(&h, &ready)?;
-            while node.wait(cycle).is_ok() {
+            while wake.wait(&node, IDLE) {
                 while let Some(s) = plans.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let pm = *s.payload();
                     let plan = Plan {
@@ -768,6 +843,7 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                         attempt: pm.msg.attempt,
                         parent: pm.msg.seq,
                         motion: cfg.robot.motion(),
+                        wake: &wake,
                     };
                     // The world refuses commands of a stale attempt, so a plan is never
                     // executed twice; frames are newer only after a retry.
@@ -822,6 +898,7 @@ struct IpcRobot<'a> {
     parent: u64,
     /// The robot's motion times: how long an acknowledgement may take.
     motion: Motion,
+    wake: &'a Wake,
 }
 
 impl IpcRobot<'_> {
@@ -834,10 +911,11 @@ impl IpcRobot<'_> {
                 box_id: id,
             })
             .map_err(|e| ExecuteError::Robot(format!("{e:?}")))?;
+        self.wake.notify();
         let t = Instant::now();
         let limit = Duration::from_secs(30) + self.motion.duration(kind);
         while t.elapsed() < limit {
-            if self.node.wait(Duration::from_micros(200)).is_err() {
+            if !self.wake.wait(self.node, IDLE) {
                 return Err(ExecuteError::Robot("shutting down".into()));
             }
             while let Some(s) = self
@@ -1026,6 +1104,7 @@ pub fn run_processes(
     let prefix = format!("sp{}_{}_", std::process::id(), epoch_ns % 1_000_000);
     let node = node(&prefix)?;
     // The supervisor creates every service first: the first opener's limits hold.
+    let wake = Wake::new(&node, "pipeline")?;
     let world = publisher::<WorldState>(&node, "world")?;
     let frames = slice_subscriber::<FrameHeader>(&node, "frames", 2)?;
     fixed::<FacesMsg>(&node, "faces")?;
@@ -1155,6 +1234,7 @@ pub fn run_processes(
                 }
                 let (_, c, a) = pending.remove(k);
                 let step = ack_action(clock, &acks, c, a)?;
+                wake.notify();
                 recorder.event(&step)?;
                 got.push(step);
             }
@@ -1185,8 +1265,9 @@ pub fn run_processes(
                             .collect::<Vec<_>>()
                     );
                 }
-                node.wait(Duration::from_millis(2))
-                    .map_err(|_| anyhow!(Interrupted))?;
+                if !wake.wait(&node, Duration::from_millis(2)) {
+                    return Err(anyhow!(Interrupted));
+                }
                 pump(ready)?;
             }
             Ok(())
@@ -1231,10 +1312,20 @@ pub fn run_processes(
                 world
                     .send_copy(world_state(rack.as_ref(), shelf, wh, om))
                     .map_err(|e| anyhow!("{e:?}"))?;
+                wake.notify();
                 // Time since the order last made progress (robot motions can be long).
                 let mut t = Instant::now();
                 loop {
-                    if node.wait(Duration::from_micros(500)).is_err() {
+                    // Sleep until a stage sends something, or the robot's motion under way
+                    // ends, or IDLE passed (to watch the children).
+                    let now = Instant::now();
+                    let max = pending
+                        .iter()
+                        .map(|p| p.0.saturating_duration_since(now))
+                        .min()
+                        .unwrap_or(IDLE)
+                        .min(IDLE);
+                    if !wake.wait(&node, max) {
                         return Err(anyhow!(Interrupted));
                     }
                     let got = pump(
