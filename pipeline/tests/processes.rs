@@ -306,3 +306,33 @@ fn a_timed_robot_paces_the_rack_and_the_run_streams_to_rerun() {
         assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
     }
 }
+
+#[test]
+fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_file() {
+    let d = tempfile::tempdir().unwrap();
+    let rec = d.path().join("demo.mcap");
+    let v = json_of(&ok(&["demo", "--record", rec.to_str().unwrap(), "--json"]));
+    let orders = v["orders"].as_array().unwrap();
+    assert_eq!(orders.len(), 4, "{v}");
+    // The top box comes out directly; the box chosen by pixel (bottom row of wall 1 of seed
+    // 11) needs set-asides; the box that is not there fails at segmentation, alone.
+    assert!(orders[0]["set_aside"].as_array().unwrap().is_empty(), "{v}");
+    assert_eq!(orders[0]["picked"].as_array().unwrap().len(), 1, "{v}");
+    assert!(orders[1]["failed"].is_null(), "{v}");
+    assert!(
+        !orders[2]["set_aside"].as_array().unwrap().is_empty(),
+        "{v}"
+    );
+    assert!(orders.iter().all(|o| o["collapsed"] != true), "{v}");
+    assert!(
+        orders[3]["failed"].as_str().unwrap().starts_with("segment"),
+        "{v}"
+    );
+    let rrd = d.path().join("demo.rrd");
+    assert_eq!(v["rerun"], rrd.to_str().unwrap());
+    let ent = rrd_entities(&rrd);
+    assert!(ent.contains_key("camera/frame/faces"), "{:?}", ent.keys());
+    let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
+    assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
+    assert_eq!(r["orders"], 4);
+}

@@ -23,9 +23,13 @@ pub struct Args {
     /// Run the stages as threads of this process instead of one process each.
     #[arg(long)]
     pub in_process: bool,
-    /// Also stream to rerun: a `.rrd` file, or a running viewer's `rerun+http://…/proxy`.
-    #[arg(long)]
+    /// Also stream to rerun: a `.rrd` file (default: the recording's name with `.rrd`), or a
+    /// running viewer's `rerun+http://…/proxy`.
+    #[arg(long, conflicts_with = "no_rerun")]
     pub rerun: Option<String>,
+    /// Write no rerun file.
+    #[arg(long)]
+    pub no_rerun: bool,
     /// Let the simulated robot take its modelled motion times (10 s a motion) divided by
     /// this speed-up, instead of moving instantly.
     #[arg(long)]
@@ -37,7 +41,16 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<()> {
     let mut c = RunConfig::generated(a.seed, 1, a.record.clone());
-    c.record.rerun = a.rerun.clone();
+    c.record.rerun = if a.no_rerun {
+        None
+    } else {
+        Some(a.rerun.clone().unwrap_or_else(|| {
+            a.record
+                .with_extension("rrd")
+                .to_string_lossy()
+                .into_owned()
+        }))
+    };
     if let Some(speed) = a.robot_speed {
         c.robot.timed = true;
         c.robot.speed = speed;
@@ -98,7 +111,10 @@ pub fn run(a: Args) -> Result<()> {
         )
     };
     if a.json {
-        print_json(&json!({"orders": out, "recording": path.display().to_string()}));
+        print_json(
+            &json!({"orders": out, "recording": path.display().to_string(),
+            "rerun": c.record.rerun}),
+        );
     } else {
         println!(
             "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter sim-truth (test oracle), assessor ensemble (statics, cnn, twin), planner min, stages as {}",
@@ -119,6 +135,9 @@ pub fn run(a: Args) -> Result<()> {
             path.display(),
             path.display()
         );
+        if let Some(r) = &c.record.rerun {
+            println!("rerun: {r} (open it in the rerun viewer: rerun {r})");
+        }
     }
     Ok(())
 }
