@@ -166,8 +166,8 @@ impl Wake {
             let f = node
                 .service_builder(&name(&service)?)
                 .event()
-                .max_notifiers(32)
-                .max_listeners(4)
+                .max_notifiers(64)
+                .max_listeners(8)
                 .open_or_create()
                 .map_err(|e| anyhow!("service {service}: {e:?}"))?;
             if p == me {
