@@ -135,8 +135,12 @@ pub fn run(a: Args) -> Result<()> {
             path.display(),
             path.display()
         );
-        if let Some(r) = &c.record.rerun {
-            println!("rerun: {r} (open it in the rerun viewer: rerun {r})");
+        match &c.record.rerun {
+            Some(r) if r.ends_with(".rrd") => {
+                println!("rerun: {r} (open it in the rerun viewer: rerun {r})")
+            }
+            Some(r) => println!("rerun: streamed to the viewer at {r}"),
+            None => {}
         }
     }
     Ok(())
