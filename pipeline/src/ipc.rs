@@ -154,6 +154,9 @@ const IDLE: Duration = Duration::from_millis(20);
 pub struct Wake {
     me: iceoryx2::port::listener::Listener<Svc>,
     others: Vec<iceoryx2::port::notifier::Notifier<Svc>>,
+    /// A stop was asked for. iceoryx2 reports a signal once (it fetches it), so a stage asked
+    /// to stop deep inside a step (the robot waiting for an acknowledgement) must remember it.
+    stopping: std::cell::Cell<bool>,
 }
 
 impl Wake {
@@ -187,6 +190,7 @@ impl Wake {
         Ok(Self {
             me: listener.with_context(|| format!("{me} is not a process of the pipeline"))?,
             others,
+            stopping: std::cell::Cell::new(false),
         })
     }
 
@@ -199,8 +203,14 @@ impl Wake {
 
     /// Sleeps until notified or `max` passed; false once SIGINT / SIGTERM arrived.
     pub fn wait(&self, node: &Node<Svc>, max: Duration) -> bool {
+        if self.stopping.get() {
+            return false;
+        }
         let _ = self.me.timed_wait(|_| {}, max);
-        node.wait(Duration::ZERO).is_ok()
+        if node.wait(Duration::ZERO).is_err() {
+            self.stopping.set(true);
+        }
+        !self.stopping.get()
     }
 }
 

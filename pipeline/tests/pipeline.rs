@@ -344,6 +344,8 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
     ]));
     assert_eq!(v["frames"], 1, "{v}");
     assert_eq!(v["complements"], 1, "{v}");
+    // Written under a temporary name, renamed once complete.
+    assert!(!tmp.path().join("set-aside.rrd.partial").exists());
     let ent = rrd_entities(&rrd);
     for path in [
         "camera/frame",

@@ -336,3 +336,52 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     assert_eq!(r["orders"], 4);
 }
+
+#[test]
+fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
+    let d = tempfile::tempdir().unwrap();
+    // One direct pick whose motion takes 20 s (10 s at half speed); the stop comes in it.
+    let cfg = config(
+        d.path(),
+        "[robot]\ntimed = true\nspeed = 0.5\n[[orders]]\nid = 1\ntargets = [15]\n",
+    );
+    let child = bin()
+        .current_dir(root())
+        .args(["run", "--config", cfg.to_str().unwrap(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let partial = d.path().join("run.mcap.partial");
+    let t = Instant::now();
+    while !partial.exists() && t.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Deciding takes well under a second; the motion runs from then for 20 s.
+    std::thread::sleep(Duration::from_secs(5));
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let stop = Instant::now();
+    let out = child.wait_with_output().unwrap();
+    // The stage waiting on the robot heard the stop too (not killed after the 5 s grace).
+    assert!(
+        stop.elapsed() < Duration::from_secs(4),
+        "took {:?} to stop",
+        stop.elapsed()
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ev = events(&d.path().join("run.mcap"));
+    let steps: Vec<_> = ev
+        .iter()
+        .filter(|(_, e)| e["body"]["type"] == "rack_step")
+        .collect();
+    assert_eq!(steps.len(), 1, "{steps:?}");
+    assert_eq!(steps[0].1["body"]["box"], 15);
+    assert_eq!(steps[0].1["body"]["accepted"], true);
+    assert!(ev.iter().all(|(_, e)| e["body"]["type"] != "order_done"));
+}

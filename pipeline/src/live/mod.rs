@@ -37,6 +37,16 @@ pub struct StageFailure {
     pub error: String,
 }
 
+impl StageFailure {
+    /// The `order_failed` event that records it.
+    pub fn body(&self) -> Body {
+        Body::OrderFailed {
+            stage: self.stage.to_owned(),
+            error: self.error.clone(),
+        }
+    }
+}
+
 /// What the segment stage passes on.
 #[derive(Debug, Clone)]
 pub struct Segmented {
@@ -299,12 +309,7 @@ pub fn load_frames(c: &RunConfig) -> Result<Option<LoadedFrames>> {
         "recording" => {
             let path = c.rack.path.as_ref().context("[rack] path")?;
             let rec = record::read(path)?;
-            let Body::RunStarted {
-                shelf, friction, ..
-            } = replay::settings(&rec)?.clone()
-            else {
-                unreachable!("settings returns run_started")
-            };
+            let (shelf, friction) = recorded_context(&rec)?;
             Ok(Some(LoadedFrames {
                 name: "recording",
                 frames: replay::frames_of(&rec)?,
@@ -336,11 +341,22 @@ pub fn load_frames(c: &RunConfig) -> Result<Option<LoadedFrames>> {
 /// the recording's settings.
 pub fn decision_context(c: &RunConfig) -> Result<(Shelf, f64)> {
     if c.rack.source == "recording" {
-        let f = load_frames(c)?.context("a recording source")?;
-        return Ok((f.shelf, f.friction));
+        let path = c.rack.path.as_ref().context("[rack] path")?;
+        return recorded_context(&record::read(path)?);
     }
     let scene = c.scene()?;
     Ok((scene.shelf, scene.friction))
+}
+
+/// The shelf and friction a recording's decisions were made with.
+fn recorded_context(rec: &record::Recording) -> Result<(Shelf, f64)> {
+    let Body::RunStarted {
+        shelf, friction, ..
+    } = replay::settings(rec)?
+    else {
+        unreachable!("settings returns run_started")
+    };
+    Ok((*shelf, *friction))
 }
 
 impl OrderSummary {
@@ -389,6 +405,37 @@ pub struct OrderSummary {
     /// The order reached its end (done or failed).
     #[serde(default)]
     pub finished: bool,
+}
+
+/// A stage thread of the in-process graph: `decide` makes the stage's decision for a job
+/// (storing it in the job) and returns the event that records it; the job then goes on to
+/// `next`. A failure is recorded and ends the order there.
+fn decision_thread(
+    stage: &'static str,
+    rx: crossbeam_channel::Receiver<Job>,
+    next: crossbeam_channel::Sender<Job>,
+    (clock, rec, fail): (
+        Arc<Clock>,
+        crossbeam_channel::Sender<Record>,
+        impl Fn(&Job, StageFailure) + Send + 'static,
+    ),
+    decide: impl Fn(&mut Job) -> Result<Body, StageFailure> + Send + 'static,
+) -> thread::JoinHandle<()> {
+    thread::spawn(move || {
+        for mut job in rx {
+            match decide(&mut job) {
+                Ok(body) => {
+                    let e = clock.event(stage, job.order.id, &[job.last], body);
+                    job.last = e.meta.seq;
+                    rec.send(Record::Event(e)).ok();
+                    if next.send(job).is_err() {
+                        break;
+                    }
+                }
+                Err(f) => fail(&job, f),
+            }
+        }
+    })
 }
 
 /// Runs `orders` one after the other through the stages as threads joined by crossbeam
@@ -521,15 +568,7 @@ pub fn run_in_process(
     let fail = {
         let (clock, rec, done) = (clock.clone(), rec_tx.clone(), done_tx.clone());
         move |job: &Job, f: StageFailure| {
-            let e = clock.event(
-                f.stage,
-                job.order.id,
-                &[job.last],
-                Body::OrderFailed {
-                    stage: f.stage.to_owned(),
-                    error: f.error.clone(),
-                },
-            );
+            let e = clock.event(f.stage, job.order.id, &[job.last], f.body());
             rec.send(Record::Event(e)).ok();
             done.send(OrderSummary {
                 order: job.order.id,
@@ -551,28 +590,22 @@ pub fn run_in_process(
             .ok();
         }
     };
-    // segment
-    {
-        let (steps, clock, rec, fail) =
-            (steps.clone(), clock.clone(), rec_tx.clone(), fail.clone());
-        handles.push(thread::spawn(move || {
-            for mut job in seg_rx {
-                match steps.segment(&job.frame, &job.order) {
-                    Ok(s) => {
-                        let e =
-                            clock.event("segment", job.order.id, &[job.last], segmented_body(&s));
-                        job.last = e.meta.seq;
-                        rec.send(Record::Event(e)).ok();
-                        job.seg = Some(s);
-                        if comp_tx.send(job).is_err() {
-                            break;
-                        }
-                    }
-                    Err(f) => fail(&job, f),
-                }
+    // segment, classify, plan: a decision each, recorded as one event, passed on.
+    handles.push(decision_thread(
+        "segment",
+        seg_rx,
+        comp_tx,
+        (clock.clone(), rec_tx.clone(), fail.clone()),
+        {
+            let steps = steps.clone();
+            move |job: &mut Job| {
+                let s = steps.segment(&job.frame, &job.order)?;
+                let body = segmented_body(&s);
+                job.seg = Some(s);
+                Ok(body)
             }
-        }));
-    }
+        },
+    ));
     // complement
     {
         let (steps, clock, rec) = (steps.clone(), clock.clone(), rec_tx.clone());
@@ -608,61 +641,37 @@ pub fn run_in_process(
             }
         }));
     }
-    // classify
-    {
-        let (steps, clock, rec, fail) =
-            (steps.clone(), clock.clone(), rec_tx.clone(), fail.clone());
-        handles.push(thread::spawn(move || {
-            for mut job in cls_rx {
-                match steps.classify(job.comp.as_ref().expect("complement")) {
-                    Ok(a) => {
-                        let e = clock.event(
-                            "classify",
-                            job.order.id,
-                            &[job.last],
-                            classified_body(steps.assessor.name(), &a),
-                        );
-                        job.last = e.meta.seq;
-                        rec.send(Record::Event(e)).ok();
-                        job.verdict = Some((a.stable, a.p_stable));
-                        if plan_tx.send(job).is_err() {
-                            break;
-                        }
-                    }
-                    Err(f) => fail(&job, f),
-                }
+    handles.push(decision_thread(
+        "classify",
+        cls_rx,
+        plan_tx,
+        (clock.clone(), rec_tx.clone(), fail.clone()),
+        {
+            let steps = steps.clone();
+            move |job: &mut Job| {
+                let a = steps.classify(job.comp.as_ref().expect("complement"))?;
+                job.verdict = Some((a.stable, a.p_stable));
+                Ok(classified_body(steps.assessor.name(), &a))
             }
-        }));
-    }
-    // plan
-    {
-        let (steps, clock, rec, fail) =
-            (steps.clone(), clock.clone(), rec_tx.clone(), fail.clone());
-        handles.push(thread::spawn(move || {
-            for mut job in plan_rx {
-                match steps.plan(job.seg.as_ref().expect("segmented")) {
-                    Ok(p) => {
-                        let e = clock.event(
-                            "plan",
-                            job.order.id,
-                            &[job.last],
-                            Body::Planned {
-                                frame: job.frame.seq,
-                                plan: p.clone(),
-                            },
-                        );
-                        job.last = e.meta.seq;
-                        rec.send(Record::Event(e)).ok();
-                        job.plan = Some(p);
-                        if exe_tx.send(job).is_err() {
-                            break;
-                        }
-                    }
-                    Err(f) => fail(&job, f),
-                }
+        },
+    ));
+    handles.push(decision_thread(
+        "plan",
+        plan_rx,
+        exe_tx,
+        (clock.clone(), rec_tx.clone(), fail.clone()),
+        {
+            let steps = steps.clone();
+            move |job: &mut Job| {
+                let p = steps.plan(job.seg.as_ref().expect("segmented"))?;
+                job.plan = Some(p.clone());
+                Ok(Body::Planned {
+                    frame: job.frame.seq,
+                    plan: p,
+                })
             }
-        }));
-    }
+        },
+    ));
     // execute
     {
         let (rack, clock, rec, fail, latest, done) = (

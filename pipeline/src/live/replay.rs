@@ -302,10 +302,7 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
     let seg = match steps.segment(&frame, &order) {
         Ok(s) => s,
         Err(f) => {
-            let now = Body::OrderFailed {
-                stage: f.stage.to_owned(),
-                error: f.error,
-            };
+            let now = f.body();
             let rec_fail = failed_at.as_ref().map(|(stage, error)| Body::OrderFailed {
                 stage: stage.clone(),
                 error: error.clone(),
@@ -349,46 +346,31 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
             });
         }
     }
-    match steps.classify(&comp) {
-        Ok(a) => compare(
-            &mut report,
-            order.id,
-            "classify",
-            recorded(|b| matches!(b, Body::Classified { .. })),
-            Some(classified_body(steps.assessor.name(), &a)),
-        ),
-        Err(f) => compare(
-            &mut report,
-            order.id,
-            "classify",
-            recorded(|b| matches!(b, Body::Classified { .. })),
-            Some(Body::OrderFailed {
-                stage: f.stage.into(),
-                error: f.error,
-            }),
-        ),
-    }
-    match steps.plan(&seg) {
-        Ok(p) => compare(
-            &mut report,
-            order.id,
-            "plan",
-            recorded(|b| matches!(b, Body::Planned { .. })),
-            Some(Body::Planned {
-                frame: frame_no,
-                plan: p,
-            }),
-        ),
-        Err(f) => compare(
-            &mut report,
-            order.id,
-            "plan",
-            recorded(|b| matches!(b, Body::Planned { .. })),
-            Some(Body::OrderFailed {
-                stage: f.stage.into(),
-                error: f.error,
-            }),
-        ),
-    }
+    // A stage that fails now is compared as the failure event it would record.
+    let classified = match steps.classify(&comp) {
+        Ok(a) => classified_body(steps.assessor.name(), &a),
+        Err(f) => f.body(),
+    };
+    compare(
+        &mut report,
+        order.id,
+        "classify",
+        recorded(|b| matches!(b, Body::Classified { .. })),
+        Some(classified),
+    );
+    let planned = match steps.plan(&seg) {
+        Ok(p) => Body::Planned {
+            frame: frame_no,
+            plan: p,
+        },
+        Err(f) => f.body(),
+    };
+    compare(
+        &mut report,
+        order.id,
+        "plan",
+        recorded(|b| matches!(b, Body::Planned { .. })),
+        Some(planned),
+    );
     Ok(report)
 }

@@ -13,7 +13,7 @@
 //! started, from the event stamps).
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow};
 use image::RgbImage;
@@ -60,6 +60,8 @@ pub struct Viewer {
     /// what the rack reported taken since).
     wall: Vec<FaceRect>,
     logged: u64,
+    /// For a file: (name while written, name once finished).
+    finished_name: Option<(PathBuf, PathBuf)>,
 }
 
 impl Viewer {
@@ -81,8 +83,14 @@ impl Viewer {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
             }
-            b.save(path)
-                .with_context(|| format!("creating the rerun file {target}"))?
+            // Written as `<name>.rrd.partial` and renamed when finished, as the recording is.
+            let partial = path.with_extension("rrd.partial");
+            let rec = b
+                .save(&partial)
+                .with_context(|| format!("creating the rerun file {}", partial.display()))?;
+            let mut v = Self::on(rec);
+            v.finished_name = Some((partial, path.to_path_buf()));
+            return Ok(v);
         };
         Ok(Self::on(rec))
     }
@@ -96,6 +104,7 @@ impl Viewer {
             order_frame: BTreeMap::new(),
             wall: Vec::new(),
             logged: 0,
+            finished_name: None,
         }
     }
 
@@ -324,7 +333,12 @@ impl Viewer {
     pub fn finish(self) -> Result<()> {
         self.rec
             .flush_blocking()
-            .map_err(|e| anyhow!("flushing the rerun stream: {e}"))
+            .map_err(|e| anyhow!("flushing the rerun stream: {e}"))?;
+        if let Some((partial, dest)) = &self.finished_name {
+            std::fs::rename(partial, dest)
+                .with_context(|| format!("moving the finished rerun file to {}", dest.display()))?;
+        }
+        Ok(())
     }
 }
 
@@ -348,7 +362,7 @@ fn role(id: u32, targets: &[u32], aside: &[u32], moved: &[u32]) -> (Color, Strin
 }
 
 /// One line on an event, for the text log.
-pub fn summary(e: &Event) -> String {
+fn summary(e: &Event) -> String {
     let o = e.meta.order;
     match &e.body {
         Body::RunStarted {
