@@ -60,6 +60,23 @@ fn event_counts(rec: &Path) -> BTreeMap<(u64, u64, String), usize> {
     out
 }
 
+/// Starts `run --config cfg` (recording into `dir`) and returns once its recording exists.
+fn start_recording(cfg: &Path, dir: &Path) -> std::process::Child {
+    let child = bin()
+        .current_dir(root())
+        .args(["run", "--config", cfg.to_str().unwrap(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let partial = dir.join("run.mcap.partial");
+    let t = Instant::now();
+    while !partial.exists() && t.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
+}
+
 #[test]
 fn processes_decide_as_the_in_process_pipeline_does() {
     let a = tempfile::tempdir().unwrap();
@@ -170,19 +187,9 @@ fn sigterm_stops_every_process_and_finalises_the_recording() {
         orders.push_str(&format!("[[orders]]\nid = {i}\ntargets = [{}]\n", i % 16));
     }
     let cfg = config(tmp.path(), &orders);
-    let mut child = bin()
-        .current_dir(root())
-        .args(["run", "--config", cfg.to_str().unwrap(), "--json"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Let it get going, then ask it to stop.
+    let mut child = start_recording(&cfg, tmp.path());
     let rec = tmp.path().join("run.mcap.partial");
-    let t = Instant::now();
-    while !rec.exists() && t.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    // Let it get going, then ask it to stop.
     std::thread::sleep(Duration::from_millis(400));
     unsafe {
         libc::kill(child.id() as i32, libc::SIGTERM);
@@ -345,18 +352,7 @@ fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
         d.path(),
         "[robot]\ntimed = true\nspeed = 0.5\n[[orders]]\nid = 1\ntargets = [15]\n",
     );
-    let child = bin()
-        .current_dir(root())
-        .args(["run", "--config", cfg.to_str().unwrap(), "--json"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let partial = d.path().join("run.mcap.partial");
-    let t = Instant::now();
-    while !partial.exists() && t.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let child = start_recording(&cfg, d.path());
     // Deciding takes well under a second; the motion runs from then for 20 s.
     std::thread::sleep(Duration::from_secs(5));
     unsafe {
