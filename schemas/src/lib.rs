@@ -199,6 +199,15 @@ pub struct PhysicsSettings {
     pub solver_iterations: usize,
     /// Natural frequency of box–box contacts (Hz); fixed contacts get twice this.
     pub contact_hz: f64,
+    /// Damping ratio of contacts.
+    #[serde(default = "default_damping")]
+    pub contact_damping: f64,
+    /// Coulomb friction per contact point (else rapier's simplified model).
+    #[serde(default)]
+    pub coulomb_friction: bool,
+    /// rapier's contact recycling.
+    #[serde(default = "default_true")]
+    pub contact_recycling: bool,
     /// A box that moves more than this is "moved" (m).
     pub displacement_threshold_m: f64,
     /// A box that turns more than this is "moved" (degrees).
@@ -206,6 +215,10 @@ pub struct PhysicsSettings {
     /// Density used where a box has no mass (kg/m³).
     pub density_kg_m3: f64,
     pub gravity_m_s2: f64,
+}
+
+fn default_damping() -> f64 {
+    10.0
 }
 
 /// What a step of a picking plan does.

@@ -4,7 +4,7 @@
 use proptest::prelude::*;
 use rayon::prelude::*;
 use stackpick_schemas::{Scene, Side};
-use stackpick_twin::generate::{MIN_CONTACT_MM, SIDE_CLEARANCE_MM, case_spec};
+use stackpick_twin::generate::{MAX_SIDE_CLEARANCE_MM, MIN_CONTACT_MM, SMALL_FACE_MM, case_spec};
 use stackpick_twin::support::Support;
 use stackpick_twin::{PhysicsConfig, SupportGraph, generate_scene, label_removal, validate};
 
@@ -12,11 +12,10 @@ fn gen_cfg() -> PhysicsConfig {
     PhysicsConfig::default()
 }
 
-/// Stricter than the generator's check: twice the solver iterations, 5 s instead of 2 s.
+/// Stricter than the generator's check: 5 s instead of 2 s.
 fn strict_cfg() -> PhysicsConfig {
     PhysicsConfig {
         simulate_s: 5.0,
-        solver_iterations: 8,
         ..PhysicsConfig::default()
     }
 }
@@ -87,27 +86,15 @@ fn check_geometry(s: &Scene) {
             );
         }
     }
-    // Side clearance between neighbours that share heights, and to the uprights.
-    let c = SIDE_CLEARANCE_MM as f64 / 1000.0 - 1e-9;
+    // Side neighbours touch or keep a gap, never overlap (validate checks overlaps too);
+    // a wall's shortest contact is within the generator's range (checked above).
     for a in &s.boxes {
         assert!(
-            a.x >= c && a.x + a.w <= s.shelf.width - c,
-            "{}: box {} at an upright",
+            a.x >= -1e-9 && a.x + a.w <= s.shelf.width + 1e-9,
+            "{}: box {} in an upright",
             s.id,
             a.id
         );
-        for b in &s.boxes {
-            let oy = (a.y + a.h).min(b.y + b.h) - a.y.max(b.y);
-            if a.id != b.id && oy > 1e-9 && b.x >= a.x + a.w - 1e-9 {
-                assert!(
-                    b.x - (a.x + a.w) >= c,
-                    "{}: boxes {} and {} wedge",
-                    s.id,
-                    a.id,
-                    b.id
-                );
-            }
-        }
     }
 }
 
@@ -167,6 +154,14 @@ struct Features {
     carried_by_carried: usize,
     uneven_columns: usize,
     l_shape_visible: usize,
+    /// Walls with side neighbours pushed together (0 mm).
+    touching: usize,
+    /// Walls whose narrowest gap between side neighbours is a clearance (2 mm to MAX_SIDE_CLEARANCE_MM).
+    clearance: usize,
+    /// Walls with a support contact shorter than 4 cm.
+    narrow_contact: usize,
+    /// Walls with a box whose face is small (both sides ≤ SMALL_FACE_MM).
+    small_box: usize,
 }
 
 fn depth(g: &SupportGraph, id: u32) -> usize {
@@ -191,6 +186,27 @@ fn generated_walls_are_multi_directional() {
     for s in &scenes {
         let g = SupportGraph::from_scene(s);
         let mut has = [false; 5];
+        let mut min_gap = f64::MAX;
+        for a in &s.boxes {
+            for b in &s.boxes {
+                let oy = (a.y + a.h).min(b.y + b.h) - a.y.max(b.y);
+                if a.id != b.id && oy > 1e-9 && b.x >= a.x + a.w - 1e-9 {
+                    min_gap = min_gap.min(b.x - (a.x + a.w));
+                }
+            }
+            for (_, c) in g.supports_of(a.id) {
+                if c.length() < 0.04 - 1e-9 {
+                    f.narrow_contact += 1;
+                    break;
+                }
+            }
+        }
+        f.touching += usize::from(min_gap < 1e-6);
+        f.clearance += usize::from(
+            (0.002 - 1e-9..=MAX_SIDE_CLEARANCE_MM as f64 / 1000.0 + 1e-9).contains(&min_gap),
+        );
+        let small = SMALL_FACE_MM as f64 / 1000.0 + 1e-9;
+        f.small_box += usize::from(s.boxes.iter().any(|b| b.w <= small && b.h <= small));
         for b in &s.boxes {
             let sup = g.supports_of(b.id);
             let boxes_under = sup.iter().filter(|(s, _)| *s != Support::Floor).count();
@@ -248,6 +264,12 @@ fn generated_walls_are_multi_directional() {
         f.carried_by_carried * 2 >= n,
         "stacks three high too rare: {f:?}"
     );
+    // Real walls: neighbours pushed together in most, the clearance variant in some, narrow
+    // contacts and small boxes common.
+    assert!(f.touching * 2 >= n, "touching neighbours too rare: {f:?}");
+    assert!(f.clearance * 10 >= n, "clearance variant too rare: {f:?}");
+    assert!(f.narrow_contact * 5 >= n, "narrow contacts too rare: {f:?}");
+    assert!(f.small_box * 5 >= n, "small boxes too rare: {f:?}");
     assert!(
         f.uneven_columns * 2 >= n,
         "columns of different heights too rare: {f:?}"

@@ -130,9 +130,20 @@ fn support_graph_matches_the_settled_contacts() {
         let mut twin = stackpick_twin::Twin::new(s, &cfg);
         twin.simulate(cfg.settle_s);
         // A millinewton-second per step: far below any box's weight (≥ 0.5 kg × 9.81 / 60).
+        // Side neighbours pushed together (0 mm) meet the box beside the one they rest on
+        // along a corner edge: a contact of zero width, which physics may load a little and
+        // geometry does not count. Such corner contacts are left out.
+        let overlap = |a: u32, b: u32| {
+            let (p, q) = (&s.boxes[a as usize], &s.boxes[b as usize]);
+            (p.x + p.w).min(q.x + q.w) - p.x.max(q.x)
+        };
         let physical: BTreeSet<(Support, Support)> = twin
             .resting_contacts(1e-3)
             .into_iter()
+            .filter(|(u, l, _)| match (u, l) {
+                (Support::Box(a), Support::Box(b)) => overlap(*a, *b) > 1e-6,
+                _ => true,
+            })
             .map(|(u, l, _)| (u, l))
             .collect();
         assert_eq!(geometric, physical, "{}", s.id);

@@ -16,9 +16,12 @@
 //! or anywhere) and keeping a low one with a scene-dependent amount of randomness. That makes
 //! boxes bridging two or three supports, overhangs, gaps under bridges, columns of different
 //! heights and boxes carried by carried boxes. Rules every placement keeps: boxes touch what
-//! they rest on exactly (lengths are whole millimetres); side neighbours keep at least
-//! [`SIDE_CLEARANCE_MM`]; a lower box is either touched or at least [`MIN_GAP_MM`] below; every
-//! support contact is at least [`MIN_CONTACT_MM`] long; the centre of mass lies over the
+//! they rest on exactly (lengths are whole millimetres); side neighbours are pushed together
+//! (0 mm) in most walls ([`TOUCHING_SHARE`]) and keep the wall's clearance (2 to
+//! [`MAX_SIDE_CLEARANCE_MM`]) in the rest; a lower box is either touched or at least
+//! [`MIN_GAP_MM`] below; every support contact is at least the wall's shortest contact
+//! ([`MIN_CONTACT_MM`] to [`MAX_MIN_CONTACT_MM`]); a share of the size types are small boxes
+//! (the small end of the case's range); the centre of mass lies over the
 //! supports with a margin, except for a few deliberate cantilevers, each placed together with a
 //! counterweight box on its inner end. Every placement (or cantilever-and-counterweight pair)
 //! must then hold still for a short simulated while, since a load can tip boxes further down,
@@ -36,12 +39,22 @@ use stackpick_schemas::{BoxSpec, EnvelopeStep, SCENE_FORMAT_V1, Scene, Shelf, Si
 use crate::physics::{PhysicsConfig, Twin, label_removal};
 use crate::scene::validate;
 
-/// Minimum clearance between side neighbours and to the uprights (mm).
-pub const SIDE_CLEARANCE_MM: i64 = 4;
+/// Share of walls whose side neighbours are pushed together (0 mm, as on real racks); the
+/// other walls keep a clearance of up to [`MAX_SIDE_CLEARANCE_MM`] (a variant).
+pub const TOUCHING_SHARE: f64 = 0.7;
+/// Largest clearance between side neighbours and to the uprights in the clearance variant (mm;
+/// at least 2 mm there).
+pub const MAX_SIDE_CLEARANCE_MM: i64 = 8;
 /// A box below a new box is touched or at least this far below it (mm).
 pub const MIN_GAP_MM: i64 = 15;
-/// Shortest support contact (mm).
-pub const MIN_CONTACT_MM: i64 = 40;
+/// Shortest support contact (mm): each wall draws its own shortest contact from this to
+/// [`MAX_MIN_CONTACT_MM`].
+pub const MIN_CONTACT_MM: i64 = 15;
+pub const MAX_MIN_CONTACT_MM: i64 = 40;
+/// Small boxes: each wall turns up to this share of its size types into small ones, drawn at
+/// the small end of its case's Table-1 range (up to [`SMALL_FACE_MM`] each way).
+pub const MAX_SMALL_SHARE: f64 = 0.3;
+pub const SMALL_FACE_MM: i64 = 220;
 /// Shelf depth of generated scenes (m).
 pub const SHELF_DEPTH_M: f64 = 0.6;
 /// A generated wall is accepted only if, with nothing removed, every box stays within this
@@ -128,6 +141,15 @@ impl Rect {
     }
 }
 
+/// Per-wall placement habits.
+#[derive(Debug, Clone, Copy)]
+struct Habits {
+    /// Side clearance (mm; 0 = touching).
+    clearance: i64,
+    /// Shortest support contact (mm).
+    min_contact: i64,
+}
+
 /// Envelope of the wall: width, and the allowed height at each x.
 #[derive(Debug, Clone, Copy)]
 struct Envelope {
@@ -194,13 +216,31 @@ fn try_generate(
     // mass never sits near the back edge of the box under it (the front view cannot show it).
     let depth_max = rng.random_range(300..=600i64);
     let depth_min = (depth_max * 3 / 4).max(300);
+    let habits = Habits {
+        clearance: if rng.random_bool(TOUCHING_SHARE) {
+            0
+        } else {
+            rng.random_range(2..=MAX_SIDE_CLEARANCE_MM)
+        },
+        min_contact: rng.random_range(MIN_CONTACT_MM..=MAX_MIN_CONTACT_MM),
+    };
+    let small_share = rng.random_range(0.0..MAX_SMALL_SHARE);
     // Size types until the pool covers a random fraction of the envelope.
     let fill = rng.random_range(0.5..1.4);
     let mut pool: Vec<(i64, i64, i64)> = Vec::new();
     let mut area = 0.0;
     while area < fill * env_area && pool.len() < 80 {
-        let w = rng.random_range(spec.face_w_mm.0..=spec.face_w_mm.1);
-        let h = rng.random_range(spec.face_h_mm.0..=spec.face_h_mm.1);
+        let small = rng.random_bool(small_share);
+        let (w_hi, h_hi) = if small {
+            (
+                SMALL_FACE_MM.min(spec.face_w_mm.1),
+                SMALL_FACE_MM.min(spec.face_h_mm.1),
+            )
+        } else {
+            (spec.face_w_mm.1, spec.face_h_mm.1)
+        };
+        let w = rng.random_range(spec.face_w_mm.0..=w_hi);
+        let h = rng.random_range(spec.face_h_mm.0..=h_hi);
         let d = rng.random_range(depth_min..=depth_max);
         let n = rng.random_range(spec.per_type.0..=spec.per_type.1);
         for _ in 0..n {
@@ -227,7 +267,7 @@ fn try_generate(
     while i < pool.len() {
         let (w, h, d) = pool[i];
         i += 1;
-        let options = spots(rng, &env, &placed, w, h, d, messiness, cantilever_p);
+        let options = spots(rng, &env, habits, &placed, w, h, d, messiness, cantilever_p);
         for (r, cantilever) in options.into_iter().take(PLACEMENT_TRIES) {
             placed.push(r);
             if !cantilever {
@@ -240,7 +280,7 @@ fn try_generate(
             // A cantilever: the next box of the pool goes on its inner end as a counterweight;
             // both stay only if the pair holds still.
             if let Some(&(cw, ch, cd)) = pool.get(i) {
-                let on_top: Vec<Rect> = spots(rng, &env, &placed, cw, ch, cd, 0.0, 0.0)
+                let on_top: Vec<Rect> = spots(rng, &env, habits, &placed, cw, ch, cd, 0.0, 0.0)
                     .into_iter()
                     .filter(|(c, cantilever)| {
                         !cantilever && c.y == r.top() && c.x >= r.x && c.right() <= r.right()
@@ -347,8 +387,14 @@ fn renumber(boxes: &mut [BoxSpec]) {
 }
 
 /// Candidate left edges for a box of width `w`.
-fn candidates(rng: &mut Pcg64Mcg, env: &Envelope, placed: &[Rect], w: i64) -> Vec<i64> {
-    let c = SIDE_CLEARANCE_MM;
+fn candidates(
+    rng: &mut Pcg64Mcg,
+    env: &Envelope,
+    habits: Habits,
+    placed: &[Rect],
+    w: i64,
+) -> Vec<i64> {
+    let c = habits.clearance;
     let lo = c;
     let hi = env.width - c - w;
     let mut xs = vec![lo, hi];
@@ -362,6 +408,10 @@ fn candidates(rng: &mut Pcg64Mcg, env: &Envelope, placed: &[Rect], w: i64) -> Ve
         xs.push(r.x + r.w / 2 - w); // ending over its middle
         xs.push(r.x + r.w / 3); // a third in: wide boxes then reach two or three tops
         xs.push(r.right() - r.w / 3 - w);
+        // Reaching just over its edge: the wall's shortest contact (narrow contacts are
+        // common on real racks).
+        xs.push(r.right() - habits.min_contact);
+        xs.push(r.x + habits.min_contact - w);
     }
     // Centred over the gap between two boxes whose tops are level: a bridge.
     for (i, a) in placed.iter().enumerate() {
@@ -385,8 +435,15 @@ fn candidates(rng: &mut Pcg64Mcg, env: &Envelope, placed: &[Rect], w: i64) -> Ve
 
 /// Where a box of `w` × `h` dropped at `x` comes to rest, if that spot keeps the rules.
 /// Returns its y and whether its centre of mass lies outside its supports (a cantilever).
-fn drop_at(env: &Envelope, placed: &[Rect], x: i64, w: i64, h: i64) -> Option<(i64, bool)> {
-    let c = SIDE_CLEARANCE_MM;
+fn drop_at(
+    env: &Envelope,
+    habits: Habits,
+    placed: &[Rect],
+    x: i64,
+    w: i64,
+    h: i64,
+) -> Option<(i64, bool)> {
+    let c = habits.clearance;
     let right = x + w;
     let y = placed
         .iter()
@@ -403,7 +460,7 @@ fn drop_at(env: &Envelope, placed: &[Rect], x: i64, w: i64, h: i64) -> Option<(i
         let ox = right.min(r.right()) - x.max(r.x);
         if ox > 0 {
             if r.top() == y {
-                if ox < MIN_CONTACT_MM {
+                if ox < habits.min_contact {
                     return None;
                 }
                 sup_lo = sup_lo.min(x.max(r.x));
@@ -440,6 +497,7 @@ fn drop_at(env: &Envelope, placed: &[Rect], x: i64, w: i64, h: i64) -> Option<(i
 fn spots(
     rng: &mut Pcg64Mcg,
     env: &Envelope,
+    habits: Habits,
     placed: &[Rect],
     w: i64,
     h: i64,
@@ -448,8 +506,8 @@ fn spots(
     cantilever_p: f64,
 ) -> Vec<(Rect, bool)> {
     let mut scored: Vec<(f64, Rect, bool)> = Vec::new();
-    for x in candidates(rng, env, placed, w) {
-        let Some((y, cantilever)) = drop_at(env, placed, x, w, h) else {
+    for x in candidates(rng, env, habits, placed, w) {
+        let Some((y, cantilever)) = drop_at(env, habits, placed, x, w, h) else {
             continue;
         };
         if cantilever && !rng.random_bool(cantilever_p) {

@@ -1,5 +1,5 @@
 //! The digital twin of one rack shelf: the scene model and its validation, the Table-1 scene
-//! generator, the rapier3d physics world and labeller, and the support graph.
+//! generator (and a second, skyline generator for measuring), the rapier3d physics world and labeller, and the support graph.
 //!
 //! A library with no IPC: the stages and the pipeline call it.
 
@@ -7,9 +7,11 @@ pub mod generate;
 pub mod perceive;
 pub mod physics;
 pub mod scene;
+pub mod skyline;
 pub mod support;
 
 pub use generate::{case_spec, generate_scene, scene_id};
 pub use physics::{Execution, PhysicsConfig, Twin, execute_removals, label_removal, label_scene};
 pub use scene::{DENSITY_KG_M3, box_mass, complement_faces, read_scenes, validate};
+pub use skyline::{generate_skyline, skyline_id};
 pub use support::{Support, SupportGraph};

@@ -22,6 +22,11 @@ use crate::support::Support;
 
 /// Thickness of the shelf floor and of the uprights in the physics world (m).
 const SLAB_M: f32 = 0.05;
+/// Contacts with the floor and the uprights get this times the box–box natural frequency.
+/// rapier's default doubles it; at our 240 Hz and 16 substeps, 480 Hz (ω·dt ≈ 3.1 per
+/// substep) made floor contacts jitter, and a box on a narrow support walked 1.3 cm in 5 s
+/// with nothing pushing it (found by the generator's 5-s property test).
+const STATIC_FACTOR: f32 = 1.0;
 
 /// Solver and protocol settings of the labeller.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,12 +37,20 @@ pub struct PhysicsConfig {
     pub settle_s: f64,
     /// Simulated time after the targets are removed (s); at least 2 s for labels.
     pub simulate_s: f64,
-    /// Rapier solver iterations (default 4).
+    /// Rapier solver iterations: substeps of each time step (rapier's default 4; ours 16).
     pub solver_iterations: usize,
     /// Natural frequency of box–box contacts (Hz; box–floor and box–upright get twice this).
-    /// Rapier's default is 30; 60 settles stacks with a quarter of the sink. At dt = 1/60,
-    /// 90 Hz and above start to jitter.
+    /// Rapier's default is 30; ours 240, with 16 substeps (ω·dt per substep ≈ 1.6; beyond
+    /// about 2 the contacts jitter).
     pub contact_hz: f64,
+    /// Damping ratio of contacts (rapier's default 10).
+    pub contact_damping: f64,
+    /// Coulomb friction at every contact point instead of rapier's simplified model (one
+    /// friction constraint per manifold plus a twist constraint).
+    pub coulomb_friction: bool,
+    /// Let rapier keep a contact pair's points while the pair moved less than its recycle
+    /// distance (rapier's default: on, 5 cm).
+    pub contact_recycling: bool,
     pub displacement_threshold_m: f64,
     pub rotation_threshold_deg: f64,
     pub gravity_m_s2: f64,
@@ -49,8 +62,11 @@ impl Default for PhysicsConfig {
             dt: 1.0 / 60.0,
             settle_s: 0.5,
             simulate_s: 2.0,
-            solver_iterations: 4,
-            contact_hz: 60.0,
+            solver_iterations: 16,
+            contact_hz: 240.0,
+            contact_damping: 10.0,
+            coulomb_friction: false,
+            contact_recycling: true,
             displacement_threshold_m: 0.01,
             rotation_threshold_deg: 2.0,
             gravity_m_s2: 9.81,
@@ -59,16 +75,11 @@ impl Default for PhysicsConfig {
 }
 
 impl PhysicsConfig {
-    /// The world plans are executed in (and rehearsed in): the labeller's, with 8 solver
-    /// iterations instead of 4. A plan runs for several removals of `simulate_s` each, and
-    /// with 4 iterations a generated wall left alone creeps: on development walls, past 1 cm
-    /// within 6 s; with 8, none moved 0.1 mm in 12 s. (The generator's property test accepts
-    /// walls under the same 8 iterations.)
+    /// The world plans are executed in (and rehearsed in): the labeller's. (Until the MuJoCo
+    /// cross-check it had 8 solver iterations against the labeller's 4, since a wall left
+    /// alone crept with 4; at the labeller's 16 substeps and 240 Hz contacts nothing creeps.)
     pub fn execution() -> Self {
-        Self {
-            solver_iterations: 8,
-            ..Self::default()
-        }
+        Self::default()
     }
 
     /// The settings as written next to a dataset.
@@ -79,6 +90,9 @@ impl PhysicsConfig {
             simulate_s: self.simulate_s,
             solver_iterations: self.solver_iterations,
             contact_hz: self.contact_hz,
+            contact_damping: self.contact_damping,
+            coulomb_friction: self.coulomb_friction,
+            contact_recycling: self.contact_recycling,
             displacement_threshold_m: self.displacement_threshold_m,
             rotation_threshold_deg: self.rotation_threshold_deg,
             density_kg_m3: DENSITY_KG_M3,
@@ -132,9 +146,10 @@ impl Twin {
         world.gravity = Vector::new(0.0, -(cfg.gravity_m_s2 as f32), 0.0);
         world.integration_parameters.dt = cfg.dt as f32;
         world.integration_parameters.num_solver_iterations = cfg.solver_iterations;
-        // Stiffer contacts than rapier's default (30 Hz): a stack sinks ~4× less under load, so
-        // settling does not eat into the thresholds. Contacts with the floor and the uprights
-        // get twice the frequency, as rapier does by default.
+        // Much stiffer contacts than rapier's default (30 Hz), with the substeps to carry them:
+        // soft contacts let stacks sink and rock while settling, and walls MuJoCo holds still
+        // (slender boxes, small boxes, centres of mass near a support edge) moved beyond the
+        // thresholds (see the README's MuJoCo cross-check).
         let hz = cfg.contact_hz as f32;
         world
             .integration_parameters
@@ -143,7 +158,19 @@ impl Twin {
         world
             .integration_parameters
             .static_contact_softness
-            .natural_frequency = 2.0 * hz;
+            .natural_frequency = STATIC_FACTOR * hz;
+        let zeta = cfg.contact_damping as f32;
+        world.integration_parameters.contact_softness.damping_ratio = zeta;
+        world
+            .integration_parameters
+            .static_contact_softness
+            .damping_ratio = zeta;
+        world.integration_parameters.friction_model = if cfg.coulomb_friction {
+            FrictionModel::Coulomb
+        } else {
+            FrictionModel::Simplified
+        };
+        world.integration_parameters.contact_recycling = cfg.contact_recycling;
         let mu = scene.friction as f32;
         let s = scene.shelf;
         let (w, h, d) = (s.width as f32, s.height as f32, s.depth as f32);

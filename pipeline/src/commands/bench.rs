@@ -54,6 +54,25 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
+    /// rapier's labels against an independent engine's (`scripts/mujoco_label.py` output):
+    /// agreement over the walls the reference holds still with nothing removed, on the clear
+    /// cases (reference moves < 5 mm and < 1°, or > 3 cm or > 5°), false "stable" against clear
+    /// collapses, and walls rapier moves while settling.
+    Agree {
+        /// Scene file (JSON Lines).
+        #[arg(long)]
+        scenes: std::path::PathBuf,
+        /// The reference engine's labels for the same scenes.
+        #[arg(long)]
+        reference: std::path::PathBuf,
+        /// Write every disagreement (rapier's label and the reference's) to this file.
+        #[arg(long)]
+        errors: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        physics: super::bench_agree::PhysicsOverrides,
+        #[arg(long)]
+        json: bool,
+    },
     /// CNN inference latency through ONNX Runtime: one image at a time (median, p99), with 1 and
     /// 2 intra-op threads, plus preprocessing, against the same network in burn.
     Cnn {
@@ -114,6 +133,13 @@ pub fn run(a: Args) -> Result<()> {
             json,
         } => label(count, seed, repeats, json),
         What::Cnn { model, runs, json } => cnn(model, runs, json),
+        What::Agree {
+            scenes,
+            reference,
+            errors,
+            physics,
+            json,
+        } => super::bench_agree::run(scenes, reference, errors, physics, json),
     }
 }
 

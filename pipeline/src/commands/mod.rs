@@ -2,6 +2,7 @@
 
 pub mod assess;
 pub mod bench;
+pub mod bench_agree;
 pub mod bench_ipc;
 pub mod dataset;
 pub mod demo;
