@@ -149,13 +149,13 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = config(
         tmp.path(),
-        "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [99]\n[[orders]]\nid = 3\npixels = [[320, 300]]\n[[orders]]\nid = 4\npixels = [[2, 2]]\n",
+        "[[orders]]\nid = 1\ntargets = [13]\n[[orders]]\nid = 2\ntargets = [99]\n[[orders]]\nid = 3\npixels = [[320, 300]]\n[[orders]]\nid = 4\npixels = [[2, 2]]\n",
     );
     let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
     let orders = v["orders"].as_array().unwrap();
     assert_eq!(orders.len(), 4);
     assert!(orders[0]["failed"].is_null());
-    assert_eq!(orders[0]["picked"], serde_json::json!([15]));
+    assert_eq!(orders[0]["picked"], serde_json::json!([13]));
     let f = orders[1]["failed"].as_str().unwrap();
     assert!(
         f.contains("segment") && f.contains("99") && f.contains("not in frame"),
@@ -184,7 +184,7 @@ fn cut_off_and_corrupt_recordings_are_reported_clearly() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = config(
         tmp.path(),
-        "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [3]\n[[orders]]\nid = 3\ntargets = [14]\n",
+        "[[orders]]\nid = 1\ntargets = [13]\n[[orders]]\nid = 2\ntargets = [0]\n[[orders]]\nid = 3\ntargets = [12]\n",
     );
     ok(&["run", "--config", cfg.to_str().unwrap()]);
     let full = fs::read(tmp.path().join("run.mcap")).unwrap();
@@ -204,11 +204,15 @@ fn cut_off_and_corrupt_recordings_are_reported_clearly() {
         err.contains("bad.mcap") && err.contains("not an MCAP file"),
         "{err}"
     );
-    // Garbage in the middle of a good one.
+    // Garbage in the middle of a good one: 64 bytes at each tenth of the file from 30 % to
+    // 70 %, so that some land inside a compressed chunk wherever the chunks fall (a single
+    // spot can land in an index record, which replay does not need).
     let mut broken = full.clone();
-    let mid = broken.len() / 2;
-    for b in &mut broken[mid..mid + 64] {
-        *b = 0xA5;
+    for k in 3..=7 {
+        let at = broken.len() * k / 10;
+        for b in &mut broken[at..at + 64] {
+            *b = 0xA5;
+        }
     }
     let p = tmp.path().join("broken.mcap");
     fs::write(&p, &broken).unwrap();
@@ -250,7 +254,7 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     fs::write(
         &cfg,
         format!(
-            "[rack]\nsource = \"recording\"\npath = \"recordings/set-aside.mcap\"\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [3]\n[[orders]]\nid = 2\ntargets = [3]\n",
+            "[rack]\nsource = \"recording\"\npath = \"recordings/set-aside.mcap\"\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [0]\n[[orders]]\nid = 2\ntargets = [0]\n",
             tmp.path().join("a.mcap").display()
         ),
     )
@@ -288,7 +292,7 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
         v["orders"][0]["set_aside"],
         golden["orders"][0]["set_aside"]
     );
-    assert_eq!(v["orders"][0]["picked"], serde_json::json!([3]));
+    assert_eq!(v["orders"][0]["picked"], serde_json::json!([0]));
     let f = v["orders"][1]["failed"].as_str().unwrap();
     assert!(f.contains("no more frames"), "{f}");
     // PNG frames from a folder: the sim-truth oracle cannot segment them, and says so.
@@ -301,7 +305,7 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     fs::write(
         &cfg,
         format!(
-            "[rack]\nseed = 11\nindex = 1\nsource = \"dir\"\npath = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [3]\n",
+            "[rack]\nseed = 11\nindex = 1\nsource = \"dir\"\npath = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [0]\n",
             dir.display(),
             tmp.path().join("b.mcap").display()
         ),
@@ -363,22 +367,22 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
     }
     // The faces on the frame carry the plan: the target and each set-aside box, in order.
     let faces = ent["camera/frame/faces"].join("\n");
-    assert!(faces.contains("3 target"), "{faces}");
+    assert!(faces.contains("0 target"), "{faces}");
     assert!(faces.contains("set aside #1"), "{faces}");
     let plan = ent["plan"].join("\n");
     assert!(plan.contains("SetAside box"), "{plan}");
     // The twin's wall: first every box with the target marked, then the plan's set-asides
     // numbered, and at the end the wall without the boxes the robot took (the golden sets
-    // aside 13, 10 and 7, then picks 3).
+    // aside 13, 12 and 5, then picks 0).
     let walls = ent["twin/boxes"].join("\n");
     assert!(
-        walls.contains("[0, 1, 2, 3 target, 4, 5, 6, 7, 8,"),
+        walls.contains("[0 target, 1, 2, 3, 4, 5, 6, 7, 8,"),
         "{walls}"
     );
-    assert!(walls.contains("7 set aside #3"), "{walls}");
+    assert!(walls.contains("5 set aside #3"), "{walls}");
     assert!(walls.contains("13 set aside #1"), "{walls}");
     assert!(
-        walls.contains("[0, 1, 2, 4, 5, 6, 8, 9, 11, 12, 14, 15]"),
+        walls.contains("[1, 2, 3, 4, 6, 7, 8, 9, 10, 11]"),
         "{walls}"
     );
 }
@@ -386,7 +390,7 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
 #[test]
 fn a_run_streams_to_rerun_and_a_bad_target_leaves_nothing_behind() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(tmp.path(), "[[orders]]\nid = 1\ntargets = [3]\n");
+    let cfg = config(tmp.path(), "[[orders]]\nid = 1\ntargets = [0]\n");
     let rrd = tmp.path().join("live.rrd");
     ok(&[
         "run",
@@ -424,7 +428,7 @@ fn a_timed_robot_takes_its_motion_times_and_replay_does_not_wait_for_them() {
     // 10 s a motion at 25× speed: 0.4 s each.
     let cfg = config(
         tmp.path(),
-        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [3]\n",
+        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [0]\n",
     );
     let v = json_of(&ok(&[
         "run",

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-const ORDERS: &str = "[[orders]]\nid = 1\ntargets = [15]\n[[orders]]\nid = 2\ntargets = [3]\n[[orders]]\nid = 3\ntargets = [99]\n[[orders]]\nid = 4\npixels = [[320, 300]]\n";
+const ORDERS: &str = "[[orders]]\nid = 1\ntargets = [13]\n[[orders]]\nid = 2\ntargets = [0]\n[[orders]]\nid = 3\ntargets = [99]\n[[orders]]\nid = 4\npixels = [[320, 300]]\n";
 
 fn outcomes(v: &serde_json::Value) -> Vec<(u64, String, String, String)> {
     v["orders"]
@@ -184,7 +184,7 @@ fn sigterm_stops_every_process_and_finalises_the_recording() {
     let tmp = tempfile::tempdir().unwrap();
     let mut orders = String::new();
     for i in 1..=40 {
-        orders.push_str(&format!("[[orders]]\nid = {i}\ntargets = [{}]\n", i % 16));
+        orders.push_str(&format!("[[orders]]\nid = {i}\ntargets = [{}]\n", i % 14));
     }
     let cfg = config(tmp.path(), &orders);
     let mut child = start_recording(&cfg, tmp.path());
@@ -266,7 +266,7 @@ fn a_timed_robot_paces_the_rack_and_the_run_streams_to_rerun() {
     // 10 s a motion at 25× speed: 0.4 s each.
     let cfg = config(
         d.path(),
-        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [3]\n",
+        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [0]\n",
     );
     let rrd = d.path().join("run.rrd");
     let v = json_of(&ok(&[
@@ -321,15 +321,18 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
     let v = json_of(&ok(&["demo", "--record", rec.to_str().unwrap(), "--json"]));
     let orders = v["orders"].as_array().unwrap();
     assert_eq!(orders.len(), 4, "{v}");
-    // The top box comes out directly; the box chosen by pixel (bottom row of wall 1 of seed
-    // 11) needs set-asides; the box that is not there fails at segmentation, alone.
+    // The top box comes out directly; the generator's first target (box 0 of wall 1 of seed
+    // 11, bottom left, two boxes stacked on it) needs set-asides; the box chosen by pixel
+    // (bottom row) is picked; the box that is not there fails at segmentation, alone.
     assert!(orders[0]["set_aside"].as_array().unwrap().is_empty(), "{v}");
     assert_eq!(orders[0]["picked"].as_array().unwrap().len(), 1, "{v}");
     assert!(orders[1]["failed"].is_null(), "{v}");
     assert!(
-        !orders[2]["set_aside"].as_array().unwrap().is_empty(),
+        !orders[1]["set_aside"].as_array().unwrap().is_empty(),
         "{v}"
     );
+    assert!(orders[2]["failed"].is_null(), "{v}");
+    assert_eq!(orders[2]["picked"].as_array().unwrap().len(), 1, "{v}");
     assert!(orders.iter().all(|o| o["collapsed"] != true), "{v}");
     assert!(
         orders[3]["failed"].as_str().unwrap().starts_with("segment"),
@@ -350,7 +353,7 @@ fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
     // One direct pick whose motion takes 20 s (10 s at half speed); the stop comes in it.
     let cfg = config(
         d.path(),
-        "[robot]\ntimed = true\nspeed = 0.5\n[[orders]]\nid = 1\ntargets = [15]\n",
+        "[robot]\ntimed = true\nspeed = 0.5\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     let child = start_recording(&cfg, d.path());
     // Deciding takes well under a second; the motion runs from then for 20 s.
@@ -377,7 +380,7 @@ fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
         .filter(|(_, e)| e["body"]["type"] == "rack_step")
         .collect();
     assert_eq!(steps.len(), 1, "{steps:?}");
-    assert_eq!(steps[0].1["body"]["box"], 15);
+    assert_eq!(steps[0].1["body"]["box"], 13);
     assert_eq!(steps[0].1["body"]["accepted"], true);
     assert!(ev.iter().all(|(_, e)| e["body"]["type"] != "order_done"));
 }

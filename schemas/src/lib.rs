@@ -197,7 +197,7 @@ pub struct PhysicsSettings {
     /// Simulated time after removal (s).
     pub simulate_s: f64,
     pub solver_iterations: usize,
-    /// Natural frequency of box–box contacts (Hz); fixed contacts get twice this.
+    /// Natural frequency of contacts (Hz), box–box and with the floor and uprights alike.
     pub contact_hz: f64,
     /// Damping ratio of contacts.
     #[serde(default = "default_damping")]

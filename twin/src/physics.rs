@@ -39,7 +39,7 @@ pub struct PhysicsConfig {
     pub simulate_s: f64,
     /// Rapier solver iterations: substeps of each time step (rapier's default 4; ours 16).
     pub solver_iterations: usize,
-    /// Natural frequency of box–box contacts (Hz; box–floor and box–upright get twice this).
+    /// Natural frequency of contacts (Hz), box–box and box–floor/upright alike.
     /// Rapier's default is 30; ours 240, with 16 substeps (ω·dt per substep ≈ 1.6; beyond
     /// about 2 the contacts jitter).
     pub contact_hz: f64,

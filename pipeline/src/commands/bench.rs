@@ -99,15 +99,19 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Median scenes/s over `repeats` runs of labelling every scene on `pool`.
-fn throughput(pool: &rayon::ThreadPool, scenes: &[Scene], repeats: usize) -> f64 {
-    let cfg = PhysicsConfig::default();
+fn throughput(
+    pool: &rayon::ThreadPool,
+    scenes: &[Scene],
+    repeats: usize,
+    cfg: &PhysicsConfig,
+) -> f64 {
     let runs = (0..repeats)
         .map(|_| {
             let t = Instant::now();
             let stable = pool.install(|| {
                 scenes
                     .par_iter()
-                    .map(|s| label_scene(s, &cfg).stable as usize)
+                    .map(|s| label_scene(s, cfg).stable as usize)
                     .sum::<usize>()
             });
             std::hint::black_box(stable);
@@ -228,6 +232,7 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
         count > 0 && repeats > 0,
         "--count and --repeats must be > 0"
     );
+    let cfg = PhysicsConfig::default();
     let threads = rayon::current_num_threads();
     let all = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -238,20 +243,30 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
     for case in 1..=4u8 {
         let scenes = generate(seed, 0, count, &[case], true);
         let boxes = scenes.iter().map(|s| s.boxes.len()).sum::<usize>() as f64 / count as f64;
-        let multi = throughput(&all, &scenes, repeats);
-        let single = throughput(&one, &scenes, repeats);
+        let multi = throughput(&all, &scenes, repeats, &cfg);
+        let single = throughput(&one, &scenes, repeats, &cfg);
         rows.push(json!({"case": case, "scenes": count, "boxes_mean": boxes,
             "scenes_per_s": multi, "scenes_per_s_1_thread": single, "speedup": multi / single}));
         mixed.extend(scenes);
     }
-    let multi = throughput(&all, &mixed, repeats);
-    let single = throughput(&one, &mixed, repeats);
+    let multi = throughput(&all, &mixed, repeats, &cfg);
+    let single = throughput(&one, &mixed, repeats, &cfg);
+    // The same scenes under the lighter solver used before the MuJoCo cross-check (4 substeps,
+    // 60 Hz contacts), in the same process and minutes: what fidelity costs.
+    let light = PhysicsConfig {
+        solver_iterations: 4,
+        contact_hz: 60.0,
+        ..cfg
+    };
+    let light_multi = throughput(&all, &mixed, repeats, &light);
     let result = json!({
         "bench": "label", "threads": threads, "repeats": repeats, "seed": seed,
         "physics": serde_json::to_value(PhysicsConfig::default().settings())?,
         "per_case": rows,
         "overall": {"scenes": mixed.len(), "scenes_per_s": multi,
                     "scenes_per_s_1_thread": single, "speedup": multi / single},
+        "light_solver": {"solver_iterations": 4, "contact_hz": 60.0, "scenes_per_s": light_multi,
+                         "cost_ratio": light_multi / multi},
     });
     if json {
         print_json(&result);
@@ -267,6 +282,10 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
             );
         }
         println!("  overall: {multi:7.1} /s  (1 thread {single:6.1} /s)");
+        println!(
+            "  the same scenes with 4 substeps and 60 Hz contacts: {light_multi:7.1} /s ({:.2}× faster)",
+            light_multi / multi
+        );
     }
     Ok(())
 }
