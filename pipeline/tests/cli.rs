@@ -594,3 +594,82 @@ fn plan_explains_each_step_and_names_a_bad_target() {
         "{err}"
     );
 }
+
+/// `bench agree` against a reference that answers as geometry does (each hand-built scene's
+/// `expect_stable`: a clear "still" or a clear collapse), and a reference with a bad line.
+#[test]
+fn bench_agree_compares_with_a_reference_and_names_a_bad_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = tmp.path().join("ref.jsonl");
+    let mut lines = String::new();
+    let mut n = 0;
+    let mut collapses = 0;
+    for line in fs::read_to_string(handmade()).unwrap().lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let stable = v["expect_stable"].as_bool().unwrap();
+        let (d, r) = if stable { (0.0, 0.0) } else { (0.3, 60.0) };
+        collapses += usize::from(!stable);
+        lines.push_str(&format!(
+            "{{\"id\":{},\"stable\":{stable},\"max_displacement_m\":{d},\"max_rotation_deg\":{r},\"settle_displacement_m\":0.0,\"settle_rotation_deg\":0.0,\"still_displacement_m\":0.0,\"still_rotation_deg\":0.0,\"engine\":\"geometry\"}}\n",
+            v["id"]
+        ));
+        n += 1;
+    }
+    assert!(n >= 12 && collapses >= 5);
+    fs::write(&reference, &lines).unwrap();
+    let v = json_of(&ok(&[
+        "bench",
+        "agree",
+        "--scenes",
+        p(&handmade()),
+        "--reference",
+        p(&reference),
+        "--json",
+    ]));
+    assert_eq!(v["walls_reference_holds"], n, "{v}");
+    assert_eq!(v["clear"], n, "{v}");
+    assert_eq!(v["agree"], n, "{v}");
+    assert_eq!(v["false_stable_clear"], 0, "{v}");
+    assert_eq!(v["moved_in_settle"], 0, "{v}");
+    // The reference says every wall collapses: rapier then disagrees on exactly the stable ones.
+    let flipped = tmp.path().join("flipped.jsonl");
+    fs::write(
+        &flipped,
+        lines.replace(
+            "\"stable\":true,\"max_displacement_m\":0",
+            "\"stable\":false,\"max_displacement_m\":0.3",
+        ),
+    )
+    .unwrap();
+    let w = json_of(&ok(&[
+        "bench",
+        "agree",
+        "--scenes",
+        p(&handmade()),
+        "--reference",
+        p(&flipped),
+        "--json",
+    ]));
+    assert_eq!(w["agree"], collapses, "{w}");
+    assert_eq!(w["false_stable_clear"], n - collapses, "{w}");
+    // A line without a field is refused naming file, line and field.
+    let bad = tmp.path().join("bad.jsonl");
+    let mut broken: Vec<&str> = lines.lines().collect();
+    let second = broken[1].replace(",\"still_rotation_deg\":0.0", "");
+    broken[1] = &second;
+    fs::write(&bad, broken.join("\n")).unwrap();
+    let o = run(&[
+        "bench",
+        "agree",
+        "--scenes",
+        p(&handmade()),
+        "--reference",
+        p(&bad),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad.jsonl:2") && err.contains("still_rotation_deg"),
+        "{err}"
+    );
+}
