@@ -123,21 +123,26 @@ pub fn scene_id(seed: u64, index: u64) -> String {
     format!("s{seed}-{index:06}")
 }
 
+/// A box in whole millimetres: lower-left corner of the front face, face, depth.
 #[derive(Debug, Clone, Copy)]
-struct Rect {
-    x: i64,
-    y: i64,
-    w: i64,
-    h: i64,
-    d: i64,
+pub(crate) struct Rect {
+    pub(crate) x: i64,
+    pub(crate) y: i64,
+    pub(crate) w: i64,
+    pub(crate) h: i64,
+    pub(crate) d: i64,
 }
 
 impl Rect {
-    fn right(&self) -> i64 {
+    pub(crate) fn right(&self) -> i64 {
         self.x + self.w
     }
-    fn top(&self) -> i64 {
+    pub(crate) fn top(&self) -> i64 {
         self.y + self.h
+    }
+    /// Length of the overlap with `o` along x (negative when apart).
+    pub(crate) fn overlap_x(&self, o: &Rect) -> i64 {
+        self.right().min(o.right()) - self.x.max(o.x)
     }
 }
 
@@ -360,7 +365,7 @@ fn try_generate(
 }
 
 /// A box in shelf metres.
-fn box_spec(r: &Rect, id: u32) -> BoxSpec {
+pub(crate) fn box_spec(r: &Rect, id: u32) -> BoxSpec {
     BoxSpec {
         id,
         x: r.x as f64 / 1000.0,

@@ -19,7 +19,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
 
-use crate::generate::mix_seed;
+use crate::generate::{Rect, box_spec, mix_seed};
 
 /// Salt so that skyline seeds never share streams with the main generator's.
 const SALT: u64 = 0x5EED_0F5C_7A1E_0002;
@@ -29,26 +29,7 @@ pub fn skyline_id(seed: u64, index: u64) -> String {
     format!("k{seed}-{index:06}")
 }
 
-#[derive(Debug, Clone, Copy)]
-struct R {
-    x: i64,
-    y: i64,
-    w: i64,
-    h: i64,
-    d: i64,
-}
-
-impl R {
-    fn right(&self) -> i64 {
-        self.x + self.w
-    }
-    fn top(&self) -> i64 {
-        self.y + self.h
-    }
-    fn overlap_x(&self, o: &R) -> i64 {
-        self.right().min(o.right()) - self.x.max(o.x)
-    }
-}
+type R = Rect;
 
 /// Generates skyline scene `index` of `seed` (see the module docs).
 pub fn generate_skyline(seed: u64, index: u64) -> Scene {
@@ -99,15 +80,7 @@ pub fn generate_skyline(seed: u64, index: u64) -> Scene {
     let boxes: Vec<BoxSpec> = placed
         .iter()
         .enumerate()
-        .map(|(i, r)| BoxSpec {
-            id: i as u32,
-            x: r.x as f64 / 1000.0,
-            y: r.y as f64 / 1000.0,
-            w: r.w as f64 / 1000.0,
-            h: r.h as f64 / 1000.0,
-            d: r.d as f64 / 1000.0,
-            mass: None,
-        })
+        .map(|(i, r)| box_spec(r, i as u32))
         .collect();
     let nt = rng.random_range(1..=2usize).min(boxes.len());
     let ids: Vec<u32> = boxes.iter().map(|b| b.id).collect();

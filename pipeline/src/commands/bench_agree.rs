@@ -5,14 +5,13 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use rayon::prelude::*;
 use serde::Deserialize;
 use serde_json::json;
 use stackpick_schemas::Label;
-use stackpick_twin::{PhysicsConfig, label_scene};
+use stackpick_twin::PhysicsConfig;
 
 use super::{load_scenes, print_json};
-use crate::output::{progress, write_lines_atomic};
+use crate::output::write_lines_atomic;
 
 /// A wall the reference engine "holds still" moves less than this with nothing removed (m, °).
 pub const STILL_M: f64 = 0.005;
@@ -201,18 +200,7 @@ pub fn run(
         );
     }
     let cfg = over.apply(PhysicsConfig::default())?;
-    let pb = progress(scenes.len() as u64, "rapier");
-    let t = std::time::Instant::now();
-    let labels: Vec<Label> = scenes
-        .par_iter()
-        .map(|s| {
-            let l = label_scene(s, &cfg);
-            pb.inc(1);
-            l
-        })
-        .collect();
-    let secs = t.elapsed().as_secs_f64();
-    pb.finish_and_clear();
+    let (labels, secs) = super::label::label_all(&scenes, &cfg, "rapier");
     let t = tally(&labels, &refs);
     let engine = refs
         .values()

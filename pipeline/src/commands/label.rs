@@ -4,7 +4,7 @@ use std::time::Instant;
 use anyhow::Result;
 use rayon::prelude::*;
 use serde_json::json;
-use stackpick_schemas::Label;
+use stackpick_schemas::{Label, Scene};
 use stackpick_twin::{PhysicsConfig, label_scene};
 
 use super::{load_scenes, print_json};
@@ -23,22 +23,29 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn run(a: Args) -> Result<()> {
-    let scenes = load_scenes(&a.scenes)?;
-    let cfg = PhysicsConfig::default();
-    tracing::info!(scenes = scenes.len(), file = %a.scenes.display(), "labelling");
-    let pb = progress(scenes.len() as u64, "label");
+/// Labels every scene on all threads with a progress bar; the labels in scene order and the
+/// seconds it took.
+pub fn label_all(scenes: &[Scene], cfg: &PhysicsConfig, what: &str) -> (Vec<Label>, f64) {
+    let pb = progress(scenes.len() as u64, what);
     let t = Instant::now();
     let labels: Vec<Label> = scenes
         .par_iter()
         .map(|s| {
-            let l = label_scene(s, &cfg);
+            let l = label_scene(s, cfg);
             pb.inc(1);
             l
         })
         .collect();
     let secs = t.elapsed().as_secs_f64();
     pb.finish_and_clear();
+    (labels, secs)
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let scenes = load_scenes(&a.scenes)?;
+    let cfg = PhysicsConfig::default();
+    tracing::info!(scenes = scenes.len(), file = %a.scenes.display(), "labelling");
+    let (labels, secs) = label_all(&scenes, &cfg, "label");
     write_lines_atomic(
         &a.out,
         labels
