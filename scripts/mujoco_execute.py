@@ -32,6 +32,7 @@ from mujoco_label import (  # noqa: E402
     SETTLE_S,
     SIMULATE_S,
     die,
+    holds_still,
     judge,
     mjcf,
     motions,
@@ -39,8 +40,6 @@ from mujoco_label import (  # noqa: E402
     read_scenes,
     steps,
 )
-
-STILL_M, STILL_DEG = 0.005, 1.0
 
 
 def execute(job):
@@ -101,17 +100,9 @@ def main():
     plans = read_plans(a.plans)
     held = None
     if a.reference:
-        held = set()
         with open(a.reference) as f:
-            for line in f:
-                r = json.loads(line)
-                if (
-                    r["settle_displacement_m"] < STILL_M
-                    and r["settle_rotation_deg"] < STILL_DEG
-                    and r["still_displacement_m"] < STILL_M
-                    and r["still_rotation_deg"] < STILL_DEG
-                ):
-                    held.add(r["id"])
+            labels = [json.loads(line) for line in f if line.strip()]
+        held = {lab["id"] for lab in labels if holds_still(lab)}
     jobs, refused, skipped = [], [], 0
     for sid, plan in plans:
         if sid not in scenes:

@@ -48,6 +48,21 @@ D_THR = 0.01
 R_THR = 2.0
 
 
+# A wall MuJoCo "holds still": every box within these over the settle and the 2 s after it
+# with nothing removed (the same rule as `stackpick bench agree`).
+STILL_M = 0.005
+STILL_DEG = 1.0
+
+
+def holds_still(lab):
+    return (
+        lab["settle_displacement_m"] < STILL_M
+        and lab["settle_rotation_deg"] < STILL_DEG
+        and lab["still_displacement_m"] < STILL_M
+        and lab["still_rotation_deg"] < STILL_DEG
+    )
+
+
 def die(msg):
     print(f"mujoco_label: {msg}", file=sys.stderr)
     sys.exit(2)

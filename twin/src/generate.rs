@@ -528,8 +528,9 @@ fn spots(
 /// Whether the wall `placed` holds still for a short while in physics after its last `new`
 /// boxes were put on: the check each placement passes (a load can tip boxes further down, which
 /// the local rule cannot see). Only the new boxes and what carries them, directly or
-/// transitively, are simulated; the rest of the wall is held fixed, since a load only travels
-/// down (side neighbours keep a clearance).
+/// transitively, are simulated; the rest of the wall is held fixed. A load mostly travels down;
+/// where neighbours are pushed together friction carries some sideways, which this local check
+/// misses and the settle of the finished wall catches.
 fn holds_still(placed: &[Rect], new: usize, shelf: Shelf, cfg: &PhysicsConfig) -> bool {
     let mut free = vec![false; placed.len()];
     let mut stack: Vec<usize> = (placed.len() - new..placed.len()).collect();
