@@ -666,12 +666,20 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                         width: c.image.width(),
                         height: c.image.height(),
                         n_faces: c.faces_left.len().min(MAX_FACES) as u32,
-                        _pad: 0,
+                        n_removed: 0,
                         faces: [FaceRecord::default(); MAX_FACES],
                     };
-                    for (i, f) in c.faces_left.iter().take(MAX_FACES).enumerate() {
+                    for (i, f) in c
+                        .faces_left
+                        .iter()
+                        .chain(&c.removed)
+                        .take(MAX_FACES)
+                        .enumerate()
+                    {
                         ch.faces[i] = face_record(f);
                     }
+                    ch.n_removed =
+                        (c.faces_left.len() + c.removed.len()).min(MAX_FACES) as u32 - ch.n_faces;
                     let mut sample = publ
                         .loan_slice_uninit(c.image.as_raw().len())
                         .map_err(|e| anyhow!("{e:?}"))?;
@@ -707,6 +715,11 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                         .context("complement image")?;
                     let c = crate::live::Complemented {
                         faces_left: ch.faces[..ch.n_faces as usize]
+                            .iter()
+                            .map(face_of)
+                            .collect(),
+                        removed: ch.faces
+                            [ch.n_faces as usize..(ch.n_faces + ch.n_removed) as usize]
                             .iter()
                             .map(face_of)
                             .collect(),

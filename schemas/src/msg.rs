@@ -97,7 +97,8 @@ pub struct FacesMsg {
     pub faces: [FaceRecord; MAX_FACES],
 }
 
-/// User header of a complement image slice (RGB8): the faces that remain, for the assessors.
+/// User header of a complement image slice (RGB8): the faces that remain, then the removed
+/// targets' faces, for the assessors.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("stackpick::ComplementHeader")]
@@ -106,8 +107,10 @@ pub struct ComplementHeader {
     pub frame: u64,
     pub width: u32,
     pub height: u32,
+    /// Faces that remain: `faces[..n_faces]`.
     pub n_faces: u32,
-    pub _pad: u32,
+    /// The targets' faces: `faces[n_faces..n_faces + n_removed]`.
+    pub n_removed: u32,
     pub faces: [FaceRecord; MAX_FACES],
 }
 
@@ -206,7 +209,7 @@ impl Default for ComplementHeader {
             width: 0,
             height: 0,
             n_faces: 0,
-            _pad: 0,
+            n_removed: 0,
             faces: [FaceRecord::default(); MAX_FACES],
         }
     }

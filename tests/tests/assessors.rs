@@ -5,13 +5,28 @@ use stackpick_classify::ensemble::{Ensemble, Policy};
 use stackpick_classify::statics::StaticsAssessor;
 use stackpick_classify::twin::TwinAssessor;
 use stackpick_classify::{AssessError, Assessment, Complement, StabilityAssessor};
-use stackpick_schemas::Scene;
+use stackpick_schemas::{FaceRect, Scene};
 use stackpick_tests::handmade;
 use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene, label_scene};
 
+/// The complement with its targets' faces: the wall it is cut from was seen standing.
 fn complement(s: &Scene) -> Complement {
+    let all = complement_faces(s, &[]);
+    Complement {
+        removed: all
+            .iter()
+            .filter(|f| s.targets.contains(&f.id))
+            .copied()
+            .collect(),
+        ..complement_alone(s)
+    }
+}
+
+/// The complement judged alone.
+fn complement_alone(s: &Scene) -> Complement {
     Complement {
         faces: complement_faces(s, &s.targets),
+        removed: Vec::new(),
         shelf: s.shelf,
         friction: s.friction,
         noise_m: 0.0,
@@ -24,8 +39,10 @@ fn statics_and_twin_answer_every_handmade_scene_as_geometry_does() {
     let statics = StaticsAssessor::default();
     let twin = TwinAssessor::default();
     for h in handmade() {
-        let c = complement(&h.scene);
-        for a in [&statics as &dyn StabilityAssessor, &twin] {
+        for (c, a) in [complement(&h.scene), complement_alone(&h.scene)]
+            .into_iter()
+            .flat_map(|c| [(c.clone(), &statics as &dyn StabilityAssessor), (c, &twin)])
+        {
             let r = a.assess(&c).unwrap();
             assert_eq!(
                 r.stable,
@@ -196,4 +213,51 @@ fn ensemble_policies_lean_to_unstable() {
     let r = e.assess(&c).unwrap();
     assert!(!r.stable);
     assert!(!r.explanation.unwrap().reason.contains("failing"));
+}
+
+/// A box balanced 3 mm inside its support's edge is refused by statics' 5 mm margin, also in
+/// the wall seen standing. Removing a box far from it, the observation excuses it; removing the
+/// box on top of it (which held its centre of gravity well inside the edge) it counts.
+#[test]
+fn the_wall_seen_standing_excuses_only_what_the_removal_did_not_touch() {
+    let f = |id, x, y, w, h| FaceRect { id, x, y, w, h };
+    let support = f(0, 0.10, 0.0, 0.30, 0.30);
+    // Centre at 0.397: 3 mm inside the support's right edge (0.40), nothing else under it.
+    let marginal = f(1, 0.247, 0.30, 0.30, 0.20);
+    let far = f(2, 1.20, 0.0, 0.30, 0.30);
+    let shelf = stackpick_schemas::Shelf {
+        width: 2.0,
+        height: 1.5,
+        depth: 0.6,
+        side_walls: true,
+    };
+    let judge = |faces: Vec<FaceRect>, removed: Vec<FaceRect>| {
+        StaticsAssessor::default()
+            .assess(&Complement {
+                faces,
+                removed,
+                shelf,
+                friction: 0.5,
+                noise_m: 0.0,
+                image: None,
+            })
+            .unwrap()
+    };
+    // Alone, the complement without the far box fails on the marginal one.
+    let alone = judge(vec![support, marginal], vec![]);
+    assert!(!alone.stable);
+    assert_eq!(alone.explanation.unwrap().boxes, vec![1]);
+    // With the far box as removed from a wall seen standing: excused.
+    let seen = judge(vec![support, marginal], vec![far]);
+    assert!(seen.stable, "{seen:?}");
+    assert!(seen.explanation.unwrap().reason.contains("[1]"));
+    // A box on the marginal one, its centre 5 cm left of the edge, brings the pair's centre of
+    // gravity (weights 0.06 and 0.01 by face area) to 0.390, 1 cm inside: the whole wall balances, so removing it leaves a box that fails
+    // where it did not before, next to the removal.
+    let on_top = f(3, 0.30, 0.50, 0.10, 0.10);
+    let whole = judge(vec![support, marginal, far, on_top], vec![]);
+    assert!(whole.stable, "{whole:?}");
+    let lifted = judge(vec![support, marginal, far], vec![on_top]);
+    assert!(!lifted.stable, "{lifted:?}");
+    assert_eq!(lifted.explanation.unwrap().boxes, vec![1]);
 }

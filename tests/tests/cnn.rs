@@ -71,6 +71,7 @@ fn the_assessor_needs_the_image_and_reads_it() {
     let s = generate_scene(4242, 0, &[1], &PhysicsConfig::default());
     let mut c = Complement {
         faces: complement_faces(&s, &s.targets),
+        removed: Vec::new(),
         shelf: s.shelf,
         friction: 0.5,
         noise_m: 0.0,

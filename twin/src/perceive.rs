@@ -56,6 +56,12 @@ pub struct RebuildConfig {
     pub depth_m: f64,
     /// How horizontal edges are made consistent before boxes are set down.
     pub levelling: Levelling,
+    /// Side neighbours whose facing vertical edges are seen within this of each other (gap or
+    /// overlap) are taken to be pushed together and made to touch ([`level_sides`]); 0 keeps
+    /// the edges as seen (m). Real racks have boxes pushed together; without this the twin
+    /// sees a gap or an overlap (narrowed to `clearance_m`) between them and never a neighbour
+    /// leaning on or held by the box beside it.
+    pub side_join_m: f64,
 }
 
 /// How [`rebuild_scene`] reconciles the noisy horizontal edges of boxes that rest on each other.
@@ -78,6 +84,7 @@ impl RebuildConfig {
             min_support_m: (2.0 * noise_m).max(0.004),
             depth_m: ASSUMED_DEPTH_M,
             levelling: Levelling::Contacts,
+            side_join_m: 2.0 * noise_m,
         }
     }
 }
@@ -98,6 +105,9 @@ pub fn rebuild_scene(
         Levelling::Edges => level_edges(faces, cfg.snap_m),
         Levelling::None => faces.to_vec(),
     };
+    if cfg.side_join_m > 0.0 {
+        order = level_sides(&order, cfg.side_join_m);
+    }
     order.sort_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
     let c = cfg.clearance_m;
     let mut placed: Vec<FaceRect> = Vec::with_capacity(order.len());
@@ -143,7 +153,7 @@ pub fn rebuild_scene(
             for p in &placed {
                 let ox = overlap(p.x, p.x + p.w, f.x, f.x + f.w);
                 let oy = overlap(p.y, p.y + p.h, f.y, f.y + f.h);
-                if ox <= 0.0 || oy <= 1e-9 {
+                if ox <= 1e-9 || oy <= 1e-9 {
                     continue;
                 }
                 if ox < 0.5 * f.w.min(p.w) {
@@ -279,6 +289,65 @@ pub fn level_contacts(faces: &[FaceRect], tol: f64, min_overlap: f64) -> Vec<Fac
     out
 }
 
+/// Side neighbours are made to touch: the right edge of a face and the left edge of a face to
+/// its right that shares more than half the smaller height with it, seen within `tol` of each
+/// other (gap or overlap), are joined (union-find, so a row of boxes pushed together becomes
+/// one chain) and moved to the mean of their observed values. A face that would be left under
+/// 1 cm wide keeps its edges. Boxes resting on each other share no height and are left alone.
+pub fn level_sides(faces: &[FaceRect], tol: f64) -> Vec<FaceRect> {
+    if tol <= 0.0 || faces.is_empty() {
+        return faces.to_vec();
+    }
+    let n = faces.len();
+    // Edge 2i: left of face i; 2i + 1: its right.
+    let mut parent: Vec<usize> = (0..2 * n).collect();
+    fn find(p: &mut [usize], mut a: usize) -> usize {
+        while p[a] != a {
+            p[a] = p[p[a]];
+            a = p[a];
+        }
+        a
+    }
+    for (i, a) in faces.iter().enumerate() {
+        for (j, b) in faces.iter().enumerate() {
+            if i == j {
+                continue;
+            }
+            // b to the right of a, side by side: they share a good part of their height.
+            let oy = overlap(a.y, a.y + a.h, b.y, b.y + b.h);
+            let centre_right = b.x + b.w / 2.0 > a.x + a.w / 2.0;
+            if centre_right && oy > 0.5 * a.h.min(b.h) && (b.x - (a.x + a.w)).abs() <= tol {
+                let (ra, rb) = (find(&mut parent, 2 * i + 1), find(&mut parent, 2 * j));
+                if ra != rb {
+                    parent[rb] = ra;
+                }
+            }
+        }
+    }
+    let mut sum = vec![0.0; 2 * n];
+    let mut count = vec![0usize; 2 * n];
+    for (i, f) in faces.iter().enumerate() {
+        for (e, v) in [(2 * i, f.x), (2 * i + 1, f.x + f.w)] {
+            let r = find(&mut parent, e);
+            sum[r] += v;
+            count[r] += 1;
+        }
+    }
+    let mut out = faces.to_vec();
+    for (i, f) in out.iter_mut().enumerate() {
+        let (l, r) = (find(&mut parent, 2 * i), find(&mut parent, 2 * i + 1));
+        if count[l] == 1 && count[r] == 1 {
+            continue; // joined to nothing
+        }
+        let (x0, x1) = (sum[l] / count[l] as f64, sum[r] / count[r] as f64);
+        if x1 - x0 > 0.01 {
+            f.x = x0;
+            f.w = x1 - x0;
+        }
+    }
+    out
+}
+
 /// Horizontal edges (bottoms and tops) that lie within `tol` of each other are taken to be one
 /// level and moved to its mean: two boxes of one size side by side are seen with tops a couple
 /// of centimetres apart, and a box bridging them would otherwise rest on one and tilt onto the
@@ -366,9 +435,12 @@ mod tests {
             (b(2).y - (b(0).y + b(0).h)).abs() < 1e-12,
             "set down on box 0"
         );
+        // They overlap by 8 mm as seen: pushed together, meeting halfway.
         assert!(
-            b(1).x >= b(0).x + b(0).w + 0.004 - 1e-12,
-            "side overlap removed"
+            (b(1).x - (b(0).x + b(0).w)).abs() < 1e-12 && (b(1).x - 0.499).abs() < 1e-9,
+            "side overlap removed: {:?} {:?}",
+            b(0),
+            b(1)
         );
     }
 
@@ -436,6 +508,54 @@ mod tests {
             })
             .collect();
         assert_eq!(carried, vec![2]);
+    }
+
+    #[test]
+    fn neighbours_seen_within_the_tolerance_are_pushed_together() {
+        // A row of three pushed together, seen with a 12 mm gap and a 9 mm overlap; a fourth
+        // 5 cm away; a box resting on the first (shares no height with it).
+        let faces = [
+            f(0, 0.100, 0.0, 0.300, 0.30),
+            f(1, 0.412, 0.0, 0.300, 0.25),
+            f(2, 0.703, 0.0, 0.200, 0.28),
+            f(3, 0.953, 0.0, 0.200, 0.28),
+            f(4, 0.150, 0.30, 0.200, 0.20),
+        ];
+        let l = level_sides(&faces, 0.02);
+        let right = |g: &FaceRect| g.x + g.w;
+        assert!((right(&l[0]) - l[1].x).abs() < 1e-12, "0 and 1 touch");
+        assert!((right(&l[1]) - l[2].x).abs() < 1e-12, "1 and 2 touch");
+        assert!(
+            (l[1].x - 0.406).abs() < 1e-9,
+            "at the mean of 0.400 and 0.412"
+        );
+        assert!(
+            (right(&l[1]) - 0.7075).abs() < 1e-9,
+            "at the mean of 0.712 and 0.703"
+        );
+        assert_eq!(l[3], faces[3], "5 cm away stays");
+        assert_eq!(l[4], faces[4], "resting on a box is not beside it");
+        assert_eq!(l[0].x, 0.100, "outer edges stay");
+        // The rebuilt wall keeps them touching (no clearance pushed in) and valid.
+        let s = rebuild_scene("t", &faces, SHELF, 0.5, &RebuildConfig::for_noise(0.01));
+        validate(&s).unwrap();
+        let b = |id: u32| *s.boxes.iter().find(|b| b.id == id).unwrap();
+        assert!(
+            (b(0).x + b(0).w - b(1).x).abs() < 1e-9,
+            "{:?} {:?}",
+            b(0),
+            b(1)
+        );
+        assert!((b(1).x + b(1).w - b(2).x).abs() < 1e-9);
+        assert!(b(3).x - (b(2).x + b(2).w) > 0.04);
+        // Without joining, the 9 mm overlap is narrowed to a 4 mm clearance.
+        let apart = RebuildConfig {
+            side_join_m: 0.0,
+            ..RebuildConfig::for_noise(0.01)
+        };
+        let s = rebuild_scene("t", &faces, SHELF, 0.5, &apart);
+        let b = |id: u32| *s.boxes.iter().find(|b| b.id == id).unwrap();
+        assert!((b(2).x - (b(1).x + b(1).w) - 0.004).abs() < 1e-9);
     }
 
     #[test]

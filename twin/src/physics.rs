@@ -432,6 +432,21 @@ pub struct Execution {
 /// from its settled pose (drift). Stops at the first collapse. Unknown ids are removed as
 /// no-ops.
 pub fn execute_removals(scene: &Scene, order: &[u32], cfg: &PhysicsConfig) -> Execution {
+    execute_removals_judged(scene, order, cfg, &|_, moved| moved)
+}
+
+/// Which boxes beyond the thresholds count: given the boxes removed so far and those that moved.
+pub type MotionFilter<'a> = dyn Fn(&[u32], Vec<u32>) -> Vec<u32> + 'a;
+
+/// [`execute_removals`], where `counts(removed so far, boxes beyond the thresholds)` says which
+/// of the boxes that moved in a step (or crept) count; the others are not reported and the
+/// execution goes on (a rehearsal in a twin excuses motion it cannot trace to the removals).
+pub fn execute_removals_judged(
+    scene: &Scene,
+    order: &[u32],
+    cfg: &PhysicsConfig,
+    counts: &MotionFilter<'_>,
+) -> Execution {
     let mut twin = Twin::new(scene, cfg);
     let spawn = twin.poses();
     twin.simulate(cfg.settle_s);
@@ -445,6 +460,7 @@ pub fn execute_removals(scene: &Scene, order: &[u32], cfg: &PhysicsConfig) -> Ex
         twin.simulate(cfg.simulate_s);
         let (d1, r1, moved) = judge(&twin.motions_since(&before), cfg);
         let (d2, r2, crept) = judge(&twin.motions_since(&settled), cfg);
+        let (moved, crept) = (counts(&order[..=k], moved), counts(&order[..=k], crept));
         let drifted: Vec<u32> = crept.into_iter().filter(|b| !moved.contains(b)).collect();
         if drifted_at.is_none() && !drifted.is_empty() {
             drifted_at = Some(k);

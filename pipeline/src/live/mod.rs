@@ -59,6 +59,8 @@ pub struct Segmented {
 #[derive(Debug, Clone)]
 pub struct Complemented {
     pub faces_left: Vec<FaceRect>,
+    /// The targets' faces: the assessors take the wall seen standing with them as evidence.
+    pub removed: Vec<FaceRect>,
     pub image: RgbImage,
 }
 
@@ -121,16 +123,13 @@ impl Steps {
     }
 
     pub fn complement(&self, s: &Segmented) -> Complemented {
-        let faces_left: Vec<FaceRect> = s
-            .faces
-            .iter()
-            .filter(|f| !s.targets.contains(&f.id))
-            .copied()
-            .collect();
+        let (removed, faces_left): (Vec<FaceRect>, Vec<FaceRect>) =
+            s.faces.iter().partition(|f| s.targets.contains(&f.id));
         let f: Vec<Face> = faces_left.iter().copied().map(Face::from).collect();
         Complemented {
             image: render_complement(&f, &self.render, 0),
             faces_left,
+            removed,
         }
     }
 
@@ -138,6 +137,7 @@ impl Steps {
         self.assessor
             .assess(&Complement {
                 faces: c.faces_left.clone(),
+                removed: c.removed.clone(),
                 shelf: self.shelf,
                 friction: self.friction,
                 noise_m: self.noise_m,

@@ -13,6 +13,7 @@
 
 pub mod cnn;
 pub mod ensemble;
+pub mod observed;
 pub mod statics;
 pub mod twin;
 
@@ -25,6 +26,10 @@ use stackpick_schemas::{FaceRect, Shelf};
 pub struct Complement {
     /// Front faces of the remaining boxes, shelf coordinates (m).
     pub faces: Vec<FaceRect>,
+    /// Front faces of the boxes removed from the wall the camera saw standing (targets, boxes
+    /// set aside), as seen. The physics assessors take that wall as evidence
+    /// ([`observed`]); empty: the complement is judged alone.
+    pub removed: Vec<FaceRect>,
     pub shelf: Shelf,
     /// Friction coefficient to assume.
     pub friction: f64,

@@ -16,9 +16,9 @@
 
 use good_lp::{Expression, ProblemVariables, Solution, SolverModel, Variable, microlp, variable};
 use stackpick_schemas::Scene;
-use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::scene::box_mass;
 
+use crate::observed::{Observed, excused};
 use crate::{AssessError, Assessment, Complement, Explanation, StabilityAssessor};
 
 /// Settings of the statics assessor.
@@ -266,15 +266,10 @@ pub struct StaticsAssessor {
 }
 
 impl StaticsAssessor {
-    /// The scene the check runs on: the faces made consistent for their noise.
+    /// The scene the check runs on: the faces made consistent for their noise (with the
+    /// removed faces, when given, so the complement is cut out of the whole wall).
     pub fn scene_of(c: &Complement) -> Scene {
-        rebuild_scene(
-            "complement",
-            &c.faces,
-            c.shelf,
-            c.friction,
-            &RebuildConfig::for_noise(c.noise_m),
-        )
+        Observed::of(c).complement
     }
 }
 
@@ -284,28 +279,52 @@ impl StabilityAssessor for StaticsAssessor {
     }
 
     fn assess(&self, c: &Complement) -> Result<Assessment, AssessError> {
-        let scene = Self::scene_of(c);
+        let o = Observed::of(c);
         let cfg = &self.cfg;
-        let check = |margin: f64| {
+        let side_gap = cfg.side_gap_m + 2.0 * c.noise_m;
+        let check = |scene: &Scene, margin: f64| {
             equilibrium(
-                &scene,
+                scene,
                 c.friction,
                 margin,
-                cfg.side_gap_m + 2.0 * c.noise_m,
+                side_gap,
                 cfg.contact_tolerance_m,
                 cfg.residual_tolerance,
             )
         };
-        let safe = check(cfg.edge_margin_m + c.noise_m)?;
+        // Boxes the whole wall, seen standing, cannot balance either, far from the removal,
+        // are excused (see `observed`).
+        let affected = o.conditioned().then(|| o.affected(side_gap));
+        let mut excused_boxes: Vec<u32> = Vec::new();
+        let mut judged = |margin: f64| -> Result<Equilibrium, AssessError> {
+            let mut e = check(&o.complement, margin)?;
+            if let (Some(a), false) = (&affected, e.unbalanced.is_empty()) {
+                let whole = check(&o.whole, margin)?;
+                let ex = excused(&e.unbalanced, &whole.unbalanced, a);
+                e.unbalanced.retain(|b| !ex.contains(b));
+                e.unsupported.retain(|b| !ex.contains(b));
+                excused_boxes.extend(ex);
+            }
+            Ok(e)
+        };
+        let safe = judged(cfg.edge_margin_m + c.noise_m)?;
         if safe.unbalanced.is_empty() {
+            excused_boxes.sort_unstable();
+            excused_boxes.dedup();
             return Ok(Assessment {
-                p_stable: 0.97,
+                p_stable: if excused_boxes.is_empty() { 0.97 } else { 0.9 },
                 stable: true,
-                explanation: None,
+                explanation: (!excused_boxes.is_empty()).then(|| Explanation {
+                    boxes: Vec::new(),
+                    reason: format!(
+                        "box(es) {excused_boxes:?} cannot be balanced in the model of the wall \
+                         seen standing either, and nothing near them was removed"
+                    ),
+                }),
             });
         }
         // Unbalanced with the margin: is it at least balanced right at the edges?
-        let exact = check(0.0)?;
+        let exact = judged(0.0)?;
         let p_stable = if exact.unbalanced.is_empty() {
             0.4
         } else {

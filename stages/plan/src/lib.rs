@@ -20,11 +20,12 @@
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
+use stackpick_classify::observed::traced_to_removal;
 use stackpick_classify::{AssessError, Assessment, Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
 use stackpick_schemas::{FaceRect, Plan, PlanStep, Scene, Shelf, StepKind};
 use stackpick_twin::perceive::{RebuildConfig, perturb_faces, rebuild_scene};
-use stackpick_twin::{PhysicsConfig, Support, SupportGraph, execute_removals};
+use stackpick_twin::{PhysicsConfig, Support, SupportGraph, execute_removals_judged};
 
 /// The wall as the planner sees it.
 #[derive(Debug, Clone)]
@@ -238,18 +239,15 @@ fn assess_without(
     wall: &Wall,
     removed: &BTreeSet<u32>,
 ) -> Result<Assessment, AssessError> {
-    let faces: Vec<FaceRect> = wall
-        .faces
-        .iter()
-        .filter(|f| !removed.contains(&f.id))
-        .copied()
-        .collect();
+    let (removed_faces, faces): (Vec<FaceRect>, Vec<FaceRect>) =
+        wall.faces.iter().partition(|f| removed.contains(&f.id));
     let image = assessor.needs_image().then(|| {
         let f: Vec<Face> = faces.iter().copied().map(Face::from).collect();
         render_complement(&f, &RenderConfig::default(), 0)
     });
     assessor.assess(&Complement {
         faces,
+        removed: removed_faces,
         shelf: wall.shelf,
         friction: wall.friction,
         noise_m: wall.noise_m,
@@ -517,18 +515,42 @@ impl Search<'_> {
         if self.rehearsed.len() >= self.max_rehearsals {
             return None;
         }
-        let e = execute_removals(self.scene, order, &self.physics);
-        let bad = e.collapsed_at.or(e.drifted_at).map(|k| {
-            let s = &e.steps[k];
-            let mut v: Vec<u32> = s.moved.iter().chain(&s.drifted).copied().collect();
-            v.sort_unstable();
-            v.dedup();
-            (k, v)
-        });
+        let bad = rehearse_on(self.scene, order, &self.physics, self.wall.noise_m);
         self.rehearsed.insert(order.to_vec(), bad.clone());
         Some(bad)
     }
 }
+
+/// `order` executed in the twin of `scene`: the first step that moves (or lets creep) a box,
+/// with those boxes. The camera saw the wall standing, so motion the twin cannot trace to a box
+/// the plan has removed (through a chain of moving boxes touching it) is its model's error and
+/// does not count (`stackpick_classify::observed::traced_to_removal`). (Also excusing boxes the
+/// twin moves with nothing removed, far from the removals, refused as many orders on the
+/// development walls and costs a simulation more.)
+fn rehearse_on(
+    scene: &Scene,
+    order: &[u32],
+    physics: &PhysicsConfig,
+    noise_m: f64,
+) -> Option<(usize, Vec<u32>)> {
+    let tol = NEAR_TOL_M + 2.0 * noise_m;
+    let counts = |removed: &[u32], moved: Vec<u32>| {
+        let removed: BTreeSet<u32> = removed.iter().copied().collect();
+        traced_to_removal(scene, &removed, &moved, tol)
+    };
+    let e = execute_removals_judged(scene, order, physics, &counts);
+    e.collapsed_at.or(e.drifted_at).map(|k| {
+        let s = &e.steps[k];
+        let mut v: Vec<u32> = s.moved.iter().chain(&s.drifted).copied().collect();
+        v.sort_unstable();
+        v.dedup();
+        (k, v)
+    })
+}
+
+/// Faces this close (plus twice the noise) touch, for what counts as near a removal (m): the
+/// statics assessor's side gap.
+const NEAR_TOL_M: f64 = 0.005;
 
 /// The subsets of `pool` of size `k`, in lexicographic order, calling `f` until it says stop.
 fn for_each_subset(pool: &[u32], k: usize, mut f: impl FnMut(&[u32]) -> bool) {
@@ -753,14 +775,7 @@ impl Planner for Min {
                         faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + v as u64),
                         ..wall.clone()
                     };
-                    let e = execute_removals(&rebuilt(&variant), &order, &s.physics);
-                    bad = e.collapsed_at.or(e.drifted_at).map(|k| {
-                        let st = &e.steps[k];
-                        let mut m: Vec<u32> = st.moved.iter().chain(&st.drifted).copied().collect();
-                        m.sort_unstable();
-                        m.dedup();
-                        (k, m)
-                    });
+                    bad = rehearse_on(&rebuilt(&variant), &order, &s.physics, wall.noise_m);
                 }
                 bad
             } else {
