@@ -10,7 +10,7 @@ use stackpick_classify::twin::TwinAssessor;
 use stackpick_plan::{
     GraphG, Min, MinConfig, Paper, PlanError, Planner, Wall, forced_set_asides, support_graph,
 };
-use stackpick_schemas::{Plan, Scene, StepKind};
+use stackpick_schemas::{FaceRect, Plan, Scene, Shelf, StepKind};
 use stackpick_tests::handmade_scene;
 use stackpick_twin::perceive::perturb_faces;
 use stackpick_twin::{
@@ -230,4 +230,36 @@ fn planning_is_deterministic_and_works_on_noisy_faces() {
     let b = min().plan(&w, &s.targets).unwrap();
     assert_eq!(a, b);
     assert!(a.assessments >= 1);
+}
+
+/// The planner sees a wall whose model cannot hold one box (its centre of gravity 5 cm past its
+/// support's edge) although the camera saw the wall standing. A target far from it is picked
+/// directly: nothing near that box changes, so its fall is the model's error. Removing the box
+/// under it, the box counts, and it must be set aside first.
+#[test]
+fn the_wall_seen_standing_makes_a_box_the_model_cannot_hold_matter_only_near_the_removal() {
+    let f = |id, x, y, w, h| FaceRect { id, x, y, w, h };
+    let wall = Wall {
+        faces: vec![
+            f(0, 0.10, 0.0, 0.30, 0.30),
+            f(1, 0.30, 0.30, 0.30, 0.20), // centre 0.45, support ends at 0.40
+            f(2, 1.40, 0.0, 0.30, 0.30),
+        ],
+        shelf: Shelf {
+            width: 2.0,
+            height: 1.5,
+            depth: 0.6,
+            side_walls: true,
+        },
+        friction: 0.5,
+        noise_m: 0.0,
+    };
+    let far = min().plan(&wall, &[2]).unwrap();
+    assert!(!far.refused && !far.fallback, "{}", far.explanation);
+    assert!(set_asides(&far).is_empty(), "{far:?}");
+    assert_eq!(picks(&far), vec![2]);
+    let under = min().plan(&wall, &[0]).unwrap();
+    assert!(!under.refused, "{}", under.explanation);
+    assert_eq!(set_asides(&under), vec![1], "{under:?}");
+    assert_eq!(picks(&under), vec![0]);
 }

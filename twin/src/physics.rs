@@ -367,7 +367,18 @@ fn judge(motions: &[Motion], cfg: &PhysicsConfig) -> (f64, f64, Vec<u32>) {
 /// Physics label of the complement of `scene` without `removed` (normally the scene's
 /// targets). The scene is assumed valid (see [`crate::scene::validate`]).
 pub fn label_removal(scene: &Scene, removed: &[u32], cfg: &PhysicsConfig) -> Label {
-    let mut twin = Twin::new(scene, cfg);
+    label_removal_pinned(scene, removed, cfg, &[])
+}
+
+/// [`label_removal`] with the boxes of `pinned` fixed where they are (a twin holds the boxes
+/// its model cannot keep still in a wall the camera saw standing).
+pub fn label_removal_pinned(
+    scene: &Scene,
+    removed: &[u32],
+    cfg: &PhysicsConfig,
+    pinned: &[u32],
+) -> Label {
+    let mut twin = Twin::with_fixed(scene, cfg, |id| pinned.contains(&id));
     let spawn = twin.poses();
     twin.simulate(cfg.settle_s);
     let (_, _, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
@@ -432,22 +443,25 @@ pub struct Execution {
 /// from its settled pose (drift). Stops at the first collapse. Unknown ids are removed as
 /// no-ops.
 pub fn execute_removals(scene: &Scene, order: &[u32], cfg: &PhysicsConfig) -> Execution {
-    execute_removals_judged(scene, order, cfg, &|_, moved| moved)
+    execute_removals_judged(scene, order, cfg, &[], &|_, moved| moved)
 }
 
 /// Which boxes beyond the thresholds count: given the boxes removed so far and those that moved.
 pub type MotionFilter<'a> = dyn Fn(&[u32], Vec<u32>) -> Vec<u32> + 'a;
 
-/// [`execute_removals`], where `counts(removed so far, boxes beyond the thresholds)` says which
-/// of the boxes that moved in a step (or crept) count; the others are not reported and the
-/// execution goes on (a rehearsal in a twin excuses motion it cannot trace to the removals).
+/// [`execute_removals`] with the boxes of `pinned` fixed where they are, and where
+/// `counts(removed so far, boxes beyond the thresholds)` says which of the boxes that moved in
+/// a step (or crept) count; the others are not reported and the execution goes on (a rehearsal
+/// in a twin pins the boxes its model cannot hold still with nothing removed, and excuses motion
+/// it cannot trace to the removals).
 pub fn execute_removals_judged(
     scene: &Scene,
     order: &[u32],
     cfg: &PhysicsConfig,
+    pinned: &[u32],
     counts: &MotionFilter<'_>,
 ) -> Execution {
-    let mut twin = Twin::new(scene, cfg);
+    let mut twin = Twin::with_fixed(scene, cfg, |id| pinned.contains(&id));
     let spawn = twin.poses();
     twin.simulate(cfg.settle_s);
     let (_, _, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);

@@ -13,9 +13,9 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use stackpick_twin::{PhysicsConfig, label_removal};
+use stackpick_twin::{PhysicsConfig, label_removal, label_removal_pinned};
 
-use crate::observed::{Observed, excused};
+use crate::observed::{Observed, traced_to_removal};
 use crate::{AssessError, Assessment, Complement, Explanation, StabilityAssessor};
 
 /// Whole walls simulated with nothing removed kept per assessor (a planner asks about many
@@ -69,15 +69,19 @@ impl StabilityAssessor for TwinAssessor {
                 ..self.physics
             };
             let removed: Vec<u32> = o.removed.iter().copied().collect();
-            let mut l = label_removal(&o.whole, &removed, &cfg);
+            // Boxes the twin cannot hold still with nothing removed, far from the removal, are
+            // held where they are; motion not traced to the removal does not count.
+            let tol = 0.005 + 2.0 * c.noise_m;
+            let null = self.null_run(&o, &cfg);
+            let near = o.affected(tol);
+            let pinned: Vec<u32> = null.iter().copied().filter(|b| !near.contains(b)).collect();
+            let mut l = label_removal_pinned(&o.whole, &removed, &cfg, &pinned);
             l.moved_in_settle.clear();
-            let mut ex = Vec::new();
-            if !l.moved.is_empty() {
-                let null = self.null_run(&o, &cfg);
-                let tol = 0.005 + 2.0 * c.noise_m;
-                ex = excused(&l.moved, &null, &o.affected(tol));
-                l.moved.retain(|b| !ex.contains(b));
-            }
+            let traced = traced_to_removal(&o.whole, &o.removed, &l.moved, tol);
+            let mut ex = pinned;
+            ex.extend(l.moved.iter().filter(|b| !traced.contains(b)));
+            ex.sort_unstable();
+            l.moved = traced;
             l.stable = l.moved.is_empty();
             (l, ex)
         } else {

@@ -20,12 +20,14 @@
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
-use stackpick_classify::observed::traced_to_removal;
+use stackpick_classify::observed::{near_removal, traced_to_removal};
 use stackpick_classify::{AssessError, Assessment, Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
 use stackpick_schemas::{FaceRect, Plan, PlanStep, Scene, Shelf, StepKind};
 use stackpick_twin::perceive::{RebuildConfig, perturb_faces, rebuild_scene};
-use stackpick_twin::{PhysicsConfig, Support, SupportGraph, execute_removals_judged};
+use stackpick_twin::{
+    PhysicsConfig, Support, SupportGraph, execute_removals_judged, label_removal,
+};
 
 /// The wall as the planner sees it.
 #[derive(Debug, Clone)]
@@ -534,11 +536,30 @@ fn rehearse_on(
     noise_m: f64,
 ) -> Option<(usize, Vec<u32>)> {
     let tol = NEAR_TOL_M + 2.0 * noise_m;
+    // Boxes the twin moves with nothing removed, over as long as the plan takes, far from every
+    // box the plan removes: held in place, so their fall does not start a collapse the camera
+    // would not see.
+    let all: BTreeSet<u32> = order.iter().copied().collect();
+    let near = near_removal(scene, &all, tol);
+    let null = label_removal(
+        scene,
+        &[],
+        &PhysicsConfig {
+            simulate_s: physics.simulate_s * order.len() as f64,
+            ..*physics
+        },
+    );
+    let pinned: Vec<u32> = null
+        .moved
+        .iter()
+        .copied()
+        .filter(|b| !near.contains(b))
+        .collect();
     let counts = |removed: &[u32], moved: Vec<u32>| {
         let removed: BTreeSet<u32> = removed.iter().copied().collect();
         traced_to_removal(scene, &removed, &moved, tol)
     };
-    let e = execute_removals_judged(scene, order, physics, &counts);
+    let e = execute_removals_judged(scene, order, physics, &pinned, &counts);
     e.collapsed_at.or(e.drifted_at).map(|k| {
         let s = &e.steps[k];
         let mut v: Vec<u32> = s.moved.iter().chain(&s.drifted).copied().collect();
