@@ -536,8 +536,8 @@ fn rehearse_on(
     noise_m: f64,
 ) -> Option<(usize, Vec<u32>)> {
     let tol = NEAR_TOL_M + 2.0 * noise_m;
-    // Boxes the twin moves with nothing removed, over as long as the plan takes, far from every
-    // box the plan removes: held in place, so their fall does not start a collapse the camera
+    // Boxes the twin moves with nothing removed, over as long as the plan takes, that the plan
+    // neither removes nor comes near: held in place, so their fall does not start a collapse the camera
     // would not see.
     let all: BTreeSet<u32> = order.iter().copied().collect();
     let near = near_removal(scene, &all, tol);
@@ -553,7 +553,7 @@ fn rehearse_on(
         .moved
         .iter()
         .copied()
-        .filter(|b| !near.contains(b))
+        .filter(|b| !near.contains(b) && !all.contains(b))
         .collect();
     let counts = |removed: &[u32], moved: Vec<u32>| {
         let removed: BTreeSet<u32> = removed.iter().copied().collect();
