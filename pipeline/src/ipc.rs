@@ -1242,6 +1242,13 @@ pub fn run_processes(
                 }
                 // An action the rack carries out ends when the robot's motion does.
                 let due = if a.ok == 1 {
+                    tracing::debug!(
+                        target: "stackpick::robot",
+                        order = c.msg.order,
+                        attempt = c.msg.attempt,
+                        box_id = c.box_id,
+                        "motion started"
+                    );
                     started + motion.duration(kind_of(&c))
                 } else {
                     started

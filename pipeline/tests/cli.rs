@@ -414,10 +414,28 @@ fn eval_reports_every_figure_and_draws_the_confusion_matrix() {
     assert_eq!(v["per_case"].as_object().unwrap().len(), 4);
     let img = image::open(&png).unwrap();
     assert!(img.width() > 100);
-    // The test set was cached and is reused: a second run gives the same figures.
-    assert_eq!(fs::read_dir(&cache).unwrap().count(), 1);
+    // The test set was cached and is reused: a second run reads the same file (not rewritten:
+    // same inode and modification time, as an atomic regeneration would replace both) and
+    // gives the same figures.
+    use std::os::unix::fs::MetadataExt;
+    let files: Vec<_> = fs::read_dir(&cache)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1);
+    let before = fs::metadata(&files[0]).unwrap();
     let again = json_of(&ok(&args));
+    let after = fs::metadata(&files[0]).unwrap();
+    assert_eq!(
+        (before.ino(), before.mtime_nsec(), before.mtime()),
+        (after.ino(), after.mtime_nsec(), after.mtime())
+    );
     assert_eq!(again["accuracy"], v["accuracy"]);
+    // A cache file that is not a test set is regenerated, not trusted.
+    fs::write(&files[0], "not a test set\n").unwrap();
+    let third = json_of(&ok(&args));
+    assert_eq!(third["accuracy"], v["accuracy"]);
+    assert_ne!(fs::read_to_string(&files[0]).unwrap(), "not a test set\n");
     // Bad noise is refused.
     let o = run(&[
         "eval",

@@ -229,21 +229,38 @@ fn cut_off_and_corrupt_recordings_are_reported_clearly() {
 fn bad_configs_name_the_file_and_the_field() {
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("rack.toml");
-    fs::write(&p, "[rack]\nseed = 11\ncolour = 3\n").unwrap();
+    // Each config names where its recording would go, so "nothing half-written" is checked
+    // where the run would have written.
+    let rec = tmp.path().join("run.mcap");
+    let record = format!("[record]\npath = \"{}\"\n", rec.display());
+    let write = |body: &str| fs::write(&p, format!("{body}{record}")).unwrap();
+    write("[rack]\nseed = 11\ncolour = 3\n");
     let o = run(&["run", "--config", p.to_str().unwrap()]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("rack.toml") && err.contains("colour"), "{err}");
-    fs::write(&p, "[rack]\nseed = 11\n[stages]\nnoise_m = 2.0\n").unwrap();
+    write("[rack]\nseed = 11\n[stages]\nnoise_m = 2.0\n");
     let err =
         String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
     assert!(err.contains("noise_m"), "{err}");
-    fs::write(&p, "[rack]\nseed = 11\n[[orders]]\nid = 5\n").unwrap();
+    write("[rack]\nseed = 11\n[[orders]]\nid = 5\n");
     let err =
         String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
     assert!(err.contains("orders") && err.contains("id 5"), "{err}");
-    // Nothing half-written.
-    assert!(!Path::new("out/run.mcap.partial").exists());
+    // Nothing half-written, where the recording would have been.
+    assert!(!rec.exists());
+    assert!(!tmp.path().join("run.mcap.partial").exists());
+    assert_eq!(
+        fs::read_dir(tmp.path()).unwrap().count(),
+        1,
+        "only the config"
+    );
+    // And the same config made good does write there (so the path is the one the run uses).
+    write(
+        "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\"]\n[[orders]]\nid = 1\ntargets = [13]\n",
+    );
+    ok(&["run", "--config", p.to_str().unwrap()]);
+    assert!(rec.exists());
 }
 
 #[test]
@@ -425,10 +442,10 @@ fn a_run_streams_to_rerun_and_a_bad_target_leaves_nothing_behind() {
 #[test]
 fn a_timed_robot_takes_its_motion_times_and_replay_does_not_wait_for_them() {
     let tmp = tempfile::tempdir().unwrap();
-    // 10 s a motion at 25× speed: 0.4 s each.
+    // 10 s a motion at 5× speed: 2 s each.
     let cfg = config(
         tmp.path(),
-        "[robot]\ntimed = true\nspeed = 25.0\n[[orders]]\nid = 1\ntargets = [0]\n",
+        "[robot]\ntimed = true\nspeed = 5.0\n[[orders]]\nid = 1\ntargets = [0]\n",
     );
     let v = json_of(&ok(&[
         "run",
@@ -448,9 +465,18 @@ fn a_timed_robot_takes_its_motion_times_and_replay_does_not_wait_for_them() {
     ]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     let recorded = r["recorded_s"].as_f64().unwrap();
+    let waited = 2.0 * motions as f64;
     assert!(
-        recorded >= 0.4 * motions as f64,
-        "{motions} motions of 0.4 s in a recording of {recorded} s"
+        recorded >= waited,
+        "{motions} motions of 2 s in a recording of {recorded} s"
+    );
+    // Replay makes the same decisions without the robot: it takes the recording's compute time,
+    // not its waiting (a replay that waited would take at least `recorded`; half the waiting is
+    // the margin for a slower machine).
+    let replayed = r["replay_s"].as_f64().unwrap();
+    assert!(
+        replayed + 0.5 * waited <= recorded,
+        "replay took {replayed} s of a recording of {recorded} s with {waited} s of motions"
     );
     // A speed of zero is refused with the field named.
     let bad = config(tmp.path(), "[robot]\ntimed = true\nspeed = 0.0\n");

@@ -60,21 +60,78 @@ fn event_counts(rec: &Path) -> BTreeMap<(u64, u64, String), usize> {
     out
 }
 
-/// Starts `run --config cfg` (recording into `dir`) and returns once its recording exists.
-fn start_recording(cfg: &Path, dir: &Path) -> std::process::Child {
-    let child = bin()
+/// A run being watched: the child, and its events as they are recorded.
+struct Watched {
+    child: std::process::Child,
+    events: std::sync::mpsc::Receiver<serde_json::Value>,
+    stderr: std::thread::JoinHandle<String>,
+}
+
+/// Starts `run --config cfg` with its recorded events logged to stderr
+/// (`RUST_LOG=stackpick::event=debug`), read line by line as they come; the rack's "motion
+/// started" traces (`stackpick::robot`) come as events of type `motion_started`.
+fn start_watched(cfg: &Path) -> Watched {
+    let mut child = bin()
         .current_dir(root())
+        .env(
+            "RUST_LOG",
+            "info,stackpick::event=debug,stackpick::robot=debug",
+        )
         .args(["run", "--config", cfg.to_str().unwrap(), "--json"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let partial = dir.join("run.mcap.partial");
-    let t = Instant::now();
-    while !partial.exists() && t.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(20));
+    let (tx, events) = std::sync::mpsc::channel();
+    let err = child.stderr.take().unwrap();
+    let stderr = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = String::new();
+        for line in std::io::BufReader::new(err).lines() {
+            let line = line.unwrap_or_default();
+            // `… DEBUG stackpick::event: {json}` (perhaps with colour codes around the target).
+            if let (Some(at), Some(brace)) = (line.find("stackpick::event"), line.find("{\"meta\""))
+            {
+                if brace > at {
+                    if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line[brace..]) {
+                        let _ = tx.send(v);
+                    }
+                }
+            }
+            if line.contains("stackpick::robot") && line.contains("motion started") {
+                let _ = tx.send(serde_json::json!({"body": {"type": "motion_started"}}));
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    Watched {
+        child,
+        events,
+        stderr,
     }
-    child
+}
+
+impl Watched {
+    /// Blocks until an event of this type is recorded (a minute at most: a dead run fails here).
+    fn wait_for(&self, kind: &str) -> serde_json::Value {
+        loop {
+            let e = self
+                .events
+                .recv_timeout(Duration::from_secs(60))
+                .unwrap_or_else(|_| panic!("no {kind} event within a minute"));
+            if e["body"]["type"] == kind {
+                return e;
+            }
+        }
+    }
+
+    fn stop(&self) {
+        unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGTERM);
+        }
+    }
 }
 
 #[test]
@@ -187,13 +244,15 @@ fn sigterm_stops_every_process_and_finalises_the_recording() {
         orders.push_str(&format!("[[orders]]\nid = {i}\ntargets = [{}]\n", i % 14));
     }
     let cfg = config(tmp.path(), &orders);
-    let mut child = start_recording(&cfg, tmp.path());
+    let w = start_watched(&cfg);
     let rec = tmp.path().join("run.mcap.partial");
-    // Let it get going, then ask it to stop.
-    std::thread::sleep(Duration::from_millis(400));
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGTERM);
-    }
+    // Once the first order is done, ask it to stop.
+    w.wait_for("order_done");
+    assert!(rec.exists(), "recording while running");
+    w.stop();
+    let Watched {
+        mut child, stderr, ..
+    } = w;
     let t = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -205,9 +264,9 @@ fn sigterm_stops_every_process_and_finalises_the_recording() {
         );
         std::thread::sleep(Duration::from_millis(20));
     };
-    let out = child.wait_with_output().unwrap();
-    assert!(status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("stopped by a signal"));
+    let err = stderr.join().unwrap();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("stopped by a signal"), "{err}");
     // Finalised (no longer .partial) and complete: it replays.
     let done = tmp.path().join("run.mcap");
     assert!(done.exists() && !rec.exists());
@@ -237,12 +296,31 @@ fn the_ipc_and_pipeline_benchmarks_run_and_report_their_figures() {
     let v = json_of(&ok(&["bench", "ipc", "--frames", "20", "--json"]));
     assert_eq!(v["received"]["iceoryx2"], 20);
     assert_eq!(v["received"]["unix_socket"], 20);
-    assert!(v["iceoryx2_us"]["p99"].as_f64().unwrap() > 0.0);
-    assert!(v["unix_socket_us"]["p50"].as_f64().unwrap() > 0.0);
+    let f = |k: &str, q: &str| v[k][q].as_f64().unwrap();
+    // Quantiles in order, from a positive sample, and the ratio is the one of the medians.
+    for k in ["iceoryx2_us", "unix_socket_us"] {
+        assert!(0.0 < f(k, "p50") && f(k, "p50") <= f(k, "p99") && f(k, "p99") <= f(k, "max"));
+    }
+    let ratio = f("unix_socket_us", "p50") / f("iceoryx2_us", "p50");
+    assert!((v["ratio_p50"].as_f64().unwrap() - ratio).abs() < 1e-9 * ratio);
+    // The frame sent is the 1280 x 720 RGB one.
+    assert_eq!(v["frame"]["bytes"], 1280 * 720 * 3);
     let v = json_of(&ok(&["bench", "pipeline", "--walls", "1", "--json"]));
+    let f = |k: &str, q: &str| v[k][q].as_f64().unwrap();
+    assert_eq!(v["walls"], 1);
     assert!(v["orders"].as_u64().unwrap() >= 1);
-    assert!(v["frame_to_plan_ms"]["p50"].as_f64().unwrap() > 0.0);
-    assert!(v["replay_speed_vs_recording"].as_f64().unwrap() > 0.0);
+    let p = "frame_to_plan_ms";
+    assert!(0.0 < f(p, "p50") && f(p, "p50") <= f(p, "p99") && f(p, "p99") <= f(p, "max"));
+    // The speed-ups are the ratios of the times reported beside them.
+    let (rec, rep) = (
+        v["recorded_s"].as_f64().unwrap(),
+        v["replay_s"].as_f64().unwrap(),
+    );
+    let speed = v["replay_speed_vs_recording"].as_f64().unwrap();
+    assert!(rec > 0.0 && rep > 0.0 && (speed - rec / rep).abs() < 1e-9 * speed);
+    let robot = v["robot_time_s"].as_f64().unwrap();
+    let vs_robot = v["replay_speed_vs_robot_time"].as_f64().unwrap();
+    assert!(robot > 0.0 && (vs_robot - robot / rep).abs() < 1e-9 * vs_robot);
 }
 
 /// (stamp s, body) of every event of a recording, in stamp order.
@@ -355,25 +433,21 @@ fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
         d.path(),
         "[robot]\ntimed = true\nspeed = 0.5\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
-    let child = start_recording(&cfg, d.path());
-    // Deciding takes well under a second; the motion runs from then for 20 s.
-    std::thread::sleep(Duration::from_secs(5));
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGTERM);
-    }
+    let w = start_watched(&cfg);
+    // The rack has started the one motion, which takes 20 s: stop in it.
+    w.wait_for("motion_started");
+    w.stop();
     let stop = Instant::now();
+    let Watched { child, stderr, .. } = w;
     let out = child.wait_with_output().unwrap();
+    let err = stderr.join().unwrap();
     // The stage waiting on the robot heard the stop too (not killed after the 5 s grace).
     assert!(
         stop.elapsed() < Duration::from_secs(4),
         "took {:?} to stop",
         stop.elapsed()
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{err}");
     let ev = events(&d.path().join("run.mcap"));
     let steps: Vec<_> = ev
         .iter()

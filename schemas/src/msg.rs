@@ -223,12 +223,35 @@ mod tests {
         unsafe { <T as ZeroCopySend>::type_name() }
     }
 
+    /// The name iceoryx2 matches a service's payload by, and the Rust type's own name.
+    fn names<T: ZeroCopySend>() -> (&'static str, String) {
+        let rust = std::any::type_name::<T>().rsplit("::").next().unwrap();
+        (zero_copy::<T>(), format!("stackpick::{rust}"))
+    }
+
+    /// Every message's iceoryx2 name is its own type's (a copied attribute would make two
+    /// payload types look alike to a subscriber), and no two are the same.
     #[test]
-    fn every_message_is_zero_copy_with_a_stable_name() {
-        assert_eq!(zero_copy::<FrameHeader>(), "stackpick::FrameHeader");
-        assert_eq!(zero_copy::<FacesMsg>(), "stackpick::FacesMsg");
-        assert_eq!(zero_copy::<PlanMsg>(), "stackpick::PlanMsg");
-        assert_eq!(zero_copy::<OrderMsg>(), "stackpick::OrderMsg");
-        assert_eq!(zero_copy::<VerdictMsg>(), "stackpick::VerdictMsg");
+    fn every_message_has_its_own_zero_copy_name() {
+        let all = [
+            names::<MsgHeader>(),
+            names::<FrameHeader>(),
+            names::<OrderMsg>(),
+            names::<FaceRecord>(),
+            names::<FacesMsg>(),
+            names::<ComplementHeader>(),
+            names::<WorldBox>(),
+            names::<WorldState>(),
+            names::<RobotCmd>(),
+            names::<RobotAck>(),
+            names::<VerdictMsg>(),
+            names::<StepRecord>(),
+            names::<PlanMsg>(),
+        ];
+        for (given, own) in &all {
+            assert_eq!(given, own);
+        }
+        let unique: std::collections::BTreeSet<&str> = all.iter().map(|(g, _)| *g).collect();
+        assert_eq!(unique.len(), all.len());
     }
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 use stackpick_classify::cnn::{CnnAssessor, INPUT_H, INPUT_W, preprocess};
 use stackpick_classify::{AssessError, Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
-use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene};
+use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene, label_removal};
 
 /// Preprocessed complement images of a few generated scenes.
 fn images(n: u64) -> Vec<Vec<f32>> {
@@ -53,13 +53,73 @@ fn trainer_and_onnx_runtime_agree_to_1e_4() {
         let one = ort.predict(&imgs[..1]).unwrap();
         assert!((one[0] - b[0]).abs() <= 1e-5);
     }
-    // The committed model too, if it is there.
+}
+
+/// The committed model judges complements it was not trained on as its card says it does:
+/// on 40 complements of 20 generated scenes of seed 9 (it was trained on seed 1; each scene's
+/// targets removed, and its highest box alone), labelled by physics, its
+/// accuracy is at least 0.8 — its card's validation accuracy is 0.88 to 0.90, 40 scenes give
+/// about ±0.05 (one standard error), and the labels are those of the current labeller, not the
+/// ones it was trained on. Chance, or a constant answer, would be near the stable share.
+#[test]
+fn the_committed_model_is_right_on_scenes_it_has_not_seen() {
     let committed = stackpick_classify::cnn::default_model_path();
-    if committed.is_file() {
-        let ort = CnnAssessor::load(&committed, 1).unwrap();
-        let b = ort.predict(&imgs).unwrap();
-        assert!(b.iter().all(|p| (0.0..=1.0).contains(p)));
-    }
+    assert!(
+        committed.is_file(),
+        "the committed model {} is missing",
+        committed.display()
+    );
+    let cnn = CnnAssessor::load(&committed, 1).unwrap();
+    let cfg = PhysicsConfig::default();
+    let labelled: Vec<(Vec<f32>, bool)> = std::thread::scope(|t| {
+        let half = |range: std::ops::Range<u64>| {
+            let cfg = &cfg;
+            t.spawn(move || {
+                range
+                    .flat_map(|i| {
+                        // The scene's own targets (mostly unstable complements) and its highest
+                        // box alone (mostly stable ones).
+                        let s = generate_scene(9, i, &[1, 2, 3, 4], cfg);
+                        let top = s
+                            .boxes
+                            .iter()
+                            .max_by(|a, b| (a.y + a.h).total_cmp(&(b.y + b.h)))
+                            .unwrap()
+                            .id;
+                        [s.targets.clone(), vec![top]].map(|removed| {
+                            let stable = label_removal(&s, &removed, cfg).stable;
+                            let faces: Vec<Face> = complement_faces(&s, &removed)
+                                .into_iter()
+                                .map(Face::from)
+                                .collect();
+                            let img = render_complement(&faces, &RenderConfig::default(), i);
+                            (preprocess(&img), stable)
+                        })
+                    })
+                    .collect::<Vec<_>>()
+            })
+        };
+        let (a, b) = (half(0..10), half(10..20));
+        let mut v = a.join().unwrap();
+        v.extend(b.join().unwrap());
+        v
+    });
+    let imgs: Vec<Vec<f32>> = labelled.iter().map(|(x, _)| x.clone()).collect();
+    let p = cnn.predict(&imgs).unwrap();
+    assert!(p.iter().all(|p| (0.0..=1.0).contains(p)));
+    let right = p
+        .iter()
+        .zip(&labelled)
+        .filter(|(p, (_, stable))| (**p >= 0.5) == *stable)
+        .count();
+    let stable_share = labelled.iter().filter(|(_, s)| *s).count() as f64 / 40.0;
+    let acc = right as f64 / 40.0;
+    eprintln!("committed CNN: {right}/40 right, stable share {stable_share:.2}");
+    assert!(acc >= 0.8, "accuracy {acc} on 40 unseen scenes");
+    assert!(
+        acc > stable_share.max(1.0 - stable_share) + 0.05,
+        "accuracy {acc} is no better than always answering the commoner class"
+    );
 }
 
 #[test]

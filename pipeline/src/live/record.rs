@@ -155,6 +155,8 @@ impl Recorder {
         let topic = format!("{EVENT_PREFIX}{}", e.meta.stage);
         let data = serde_json::to_vec(e)?;
         self.write(&topic, false, e.meta.seq as u32, e.meta.stamp_ns, &data)?;
+        // Each event as it is recorded, for whoever watches a run (`RUST_LOG=stackpick::event=debug`).
+        tracing::debug!(target: "stackpick::event", "{}", String::from_utf8_lossy(&data));
         self.tee(|v| v.event(e));
         Ok(())
     }

@@ -169,10 +169,21 @@ mod tests {
                     worst = worst.max(e.abs());
                 }
             }
-            // Pixel → box, the "direct teaching" selection.
-            let d = seg.detections[0];
-            let (u, v) = ((d.px[0] + d.px[2]) / 2, (d.px[1] + d.px[3]) / 2);
-            assert_eq!(box_at(&seg, u, v), Some(d.face.id));
+            // Pixel → box, the "direct teaching" selection: the pixel where the camera sees the
+            // centre of each true front face names that box; a point beside the shelf none.
+            let px = |x: f64, y: f64| {
+                let (u, v) = frame
+                    .camera
+                    .project([x, y, 0.0])
+                    .expect("in front of the camera");
+                (u.round() as u32, v.round() as u32)
+            };
+            for b in &s.boxes {
+                let (u, v) = px(b.x + b.w / 2.0, b.y + b.h / 2.0);
+                assert_eq!(box_at(&seg, u, v), Some(b.id), "{}: box {}", s.id, b.id);
+            }
+            let (u, v) = px(-0.05, 0.1);
+            assert_eq!(box_at(&seg, u, v), None);
         }
         // 1280 × 720 on a ~3 m bay: 3.7 mm per pixel; settling moves boxes a millimetre or so.
         assert!(worst < 0.006, "worst edge error {worst} m");
