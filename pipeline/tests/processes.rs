@@ -91,12 +91,10 @@ fn start_watched(cfg: &Path) -> Watched {
             let line = line.unwrap_or_default();
             // `… DEBUG stackpick::event: {json}` (perhaps with colour codes around the target).
             if let (Some(at), Some(brace)) = (line.find("stackpick::event"), line.find("{\"meta\""))
+                && brace > at
+                && let Ok(v) = serde_json::from_str::<serde_json::Value>(&line[brace..])
             {
-                if brace > at {
-                    if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line[brace..]) {
-                        let _ = tx.send(v);
-                    }
-                }
+                let _ = tx.send(v);
             }
             if line.contains("stackpick::robot") && line.contains("motion started") {
                 let _ = tx.send(serde_json::json!({"body": {"type": "motion_started"}}));
