@@ -1,0 +1,379 @@
+//! [`Min`]: as few set-asides as possible. The search (no set-aside, greedy repair, pruning,
+//! then every smaller subset while the budget lasts) checks each candidate with
+//! [`search::Search`]; with nothing valid found, graph G's plan is the [`fallback`] if its
+//! rehearsal passes, else the order is refused.
+
+mod fallback;
+mod search;
+mod subsets;
+
+use std::collections::{BTreeSet, HashMap};
+use std::sync::Arc;
+
+use stackpick_classify::StabilityAssessor;
+use stackpick_schemas::{Plan, PlanStep, StepKind};
+use stackpick_twin::{PhysicsConfig, Support, SupportGraph};
+
+use crate::{PlanError, Planner, Wall, boxes_above, check_targets, rebuilt, top_down, verdict};
+use search::{Check, Search};
+use subsets::for_each_subset;
+
+/// Settings of [`Min`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MinConfig {
+    /// Most stability assessments one plan may make (answers are cached, so a wall asked about
+    /// twice counts once). Deterministic, unlike a time limit, so a replay plans the same.
+    pub max_assessments: usize,
+    /// Most subsets the exhaustive part of the search may look at (most are ruled out by the
+    /// support graph alone, without an assessment).
+    pub max_subsets: usize,
+    /// Most rehearsals per plan: a plan the assessor accepts is executed step by step in the
+    /// twin of the perceived wall (settle, then one removal at a time, the label's thresholds
+    /// applied to every step and to the drift from the settled wall), as the real one will be.
+    /// 0 turns rehearsal off.
+    pub max_rehearsals: usize,
+    /// The rehearsal's thresholds as a fraction of the label's (1 cm, 2°): below 1 it rejects
+    /// plans whose twin only just holds, since the twin sees the wall with perception error.
+    pub rehearsal_strictness: f64,
+    /// When the assessor accepts no plan and graph G's is the fallback, it is also rehearsed
+    /// on this many variants of the perceived wall (every edge moved again within the noise);
+    /// all must pass, or the order is refused.
+    pub fallback_variants: usize,
+    /// Simulated time after each removal in a rehearsal (s); the label's is 2 s.
+    pub rehearsal_step_s: f64,
+}
+
+impl Default for MinConfig {
+    fn default() -> Self {
+        Self {
+            max_assessments: 40,
+            max_subsets: 20_000,
+            max_rehearsals: 8,
+            rehearsal_strictness: 0.5,
+            fallback_variants: 2,
+            rehearsal_step_s: 1.0,
+        }
+    }
+}
+
+/// As few set-asides as possible (see the crate documentation). Search, in order:
+/// 1. no set-aside at all;
+/// 2. greedy repair: check the plan, and at the first intermediate wall the assessor calls
+///    unstable set aside the boxes it names as moving (or, if it names none, those resting on
+///    the box just removed), and again;
+/// 3. pruning: drop every set-aside whose absence still gives a valid plan;
+/// 4. every smaller subset of the boxes above the targets, smallest first, while the budget
+///    lasts (subsets that leave a box resting only on removed boxes are ruled out for free).
+///
+/// A plan is valid when, removing the set-asides and the targets top-down, the wall after every
+/// removal is stable by the assessor; what a removed box carries must therefore stay put or
+/// be set aside first. With nothing valid found, graph G's plan is returned (`fallback`).
+pub struct Min {
+    pub assessor: Arc<dyn StabilityAssessor>,
+    pub cfg: MinConfig,
+}
+
+/// What greedy repair found: a valid set, or none; and the boxes it had to take that are not
+/// above any target (one leaning on a target, say), which the enumeration may use too.
+struct Repair {
+    set: Option<BTreeSet<u32>>,
+    extra: BTreeSet<u32>,
+}
+
+/// 1 and 2: from no set-aside, check; at the first wall the assessor (or the rehearsal) rejects,
+/// set aside the boxes it names as moving, else what rests on the box just removed, else what
+/// is above it, else (boxes not above a target) the moving ones themselves; again.
+fn greedy_repair(
+    s: &mut Search<'_>,
+    g: &SupportGraph,
+    pool: &BTreeSet<u32>,
+    targets: &[u32],
+) -> Result<Repair, PlanError> {
+    let mut set: BTreeSet<u32> = BTreeSet::new();
+    let mut extra: BTreeSet<u32> = BTreeSet::new();
+    loop {
+        let (step, moving) = match s.check(&set)? {
+            Check::Valid => {
+                return Ok(Repair {
+                    set: Some(set),
+                    extra,
+                });
+            }
+            Check::OutOfBudget => return Ok(Repair { set: None, extra }),
+            Check::Invalid { step, moving, .. } => (step, moving),
+        };
+        let removed_box = s.order(&set)[step];
+        let fresh = |v: Vec<u32>, set: &BTreeSet<u32>| -> Vec<u32> {
+            v.into_iter()
+                .filter(|b| pool.contains(b) && !set.contains(b))
+                .collect()
+        };
+        let mut add = fresh(moving.clone(), &set);
+        if add.is_empty() {
+            add = fresh(g.carried_by(Support::Box(removed_box)), &set);
+        }
+        if add.is_empty() {
+            add = fresh(g.above(removed_box), &set);
+        }
+        if add.is_empty() {
+            // A box that is not above any target moves (one leaning on a target or on a
+            // removed box): set it aside too, if it can be.
+            add = moving
+                .into_iter()
+                .filter(|b| !targets.contains(b) && !set.contains(b))
+                .collect();
+            extra.extend(&add);
+        }
+        if add.is_empty() {
+            return Ok(Repair { set: None, extra });
+        }
+        set.extend(add);
+    }
+}
+
+/// 3: drop each set-aside, lowest first (they carry the most), while the plan stays valid;
+/// for the ones kept, why (the wall that would fail without them).
+fn prune(
+    s: &mut Search<'_>,
+    wall: &Wall,
+    mut set: BTreeSet<u32>,
+) -> Result<(BTreeSet<u32>, HashMap<u32, String>), PlanError> {
+    let mut why_needed: HashMap<u32, String> = HashMap::new();
+    let mut changed = true;
+    while changed {
+        changed = false;
+        let mut by_height = top_down(wall, set.iter().copied());
+        by_height.reverse();
+        for b in by_height {
+            let mut smaller = set.clone();
+            smaller.remove(&b);
+            match s.check(&smaller)? {
+                Check::Valid => {
+                    set = smaller;
+                    changed = true;
+                }
+                Check::Invalid { step, why, .. } => {
+                    let at = s.order(&smaller)[step];
+                    why_needed.insert(
+                        b,
+                        format!("without it, removing box {at} leaves an unstable wall ({why})"),
+                    );
+                }
+                Check::OutOfBudget => {}
+            }
+        }
+    }
+    Ok((set, why_needed))
+}
+
+/// What the enumeration of smaller sets found.
+struct Enumerated {
+    /// The first valid set of the smallest size tried, with that size.
+    hit: Option<(usize, BTreeSet<u32>)>,
+    /// The size at which the budget ran out, if it did.
+    exhausted_at: Option<usize>,
+}
+
+/// 4: every subset of `pool` smaller than `best`, smallest first, until one is valid or the
+/// budget (assessments, or `max_subsets` candidates) runs out.
+fn enumerate_smaller(
+    s: &mut Search<'_>,
+    pool: &[u32],
+    best: usize,
+    max_subsets: usize,
+) -> Result<Enumerated, PlanError> {
+    let mut subsets = 0usize;
+    for k in 1..best {
+        let mut hit: Option<BTreeSet<u32>> = None;
+        let mut out_of_budget = false;
+        let mut err = None;
+        for_each_subset(pool, k, |cand| {
+            subsets += 1;
+            if subsets > max_subsets {
+                out_of_budget = true;
+                return false;
+            }
+            let c: BTreeSet<u32> = cand.iter().copied().collect();
+            match s.check(&c) {
+                Ok(Check::Valid) => {
+                    hit = Some(c);
+                    false
+                }
+                Ok(Check::Invalid { .. }) => true,
+                Ok(Check::OutOfBudget) => {
+                    out_of_budget = true;
+                    false
+                }
+                Err(e) => {
+                    err = Some(e);
+                    false
+                }
+            }
+        });
+        if let Some(e) = err {
+            return Err(e);
+        }
+        if let Some(c) = hit {
+            return Ok(Enumerated {
+                hit: Some((k, c)),
+                exhausted_at: None,
+            });
+        }
+        if out_of_budget {
+            return Ok(Enumerated {
+                hit: None,
+                exhausted_at: Some(k),
+            });
+        }
+    }
+    Ok(Enumerated {
+        hit: None,
+        exhausted_at: None,
+    })
+}
+
+impl Min {
+    /// The rehearsal's physics: the execution settings, the label's thresholds scaled by the
+    /// strictness, `rehearsal_step_s` after each removal.
+    fn rehearsal_physics(&self) -> PhysicsConfig {
+        let x = PhysicsConfig::execution();
+        PhysicsConfig {
+            displacement_threshold_m: x.displacement_threshold_m * self.cfg.rehearsal_strictness,
+            rotation_threshold_deg: x.rotation_threshold_deg * self.cfg.rehearsal_strictness,
+            simulate_s: self.cfg.rehearsal_step_s,
+            ..x
+        }
+    }
+
+    /// The plan of a valid set: its steps top-down, each with its reason.
+    fn plan_of(
+        &self,
+        s: &Search<'_>,
+        targets: Vec<u32>,
+        set: &BTreeSet<u32>,
+        why_needed: &HashMap<u32, String>,
+        explanation: String,
+    ) -> Plan {
+        let order = s.order(set);
+        let all: Vec<u32> = order
+            .iter()
+            .copied()
+            .collect::<BTreeSet<u32>>()
+            .into_iter()
+            .collect();
+        let final_p = s.memo.get(&all).map(verdict).unwrap_or_default();
+        let rehearsed = if self.cfg.max_rehearsals > 0 {
+            "; the plan was rehearsed in the twin"
+        } else {
+            ""
+        };
+        let steps = order
+            .iter()
+            .map(|&id| {
+                if targets.contains(&id) {
+                    PlanStep {
+                        kind: StepKind::Pick,
+                        box_id: id,
+                        reason: format!(
+                            "target; every wall on the way is stable by {} (final: {final_p}){rehearsed}",
+                            self.assessor.name(),
+                        ),
+                    }
+                } else {
+                    PlanStep {
+                        kind: StepKind::SetAside,
+                        box_id: id,
+                        reason: why_needed.get(&id).cloned().unwrap_or_else(|| {
+                            "part of the smallest set found whose removal keeps every wall stable"
+                                .to_owned()
+                        }),
+                    }
+                }
+            })
+            .collect();
+        Plan {
+            planner: "min".to_owned(),
+            targets,
+            steps,
+            explanation,
+            fallback: false,
+            refused: false,
+            assessments: s.memo.len(),
+        }
+    }
+}
+
+impl Planner for Min {
+    fn name(&self) -> &str {
+        "min"
+    }
+
+    fn plan(&self, wall: &Wall, targets: &[u32]) -> Result<Plan, PlanError> {
+        let targets = check_targets(wall, targets)?;
+        let scene = rebuilt(wall);
+        let g = SupportGraph::from_scene(&scene);
+        let pool_set = boxes_above(&g, &targets);
+        let mut s = Search {
+            wall,
+            assessor: self.assessor.as_ref(),
+            g: &g,
+            targets: &targets,
+            memo: HashMap::new(),
+            budget: self.cfg.max_assessments,
+            scene: &scene,
+            physics: self.rehearsal_physics(),
+            rehearsed: HashMap::new(),
+            max_rehearsals: self.cfg.max_rehearsals,
+        };
+        let mut how = Vec::new();
+        let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;
+        let (mut found, mut why_needed) = (None, HashMap::new());
+        if let Some(set) = repair.set {
+            how.push(format!("greedy repair found {}", set.len()));
+            let set = if set.is_empty() {
+                set
+            } else {
+                let (set, why) = prune(&mut s, wall, set)?;
+                how.push(format!("pruned to {}", set.len()));
+                why_needed = why;
+                set
+            };
+            found = Some(set);
+        }
+        let pool: Vec<u32> = pool_set
+            .iter()
+            .copied()
+            .chain(repair.extra.iter().copied())
+            .collect();
+        let best = found.as_ref().map_or(pool.len() + 1, |f| f.len());
+        let e = enumerate_smaller(&mut s, &pool, best, self.cfg.max_subsets)?;
+        if let Some((k, c)) = e.hit {
+            how.push(format!("a smaller set of {k} found by enumeration"));
+            found = Some(c);
+            why_needed.clear();
+        }
+        match e.exhausted_at {
+            Some(k) => how.push(format!(
+                "sets of {k} or more not all checked (budget: {} assessments, {} subsets)",
+                self.cfg.max_assessments, self.cfg.max_subsets
+            )),
+            None if found.is_some() => how.push("no smaller set exists".to_owned()),
+            None => {}
+        }
+        let Some(set) = found else {
+            return Ok(fallback::graph_g_or_refuse(
+                self, &mut s, wall, &targets, &g, &how,
+            ));
+        };
+        let explanation = format!(
+            "min: {} set-aside(s) of the {} box(es) above the target(s); {}; {} assessments, \
+             {} rehearsal(s) in the twin",
+            set.len(),
+            pool.len(),
+            how.join(", "),
+            s.memo.len(),
+            s.rehearsed.len()
+        );
+        Ok(self.plan_of(&s, targets.clone(), &set, &why_needed, explanation))
+    }
+}
