@@ -25,7 +25,7 @@ use stackpick_capture::{CameraConfig, Frame, SimRack, camera_for, render};
 use stackpick_execute::{ExecuteError, Motion, Robot, StepDone, execute};
 use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, Order};
 use stackpick_schemas::msg::*;
-use stackpick_schemas::{BoxSpec, FaceRect, Plan, PlanStep, Shelf, StepKind};
+use stackpick_schemas::{BoxSpec, FaceRect, Plan, PlanStep, Scene, Shelf, StepKind};
 
 use crate::live::record::{Recorder, Topic};
 use crate::live::{
@@ -1104,6 +1104,36 @@ impl std::fmt::Display for Interrupted {
 
 impl std::error::Error for Interrupted {}
 
+/// The stage messages have fixed capacities (`schemas::msg`); a wall or an order beyond one is
+/// refused before anything starts, naming the limit, instead of being cut. (In process nothing
+/// is cut: `--in-process` runs them.)
+fn check_capacity(config_path: &Path, cfg: &RunConfig, scene: Option<&Scene>) -> Result<()> {
+    let f = config_path.display();
+    if let Some(s) = scene
+        && s.boxes.len() > MAX_FACES
+    {
+        bail!(
+            "{f}: the wall has {} boxes; over stage processes a frame's faces travel in one \
+             message of at most {MAX_FACES} (schemas::msg::MAX_FACES), and the wall would be cut; \
+             run it with --in-process",
+            s.boxes.len()
+        );
+    }
+    for o in &cfg.orders {
+        for (what, n) in [("targets", o.targets.len()), ("pixels", o.pixels.len())] {
+            if n > MAX_TARGETS {
+                bail!(
+                    "{f}: order {} names {n} {what}; over stage processes an order carries at \
+                     most {MAX_TARGETS} (schemas::msg::MAX_TARGETS); split it or run with \
+                     --in-process",
+                    o.id
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The outcome of a run over processes.
 pub struct ProcRun {
     pub recording: PathBuf,
@@ -1123,6 +1153,8 @@ pub fn run_processes(
     // The simulated rack, or none for frames from a folder or a recording (a dry run: every
     // robot command is accepted and nothing moves).
     let frames_source = cfg.rack.source != "sim";
+    let scene = (!frames_source).then(|| cfg.scene()).transpose()?;
+    check_capacity(config_path, cfg, scene.as_ref())?;
     let epoch_ns = unix_ns();
     let prefix = format!("sp{}_{}_", std::process::id(), epoch_ns % 1_000_000);
     let node = node(&prefix)?;
@@ -1142,7 +1174,7 @@ pub fn run_processes(
         None
     } else {
         Some(SimRack::new(
-            &cfg.scene()?,
+            scene.as_ref().expect("the simulated rack's scene"),
             CameraConfig {
                 width: cfg.camera.width,
                 height: cfg.camera.height,

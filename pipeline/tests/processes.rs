@@ -456,3 +456,56 @@ fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
     assert_eq!(steps[0].1["body"]["accepted"], true);
     assert!(ev.iter().all(|(_, e)| e["body"]["type"] != "order_done"));
 }
+
+/// A wall beyond what the stage messages carry (110 boxes: 11 aligned columns of ten 20 cm
+/// boxes on a 2.6 m shelf; a frame's faces message holds 96) is refused over processes before
+/// anything starts, naming the limit, instead of being cut; in process the same order runs.
+#[test]
+fn a_wall_beyond_the_messages_capacity_is_refused_over_processes_not_cut() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut boxes = Vec::new();
+    for c in 0..11 {
+        for r in 0..10 {
+            boxes.push(format!(
+                "{{\"id\":{},\"x\":{:.3},\"y\":{:.3},\"w\":0.2,\"h\":0.2,\"d\":0.4}}",
+                c * 10 + r,
+                0.03 + 0.235 * c as f64,
+                0.2 * r as f64
+            ));
+        }
+    }
+    let scene = format!(
+        "{{\"format\":\"stackpick.scene/1\",\"id\":\"columns-110\",\"case\":0,\"shelf\":{{\"width\":2.6,\"height\":2.3,\"depth\":0.6,\"side_walls\":true}},\"friction\":0.5,\"boxes\":[{}],\"targets\":[]}}\n",
+        boxes.join(",")
+    );
+    let scenes = tmp.path().join("wall.jsonl");
+    fs::write(&scenes, scene).unwrap();
+    let rec = tmp.path().join("run.mcap");
+    let cfg = tmp.path().join("rack.toml");
+    fs::write(
+        &cfg,
+        format!(
+            "[rack]\nscene_file = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\"]\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [109]\n",
+            scenes.display(),
+            rec.display()
+        ),
+    )
+    .unwrap();
+    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("110 boxes") && err.contains("MAX_FACES") && err.contains("96"),
+        "{err}"
+    );
+    assert!(!rec.exists() && !tmp.path().join("run.mcap.partial").exists());
+    // In process: the top box of the last column is picked directly.
+    let v = json_of(&ok(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--in-process",
+        "--json",
+    ]));
+    assert_eq!(v["orders"][0]["picked"], serde_json::json!([109]), "{v}");
+}

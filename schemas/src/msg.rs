@@ -152,12 +152,13 @@ pub struct RobotCmd {
     pub box_id: u32,
 }
 
-/// Most boxes a robot acknowledgement reports as moved.
-pub const MAX_MOVED: usize = 32;
+/// Most boxes a robot acknowledgement reports as moved: every box of the biggest wall the
+/// process transport takes (so none is ever left out).
+pub const MAX_MOVED: usize = MAX_FACES;
 
 /// What a robot command did. `ok` 0: refused (stale attempt, unknown box).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("stackpick::RobotAck")]
 pub struct RobotAck {
     pub msg: MsgHeader,
@@ -199,6 +200,19 @@ pub struct PlanMsg {
     pub refused: u32,
     pub n_steps: u32,
     pub steps: [StepRecord; MAX_STEPS],
+}
+
+impl Default for RobotAck {
+    fn default() -> Self {
+        Self {
+            msg: MsgHeader::default(),
+            box_id: 0,
+            ok: 0,
+            n_moved: 0,
+            _pad: 0,
+            moved: [0; MAX_MOVED],
+        }
+    }
 }
 
 impl Default for ComplementHeader {
