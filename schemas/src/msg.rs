@@ -156,7 +156,8 @@ pub struct RobotCmd {
 /// process transport takes (so none is ever left out).
 pub const MAX_MOVED: usize = MAX_FACES;
 
-/// What a robot command did. `ok` 0: refused (stale attempt, unknown box).
+/// What a robot command did. `ok` 1: done; 0: refused (an unknown box, or no simulated rack
+/// action for it); 2: refused, the attempt was given up after a stage crashed (its retry runs).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("stackpick::RobotAck")]
