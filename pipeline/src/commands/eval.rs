@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use serde_json::json;
 use stackpick_classify::{Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
-use stackpick_schemas::{FaceRect, Label, Scene};
+use stackpick_schemas::{Label, Scene};
 use stackpick_twin::complement_faces;
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::perceive::perturb_faces;
@@ -127,17 +127,9 @@ pub fn complement_for(
     // The targets as seen too (the wall stood with them; their edges drawn apart from the
     // complement's, which keep the draws they had before the targets were given).
     let removed = perturb_faces(
-        &scene
-            .boxes
-            .iter()
-            .filter(|b| scene.targets.contains(&b.id))
-            .map(|b| FaceRect {
-                id: b.id,
-                x: b.x,
-                y: b.y,
-                w: b.w,
-                h: b.h,
-            })
+        &complement_faces(scene, &[])
+            .into_iter()
+            .filter(|f| scene.targets.contains(&f.id))
             .collect::<Vec<_>>(),
         noise,
         mix_seed(seed ^ 0x7a26e7, i as u64),
