@@ -261,3 +261,37 @@ fn the_wall_seen_standing_excuses_only_what_the_removal_did_not_touch() {
     assert!(!lifted.stable, "{lifted:?}");
     assert_eq!(lifted.explanation.unwrap().boxes, vec![1]);
 }
+
+/// A box held only by friction between two neighbours it touches (nothing under it): with the
+/// geometry known statics lets the touching faces carry friction and balances it; seen within
+/// ±1 cm the faces may not touch at all, no pre-stress between them can be assumed, and it falls.
+#[test]
+fn seen_through_noise_touching_neighbours_wedge_nothing_in() {
+    let f = |id, x, y, w, h| FaceRect { id, x, y, w, h };
+    let faces = vec![
+        f(0, 0.10, 0.0, 0.30, 0.50),
+        f(1, 0.40, 0.20, 0.20, 0.30),
+        f(2, 0.60, 0.0, 0.30, 0.50),
+    ];
+    let judge = |noise_m: f64| {
+        StaticsAssessor::default()
+            .assess(&Complement {
+                faces: faces.clone(),
+                removed: Vec::new(),
+                shelf: stackpick_schemas::Shelf {
+                    width: 2.0,
+                    height: 1.5,
+                    depth: 0.6,
+                    side_walls: true,
+                },
+                friction: 0.5,
+                noise_m,
+                image: None,
+            })
+            .unwrap()
+    };
+    assert!(judge(0.0).stable, "{:?}", judge(0.0));
+    let seen = judge(0.01);
+    assert!(!seen.stable, "{seen:?}");
+    assert_eq!(seen.explanation.unwrap().boxes, vec![1]);
+}

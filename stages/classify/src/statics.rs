@@ -70,9 +70,14 @@ struct Point {
 }
 
 /// Checks static equilibrium of every box of `scene` (its targets already removed or empty).
+/// `side_mu` is the friction at side contacts between faces that touch (neighbours and
+/// uprights): `mu` when the geometry is known, 0 when touching faces were only seen within the
+/// noise of each other (no pre-stress between them can be assumed, so nothing is wedged in).
+#[allow(clippy::too_many_arguments)]
 pub fn equilibrium(
     scene: &Scene,
     mu: f64,
+    side_mu: f64,
     edge_margin: f64,
     side_gap: f64,
     tol: f64,
@@ -151,7 +156,7 @@ pub fn equilibrium(
                 let at = u.x + u.w + gap / 2.0;
                 // Across a clearance a box must turn to touch its neighbour: it can lean on
                 // it (normal force) but not be wedged in by friction (no pre-stress exists).
-                let m = if gap <= tol { mu } else { 0.0 };
+                let m = if gap <= tol { side_mu } else { 0.0 };
                 push_interval(&mut points, Some(j), Some(i), lo, hi, at, false, m);
             }
         }
@@ -159,7 +164,7 @@ pub fn equilibrium(
         if scene.shelf.side_walls {
             let top = scene.shelf.height;
             if u.x <= side_gap {
-                let m = if u.x <= tol { mu } else { 0.0 };
+                let m = if u.x <= tol { side_mu } else { 0.0 };
                 push_interval(
                     &mut points,
                     Some(i),
@@ -175,7 +180,7 @@ pub fn equilibrium(
                 // Normal into the box from the right upright points left: flip by making the
                 // box the "b" side of a normal pointing right.
                 let m = if scene.shelf.width - (u.x + u.w) <= tol {
-                    mu
+                    side_mu
                 } else {
                     0.0
                 };
@@ -282,10 +287,13 @@ impl StabilityAssessor for StaticsAssessor {
         let o = Observed::of(c);
         let cfg = &self.cfg;
         let side_gap = cfg.side_gap_m + 2.0 * c.noise_m;
+        // Faces seen touching within the noise may not touch: no friction across them.
+        let side_mu = if c.noise_m > 0.0 { 0.0 } else { c.friction };
         let check = |scene: &Scene, margin: f64| {
             equilibrium(
                 scene,
                 c.friction,
+                side_mu,
                 margin,
                 side_gap,
                 cfg.contact_tolerance_m,
