@@ -950,13 +950,13 @@ impl IpcRobot<'_> {
                 if a.msg.order != self.order || a.msg.attempt != self.attempt || a.box_id != id {
                     continue;
                 }
-                if a.ok == 2 {
+                if a.ok == ACK_GIVEN_UP {
                     return Err(ExecuteError::Robot(format!(
                         "refused: attempt {} of order {} was given up after a stage crashed, and its retry is under way",
                         self.attempt, self.order
                     )));
                 }
-                if a.ok == 0 {
+                if a.ok == ACK_REFUSED {
                     return Err(ExecuteError::NoSuchBox(id));
                 }
                 return Ok(StepDone {
@@ -1063,7 +1063,7 @@ fn ack_action(
             kind: kind_of(&c),
             box_id: c.box_id,
             moved: a.moved[..a.n_moved as usize].to_vec(),
-            accepted: a.ok == 1,
+            accepted: a.ok == ACK_DONE,
         },
     ))
 }
@@ -1260,20 +1260,20 @@ pub fn run_processes(
                 };
                 if current.is_some_and(|(o, a)| o == c.msg.order && a != c.msg.attempt) {
                     // A plan of an attempt given up after a crash: never executed.
-                    a.ok = 2;
+                    a.ok = ACK_GIVEN_UP;
                 } else if current == Some((c.msg.order, c.msg.attempt)) && rack.is_none() {
-                    a.ok = 1; // dry run: nothing to move
+                    a.ok = ACK_DONE; // dry run: nothing to move
                 } else if current == Some((c.msg.order, c.msg.attempt))
                     && let Some(o) = rack.as_mut().and_then(|r| r.remove(c.box_id))
                 {
-                    a.ok = 1;
+                    a.ok = ACK_DONE;
                     a.n_moved = o.moved.len().min(MAX_MOVED) as u32;
                     for (i, m) in o.moved.iter().take(MAX_MOVED).enumerate() {
                         a.moved[i] = *m;
                     }
                 }
                 // An action the rack carries out ends when the robot's motion does.
-                let due = if a.ok == 1 {
+                let due = if a.ok == ACK_DONE {
                     tracing::debug!(
                         target: "stackpick::robot",
                         order = c.msg.order,

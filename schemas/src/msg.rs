@@ -156,8 +156,14 @@ pub struct RobotCmd {
 /// process transport takes (so none is ever left out).
 pub const MAX_MOVED: usize = MAX_FACES;
 
-/// What a robot command did. `ok` 1: done; 0: refused (an unknown box, or no simulated rack
-/// action for it); 2: refused, the attempt was given up after a stage crashed (its retry runs).
+/// [`RobotAck::ok`]: the command was refused (an unknown box).
+pub const ACK_REFUSED: u32 = 0;
+/// [`RobotAck::ok`]: the command was carried out.
+pub const ACK_DONE: u32 = 1;
+/// [`RobotAck::ok`]: refused, its attempt was given up after a stage crashed (the retry runs).
+pub const ACK_GIVEN_UP: u32 = 2;
+
+/// What a robot command did: `ok` is [`ACK_DONE`], [`ACK_REFUSED`] or [`ACK_GIVEN_UP`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("stackpick::RobotAck")]
