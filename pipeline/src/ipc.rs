@@ -609,7 +609,24 @@ pub fn run_stage(a: StageArgs) -> Result<()> {
                         fh.n_pixels,
                         &fh.pixels,
                     );
-                    match steps.segment(&frame, &order) {
+                    match steps.segment(&frame, &order).and_then(|seg| {
+                        // A frame from a recording is not checked before the run: refuse what
+                        // one faces message cannot hold rather than cut it.
+                        if seg.faces.len() > MAX_FACES || seg.targets.len() > MAX_TARGETS {
+                            return Err(crate::live::StageFailure {
+                                stage: "segment",
+                                error: format!(
+                                    "the frame shows {} faces and the order {} targets; over stage \
+                                     processes a faces message holds at most {MAX_FACES} faces \
+                                     (schemas::msg::MAX_FACES) and {MAX_TARGETS} targets \
+                                     (MAX_TARGETS): run it with --in-process",
+                                    seg.faces.len(),
+                                    seg.targets.len()
+                                ),
+                            });
+                        }
+                        Ok(seg)
+                    }) {
                         Ok(seg) => {
                             let hdr = clock.header(fh.msg.order, fh.msg.attempt, &[fh.msg.seq]);
                             let mut m = FacesMsg {

@@ -18,6 +18,15 @@ use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 
 use crate::Complement;
 
+/// Faces this close (m), plus twice the edge error, touch — for what counts as near a removal
+/// and what motion is traced to one (the statics assessor's default side gap).
+pub const TOUCH_TOL_M: f64 = 0.005;
+
+/// [`TOUCH_TOL_M`] widened by the error of two edges.
+pub fn touch_tol(noise_m: f64) -> f64 {
+    TOUCH_TOL_M + 2.0 * noise_m
+}
+
 /// The rebuilt whole wall (remaining and removed faces together, so both are made consistent
 /// the same way), the complement cut out of it, and the removed ids.
 pub struct Observed {

@@ -2,9 +2,10 @@
 //! rapier twin with the labeller's protocol and thresholds.
 //!
 //! When the removed faces are known ([`Complement::removed`]) it runs the labeller's protocol on
-//! the wall as seen: the whole wall settles, the removed boxes go, 2 s; a box that also moves
-//! that far in the same wall with nothing removed, far from the removal, is excused (the camera
-//! saw it standing; see [`crate::observed`]). Otherwise the complement is spawned as seen and
+//! the wall as seen: the whole wall settles, the removed boxes go, 2 s. The camera saw that wall
+//! standing ([`crate::observed`]): boxes that move that far in it with nothing removed, away
+//! from the removal, are held in place, and motion not traced to the removal through a chain of
+//! moving boxes does not count. Otherwise the complement is spawned as seen and
 //! its motion measured from the spawn over the label's whole time (0.5 s + 2 s).
 //!
 //! On exact geometry this repeats the labeller's own simulation (its clean score proves
@@ -15,7 +16,7 @@ use std::sync::{Arc, Mutex};
 
 use stackpick_twin::{PhysicsConfig, label_removal, label_removal_pinned};
 
-use crate::observed::{Observed, traced_to_removal};
+use crate::observed::{Observed, touch_tol, traced_to_removal};
 use crate::{AssessError, Assessment, Complement, Explanation, StabilityAssessor};
 
 /// Whole walls simulated with nothing removed kept per assessor (a planner asks about many
@@ -71,7 +72,7 @@ impl StabilityAssessor for TwinAssessor {
             let removed: Vec<u32> = o.removed.iter().copied().collect();
             // Boxes the twin cannot hold still with nothing removed, far from the removal, are
             // held where they are; motion not traced to the removal does not count.
-            let tol = 0.005 + 2.0 * c.noise_m;
+            let tol = touch_tol(c.noise_m);
             let null = self.null_run(&o, &cfg);
             let near = o.affected(tol);
             let pinned: Vec<u32> = null.iter().copied().filter(|b| !near.contains(b)).collect();

@@ -3,7 +3,7 @@
 
 use std::collections::{BTreeSet, HashMap};
 
-use stackpick_classify::observed::{near_removal, traced_to_removal};
+use stackpick_classify::observed::{near_removal, touch_tol, traced_to_removal};
 use stackpick_classify::{Assessment, StabilityAssessor};
 use stackpick_schemas::Scene;
 use stackpick_twin::{
@@ -152,7 +152,7 @@ pub(super) fn rehearse_on(
     physics: &PhysicsConfig,
     noise_m: f64,
 ) -> Option<(usize, Vec<u32>)> {
-    let tol = NEAR_TOL_M + 2.0 * noise_m;
+    let tol = touch_tol(noise_m);
     // Boxes the twin moves with nothing removed, over as long as the plan takes, that the plan
     // neither removes nor comes near: held in place, so their fall does not start a collapse the camera
     // would not see.
@@ -185,7 +185,3 @@ pub(super) fn rehearse_on(
         (k, v)
     })
 }
-
-/// Faces this close (plus twice the noise) touch, for what counts as near a removal (m): the
-/// statics assessor's side gap.
-const NEAR_TOL_M: f64 = 0.005;
