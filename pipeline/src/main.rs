@@ -3,7 +3,7 @@
 mod assessors;
 mod cnn;
 mod commands;
-mod ipc;
+mod flow;
 mod live;
 mod output;
 mod plots;
@@ -50,7 +50,7 @@ enum Command {
     #[command(hide = true)]
     BenchPeer(commands::bench_ipc::PeerArgs),
     /// One stage process of `run --processes` (started by the supervisor).
-    Stage(ipc::StageArgs),
+    Stage(flow::nodes::StageArgs),
     /// Recorded frames and orders through the current stages; `--check` compares every
     /// decision with the recording.
     Replay(commands::replay::Args),
@@ -91,7 +91,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => commands::train::run(a),
         Command::Plan(a) => commands::plan::run(a),
         Command::Run(a) => commands::run::run(a),
-        Command::Stage(a) => ipc::run_stage(a),
+        Command::Stage(a) => flow::nodes::run_stage(a),
         Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),

@@ -5,10 +5,132 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::{FaceRect, Plan, Shelf, StepKind};
+use crate::{FaceRect, Plan, Scene, Shelf, StepKind};
 
-/// Version of the event and message layouts; bumped on any change.
-pub const EVENT_SCHEMA_VERSION: u32 = 1;
+/// Version of the event and message layouts; bumped on any change. Version 1 recordings (no
+/// scene in `run_started`, no poses in `rack_step`) still read: the new fields are optional.
+pub const EVENT_SCHEMA_VERSION: u32 = 2;
+
+/// The nodes of the dataflow graph, and who else writes events (`orders`: the order source,
+/// `pipeline`: the supervisor). Spelled in the log as the stage names always were.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum StageId {
+    Orders,
+    Capture,
+    Segment,
+    Complement,
+    Classify,
+    Plan,
+    Execute,
+    /// The rack and its robot (the simulated one, or none for a dry run).
+    #[serde(alias = "rack")]
+    Plant,
+    Pipeline,
+}
+
+impl StageId {
+    /// Every id, in pipeline order.
+    pub const ALL: [StageId; 9] = [
+        StageId::Orders,
+        StageId::Capture,
+        StageId::Segment,
+        StageId::Complement,
+        StageId::Classify,
+        StageId::Plan,
+        StageId::Execute,
+        StageId::Plant,
+        StageId::Pipeline,
+    ];
+
+    /// The name in the log and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StageId::Orders => "orders",
+            StageId::Capture => "capture",
+            StageId::Segment => "segment",
+            StageId::Complement => "complement",
+            StageId::Classify => "classify",
+            StageId::Plan => "plan",
+            StageId::Execute => "execute",
+            StageId::Plant => "plant",
+            StageId::Pipeline => "pipeline",
+        }
+    }
+
+    /// The id named `s` (as [`StageId::as_str`] spells it).
+    pub fn parse(s: &str) -> Option<StageId> {
+        StageId::ALL.into_iter().find(|i| i.as_str() == s)
+    }
+}
+
+impl std::fmt::Display for StageId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Where a frame came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameSource {
+    /// The simulated rack's camera.
+    Sim,
+    /// A folder of images.
+    Dir,
+    /// The frames of a recording.
+    Recording,
+}
+
+impl FrameSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FrameSource::Sim => "sim",
+            FrameSource::Dir => "dir",
+            FrameSource::Recording => "recording",
+        }
+    }
+}
+
+/// What the rack did with a robot command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum AckStatus {
+    /// Carried out.
+    Done,
+    /// Refused: the box is not on the shelf.
+    NoSuchBox,
+    /// Refused: its attempt was given up after a stage crashed (the retry runs).
+    GivenUp,
+    /// Refused: the plan was made from a frame older than the latest one.
+    Stale,
+}
+
+/// Where one box is: its front face's lower-left corner as placed, moved by its centre's
+/// displacement, and its turn about the shelf's depth axis (degrees, counter-clockwise).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct BoxState {
+    pub id: u32,
+    pub x: f64,
+    pub y: f64,
+    pub w: f64,
+    pub h: f64,
+    pub d: f64,
+    pub angle_deg: f64,
+}
+
+/// The camera of a run: enough, with the rack's seed, to draw every frame again.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraSetup {
+    pub width: u32,
+    pub height: u32,
+    pub jitter_m: f64,
+    pub jitter_rad: f64,
+    /// Seed of the pose jitter and the box textures.
+    pub seed: u64,
+}
 
 fn one() -> u32 {
     1
@@ -30,7 +152,7 @@ pub struct Meta {
     /// Sequence numbers of the events it was derived from.
     pub parents: Vec<u64>,
     /// The stage that emitted it.
-    pub stage: String,
+    pub stage: StageId,
 }
 
 /// An order: target boxes by id, or by pixel of the frame ("direct teaching").
@@ -67,6 +189,15 @@ pub enum Body {
         members: Vec<String>,
         planner: String,
         noise_m: f64,
+        /// Where the frames come from.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        source: Option<FrameSource>,
+        /// The simulated rack's wall (its ground truth: the decision side never reads it).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        scene: Option<Scene>,
+        /// The simulated camera.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        camera: Option<CameraSetup>,
     },
     OrderReceived {
         order: Order,
@@ -75,7 +206,7 @@ pub enum Body {
         frame: u64,
         width: u32,
         height: u32,
-        source: String,
+        source: FrameSource,
         /// The calibrated camera of the frame: focal length (px), position (m), yaw, pitch.
         f_px: f64,
         cam_pos: [f64; 3],
@@ -114,29 +245,37 @@ pub enum Body {
     },
     /// A stage process is up and listening.
     StageReady {
-        stage: String,
+        stage: StageId,
         pid: u32,
     },
     /// A stage process died and was started again; its in-flight order is retried.
     StageRestarted {
-        stage: String,
+        stage: StageId,
         status: String,
         retry_attempt: u32,
         /// The order as the retry sends it (targets already picked dropped).
         retry: Order,
     },
-    /// The rack's own record of a robot action (the ground truth's log): what was pulled out
-    /// and what moved; `accepted: false` for a command of a given-up attempt (not executed).
+    /// The rack settled before the first order: where every box is (the ground truth).
+    RackSettled { boxes: Vec<BoxState> },
+    /// The rack's own record of a robot action (the ground truth's log): what was pulled out,
+    /// what moved, and where every box on the shelf is after it; `accepted: false` for a
+    /// command the rack refused (`status` says why; nothing moved).
     RackStep {
         kind: StepKind,
         #[serde(rename = "box")]
         box_id: u32,
         moved: Vec<u32>,
         accepted: bool,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        status: Option<AckStatus>,
+        /// The boxes on the shelf after the step (absent for a dry run, which has no rack).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        boxes: Option<Vec<BoxState>>,
     },
     /// The order failed at a stage; nothing after it ran.
     OrderFailed {
-        stage: String,
+        stage: StageId,
         error: String,
     },
     OrderDone {

@@ -32,7 +32,7 @@ fn default_true() -> bool {
 
 /// One shelf bay with its wall of boxes and the chosen target boxes: one line of a `.jsonl`
 /// scene file. Readers accept (and ignore) extra fields.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Scene {
     /// Always [`SCENE_FORMAT_V1`] for this version.
     pub format: String,
@@ -57,7 +57,7 @@ pub struct Scene {
 
 /// The envelope of a generated wall: `width` × `height` from the shelf's lower-left corner,
 /// rectangular or, with `step`, L-shaped.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Envelope {
     pub width: f64,
     pub height: f64,
@@ -66,14 +66,14 @@ pub struct Envelope {
 }
 
 /// The lower side of an L-shaped envelope: left of `split_x` or right of it, `low_height` tall.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EnvelopeStep {
     pub split_x: f64,
     pub low_height: f64,
     pub low_side: Side,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Side {
     Left,
@@ -93,7 +93,7 @@ pub struct Shelf {
 
 /// One box. `x`, `y` is the lower-left corner of its front face, `w` × `h` the front face,
 /// `d` its depth (along z). `mass` in kg; when absent it is density × volume.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct BoxSpec {
     pub id: u32,
     pub x: f64,

@@ -11,10 +11,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 use serde_json::json;
 use stackpick_schemas::events::{Body, Order};
-use stackpick_schemas::msg::FrameHeader;
+use stackpick_schemas::msg::MsgHeader;
 
 use super::print_json;
-use crate::ipc::{node, slices};
+use crate::flow::iox::{node, slices};
 
 /// CLOCK_MONOTONIC in ns: one clock for every process of the machine.
 pub fn mono_ns() -> u64 {
@@ -22,6 +22,8 @@ pub fn mono_ns() -> u64 {
         tv_sec: 0,
         tv_nsec: 0,
     };
+    #[allow(unsafe_code)]
+    // SAFETY: `ts` is a valid, writable timespec for the call's duration.
     unsafe {
         libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
     }
@@ -55,7 +57,7 @@ pub fn peer(a: PeerArgs) -> Result<()> {
     match a.mode.as_str() {
         "iceoryx2" => {
             let node = node(&a.prefix)?;
-            let sub = slices::<FrameHeader>(&node, "bench", 2)?
+            let sub = slices::<MsgHeader>(&node, "bench", 2)?
                 .subscriber_builder()
                 .create()
                 .map_err(|e| anyhow!("{e:?}"))?;
@@ -65,7 +67,7 @@ pub fn peer(a: PeerArgs) -> Result<()> {
             while lat.len() < a.count && t.elapsed() < Duration::from_secs(60) {
                 if let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     let now = mono_ns();
-                    let sent = s.user_header().msg.stamp_ns;
+                    let sent = s.user_header().stamp_ns;
                     // Touch the frame (first and last byte) as a consumer would.
                     let p = s.payload();
                     std::hint::black_box((p[0], p[p.len() - 1]));
@@ -153,7 +155,7 @@ pub fn ipc(frames: usize, json_out: bool) -> Result<()> {
     // into it), then sent; the hop is send → the peer has it.
     let prefix = format!("spb{}_", std::process::id());
     let node = node(&prefix)?;
-    let publ = slices::<FrameHeader>(&node, "bench", 2)?
+    let publ = slices::<MsgHeader>(&node, "bench", 2)?
         .publisher_builder()
         .initial_max_slice_len(n)
         .create()
@@ -165,20 +167,13 @@ pub fn ipc(frames: usize, json_out: bool) -> Result<()> {
     );
     std::thread::sleep(Duration::from_millis(200));
     for _ in 0..frames {
-        let mut s = publ.loan_slice_uninit(n).map_err(|e| anyhow!("{e:?}"))?;
-        let mut hdr = FrameHeader::default();
-        let s2 = {
-            let p = s.payload_mut();
-            for (d, v) in p.iter_mut().zip(&frame) {
-                d.write(*v);
-            }
-            hdr.width = w;
-            hdr.height = h;
-            hdr.msg.stamp_ns = mono_ns();
-            *s.user_header_mut() = hdr;
-            unsafe { s.assume_init() }
+        let s = publ.loan_slice_uninit(n).map_err(|e| anyhow!("{e:?}"))?;
+        let mut s = s.write_from_slice(&frame);
+        *s.user_header_mut() = MsgHeader {
+            stamp_ns: mono_ns(),
+            ..Default::default()
         };
-        s2.send().map_err(|e| anyhow!("{e:?}"))?;
+        s.send().map_err(|e| anyhow!("{e:?}"))?;
         std::thread::sleep(gap);
     }
     let iox = finish(child)?;
@@ -256,7 +251,7 @@ pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool)
         }
         let cfg_path = dir.path().join(format!("w{k}.toml"));
         std::fs::write(&cfg_path, c.to_toml()?)?;
-        let r = crate::ipc::run_processes(&cfg_path, &c, &c.record.path, None)?;
+        let r = crate::flow::nodes::run_processes(&cfg_path, &c, &c.record.path, None)?;
         let rec = crate::live::record::read(&r.recording)?;
         for o in [1u64, 2] {
             let stamp = |pred: fn(&Body) -> bool| {
@@ -281,7 +276,7 @@ pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool)
         replay_s += t.elapsed().as_secs_f64();
         // What the same orders take at a real rack (10 s per pick, 10 + 10 s per set-aside and
         // its return).
-        for o in crate::live::fold(&rec.events) {
+        for o in crate::flow::state::RunState::fold(&rec.events).orders() {
             physical_s += 10.0 * o.picked.len() as f64 + 20.0 * o.set_aside.len() as f64;
         }
         let first = rec

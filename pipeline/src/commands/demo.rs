@@ -97,19 +97,12 @@ pub fn run(a: Args) -> Result<()> {
         targets: vec![999],
         pixels: vec![],
     });
-    let (out, path) = if a.in_process {
-        run_config(&c, None)?
-    } else {
-        // The supervisor starts the stage processes with the config, so write it down.
-        std::fs::create_dir_all(a.record.parent().unwrap_or(std::path::Path::new(".")))?;
-        let cfg_path = a.record.with_extension("toml");
-        std::fs::write(&cfg_path, c.to_toml()?)?;
-        let r = crate::ipc::run_processes(&cfg_path, &c, &a.record, None)?;
-        (
-            crate::live::fold(&crate::live::record::read(&r.recording)?.events),
-            r.recording,
-        )
-    };
+    // The stage processes read the config, so it is written down (in process too: one way).
+    std::fs::create_dir_all(a.record.parent().unwrap_or(std::path::Path::new(".")))?;
+    let cfg_path = a.record.with_extension("toml");
+    std::fs::write(&cfg_path, c.to_toml()?)?;
+    let (r, out) = run_config(&cfg_path, &c, Some(a.record.clone()), a.in_process, None)?;
+    let path = r.recording;
     if a.json {
         print_json(
             &json!({"orders": out, "recording": path.display().to_string(),

@@ -5,13 +5,14 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde_json::json;
-use stackpick_capture::{CameraConfig, SimRack};
 
 use super::print_json;
-use crate::live::record::{Recorder, read};
-use crate::live::{
-    OrderSummary, RunConfig, Source, build_steps, fold, load_frames, run_in_process, run_started,
-};
+use crate::flow::build::stage_id;
+use crate::flow::nodes::{run_in_process, run_processes};
+use crate::flow::state::{OrderSummary, RunState};
+use crate::flow::supervisor::RunOutcome;
+use crate::live::RunConfig;
+use crate::live::record::read;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -25,10 +26,11 @@ pub struct Args {
     /// iceoryx2 process each (the default: supervised, restarted on a crash).
     #[arg(long)]
     pub in_process: bool,
-    /// Fault injection for tests (processes only): SIGKILL this stage mid-order …
-    #[arg(long, conflicts_with = "in_process")]
+    /// Fault injection for tests: this stage crashes (a process aborts, a thread ends) when
+    /// its input for an order arrives …
+    #[arg(long)]
     pub kill_stage: Option<String>,
-    /// … during this order.
+    /// … for this order (its first attempt).
     #[arg(long, requires = "kill_stage")]
     pub kill_at_order: Option<u64>,
     /// Also stream to rerun: a `.rrd` file to open in the viewer, or the address of a running
@@ -40,59 +42,25 @@ pub struct Args {
     pub json: bool,
 }
 
-/// Runs a config; returns the outcomes and where the recording went.
-pub fn run_config(c: &RunConfig, record: Option<PathBuf>) -> Result<(Vec<OrderSummary>, PathBuf)> {
-    let (source, shelf, friction) = match load_frames(c)? {
-        Some(f) => (
-            Source::Frames {
-                name: f.name,
-                frames: f.frames,
-            },
-            f.shelf,
-            f.friction,
-        ),
-        None => {
-            let scene = c.scene()?;
-            let rack = SimRack::new(
-                &scene,
-                CameraConfig {
-                    width: c.camera.width,
-                    height: c.camera.height,
-                    jitter_m: c.camera.jitter_m,
-                    jitter_rad: c.camera.jitter_rad,
-                },
-                c.rack.camera_seed,
-            );
-            (
-                Source::Sim(Box::new(rack), c.robot.motion()),
-                scene.shelf,
-                scene.friction,
-            )
-        }
-    };
-    let steps = build_steps(
-        &c.stages.segmenter,
-        &c.stages.assessor,
-        &c.stages.members,
-        &c.stages.planner,
-        c.stages.noise_m,
-        shelf,
-        friction,
-    )?;
+/// Runs a config over stage processes (or threads, `in_process`); returns the outcome and the
+/// orders as folded from the recording alone.
+pub fn run_config(
+    config_path: &std::path::Path,
+    c: &RunConfig,
+    record: Option<PathBuf>,
+    in_process: bool,
+    crash: Option<(stackpick_schemas::events::StageId, u64)>,
+) -> Result<(RunOutcome, Vec<OrderSummary>)> {
     let path = record.unwrap_or_else(|| c.record.path.clone());
-    let recorder = Recorder::for_run(&path, c.record.rerun.as_deref())?;
-    let started = run_started(c, shelf, friction);
-    let live = run_in_process(source, steps, started, c.orders.clone(), recorder)?;
+    let r = if in_process {
+        run_in_process(c, &path, crash)?
+    } else {
+        run_processes(config_path, c, &path, crash)?
+    };
     // What is printed comes from the recording alone: the state of an order is a fold over
     // its events.
-    let out = fold(&read(&path)?.events);
-    anyhow::ensure!(
-        out.len() == live.len(),
-        "the recording holds {} orders, the run made {}",
-        out.len(),
-        live.len()
-    );
-    Ok((out, path))
+    let out = RunState::fold(&read(&r.recording)?.events).orders();
+    Ok((r, out))
 }
 
 /// Prints one line per order.
@@ -129,34 +97,20 @@ pub fn run(a: Args) -> Result<()> {
     if a.rerun.is_some() {
         c.record.rerun = a.rerun.clone();
     }
-    let mut restarts = 0;
-    let processes = !a.in_process;
-    let (out, path) = if processes {
-        let path = a.record.clone().unwrap_or_else(|| c.record.path.clone());
-        let chaos = a.kill_stage.clone().map(|stage| crate::ipc::Chaos {
-            stage,
-            order: a.kill_at_order.unwrap_or(1),
-        });
-        let r = crate::ipc::run_processes(&a.config, &c, &path, chaos)?;
-        restarts = r.restarts;
-        if r.interrupted {
-            eprintln!(
-                "stopped by a signal; every stage shut down, the recording is complete up to here"
-            );
-        }
-        (fold(&read(&r.recording)?.events), r.recording)
-    } else {
-        run_config(&c, a.record)?
+    let crash = match &a.kill_stage {
+        Some(name) => Some((stage_id(name)?, a.kill_at_order.unwrap_or(1))),
+        None => None,
     };
+    let (r, out) = run_config(&a.config, &c, a.record.clone(), a.in_process, crash)?;
+    if r.interrupted {
+        eprintln!("stopped by a signal; every stage shut down, the recording is complete up to here");
+    }
     if a.json {
-        print_json(
-            &json!({"orders": out, "recording": path.display().to_string(),
-                           "transport": if processes { "iceoryx2" } else { "crossbeam" },
-                           "restarts": restarts}),
-        );
+        print_json(&json!({"orders": out, "recording": r.recording.display().to_string(),
+                           "transport": r.transport, "restarts": r.restarts}));
     } else {
         print_summary(&out);
-        println!("recording: {}", path.display());
+        println!("recording: {}", r.recording.display());
     }
     Ok(())
 }

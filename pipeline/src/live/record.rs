@@ -13,13 +13,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use crossbeam_channel::Receiver;
 use foxglove::messages::{RawImage, Timestamp};
 use foxglove::{Decode, Encode};
 use image::RgbImage;
 use stackpick_schemas::events::Event;
 
-use super::Record;
 use super::viewer::Viewer;
 
 /// Image topics.
@@ -194,27 +192,9 @@ impl Recorder {
         self.write(IDS_TOPIC, true, seq, ns, &buf)
     }
 
-    /// Writes records until the channel closes, then finalises the file.
-    pub fn run(mut self, rx: Receiver<Record>) -> Result<u64> {
-        for r in rx {
-            match r {
-                Record::Event(e) => self.event(&e)?,
-                Record::Image {
-                    topic,
-                    seq,
-                    stamp_ns,
-                    image,
-                } => self.image(topic, seq, stamp_ns, &image)?,
-                Record::Ids {
-                    seq,
-                    stamp_ns,
-                    width,
-                    height,
-                    ids,
-                } => self.ids(seq, stamp_ns, width, height, &ids)?,
-            }
-        }
-        self.finish()
+    /// Where the finished recording goes.
+    pub fn dest(&self) -> &Path {
+        &self.dest
     }
 
     pub fn finish(mut self) -> Result<u64> {

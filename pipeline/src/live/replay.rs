@@ -3,11 +3,14 @@
 
 use anyhow::{Context, Result, bail};
 use rayon::prelude::*;
+use stackpick_capture::stage::Captured;
 use stackpick_capture::{Camera, Frame};
-use stackpick_schemas::events::{Body, Event, Order};
+use stackpick_schemas::events::{Body, Event, FrameSource, Order, StageId};
+use stackpick_stage::{Ctx, Stage};
 
 use super::record::Recording;
-use super::{Steps, classified_body, segmented_body};
+use crate::flow::build::{DecisionSettings, Decisions};
+use crate::flow::state::RunState;
 
 /// Relative tolerance on numbers when comparing decisions (verdicts, ids and plans compare
 /// exactly): ONNX Runtime may pick other kernels on another CPU.
@@ -90,7 +93,11 @@ pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
 }
 
 /// The decision side as recorded, with the planner and assessor optionally replaced.
-pub fn steps_of(rec: &Recording, planner: Option<&str>, assessor: Option<&str>) -> Result<Steps> {
+pub fn steps_of(
+    rec: &Recording,
+    planner: Option<&str>,
+    assessor: Option<&str>,
+) -> Result<DecisionSettings> {
     let Body::RunStarted {
         shelf,
         friction,
@@ -99,19 +106,23 @@ pub fn steps_of(rec: &Recording, planner: Option<&str>, assessor: Option<&str>) 
         members,
         planner: p,
         noise_m,
+        ..
     } = settings(rec)?
     else {
         unreachable!("settings returns run_started")
     };
-    super::build_steps(
-        segmenter,
-        assessor.unwrap_or(a),
-        members,
-        planner.unwrap_or(p),
-        *noise_m,
-        *shelf,
-        *friction,
-    )
+    let d = DecisionSettings {
+        segmenter: segmenter.clone(),
+        assessor: assessor.unwrap_or(a).to_owned(),
+        members: members.clone(),
+        planner: planner.unwrap_or(p).to_owned(),
+        noise_m: *noise_m,
+        shelf: *shelf,
+        friction: *friction,
+    };
+    // Unknown names fail here, before any order.
+    d.decisions()?;
+    Ok(d)
 }
 
 /// Same decision? Floats within `tol`, everything else exactly.
@@ -210,8 +221,9 @@ fn paths(at: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<S
     }
 }
 
-/// Replays every order of `rec` through `steps`.
-pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
+/// Replays every order of `rec` through the decision stages `settings` make.
+pub fn replay(rec: &Recording, settings: &DecisionSettings) -> Result<ReplayReport> {
+    let state = RunState::fold(&rec.events);
     let orders: Vec<Order> = rec
         .events
         .iter()
@@ -220,10 +232,17 @@ pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
             _ => None,
         })
         .collect();
-    // Orders are independent given their recorded frames: replay them in parallel.
+    // Orders are independent given their recorded frames: replay them in parallel, each
+    // worker with its own stages.
     let parts: Vec<ReplayReport> = orders
         .into_par_iter()
-        .map(|o| replay_order(rec, steps, o))
+        .map_init(
+            || settings.decisions(),
+            |d, o| match d {
+                Ok(d) => replay_order(rec, &state, d, o),
+                Err(e) => Err(anyhow::anyhow!("{e:#}")),
+            },
+        )
         .collect::<Result<_>>()?;
     let mut report = ReplayReport::default();
     for p in parts {
@@ -236,19 +255,24 @@ pub fn replay(rec: &Recording, steps: &Steps) -> Result<ReplayReport> {
 }
 
 /// Replays one order.
-fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayReport> {
+fn replay_order(
+    rec: &Recording,
+    state: &RunState,
+    d: &mut Decisions,
+    order: Order,
+) -> Result<ReplayReport> {
     let mut report = ReplayReport {
         orders: 1,
         ..Default::default()
     };
-    // The latest attempt of the order (earlier ones were given up after a crash).
-    let all: Vec<&Event> = rec
+    // The attempt that counts (earlier ones were given up after a crash).
+    let folded = state.order(order.id);
+    let last = folded.map_or(1, |o| o.attempt);
+    let events: Vec<&Event> = rec
         .events
         .iter()
-        .filter(|e| e.meta.order == order.id)
+        .filter(|e| e.meta.order == order.id && e.meta.attempt == last)
         .collect();
-    let last = all.iter().map(|e| e.meta.attempt).max().unwrap_or(1);
-    let events: Vec<&Event> = all.into_iter().filter(|e| e.meta.attempt == last).collect();
     // A retry sends the order without the targets already picked.
     let order = events
         .iter()
@@ -257,10 +281,7 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
             _ => None,
         })
         .unwrap_or(order);
-    if !events
-        .iter()
-        .any(|e| matches!(e.body, Body::OrderDone { .. } | Body::OrderFailed { .. }))
-    {
+    if !folded.is_some_and(|o| o.finished) {
         report.incomplete_orders.push(order.id);
     }
     let Some((frame_no, cam)) = events.iter().find_map(|e| captured(&e.body)) else {
@@ -288,43 +309,62 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
             image.height()
         );
     }
-    let frame = Frame {
-        seq: frame_no,
-        image: (**image).clone(),
-        instance_ids: rec.ids.get(&frame_no).map(|v| (**v).clone()),
-        camera: cam,
+    let captured = Captured {
+        order: order.clone(),
+        source: FrameSource::Recording,
+        frame: Frame {
+            seq: frame_no,
+            image: (**image).clone(),
+            instance_ids: rec.ids.get(&frame_no).map(|v| (**v).clone()),
+            camera: cam,
+        },
     };
-    let recorded = |pred: fn(&Body) -> bool| events.iter().find(|e| pred(&e.body)).map(|e| &e.body);
-    let failed_at = events.iter().find_map(|e| match &e.body {
-        Body::OrderFailed { stage, error } => Some((stage.clone(), error.clone())),
-        _ => None,
-    });
-    let seg = match steps.segment(&frame, &order) {
+    decide(&mut report, d, &events, rec, &captured);
+    Ok(report)
+}
+
+/// The first event of `events` whose body `pred` picks.
+fn recorded<'a>(events: &[&'a Event], pred: fn(&Body) -> bool) -> Option<&'a Body> {
+    events.iter().find(|e| pred(&e.body)).map(|e| &e.body)
+}
+
+/// Runs the decision stages on one recorded frame and compares each decision (a stage that
+/// fails now is compared as the failure event it would record).
+fn decide(
+    report: &mut ReplayReport,
+    d: &mut Decisions,
+    events: &[&Event],
+    rec: &Recording,
+    captured: &Captured,
+) {
+    let id = captured.order.id;
+    let frame_no = captured.frame.seq;
+    let mut ctx = Ctx {
+        order: id,
+        attempt: 1,
+        robot: None,
+    };
+    let failure = |stage: StageId, error: String| Body::OrderFailed {
+        stage,
+        error,
+    };
+    let seg = match d.segment.process(&mut ctx, captured) {
         Ok(s) => s,
-        Err(f) => {
-            let now = f.body();
-            let rec_fail = failed_at.as_ref().map(|(stage, error)| Body::OrderFailed {
-                stage: stage.clone(),
-                error: error.clone(),
-            });
-            compare(
-                &mut report,
-                order.id,
-                "segment",
-                rec_fail.as_ref(),
-                Some(now),
-            );
-            return Ok(report);
+        Err(e) => {
+            let rec_fail = recorded(events, |b| matches!(b, Body::OrderFailed { .. }));
+            let now = failure(StageId::Segment, e.message);
+            compare(report, id, "segment", rec_fail, Some(now));
+            return;
         }
     };
-    compare(
-        &mut report,
-        order.id,
-        "segment",
-        recorded(|b| matches!(b, Body::Segmented { .. })),
-        Some(segmented_body(&seg)),
-    );
-    let comp = steps.complement(&seg);
+    let [segmented] = &d.segment.events(&seg)[..] else {
+        unreachable!("segment records one event")
+    };
+    let rec_seg = recorded(events, |b| matches!(b, Body::Segmented { .. }));
+    compare(report, id, "segment", rec_seg, Some(segmented.clone()));
+    let Ok(comp) = d.complement.process(&mut ctx, &seg) else {
+        unreachable!("the complement stage does not fail")
+    };
     if let Some(img) = rec.complements.get(&frame_no) {
         report.decisions += 1;
         if **img != comp.image {
@@ -335,7 +375,7 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
                 .count();
             report.diffs.push(Diff {
                 fields: vec![format!("image: {differ} pixels differ")],
-                order: order.id,
+                order: id,
                 stage: "complement".into(),
                 recorded: format!("image {}×{}", img.width(), img.height()),
                 now: format!(
@@ -346,31 +386,21 @@ fn replay_order(rec: &Recording, steps: &Steps, order: Order) -> Result<ReplayRe
             });
         }
     }
-    // A stage that fails now is compared as the failure event it would record.
-    let classified = match steps.classify(&comp) {
-        Ok(a) => classified_body(steps.assessor.name(), &a),
-        Err(f) => f.body(),
+    let rec_cls = recorded(events, |b| matches!(b, Body::Classified { .. }));
+    let cls = match d.classify.process(&mut ctx, &comp) {
+        Ok(c) => c,
+        Err(e) => {
+            let now = failure(StageId::Classify, e.message);
+            compare(report, id, "classify", rec_cls, Some(now));
+            return;
+        }
     };
-    compare(
-        &mut report,
-        order.id,
-        "classify",
-        recorded(|b| matches!(b, Body::Classified { .. })),
-        Some(classified),
-    );
-    let planned = match steps.plan(&seg) {
-        Ok(p) => Body::Planned {
-            frame: frame_no,
-            plan: p,
-        },
-        Err(f) => f.body(),
+    let now = d.classify.events(&cls).into_iter().next();
+    compare(report, id, "classify", rec_cls, now);
+    let planned = match d.plan.process(&mut ctx, &cls) {
+        Ok(p) => d.plan.events(&p).into_iter().next(),
+        Err(e) => Some(failure(StageId::Plan, e.message)),
     };
-    compare(
-        &mut report,
-        order.id,
-        "plan",
-        recorded(|b| matches!(b, Body::Planned { .. })),
-        Some(planned),
-    );
-    Ok(report)
+    let rec_plan = recorded(events, |b| matches!(b, Body::Planned { .. }));
+    compare(report, id, "plan", rec_plan, planned);
 }

@@ -368,12 +368,13 @@ fn summary(e: &Event) -> String {
         Body::RunStarted {
             assessor, planner, ..
         } => format!("run started: assessor {assessor}, planner {planner}"),
+        Body::RackSettled { boxes } => format!("rack settled: {} boxes", boxes.len()),
         Body::OrderReceived { order } => format!(
             "order {o} received: targets {:?} pixels {:?}",
             order.targets, order.pixels
         ),
         Body::FrameCaptured { frame, source, .. } => {
-            format!("order {o}: frame {frame} captured ({source})")
+            format!("order {o}: frame {frame} captured ({})", source.as_str())
         }
         Body::Segmented {
             faces,
@@ -427,6 +428,7 @@ fn summary(e: &Event) -> String {
             box_id,
             moved,
             accepted,
+            ..
         } => format!(
             "rack: {kind:?} box {box_id} {}{}",
             if *accepted { "done" } else { "refused" },

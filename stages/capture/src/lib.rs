@@ -9,7 +9,10 @@
 //!   the same world ([`SimRack::remove`]).
 //! - [`read_dir_frames`] — frames from a folder of PNG images.
 //!
-//! Frames from a recording are read by the pipeline (it owns MCAP).
+//! Frames from a recording are read by the pipeline (it owns MCAP). [`stage::Capture`] is the
+//! capture node of the dataflow graph.
+
+pub mod stage;
 
 use std::path::{Path, PathBuf};
 
@@ -221,6 +224,29 @@ impl SimRack {
             .collect()
     }
 
+    /// Every box on the shelf now: where it was placed, moved by its centre's displacement,
+    /// and its turn about the depth axis.
+    pub fn box_states(&self) -> Vec<stackpick_schemas::events::BoxState> {
+        let spawn: std::collections::HashMap<u32, BoxPose> = self.spawn.iter().copied().collect();
+        self.twin
+            .poses()
+            .into_iter()
+            .filter_map(|(id, now)| {
+                let b = self.scene.boxes.iter().find(|b| b.id == id)?;
+                let s = spawn.get(&id)?;
+                Some(stackpick_schemas::events::BoxState {
+                    id,
+                    x: b.x + now.centre[0] - s.centre[0],
+                    y: b.y + now.centre[1] - s.centre[1],
+                    w: b.w,
+                    h: b.h,
+                    d: b.d,
+                    angle_deg: turn_about_z_deg(s.rotation, now.rotation),
+                })
+            })
+            .collect()
+    }
+
     /// The robot pulls box `id` out; the world runs `simulate_s` and reports what moved.
     pub fn remove(&mut self, id: u32) -> Option<RemovalOutcome> {
         if !self.twin.box_ids().contains(&id) {
@@ -279,6 +305,23 @@ impl SimRack {
             camera,
         }
     }
+}
+
+/// The turn from rotation `a` to rotation `b` about the z axis (degrees, counter-clockwise seen
+/// from the aisle), of unit quaternions `[x, y, z, w]`.
+fn turn_about_z_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
+    // r = b · a⁻¹; the z turn of r is 2·atan2(r_z, r_w) (exact for a turn about z alone).
+    let [ax, ay, az, aw] = [-a[0], -a[1], -a[2], a[3]];
+    let [bx, by, bz, bw] = b;
+    let rz = bw * az + bx * ay - by * ax + bz * aw;
+    let rw = bw * aw - bx * ax - by * ay - bz * az;
+    let mut deg = 2.0 * rz.atan2(rw).to_degrees();
+    if deg > 180.0 {
+        deg -= 360.0;
+    } else if deg < -180.0 {
+        deg += 360.0;
+    }
+    deg
 }
 
 /// The camera of frame `seq`: the nominal pose for the shelf plus a seeded jitter.

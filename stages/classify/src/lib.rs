@@ -10,10 +10,13 @@
 //!   problem;
 //! - [`twin::TwinAssessor`] — the removal simulated in the rapier twin;
 //! - [`ensemble::Ensemble`] — the decision policy over several assessors.
+//!
+//! [`stage::Classify`] is the classify node of the dataflow graph.
 
 pub mod cnn;
 pub mod ensemble;
 pub mod observed;
+pub mod stage;
 pub mod statics;
 pub mod twin;
 
@@ -41,7 +44,7 @@ pub struct Complement {
 }
 
 /// An assessor's answer.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct Assessment {
     /// Probability that the complement stands.
     pub p_stable: f64,
@@ -50,7 +53,7 @@ pub struct Assessment {
 }
 
 /// Why an assessor calls a complement unstable (or what it found).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct Explanation {
     /// Boxes that would move (twin) or cannot be balanced (statics), ascending.
     pub boxes: Vec<u32>,

@@ -9,7 +9,10 @@
 //! from a palette of kraft, white and printed cartons, fibre noise, packing tape, a shipping
 //! label — chosen from `style_seed` and the box id, so colour says nothing about stability.
 //!
-//! Training images and live input both come through this one function.
+//! Training images and live input both come through this one function. [`stage::Complement`]
+//! is the complement node of the dataflow graph.
+
+pub mod stage;
 
 use image::{Rgb, RgbImage, imageops};
 use rand::{Rng, SeedableRng};

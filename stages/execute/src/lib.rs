@@ -1,13 +1,16 @@
-//! The execute stage: carries out a plan through a [`Robot`], one step at a time.
+//! The execute stage: carries out a plan through a [`Robot`], one step at a time, and stops at
+//! the first step after which boxes moved.
 //!
-//! A real robot driver implements [`Robot`]; [`SimRobot`] acts on the simulated rack. The stage
-//! refuses a plan made from an observation older than the latest one (the wall may have
-//! changed since), and stops at the first step after which boxes moved.
+//! [`stage::Execute`] is the execute node of the dataflow graph: its robot is a link to the
+//! plant node ([`plant::Plant`]: the rack and its robot, simulated, or none for a dry run),
+//! which refuses a step of a plan made from a frame older than the latest one (the wall may
+//! have changed since) or of an attempt given up after a crash.
 
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+pub mod plant;
+pub mod stage;
 
-use stackpick_capture::SimRack;
+use std::time::Duration;
+
 use stackpick_schemas::{Plan, StepKind};
 
 /// What one robot action did, as the robot (or the rack's sensors) report it.
@@ -86,43 +89,6 @@ impl Motion {
     }
 }
 
-/// A simulated robot on a simulated rack.
-pub struct SimRobot {
-    pub rack: Arc<Mutex<SimRack>>,
-    pub motion: Motion,
-}
-
-impl SimRobot {
-    fn take(&mut self, kind: StepKind, id: u32) -> Result<StepDone, ExecuteError> {
-        let start = Instant::now();
-        let o = {
-            let mut rack = self
-                .rack
-                .lock()
-                .map_err(|_| ExecuteError::Robot("the rack's lock is poisoned".into()))?;
-            rack.remove(id).ok_or(ExecuteError::NoSuchBox(id))?
-        };
-        // The motion ends no sooner than its modelled time (the physics ran inside it).
-        if let Some(rest) = self.motion.duration(kind).checked_sub(start.elapsed()) {
-            std::thread::sleep(rest);
-        }
-        Ok(StepDone {
-            kind,
-            box_id: id,
-            moved: o.moved,
-        })
-    }
-}
-
-impl Robot for SimRobot {
-    fn set_aside(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
-        self.take(StepKind::SetAside, id)
-    }
-    fn pick(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
-        self.take(StepKind::Pick, id)
-    }
-}
-
 /// Outcome of executing one plan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Executed {
@@ -166,27 +132,6 @@ pub fn execute(
         steps,
         collapsed_at,
     })
-}
-
-/// No robot: for frames from a folder or a recording, where nothing can be moved. Every step
-/// is accepted and reported as moving nothing.
-pub struct DryRun;
-
-impl Robot for DryRun {
-    fn set_aside(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
-        Ok(StepDone {
-            kind: StepKind::SetAside,
-            box_id: id,
-            moved: vec![],
-        })
-    }
-    fn pick(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
-        Ok(StepDone {
-            kind: StepKind::Pick,
-            box_id: id,
-            moved: vec![],
-        })
-    }
 }
 
 #[cfg(test)]

@@ -20,6 +20,7 @@
 mod graph_g;
 mod min;
 mod paper;
+pub mod stage;
 
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
@@ -63,6 +64,19 @@ pub trait Planner: Send + Sync {
     /// Name as used on the command line.
     fn name(&self) -> &str;
     fn plan(&self, wall: &Wall, targets: &[u32]) -> Result<Plan, PlanError>;
+
+    /// As [`Planner::plan`], with the classify stage's verdict on the wall without exactly the
+    /// targets already known (`given`): planners that would ask the assessor about that wall
+    /// use it instead.
+    fn plan_given(
+        &self,
+        wall: &Wall,
+        targets: &[u32],
+        given: Option<&stackpick_classify::Assessment>,
+    ) -> Result<Plan, PlanError> {
+        let _ = given;
+        self.plan(wall, targets)
+    }
 }
 
 /// Names of the planners, as on the command line.

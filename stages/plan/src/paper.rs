@@ -3,7 +3,7 @@
 use std::collections::BTreeSet;
 use std::sync::Arc;
 
-use stackpick_classify::StabilityAssessor;
+use stackpick_classify::{Assessment, StabilityAssessor};
 use stackpick_schemas::{Plan, PlanStep, StepKind};
 
 use crate::{
@@ -22,7 +22,17 @@ impl Planner for Paper {
     }
 
     fn plan(&self, wall: &Wall, targets: &[u32]) -> Result<Plan, PlanError> {
+        self.plan_given(wall, targets, None)
+    }
+
+    fn plan_given(
+        &self,
+        wall: &Wall,
+        targets: &[u32],
+        given: Option<&Assessment>,
+    ) -> Result<Plan, PlanError> {
         let targets = check_targets(wall, targets)?;
+        let all: BTreeSet<u32> = targets.iter().copied().collect();
         let g = support_graph(wall);
         let mut removed: BTreeSet<u32> = BTreeSet::new();
         let mut steps = Vec::new();
@@ -31,7 +41,10 @@ impl Planner for Paper {
         for t in top_down(wall, targets.iter().copied()) {
             let mut without = removed.clone();
             without.insert(t);
-            let a = assess_without(self.assessor.as_ref(), wall, &without)?;
+            let a = match given {
+                Some(a) if without == all => a.clone(),
+                _ => assess_without(self.assessor.as_ref(), wall, &without)?,
+            };
             assessments += 1;
             if a.stable {
                 parts.push(format!("target {t}: complement stable, picked directly"));

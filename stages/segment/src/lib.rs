@@ -6,6 +6,11 @@
 //! is the next issue. A face's shelf rectangle is its pixel box mapped onto the front plane
 //! through the calibrated camera, so it carries the pixel quantisation (~2.5 mm at rack
 //! distance) like a real segmenter's output would.
+//!
+//! [`stage::Segment`] is the segment node of the dataflow graph: it also resolves the order's
+//! targets (ids checked against the faces seen, pixels to the box they show).
+
+pub mod stage;
 
 use stackpick_capture::Frame;
 use stackpick_schemas::FaceRect;

@@ -10,7 +10,7 @@ mod subsets;
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
-use stackpick_classify::StabilityAssessor;
+use stackpick_classify::{Assessment, StabilityAssessor};
 use stackpick_schemas::{Plan, PlanStep, StepKind};
 use stackpick_twin::{PhysicsConfig, Support, SupportGraph};
 
@@ -309,6 +309,15 @@ impl Planner for Min {
     }
 
     fn plan(&self, wall: &Wall, targets: &[u32]) -> Result<Plan, PlanError> {
+        self.plan_given(wall, targets, None)
+    }
+
+    fn plan_given(
+        &self,
+        wall: &Wall,
+        targets: &[u32],
+        given: Option<&Assessment>,
+    ) -> Result<Plan, PlanError> {
         let targets = check_targets(wall, targets)?;
         let scene = rebuilt(wall);
         let g = SupportGraph::from_scene(&scene);
@@ -324,6 +333,11 @@ impl Planner for Min {
             physics: self.rehearsal_physics(),
             rehearsed: HashMap::new(),
             max_rehearsals: self.cfg.max_rehearsals,
+            given: given.map(|a| {
+                let mut k = targets.clone();
+                k.sort_unstable();
+                (k, a.clone())
+            }),
         };
         let mut how = Vec::new();
         let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;

@@ -35,6 +35,9 @@ pub(super) struct Search<'a> {
     pub(super) physics: PhysicsConfig,
     pub(super) rehearsed: HashMap<Vec<u32>, Option<(usize, Vec<u32>)>>,
     pub(super) max_rehearsals: usize,
+    /// The classify stage's verdict on the wall without exactly the targets (sorted), used in
+    /// place of asking the assessor again.
+    pub(super) given: Option<(Vec<u32>, Assessment)>,
 }
 
 impl Search<'_> {
@@ -46,7 +49,10 @@ impl Search<'_> {
         if self.memo.len() >= self.budget {
             return Ok(None);
         }
-        let a = assess_without(self.assessor, self.wall, removed)?;
+        let a = match &self.given {
+            Some((k, a)) if *k == key => a.clone(),
+            _ => assess_without(self.assessor, self.wall, removed)?,
+        };
         self.memo.insert(key, a.clone());
         Ok(Some(a))
     }

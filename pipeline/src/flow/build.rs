@@ -1,0 +1,283 @@
+//! Building a node from the run's config: each process (or thread) builds its own stage only.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use stackpick_capture::CameraConfig;
+use stackpick_capture::stage::{Capture, Pictures};
+use stackpick_classify::StabilityAssessor;
+use stackpick_classify::stage::Classify;
+use stackpick_complement::RenderConfig;
+use stackpick_complement::stage::Complement;
+use stackpick_execute::stage::Execute;
+use stackpick_plan::stage::Plan;
+use stackpick_schemas::Shelf;
+use stackpick_schemas::events::{FrameSource, StageId};
+use stackpick_segment::Segmenter;
+use stackpick_segment::stage::Segment;
+
+use super::node::{Link, Node, Runnable};
+use super::transport::Transport;
+use crate::live::{RunConfig, decision_context, load_frames};
+
+/// What every node of a run is built from.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    pub cfg: RunConfig,
+    /// The shelf and friction the decisions assume.
+    pub shelf: Shelf,
+    pub friction: f64,
+    /// Start of the run (ns since the UNIX epoch), for the events' stamps.
+    pub epoch_ns: u64,
+    /// Fault injection: this node crashes when its input for this order arrives.
+    pub crash: Option<(StageId, u64)>,
+}
+
+impl Setup {
+    pub fn new(cfg: RunConfig, epoch_ns: u64, crash: Option<(StageId, u64)>) -> Result<Self> {
+        let (shelf, friction) = decision_context(&cfg)?;
+        Ok(Self {
+            cfg,
+            shelf,
+            friction,
+            epoch_ns,
+            crash,
+        })
+    }
+
+    /// The simulated camera's settings.
+    pub fn camera(&self) -> CameraConfig {
+        let c = &self.cfg.camera;
+        CameraConfig {
+            width: c.width,
+            height: c.height,
+            jitter_m: c.jitter_m,
+            jitter_rad: c.jitter_rad,
+        }
+    }
+
+    fn crash_of(&self, id: StageId) -> Option<u64> {
+        self.crash.filter(|c| c.0 == id).map(|c| c.1)
+    }
+}
+
+/// The segmenter called `name`.
+pub fn segmenter(name: &str) -> Result<Segmenter> {
+    match name {
+        "sim-truth" => Ok(Segmenter::SimTruth),
+        other => bail!(
+            "unknown segmenter {other:?} (only `sim-truth`, a test oracle, exists yet)"
+        ),
+    }
+}
+
+/// The assessor called `name` (with its ensemble's members).
+pub fn assessor(name: &str, members: &[String]) -> Result<Arc<dyn StabilityAssessor>> {
+    Ok(Arc::from(crate::assessors::make(
+        name,
+        None,
+        members,
+        stackpick_classify::ensemble::Policy::Unanimous,
+    )?))
+}
+
+/// The decision stages, as replay runs them (and as the nodes of a run are made).
+pub struct Decisions {
+    pub segment: Segment,
+    pub complement: Complement,
+    pub classify: Classify,
+    pub plan: Plan,
+}
+
+/// The settings the decision stages are made from (a config's, or a recording's).
+#[derive(Debug, Clone)]
+pub struct DecisionSettings {
+    pub segmenter: String,
+    pub assessor: String,
+    pub members: Vec<String>,
+    pub planner: String,
+    pub noise_m: f64,
+    pub shelf: Shelf,
+    pub friction: f64,
+}
+
+impl DecisionSettings {
+    pub fn of(s: &Setup) -> Self {
+        let st = &s.cfg.stages;
+        Self {
+            segmenter: st.segmenter.clone(),
+            assessor: st.assessor.clone(),
+            members: st.members.clone(),
+            planner: st.planner.clone(),
+            noise_m: st.noise_m,
+            shelf: s.shelf,
+            friction: s.friction,
+        }
+    }
+
+    fn classify(&self) -> Result<Classify> {
+        Ok(Classify {
+            assessor: assessor(&self.assessor, &self.members)?,
+            shelf: self.shelf,
+            friction: self.friction,
+            noise_m: self.noise_m,
+        })
+    }
+
+    fn plan(&self) -> Result<Plan> {
+        let a = assessor(&self.assessor, &self.members)?;
+        let Some(planner) = stackpick_plan::planner(&self.planner, a, Default::default()) else {
+            bail!(
+                "unknown planner {:?}; choose one of {:?}",
+                self.planner,
+                stackpick_plan::PLANNERS
+            );
+        };
+        Ok(Plan {
+            planner,
+            shelf: self.shelf,
+            friction: self.friction,
+            noise_m: self.noise_m,
+        })
+    }
+
+    /// All four decision stages.
+    pub fn decisions(&self) -> Result<Decisions> {
+        Ok(Decisions {
+            segment: Segment {
+                segmenter: segmenter(&self.segmenter)?,
+            },
+            complement: Complement {
+                render: RenderConfig::default(),
+            },
+            classify: self.classify()?,
+            plan: self.plan()?,
+        })
+    }
+}
+
+/// The capture stage of a run: the simulated camera, or the frames of a folder or recording.
+pub fn capture(s: &Setup) -> Result<Capture> {
+    let pictures = match load_frames(&s.cfg)? {
+        Some(l) => Pictures::Loaded {
+            source: l.source,
+            frames: l.frames,
+        },
+        None => Pictures::Sim {
+            camera: s.camera(),
+            seed: s.cfg.rack.camera_seed,
+        },
+    };
+    Ok(Capture { pictures })
+}
+
+/// The frame source of a run.
+pub fn frame_source(cfg: &RunConfig) -> FrameSource {
+    match cfg.rack.source.as_str() {
+        "dir" => FrameSource::Dir,
+        "recording" => FrameSource::Recording,
+        _ => FrameSource::Sim,
+    }
+}
+
+/// Longest execute waits for the robot's reply to one command.
+fn reply_timeout(cfg: &RunConfig) -> Duration {
+    let m = cfg.robot.motion();
+    let longest = m
+        .duration(stackpick_schemas::StepKind::Pick)
+        .max(m.duration(stackpick_schemas::StepKind::SetAside));
+    Duration::from_secs(30) + longest
+}
+
+fn boxed<S, T>(node: Node<S, T>, crash: Option<u64>) -> Box<dyn Runnable<T>>
+where
+    S: stackpick_stage::Stage,
+    S::In: super::wire::Wire,
+    S::Out: super::wire::Wire,
+    T: Transport + 'static,
+{
+    Box::new(node.crash_at(crash))
+}
+
+/// Node `id` of the run, over `bus`: only its own stage is built.
+pub fn node<T: Transport + 'static>(
+    id: StageId,
+    s: &Setup,
+    bus: &T,
+) -> Result<Box<dyn Runnable<T>>> {
+    let d = DecisionSettings::of(s);
+    let (e, crash) = (s.epoch_ns, s.crash_of(id));
+    let built = match id {
+        StageId::Capture => boxed(Node::new(capture(s)?, bus, e, None)?, crash),
+        StageId::Segment => {
+            let stage = Segment {
+                segmenter: segmenter(&d.segmenter)?,
+            };
+            boxed(Node::new(stage, bus, e, None)?, crash)
+        }
+        StageId::Complement => {
+            let stage = Complement {
+                render: RenderConfig::default(),
+            };
+            boxed(Node::new(stage, bus, e, None)?, crash)
+        }
+        StageId::Classify => boxed(Node::new(d.classify()?, bus, e, None)?, crash),
+        StageId::Plan => boxed(Node::new(d.plan()?, bus, e, None)?, crash),
+        StageId::Execute => {
+            let link = Link::new(bus, reply_timeout(&s.cfg))?;
+            boxed(Node::new(Execute, bus, e, Some(link))?, crash)
+        }
+        StageId::Plant | StageId::Orders | StageId::Pipeline => {
+            bail!("{id} is not a node the supervisor starts")
+        }
+    };
+    Ok(built)
+}
+
+/// Node `name` by its name on the command line.
+pub fn stage_id(name: &str) -> Result<StageId> {
+    let ids: Vec<&str> = super::supervised().map(StageId::as_str).collect();
+    StageId::parse(name)
+        .filter(|id| super::supervised().any(|s| s == *id))
+        .with_context(|| format!("unknown stage {name:?}; the stages are {ids:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::wire::Wire;
+    use super::super::{GRAPH, Topic};
+    use super::*;
+    use stackpick_execute::plant::Plant as PlantStage;
+    use stackpick_stage::Stage;
+
+    fn topics<S: Stage>() -> (StageId, Topic, Topic)
+    where
+        S::In: Wire,
+        S::Out: Wire,
+    {
+        (S::ID, <S::In as Wire>::TOPIC, <S::Out as Wire>::TOPIC)
+    }
+
+    /// The graph declaration says what the stages' types say: every edge carries the type its
+    /// writer makes and its reader takes.
+    #[test]
+    fn the_graph_declaration_matches_the_stage_types() {
+        let typed = [
+            topics::<Capture>(),
+            topics::<Segment>(),
+            topics::<Complement>(),
+            topics::<Classify>(),
+            topics::<Plan>(),
+            topics::<Execute>(),
+            topics::<PlantStage>(),
+        ];
+        let declared: Vec<(StageId, Topic, Topic)> =
+            GRAPH.iter().map(|n| (n.id, n.input, n.output)).collect();
+        assert_eq!(declared, typed.to_vec());
+        // A chain: each decision node reads what the one before it writes.
+        for w in GRAPH[..6].windows(2) {
+            assert_eq!(w[0].output, w[1].input, "{:?} → {:?}", w[0].id, w[1].id);
+        }
+    }
+}

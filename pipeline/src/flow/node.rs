@@ -1,0 +1,321 @@
+//! The one drive loop: a [`Node`] receives its stage's input, calls
+//! [`Stage::process`](stackpick_stage::Stage::process), records the stage's events and sends
+//! its output, the same under both transports. The event clock is here too.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Result, anyhow};
+use stackpick_execute::plant::PlantStep;
+use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, StageId};
+use stackpick_schemas::msg::{MsgHeader, RobotCommand, RobotReply};
+use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
+
+use super::transport::{Publisher, Subscriber, Transport, header};
+use super::wire::Wire;
+
+/// Longest a node sleeps without a wake-up (it then looks at its inputs anyway).
+pub const IDLE: Duration = Duration::from_millis(20);
+
+/// Nanoseconds since the UNIX epoch.
+pub fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Event sequence numbers and stamps of one node: stamps from the run's epoch, sequence
+/// numbers the stamp with the node's index in its low bits (unique across nodes, processes
+/// and threads, and in causal order: an event is stamped before what it caused is sent).
+pub struct Clock {
+    epoch_ns: u64,
+    index: u64,
+    last: u64,
+}
+
+impl Clock {
+    pub fn new(epoch_ns: u64, id: StageId) -> Self {
+        let index = StageId::ALL.iter().position(|s| *s == id).unwrap_or(0) as u64;
+        Self {
+            epoch_ns,
+            index,
+            last: 0,
+        }
+    }
+
+    /// A new (sequence number, stamp).
+    pub fn tick(&mut self) -> (u64, u64) {
+        let stamp = unix_ns().saturating_sub(self.epoch_ns);
+        let mut seq = (stamp << 4) | self.index;
+        if seq <= self.last {
+            seq = self.last + 16;
+        }
+        self.last = seq;
+        (seq, stamp)
+    }
+
+    /// An event of `stage` for attempt `attempt` of `order`, derived from event `parent`.
+    pub fn event(
+        &mut self,
+        stage: StageId,
+        (order, attempt): (u64, u32),
+        parent: u64,
+        body: Body,
+    ) -> Event {
+        let (seq, stamp_ns) = self.tick();
+        Event {
+            meta: Meta {
+                schema_version: EVENT_SCHEMA_VERSION,
+                seq,
+                stamp_ns,
+                order,
+                attempt,
+                parents: if parent == 0 { vec![] } else { vec![parent] },
+                stage,
+            },
+            body,
+        }
+    }
+}
+
+/// The fault injection of a test run: the node crashes when its input for `order` (first
+/// attempt) arrives, before it does anything with it — a deterministic point, so nothing of
+/// that attempt was sent on.
+#[derive(Debug)]
+pub struct Crash {
+    pub order: u64,
+}
+
+impl std::fmt::Display for Crash {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "crashed on purpose at order {} (fault injection)", self.order)
+    }
+}
+
+impl std::error::Error for Crash {}
+
+/// Execute's link to the plant over the transport.
+pub struct Link<T: Transport> {
+    cmd: T::Pub<RobotCommand>,
+    ack: T::Sub<PlantStep>,
+    /// Longest wait for a reply (the longest motion and then some).
+    timeout: Duration,
+}
+
+impl<T: Transport> Link<T> {
+    pub fn new(bus: &T, timeout: Duration) -> Result<Self> {
+        Ok(Self {
+            cmd: bus.publisher()?,
+            ack: bus.subscriber()?,
+            timeout,
+        })
+    }
+}
+
+/// The link bound to the order at hand.
+struct Bound<'a, T: Transport> {
+    link: &'a Link<T>,
+    bus: &'a T,
+    h: MsgHeader,
+}
+
+impl<T: Transport> RobotLink for Bound<'_, T> {
+    fn act(&mut self, command: RobotCommand) -> Result<RobotReply, StageError> {
+        let h = self.h;
+        self.link
+            .cmd
+            .send(h, Arc::new(command))
+            .map_err(|e| StageError::new(format!("{e:#}")))?;
+        let t = Instant::now();
+        while t.elapsed() < self.link.timeout {
+            if !self.bus.wait(IDLE) {
+                return Err(StageError::new("robot: shutting down"));
+            }
+            while let Some((a, step)) = self
+                .link
+                .ack
+                .try_recv()
+                .map_err(|e| StageError::new(format!("{e:#}")))?
+            {
+                let step = step.map_err(|e| StageError::new(e.to_string()))?;
+                if a.order == h.order && a.attempt == h.attempt && step.reply.command == command {
+                    return Ok(step.reply.clone());
+                }
+            }
+        }
+        Err(StageError::new(format!(
+            "robot: no reply for box {} in {:.0} s",
+            command.box_id,
+            self.link.timeout.as_secs_f64()
+        )))
+    }
+}
+
+/// A node of the graph over transport `T`.
+pub struct Node<S: Stage, T: Transport>
+where
+    S::In: Wire,
+    S::Out: Wire,
+{
+    pub stage: S,
+    input: T::Sub<S::In>,
+    output: T::Pub<S::Out>,
+    events: T::Pub<Event>,
+    clock: Clock,
+    link: Option<Link<T>>,
+    /// Outputs made but not yet due (a robot's motion under way), with their input's header.
+    pending: VecDeque<(Instant, MsgHeader, S::Out)>,
+    crash_at: Option<u64>,
+}
+
+/// A node with its stage type erased: what the drive loop runs.
+pub trait Runnable<T: Transport> {
+    fn id(&self) -> StageId;
+    /// Says the node is up (`stage_ready`).
+    fn ready(&mut self) -> Result<()>;
+    /// Handles one input, or sends an output that fell due; false when there was nothing.
+    fn poll(&mut self, bus: &T) -> Result<bool>;
+}
+
+impl<S: Stage, T: Transport> Node<S, T>
+where
+    S::In: Wire,
+    S::Out: Wire,
+{
+    pub fn new(stage: S, bus: &T, epoch_ns: u64, link: Option<Link<T>>) -> Result<Self> {
+        Ok(Self {
+            stage,
+            input: bus.subscriber()?,
+            output: bus.publisher()?,
+            events: bus.publisher()?,
+            clock: Clock::new(epoch_ns, S::ID),
+            link,
+            pending: VecDeque::new(),
+            crash_at: None,
+        })
+    }
+
+    /// Crash when the input of `order` arrives (fault injection for tests).
+    pub fn crash_at(mut self, order: Option<u64>) -> Self {
+        self.crash_at = order;
+        self
+    }
+
+    /// When the next pending output falls due.
+    pub fn next_due(&self) -> Option<Instant> {
+        self.pending.iter().map(|p| p.0).min()
+    }
+
+    /// Sends every pending output now (a stop cut the motions short; what the rack did is
+    /// still recorded).
+    pub fn flush(&mut self) -> Result<()> {
+        while let Some((_, h, out)) = self.pending.pop_front() {
+            self.finish(h, out)?;
+        }
+        Ok(())
+    }
+
+    fn emit(&mut self, key: (u64, u32), parent: u64, body: Body) -> Result<u64> {
+        let e = self.clock.event(S::ID, key, parent, body);
+        let seq = e.meta.seq;
+        let h = header(key.0, key.1, seq, e.meta.stamp_ns, parent);
+        self.events.send(h, Arc::new(e))?;
+        Ok(seq)
+    }
+
+    /// Records the output's events and sends it on.
+    fn finish(&mut self, h: MsgHeader, out: S::Out) -> Result<()> {
+        let key = (h.order, h.attempt);
+        let mut parent = h.seq;
+        for body in self.stage.events(&out) {
+            parent = self.emit(key, parent, body)?;
+        }
+        let (_, stamp) = self.clock.tick();
+        let oh = header(key.0, key.1, parent, stamp, h.seq);
+        self.output.send(oh, Arc::new(out))
+    }
+
+    fn handle(&mut self, bus: &T, h: MsgHeader, input: &S::In) -> Result<()> {
+        let key = (h.order, h.attempt);
+        if self.crash_at == Some(h.order) && h.attempt == 1 {
+            return Err(anyhow!(Crash { order: h.order }));
+        }
+        let mut bound = self.link.as_ref().map(|link| Bound { link, bus, h });
+        let mut ctx = Ctx {
+            order: h.order,
+            attempt: h.attempt,
+            robot: bound.as_mut().map(|b| b as &mut dyn RobotLink),
+        };
+        match self.stage.process(&mut ctx, input) {
+            Ok(out) => {
+                let due = self.stage.due_after(&out);
+                if due.is_zero() {
+                    self.finish(h, out)
+                } else {
+                    self.pending.push_back((Instant::now() + due, h, out));
+                    Ok(())
+                }
+            }
+            Err(e) => {
+                let body = Body::OrderFailed {
+                    stage: S::ID,
+                    error: e.message,
+                };
+                self.emit(key, h.seq, body).map(|_| ())
+            }
+        }
+    }
+}
+
+impl<S: Stage, T: Transport> Runnable<T> for Node<S, T>
+where
+    S::In: Wire,
+    S::Out: Wire,
+{
+    fn id(&self) -> StageId {
+        S::ID
+    }
+
+    fn ready(&mut self) -> Result<()> {
+        let body = Body::StageReady {
+            stage: S::ID,
+            pid: std::process::id(),
+        };
+        self.emit((0, 0), 0, body).map(|_| ())
+    }
+
+    fn poll(&mut self, bus: &T) -> Result<bool> {
+        let now = Instant::now();
+        if let Some(k) = self.pending.iter().position(|p| p.0 <= now) {
+            let (_, h, out) = self.pending.remove(k).expect("a pending output");
+            self.finish(h, out)?;
+            return Ok(true);
+        }
+        let Some((h, input)) = self.input.try_recv()? else {
+            return Ok(false);
+        };
+        match input {
+            Ok(input) => self.handle(bus, h, &input)?,
+            Err(e) => {
+                let body = Body::OrderFailed {
+                    stage: S::ID,
+                    error: e.to_string(),
+                };
+                self.emit((h.order, h.attempt), h.seq, body)?;
+            }
+        }
+        Ok(true)
+    }
+}
+
+/// The drive loop of a node of its own (a process or a thread): up, then every input as it
+/// comes, until asked to stop.
+pub fn drive<T: Transport>(node: &mut dyn Runnable<T>, bus: &T) -> Result<()> {
+    node.ready()?;
+    while bus.wait(IDLE) {
+        while node.poll(bus)? {}
+    }
+    Ok(())
+}

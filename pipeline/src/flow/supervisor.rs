@@ -1,0 +1,315 @@
+//! The one supervisor, over either transport: it owns the plant (the rack's ground truth, so
+//! no stage crash loses it) and the recorder, starts the nodes ([`Nodes`]: processes or
+//! threads), sends each order's shots, restarts a node that died and retries its order (the
+//! targets already picked left out), and records every event, frame and complement.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow, bail};
+use stackpick_capture::SimRack;
+use stackpick_capture::stage::Captured;
+use stackpick_complement::stage::Complemented;
+use stackpick_execute::plant::Plant;
+use stackpick_schemas::StepKind;
+use stackpick_schemas::events::{Body, CameraSetup, Event, Order, StageId};
+use stackpick_schemas::msg::Shot;
+use stackpick_schemas::Scene;
+
+use super::build::{Setup, frame_source};
+use super::node::{Clock, IDLE, Node, Runnable};
+use super::transport::{Publisher, Subscriber, Transport, header};
+use crate::live::record::{Recorder, Topic};
+
+/// Attempts of one order before it is given up (a node that dies on every try of it).
+pub const MAX_ATTEMPTS: u32 = 3;
+
+/// The nodes the supervisor starts: processes or threads.
+pub trait Nodes {
+    /// Starts node `id`; with `crash`, it crashes when its input for that order arrives.
+    fn start(&mut self, id: StageId, crash: Option<u64>) -> Result<()>;
+    /// A node that has exited since last asked, and how.
+    fn exited(&mut self) -> Option<(StageId, String)>;
+    /// Stops every node and waits for them.
+    fn stop_all(&mut self);
+}
+
+/// SIGINT / SIGTERM arrived: stop cleanly.
+#[derive(Debug)]
+pub struct Interrupted;
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted by a signal")
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// The outcome of a run.
+pub struct RunOutcome {
+    pub recording: PathBuf,
+    pub restarts: usize,
+    /// Stopped by SIGINT / SIGTERM before every order was done.
+    pub interrupted: bool,
+    pub transport: &'static str,
+}
+
+/// The `run_started` event of a run.
+pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
+    let c = &s.cfg;
+    Body::RunStarted {
+        shelf: s.shelf,
+        friction: s.friction,
+        segmenter: c.stages.segmenter.clone(),
+        assessor: c.stages.assessor.clone(),
+        members: c.stages.members.clone(),
+        planner: c.stages.planner.clone(),
+        noise_m: c.stages.noise_m,
+        source: Some(frame_source(c)),
+        scene: scene.cloned(),
+        camera: scene.map(|_| CameraSetup {
+            width: c.camera.width,
+            height: c.camera.height,
+            jitter_m: c.camera.jitter_m,
+            jitter_rad: c.camera.jitter_rad,
+            seed: c.rack.camera_seed,
+        }),
+    }
+}
+
+/// The supervisor of one run.
+pub struct Supervisor<'a, T: Transport, N: Nodes> {
+    bus: &'a T,
+    nodes: N,
+    plant: Node<Plant, T>,
+    shots: T::Pub<Shot>,
+    out: T::Pub<Event>,
+    events: T::Sub<Event>,
+    frames: T::Sub<Captured>,
+    complements: T::Sub<Complemented>,
+    clock: Clock,
+    recorder: Recorder,
+    ready: BTreeMap<StageId, bool>,
+    restarts: usize,
+    frame_no: u64,
+    frames_source: bool,
+}
+
+impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
+    /// Opens the supervisor's ports (before any node starts) and the recording.
+    pub fn new(bus: &'a T, nodes: N, s: &Setup, record: &Path) -> Result<Self> {
+        let frames_source = s.cfg.rack.source != "sim";
+        let scene = (!frames_source).then(|| s.cfg.scene()).transpose()?;
+        let rack = scene
+            .as_ref()
+            .map(|sc| SimRack::new(sc, s.camera(), s.cfg.rack.camera_seed));
+        let plant = Node::new(Plant::new(rack, s.cfg.robot.motion()), bus, s.epoch_ns, None)?;
+        let mut sup = Self {
+            bus,
+            nodes,
+            plant,
+            shots: bus.publisher()?,
+            out: bus.publisher()?,
+            events: bus.subscriber()?,
+            frames: bus.subscriber()?,
+            complements: bus.subscriber()?,
+            clock: Clock::new(s.epoch_ns, StageId::Pipeline),
+            recorder: Recorder::for_run(record, s.cfg.record.rerun.as_deref())?,
+            ready: BTreeMap::new(),
+            restarts: 0,
+            frame_no: 0,
+            frames_source,
+        };
+        sup.emit(StageId::Pipeline, (0, 0), 0, run_started(s, scene.as_ref()))?;
+        if let Some(boxes) = sup.plant.stage.boxes() {
+            sup.emit(StageId::Plant, (0, 0), 0, Body::RackSettled { boxes })?;
+        }
+        Ok(sup)
+    }
+
+    fn emit(&mut self, stage: StageId, key: (u64, u32), parent: u64, body: Body) -> Result<u64> {
+        let e = self.clock.event(stage, key, parent, body);
+        let seq = e.meta.seq;
+        let h = header(key.0, key.1, seq, e.meta.stamp_ns, parent);
+        self.out.send(h, Arc::new(e))?;
+        Ok(seq)
+    }
+
+    /// Serves the plant, records what arrived; returns the events.
+    fn pump(&mut self) -> Result<Vec<Event>> {
+        while self.plant.poll(self.bus)? {}
+        let mut got = Vec::new();
+        while let Some((_, e)) = self.events.try_recv()? {
+            let e = e?;
+            if let Body::StageReady { stage, .. } = &e.body {
+                self.ready.insert(*stage, true);
+            }
+            self.recorder.event(&e)?;
+            got.push(Arc::unwrap_or_clone(e));
+        }
+        while let Some((h, c)) = self.frames.try_recv()? {
+            let c = c?;
+            let f = &c.frame;
+            let seq = f.seq as u32;
+            self.recorder.image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
+            if let Some(ids) = &f.instance_ids {
+                let (w, hh) = (f.image.width(), f.image.height());
+                self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;
+            }
+        }
+        while let Some((h, c)) = self.complements.try_recv()? {
+            let c = c?;
+            let seq = c.frame as u32;
+            self.recorder
+                .image(Topic::Complement, seq, h.stamp_ns, &c.image)?;
+        }
+        Ok(got)
+    }
+
+    /// Sleeps until something arrives, the plant's motion under way ends, or IDLE passed.
+    fn wait(&mut self) -> Result<()> {
+        let now = Instant::now();
+        let max = self
+            .plant
+            .next_due()
+            .map_or(IDLE, |d| d.saturating_duration_since(now).min(IDLE));
+        if !self.bus.wait(max) {
+            return Err(anyhow!(Interrupted));
+        }
+        Ok(())
+    }
+
+    /// Waits until every started node said it is up.
+    fn wait_ready(&mut self) -> Result<()> {
+        let t = Instant::now();
+        while self.ready.values().any(|r| !r) {
+            if let Some((stage, status)) = self.nodes.exited() {
+                bail!("the {stage} stage exited ({status}) before it was ready; its error is above");
+            }
+            if t.elapsed() > Duration::from_secs(120) {
+                let late: Vec<&StageId> =
+                    self.ready.iter().filter(|(_, r)| !**r).map(|(s, _)| s).collect();
+                bail!("stages not ready after 120 s: {late:?}");
+            }
+            self.wait()?;
+            self.pump()?;
+        }
+        Ok(())
+    }
+
+    fn start(&mut self, id: StageId, crash: Option<u64>) -> Result<()> {
+        self.ready.insert(id, false);
+        self.nodes.start(id, crash)
+    }
+
+    /// Runs the orders one after the other (each sees the wall the last left).
+    fn orders(&mut self, orders: &[Order], crash: Option<(StageId, u64)>) -> Result<()> {
+        for id in super::supervised() {
+            self.start(id, crash.filter(|c| c.0 == id).map(|c| c.1))?;
+        }
+        self.wait_ready()?;
+        for (index, order) in (0u64..).zip(orders) {
+            self.order(index, order)?;
+        }
+        Ok(())
+    }
+
+    /// One order, retried after a node died mid-way.
+    fn order(&mut self, index: u64, order: &Order) -> Result<()> {
+        let (mut attempt, mut remaining, mut picked) = (1u32, order.clone(), Vec::<u32>::new());
+        let received = Body::OrderReceived {
+            order: order.clone(),
+        };
+        let mut parent = self.emit(StageId::Orders, (order.id, attempt), 0, received)?;
+        'attempts: loop {
+            self.plant.stage.begin(order.id, attempt);
+            // A new frame of the simulated rack, or the order's own frame of a folder or
+            // recording (the same one again on a retry).
+            let frame = if self.frames_source {
+                index
+            } else {
+                self.frame_no
+            };
+            self.frame_no += 1;
+            let shot = self.plant.stage.shot(&remaining, frame);
+            let (_, stamp) = self.clock.tick();
+            self.shots
+                .send(header(order.id, attempt, parent, stamp, parent), Arc::new(shot))?;
+            let mut progress = Instant::now();
+            loop {
+                self.wait()?;
+                for e in self.pump()? {
+                    if (e.meta.order, e.meta.attempt) != (order.id, attempt) {
+                        continue;
+                    }
+                    progress = Instant::now();
+                    match &e.body {
+                        Body::Executed { steps, .. } => picked.extend(
+                            steps
+                                .iter()
+                                .filter(|s| s.kind == StepKind::Pick)
+                                .map(|s| s.box_id),
+                        ),
+                        Body::OrderDone { .. } | Body::OrderFailed { .. } => return Ok(()),
+                        _ => {}
+                    }
+                }
+                if let Some((stage, status)) = self.nodes.exited() {
+                    self.restarts += 1;
+                    self.start(stage, None)?;
+                    self.wait_ready()?;
+                    if attempt >= MAX_ATTEMPTS {
+                        let failed = Body::OrderFailed {
+                            stage: StageId::Pipeline,
+                            error: format!(
+                                "gave up after {MAX_ATTEMPTS} attempts: the {stage} stage died \
+                                 on each ({status})"
+                            ),
+                        };
+                        self.emit(StageId::Pipeline, (order.id, attempt), parent, failed)?;
+                        return Ok(());
+                    }
+                    attempt += 1;
+                    remaining.targets.retain(|t| !picked.contains(t));
+                    let restarted = Body::StageRestarted {
+                        stage,
+                        status,
+                        retry_attempt: attempt,
+                        retry: remaining.clone(),
+                    };
+                    parent = self.emit(StageId::Pipeline, (order.id, attempt), parent, restarted)?;
+                    continue 'attempts;
+                }
+                if progress.elapsed() > Duration::from_secs(120) {
+                    bail!("order {} made no progress in 120 s", order.id);
+                }
+            }
+        }
+    }
+
+    /// Runs every order, then stops the nodes and finishes the recording.
+    pub fn run(mut self, orders: &[Order], crash: Option<(StageId, u64)>) -> Result<RunOutcome> {
+        let result = self.orders(orders, crash);
+        self.nodes.stop_all();
+        // Actions the rack carried out whose motion a stop cut short are still logged.
+        self.plant.flush()?;
+        self.pump()?;
+        let recording = self.recorder.dest().to_path_buf();
+        let count = self.recorder.finish()?;
+        tracing::debug!(messages = count, "recording finished");
+        let interrupted = match result {
+            Ok(()) => false,
+            Err(e) if e.is::<Interrupted>() => true,
+            Err(e) => return Err(e),
+        };
+        Ok(RunOutcome {
+            recording,
+            restarts: self.restarts,
+            interrupted,
+            transport: self.bus.name(),
+        })
+    }
+}

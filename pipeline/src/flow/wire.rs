@@ -1,0 +1,495 @@
+//! One fallible encode and decode per message, for the iceoryx2 transport: a message is its
+//! fields (postcard; events as JSON) followed by its bulk bytes (pixels, instance ids), of any
+//! size, so a wall, plan or order is carried whole or, if it cannot be read back, refused with
+//! an error naming the topic and the field. In process, messages pass as Rust values and never
+//! meet this module.
+
+use std::borrow::Cow;
+
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+use stackpick_capture::Camera;
+use stackpick_capture::stage::Captured;
+use stackpick_classify::stage::Classified;
+use stackpick_complement::stage::Complemented;
+use stackpick_execute::plant::PlantStep;
+use stackpick_execute::{Executed, StepDone};
+use stackpick_schemas::events::{BoxState, Event, FrameSource, Order};
+use stackpick_schemas::msg::{PlanMade, RobotCommand, RobotReply, Segmented, Shot};
+use stackpick_schemas::{FaceRect, StepKind};
+
+use super::Topic;
+
+#[cfg(target_endian = "big")]
+compile_error!("instance ids travel as little-endian u16: a big-endian host needs a byte swap");
+
+/// A message that cannot be encoded or read back.
+#[derive(Debug, thiserror::Error)]
+#[error("{topic} message: {field}: {what}")]
+pub struct WireError {
+    pub topic: &'static str,
+    pub field: &'static str,
+    pub what: String,
+}
+
+fn err(topic: Topic, field: &'static str, what: impl ToString) -> WireError {
+    WireError {
+        topic: topic.name(),
+        field,
+        what: what.to_string(),
+    }
+}
+
+/// A message of the graph.
+pub trait Wire: Sized + Send + Sync + 'static {
+    /// The topic that carries it (one topic per type).
+    const TOPIC: Topic;
+    /// Bytes of a typical message (the first shared-memory allocation; it grows as needed).
+    const TYPICAL_LEN: usize = 4096;
+    /// Its fields, and its bulk bytes in order.
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError>;
+    /// Reads it back from its fields and its bulk.
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError>;
+}
+
+fn to_meta<T: Serialize>(topic: Topic, v: &T) -> Result<Vec<u8>, WireError> {
+    postcard::to_stdvec(v).map_err(|e| err(topic, "fields", e))
+}
+
+fn from_meta<'a, T: Deserialize<'a>>(topic: Topic, b: &'a [u8]) -> Result<T, WireError> {
+    postcard::from_bytes(b).map_err(|e| err(topic, "fields", e))
+}
+
+/// Messages that are plain data: fields only.
+macro_rules! plain {
+    ($t:ty, $topic:expr) => {
+        impl Wire for $t {
+            const TOPIC: Topic = $topic;
+            fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+                Ok((to_meta(Self::TOPIC, self)?, vec![]))
+            }
+            fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+                no_bulk(Self::TOPIC, bulk)?;
+                from_meta(Self::TOPIC, meta)
+            }
+        }
+    };
+}
+
+fn no_bulk(topic: Topic, bulk: &[u8]) -> Result<(), WireError> {
+    if bulk.is_empty() {
+        Ok(())
+    } else {
+        Err(err(
+            topic,
+            "bulk",
+            format!("{} bytes where none belong", bulk.len()),
+        ))
+    }
+}
+
+/// A box as a shot carries it (`BoxSpec` skips an absent mass in JSON, which postcard
+/// cannot read back).
+type BoxFields = (u32, [f64; 5], Option<f64>);
+
+#[derive(Serialize, Deserialize)]
+struct ShotFields<'a> {
+    order: Cow<'a, Order>,
+    frame: u64,
+    view: Option<(stackpick_schemas::Shelf, Vec<BoxFields>)>,
+}
+
+impl Wire for Shot {
+    const TOPIC: Topic = Topic::Shots;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        let view = self.view.as_ref().map(|v| {
+            let boxes = v
+                .boxes
+                .iter()
+                .map(|b| (b.id, [b.x, b.y, b.w, b.h, b.d], b.mass))
+                .collect();
+            (v.shelf, boxes)
+        });
+        let fields = ShotFields {
+            order: Cow::Borrowed(&self.order),
+            frame: self.frame,
+            view,
+        };
+        Ok((to_meta(Self::TOPIC, &fields)?, vec![]))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        no_bulk(Self::TOPIC, bulk)?;
+        let m: ShotFields = from_meta(Self::TOPIC, meta)?;
+        Ok(Shot {
+            order: m.order.into_owned(),
+            frame: m.frame,
+            view: m.view.map(|(shelf, boxes)| stackpick_schemas::msg::View {
+                shelf,
+                boxes: boxes
+                    .into_iter()
+                    .map(|(id, [x, y, w, h, d], mass)| stackpick_schemas::BoxSpec {
+                        id,
+                        x,
+                        y,
+                        w,
+                        h,
+                        d,
+                        mass,
+                    })
+                    .collect(),
+            }),
+        })
+    }
+}
+
+plain!(Segmented, Topic::Faces);
+plain!(Classified, Topic::Verdicts);
+plain!(PlanMade, Topic::Plans);
+plain!(RobotCommand, Topic::RobotCmd);
+
+/// An image from its bulk bytes, checked against its size.
+fn image_of(topic: Topic, w: u32, h: u32, rgb: &[u8]) -> Result<RgbImage, WireError> {
+    let want = w as usize * h as usize * 3;
+    if rgb.len() != want {
+        return Err(err(
+            topic,
+            "pixels",
+            format!("{} bytes for a {w}×{h} RGB image ({want} expected)", rgb.len()),
+        ));
+    }
+    RgbImage::from_raw(w, h, rgb.to_vec()).ok_or_else(|| err(topic, "pixels", "not an image"))
+}
+
+#[derive(Serialize, Deserialize)]
+struct CapturedFields<'a> {
+    order: Cow<'a, Order>,
+    source: FrameSource,
+    seq: u64,
+    width: u32,
+    height: u32,
+    f_px: f64,
+    pos: [f64; 3],
+    yaw: f64,
+    pitch: f64,
+    /// u16 instance ids after the pixels.
+    ids: bool,
+}
+
+impl Wire for Captured {
+    const TOPIC: Topic = Topic::Frames;
+    const TYPICAL_LEN: usize = 1280 * 720 * 5;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        let f = &self.frame;
+        let c = f.camera;
+        let meta = to_meta(
+            Self::TOPIC,
+            &CapturedFields {
+                order: Cow::Borrowed(&self.order),
+                source: self.source,
+                seq: f.seq,
+                width: f.image.width(),
+                height: f.image.height(),
+                f_px: c.f_px,
+                pos: c.pos,
+                yaw: c.yaw,
+                pitch: c.pitch,
+                ids: f.instance_ids.is_some(),
+            },
+        )?;
+        let mut bulk = vec![f.image.as_raw().as_slice()];
+        if let Some(ids) = &f.instance_ids {
+            bulk.push(bytemuck::cast_slice(ids));
+        }
+        Ok((meta, bulk))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        let m: CapturedFields = from_meta(Self::TOPIC, meta)?;
+        let n = m.width as usize * m.height as usize;
+        let (rgb, ids) = bulk.split_at(bulk.len().min(n * 3));
+        let image = image_of(Self::TOPIC, m.width, m.height, rgb)?;
+        let instance_ids = if m.ids {
+            if ids.len() != n * 2 {
+                return Err(err(
+                    Self::TOPIC,
+                    "instance ids",
+                    format!("{} bytes for {n} pixels ({} expected)", ids.len(), n * 2),
+                ));
+            }
+            Some(
+                ids.chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                    .collect(),
+            )
+        } else {
+            no_bulk(Self::TOPIC, ids)?;
+            None
+        };
+        Ok(Captured {
+            order: m.order.into_owned(),
+            source: m.source,
+            frame: stackpick_capture::Frame {
+                seq: m.seq,
+                image,
+                instance_ids,
+                camera: Camera {
+                    width: m.width,
+                    height: m.height,
+                    f_px: m.f_px,
+                    pos: m.pos,
+                    yaw: m.yaw,
+                    pitch: m.pitch,
+                },
+            },
+        })
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct ComplementFields<'a> {
+    frame: u64,
+    faces: Cow<'a, [FaceRect]>,
+    targets: Cow<'a, [u32]>,
+    width: u32,
+    height: u32,
+}
+
+impl Wire for Complemented {
+    const TOPIC: Topic = Topic::Complement;
+    const TYPICAL_LEN: usize = 1 << 20;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        let meta = to_meta(
+            Self::TOPIC,
+            &ComplementFields {
+                frame: self.frame,
+                faces: Cow::Borrowed(&self.faces),
+                targets: Cow::Borrowed(&self.targets),
+                width: self.image.width(),
+                height: self.image.height(),
+            },
+        )?;
+        Ok((meta, vec![self.image.as_raw().as_slice()]))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        let m: ComplementFields = from_meta(Self::TOPIC, meta)?;
+        Ok(Complemented {
+            frame: m.frame,
+            faces: m.faces.into_owned(),
+            targets: m.targets.into_owned(),
+            image: image_of(Self::TOPIC, m.width, m.height, bulk)?,
+        })
+    }
+}
+
+impl Wire for PlantStep {
+    const TOPIC: Topic = Topic::RobotAck;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        Ok((to_meta(Self::TOPIC, &(&self.reply, &self.boxes))?, vec![]))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        no_bulk(Self::TOPIC, bulk)?;
+        let (reply, boxes): (RobotReply, Option<Vec<BoxState>>) = from_meta(Self::TOPIC, meta)?;
+        Ok(PlantStep { reply, boxes })
+    }
+}
+
+type StepFields = (StepKind, u32, Vec<u32>);
+
+impl Wire for Executed {
+    const TOPIC: Topic = Topic::Done;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        let steps: Vec<StepFields> = self
+            .steps
+            .iter()
+            .map(|s| (s.kind, s.box_id, s.moved.clone()))
+            .collect();
+        let fields = (self.order, steps, self.collapsed_at.map(|k| k as u64));
+        Ok((to_meta(Self::TOPIC, &fields)?, vec![]))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        no_bulk(Self::TOPIC, bulk)?;
+        let (order, steps, collapsed_at): (u64, Vec<StepFields>, Option<u64>) =
+            from_meta(Self::TOPIC, meta)?;
+        Ok(Executed {
+            order,
+            steps: steps
+                .into_iter()
+                .map(|(kind, box_id, moved)| StepDone {
+                    kind,
+                    box_id,
+                    moved,
+                })
+                .collect(),
+            collapsed_at: collapsed_at.map(|k| k as usize),
+        })
+    }
+}
+
+impl Wire for Event {
+    const TOPIC: Topic = Topic::Events;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        let json = serde_json::to_vec(self).map_err(|e| err(Self::TOPIC, "event", e))?;
+        Ok((json, vec![]))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        no_bulk(Self::TOPIC, bulk)?;
+        serde_json::from_slice(meta).map_err(|e| err(Self::TOPIC, "event", e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_capture::{CameraConfig, SimRack};
+    use stackpick_classify::Assessment;
+    use stackpick_schemas::events::AckStatus;
+    use stackpick_schemas::{Plan, PlanStep};
+
+    fn round<T: Wire>(m: &T) -> T {
+        let (meta, bulk) = m.encode().unwrap();
+        let bulk: Vec<u8> = bulk.concat();
+        T::decode(&meta, &bulk).unwrap()
+    }
+
+    fn faces(n: u32) -> Vec<FaceRect> {
+        (0..n)
+            .map(|i| FaceRect {
+                id: i,
+                x: f64::from(i) * 0.05,
+                y: 0.1,
+                w: 0.05,
+                h: 0.05,
+            })
+            .collect()
+    }
+
+    /// Every message comes back as it went, whatever its size (a 400-face wall, a 300-step
+    /// plan, an order of 20 targets: nothing is cut).
+    #[test]
+    fn every_message_round_trips_at_any_size() {
+        let order = Order {
+            id: 9,
+            targets: (0..20).collect(),
+            pixels: vec![[3, 4]; 20],
+        };
+        let scene = stackpick_twin::generate_scene(5, 0);
+        let rack = SimRack::new(&scene, CameraConfig::default(), 7);
+        let mut rack = rack;
+        let shot = Shot {
+            order: order.clone(),
+            frame: 3,
+            view: Some(stackpick_schemas::msg::View {
+                shelf: scene.shelf,
+                boxes: rack.current_boxes(),
+            }),
+        };
+        assert_eq!(round(&shot), shot);
+        let frame = rack.capture();
+        let c = Captured {
+            order: order.clone(),
+            source: FrameSource::Sim,
+            frame,
+        };
+        let back = round(&c);
+        assert_eq!(back.frame.image, c.frame.image);
+        assert_eq!(back.frame.instance_ids, c.frame.instance_ids);
+        assert_eq!(back.frame.camera, c.frame.camera);
+        assert_eq!(back.order, c.order);
+        let seg = Segmented {
+            frame: 3,
+            segmenter: "sim-truth".into(),
+            oracle: true,
+            faces: faces(400),
+            targets: (0..20).collect(),
+        };
+        assert_eq!(round(&seg), seg);
+        let comp = Complemented {
+            frame: 3,
+            faces: faces(400),
+            targets: vec![1, 2],
+            image: RgbImage::from_pixel(160, 120, image::Rgb([1, 2, 3])),
+        };
+        let back = round(&comp);
+        assert_eq!((back.faces, back.targets), (comp.faces, comp.targets));
+        assert_eq!(back.image, comp.image);
+        let cls = Classified {
+            frame: 3,
+            faces: faces(400),
+            targets: vec![7],
+            assessor: "ensemble".into(),
+            assessment: Assessment {
+                p_stable: 0.25,
+                stable: false,
+                explanation: None,
+            },
+        };
+        assert_eq!(round(&cls), cls);
+        let plan = PlanMade {
+            frame: 3,
+            plan: Plan {
+                planner: "min".into(),
+                targets: vec![7],
+                steps: (0..300)
+                    .map(|i| PlanStep {
+                        kind: if i % 2 == 0 {
+                            StepKind::SetAside
+                        } else {
+                            StepKind::Pick
+                        },
+                        box_id: i,
+                        reason: format!("reason {i}"),
+                    })
+                    .collect(),
+                explanation: "how".into(),
+                fallback: true,
+                refused: false,
+                assessments: 12,
+            },
+        };
+        assert_eq!(round(&plan), plan);
+        let step = PlantStep {
+            reply: RobotReply {
+                command: RobotCommand {
+                    frame: 3,
+                    kind: StepKind::Pick,
+                    box_id: 4,
+                },
+                status: AckStatus::Stale,
+                moved: (0..400).collect(),
+                latest_frame: 5,
+            },
+            boxes: Some(rack.box_states()),
+        };
+        let back = round(&step);
+        assert_eq!(back.reply, step.reply);
+        assert_eq!(back.boxes, step.boxes);
+    }
+
+    /// A message whose bytes do not add up is refused, naming the topic and the field.
+    #[test]
+    fn a_damaged_message_is_refused_naming_topic_and_field() {
+        let comp = Complemented {
+            frame: 1,
+            faces: faces(3),
+            targets: vec![1],
+            image: RgbImage::new(10, 10),
+        };
+        let (meta, bulk) = comp.encode().unwrap();
+        let short = &bulk.concat()[..299];
+        let e = Complemented::decode(&meta, short).unwrap_err().to_string();
+        assert!(e.contains("complement") && e.contains("pixels") && e.contains("299"), "{e}");
+        let e = Segmented::decode(&meta[..3], &[]).unwrap_err().to_string();
+        assert!(e.contains("faces") && e.contains("fields"), "{e}");
+    }
+}

@@ -1,0 +1,111 @@
+//! The execute node: a plan in, what its steps did out; the robot is the plant, reached
+//! through [`Ctx::robot`].
+
+use stackpick_schemas::events::{AckStatus, Body, StageId, StepResult};
+use stackpick_schemas::msg::{PlanMade, RobotCommand};
+use stackpick_schemas::StepKind;
+use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
+
+use crate::{ExecuteError, Executed, Robot, StepDone, execute};
+
+/// The execute stage.
+pub struct Execute;
+
+/// A [`Robot`] over the link to the plant, for steps of a plan made from frame `frame`.
+struct Linked<'a> {
+    link: &'a mut dyn RobotLink,
+    order: u64,
+    frame: u64,
+}
+
+impl Linked<'_> {
+    fn act(&mut self, kind: StepKind, box_id: u32) -> Result<StepDone, ExecuteError> {
+        let r = self
+            .link
+            .act(RobotCommand {
+                frame: self.frame,
+                kind,
+                box_id,
+            })
+            .map_err(|e| ExecuteError::Robot(e.message))?;
+        match r.status {
+            AckStatus::Done => Ok(StepDone {
+                kind,
+                box_id,
+                moved: r.moved,
+            }),
+            AckStatus::NoSuchBox => Err(ExecuteError::NoSuchBox(box_id)),
+            AckStatus::GivenUp => Err(ExecuteError::Robot(format!(
+                "refused: this attempt of order {} was given up after a stage crashed, and its \
+                 retry is under way",
+                self.order
+            ))),
+            AckStatus::Stale => Err(ExecuteError::Stale {
+                order: self.order,
+                plan_frame: self.frame,
+                latest_frame: r.latest_frame,
+            }),
+        }
+    }
+}
+
+impl Robot for Linked<'_> {
+    fn set_aside(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
+        self.act(StepKind::SetAside, id)
+    }
+    fn pick(&mut self, id: u32) -> Result<StepDone, ExecuteError> {
+        self.act(StepKind::Pick, id)
+    }
+}
+
+impl Stage for Execute {
+    type In = PlanMade;
+    type Out = Executed;
+    const ID: StageId = StageId::Execute;
+
+    fn process(&mut self, ctx: &mut Ctx<'_>, p: &PlanMade) -> Result<Executed, StageError> {
+        let order = ctx.order;
+        let link = ctx
+            .robot
+            .as_deref_mut()
+            .ok_or_else(|| StageError::new("the execute stage was given no robot"))?;
+        let mut robot = Linked {
+            link,
+            order,
+            frame: p.frame,
+        };
+        // The plant knows the latest frame and refuses a stale step itself.
+        execute(&mut robot, order, &p.plan, p.frame, p.frame)
+            .map_err(|e| StageError::new(e.to_string()))
+    }
+
+    fn events(&self, x: &Executed) -> Vec<Body> {
+        let steps: Vec<StepResult> = x
+            .steps
+            .iter()
+            .map(|s| StepResult {
+                kind: s.kind,
+                box_id: s.box_id,
+                moved: s.moved.clone(),
+            })
+            .collect();
+        let of = |k: StepKind| -> Vec<u32> {
+            steps
+                .iter()
+                .filter(|s| s.kind == k)
+                .map(|s| s.box_id)
+                .collect()
+        };
+        let done = Body::OrderDone {
+            picked: of(StepKind::Pick),
+            set_aside: of(StepKind::SetAside),
+        };
+        vec![
+            Body::Executed {
+                steps,
+                collapsed_at: x.collapsed_at,
+            },
+            done,
+        ]
+    }
+}
