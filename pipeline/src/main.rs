@@ -51,6 +51,9 @@ enum Command {
     BenchPeer(commands::bench_ipc::PeerArgs),
     /// One stage process of `run --processes` (started by the supervisor).
     Stage(flow::nodes::StageArgs),
+    /// The rack (boxes with poses, picked, set aside) and each order's status, folded from a
+    /// recording alone (at its end, or at `--at SEQ`).
+    State(commands::state::Args),
     /// Recorded frames and orders through the current stages; `--check` compares every
     /// decision with the recording.
     Replay(commands::replay::Args),
@@ -92,6 +95,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Plan(a) => commands::plan::run(a),
         Command::Run(a) => commands::run::run(a),
         Command::Stage(a) => flow::nodes::run_stage(a),
+        Command::State(a) => commands::state::run(a),
         Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),

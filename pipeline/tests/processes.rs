@@ -126,6 +126,8 @@ impl Watched {
     }
 
     fn stop(&self) {
+        #[allow(unsafe_code)]
+        // SAFETY: kill(2) with the child's pid and SIGTERM touches no memory of ours.
         unsafe {
             libc::kill(self.child.id() as i32, libc::SIGTERM);
         }
@@ -384,7 +386,7 @@ fn a_timed_robot_paces_the_rack_and_the_run_streams_to_rerun() {
         "camera/frame",
         "camera/frame/faces",
         "twin/boxes",
-        "events/rack",
+        "events/plant",
     ] {
         assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
     }
@@ -457,55 +459,250 @@ fn a_stop_during_a_robot_motion_still_logs_the_action_the_rack_took() {
     assert!(ev.iter().all(|(_, e)| e["body"]["type"] != "order_done"));
 }
 
-/// A wall beyond what the stage messages carry (110 boxes: 11 aligned columns of ten 20 cm
-/// boxes on a 2.6 m shelf; a frame's faces message holds 96) is refused over processes before
-/// anything starts, naming the limit, instead of being cut; in process the same order runs.
-#[test]
-fn a_wall_beyond_the_messages_capacity_is_refused_over_processes_not_cut() {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut boxes = Vec::new();
-    for c in 0..11 {
-        for r in 0..10 {
-            boxes.push(format!(
-                "{{\"id\":{},\"x\":{:.3},\"y\":{:.3},\"w\":0.2,\"h\":0.2,\"d\":0.4}}",
-                c * 10 + r,
-                0.03 + 0.235 * c as f64,
-                0.2 * r as f64
-            ));
-        }
-    }
-    let scene = format!(
-        "{{\"format\":\"stackpick.scene/1\",\"id\":\"columns-110\",\"case\":0,\"shelf\":{{\"width\":2.6,\"height\":2.3,\"depth\":0.6,\"side_walls\":true}},\"friction\":0.5,\"boxes\":[{}],\"targets\":[]}}\n",
-        boxes.join(",")
-    );
-    let scenes = tmp.path().join("wall.jsonl");
-    fs::write(&scenes, scene).unwrap();
-    let rec = tmp.path().join("run.mcap");
-    let cfg = tmp.path().join("rack.toml");
+/// A grid wall: `cols` aligned columns of `rows` square boxes of side `side` (m), 2 cm apart,
+/// box id = row × cols + column (row 0 on the shelf floor), as one scene line.
+fn grid_wall(dir: &Path, cols: u32, rows: u32, side: f64) -> std::path::PathBuf {
+    let gap = 0.02;
+    let width = 2.6;
+    let x0 = (width - (f64::from(cols) * side + f64::from(cols - 1) * gap)) / 2.0;
+    let boxes: Vec<serde_json::Value> = (0..rows)
+        .flat_map(|r| {
+            (0..cols).map(move |c| {
+                serde_json::json!({"id": r * cols + c, "x": x0 + f64::from(c) * (side + gap),
+                    "y": f64::from(r) * side, "w": side, "h": side, "d": 0.4})
+            })
+        })
+        .collect();
+    let scene = serde_json::json!({"format": "stackpick.scene/1", "id": "grid", "case": 0,
+        "shelf": {"width": width, "height": 2.2, "depth": 0.6, "side_walls": true},
+        "friction": 0.5, "boxes": boxes, "targets": []});
+    let p = dir.join("grid.jsonl");
+    fs::write(&p, format!("{scene}\n")).unwrap();
+    p
+}
+
+/// A run of `scene` with `orders` over one transport; its JSON and recording's events.
+fn grid_run(scene: &Path, stages: &str, orders: &str, in_process: bool) -> serde_json::Value {
+    let dir = scene
+        .parent()
+        .unwrap()
+        .join(if in_process { "threads" } else { "procs" });
+    fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("rack.toml");
     fs::write(
         &cfg,
         format!(
-            "[rack]\nscene_file = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\"]\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [109]\n",
-            scenes.display(),
-            rec.display()
+            "[rack]\nscene_file = \"{}\"\nscene_id = \"grid\"\n[camera]\nwidth = 1280\nheight = 720\n[stages]\n{stages}\n[record]\npath = \"{}\"\n{orders}",
+            scene.display(),
+            dir.join("run.mcap").display()
         ),
     )
     .unwrap();
-    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("110 boxes") && err.contains("MAX_FACES") && err.contains("96"),
-        "{err}"
-    );
-    assert!(!rec.exists() && !tmp.path().join("run.mcap.partial").exists());
-    // In process: the top box of the last column is picked directly.
-    let v = json_of(&ok(&[
+    let mut args = vec!["run", "--config", cfg.to_str().unwrap(), "--json"];
+    if in_process {
+        args.push("--in-process");
+    }
+    json_of(&ok(&args))
+}
+
+/// The wall of 110 boxes that the fixed-size messages used to cut at 96 faces (an order for
+/// box 104 failed "not in frame", the next one set aside only box 93 above box 60 and
+/// collapsed the wall): both transports now see every face and decide alike, and box 60
+/// comes out with the four boxes above it set aside, nothing moving.
+#[test]
+fn a_wall_of_110_boxes_is_decided_alike_over_both_transports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = grid_wall(tmp.path(), 11, 10, 0.2);
+    let orders = "[[orders]]\nid = 1\ntargets = [104]\n[[orders]]\nid = 2\ntargets = [60]\n";
+    let stages = "members = [\"statics\", \"twin\"]";
+    let threads = grid_run(&scene, stages, orders, true);
+    let procs = grid_run(&scene, stages, orders, false);
+    assert_eq!(outcomes(&threads), outcomes(&procs));
+    let o = &procs["orders"];
+    assert_eq!(o[0]["picked"], serde_json::json!([104]), "{procs}");
+    assert_eq!(o[1]["picked"], serde_json::json!([60]), "{procs}");
+    // Column 5 above box 60: rows 6–8 (box 104, row 9, went with order 1).
+    let mut aside: Vec<u64> = o[1]["set_aside"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    aside.sort_unstable();
+    assert_eq!(aside, vec![71, 82, 93], "{procs}");
+    for v in [&threads, &procs] {
+        for o in v["orders"].as_array().unwrap() {
+            assert_eq!(o["collapsed"], false, "{v}");
+            assert!(o["failed"].is_null(), "{v}");
+        }
+        // 110 boxes, 1 + 4 pulled out.
+        assert_eq!(v["rack"].as_array().unwrap().len(), 105);
+    }
+}
+
+/// A wall of 400 boxes (20 columns of twenty 10 cm boxes) goes over both transports whole:
+/// every face reaches the planner, and the same boxes come out.
+#[test]
+fn a_wall_of_400_boxes_is_carried_whole_over_both_transports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = grid_wall(tmp.path(), 20, 20, 0.1);
+    // The top boxes of columns 3 and 19 (row 19).
+    let orders = "[[orders]]\nid = 1\ntargets = [383]\n[[orders]]\nid = 2\ntargets = [399]\n";
+    let stages = "assessor = \"statics\"\nplanner = \"graph-g\"";
+    let threads = grid_run(&scene, stages, orders, true);
+    let procs = grid_run(&scene, stages, orders, false);
+    assert_eq!(outcomes(&threads), outcomes(&procs));
+    let o = &procs["orders"];
+    assert_eq!(o[0]["picked"], serde_json::json!([383]), "{procs}");
+    assert_eq!(o[1]["picked"], serde_json::json!([399]), "{procs}");
+    for v in [&threads, &procs] {
+        assert_eq!(v["rack"].as_array().unwrap().len(), 398, "{v}");
+    }
+    // The segmenter saw all 400 faces in the first frame, over processes too.
+    let rec = tmp.path().join("procs/run.mcap");
+    let faces = events(&rec)
+        .into_iter()
+        .find(|(_, e)| e["body"]["type"] == "segmented")
+        .map(|(_, e)| e["body"]["faces"].as_array().unwrap().len());
+    assert_eq!(faces, Some(400));
+}
+
+/// Every event of a recording with what depends on the transport taken out (sequence numbers,
+/// stamps, parents, process ids): order 0's events as a sorted list, each order's in order.
+fn transport_free_events(rec: &Path) -> (Vec<String>, BTreeMap<u64, Vec<serde_json::Value>>) {
+    let mut setup = Vec::new();
+    let mut orders: BTreeMap<u64, Vec<serde_json::Value>> = BTreeMap::new();
+    let mut all: Vec<serde_json::Value> = events(rec).into_iter().map(|(_, e)| e).collect();
+    all.sort_by_key(|e| e["meta"]["seq"].as_u64().unwrap());
+    for mut e in all {
+        let order = e["meta"]["order"].as_u64().unwrap();
+        let meta = e["meta"].as_object_mut().unwrap();
+        for k in ["seq", "stamp_ns", "parents"] {
+            meta.remove(k);
+        }
+        if let Some(b) = e["body"].as_object_mut() {
+            b.remove("pid");
+        }
+        if order == 0 {
+            setup.push(e.to_string());
+        } else {
+            orders.entry(order).or_default().push(e);
+        }
+    }
+    setup.sort();
+    (setup, orders)
+}
+
+/// The same config gives the same events over both transports, field by field: the stage
+/// that wrote each, its order and attempt, and its whole body (faces, verdicts, plans with
+/// their reasons, the rack's steps with every box's pose).
+#[test]
+fn both_transports_record_the_same_events_field_by_field() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let run = |dir: &Path, in_process: bool| {
+        let cfg = config(dir, ORDERS);
+        let mut args = vec!["run", "--config", cfg.to_str().unwrap(), "--json"];
+        if in_process {
+            args.push("--in-process");
+        }
+        json_of(&ok(&args));
+        transport_free_events(&dir.join("run.mcap"))
+    };
+    let (threads_setup, threads) = run(a.path(), true);
+    let (procs_setup, procs) = run(b.path(), false);
+    // The run's settings (the scene, the camera), the rack settled, six stages ready.
+    assert_eq!(threads_setup, procs_setup);
+    assert_eq!(threads_setup.len(), 8, "{threads_setup:#?}");
+    assert_eq!(threads.len(), 4);
+    for (order, t) in &threads {
+        let p = &procs[order];
+        assert_eq!(t.len(), p.len(), "order {order}: {t:#?}\n{p:#?}");
+        for (x, y) in t.iter().zip(p) {
+            assert_eq!(x, y, "order {order}");
+        }
+    }
+    // The rack logged its steps with poses in process too.
+    let steps = threads[&2]
+        .iter()
+        .filter(|e| e["body"]["type"] == "rack_step")
+        .count();
+    assert!(steps >= 2, "{:#?}", threads[&2]);
+}
+
+/// `stackpick state` rebuilds the rack of a run with a crash and a retry from its recording
+/// alone, and it is the rack the supervisor's plant holds at the end (the ground truth).
+#[test]
+fn the_rack_is_rebuilt_from_the_recording_of_a_run_with_a_crash() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = json_of(&ok(&[
         "run",
         "--config",
-        cfg.to_str().unwrap(),
-        "--in-process",
+        config(tmp.path(), ORDERS).to_str().unwrap(),
+        "--kill-stage",
+        "execute",
+        "--kill-at-order",
+        "2",
         "--json",
     ]));
-    assert_eq!(v["orders"][0]["picked"], serde_json::json!([109]), "{v}");
+    assert_eq!(run["restarts"], 1);
+    let rec = tmp.path().join("run.mcap");
+    let s = json_of(&ok(&["state", rec.to_str().unwrap(), "--json"]));
+    assert_eq!(s["poses_from"], "rack");
+    let truth: BTreeMap<u64, &serde_json::Value> = run["rack"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| (b["id"].as_u64().unwrap(), b))
+        .collect();
+    let folded = s["boxes"].as_array().unwrap();
+    assert_eq!(folded.len(), truth.len());
+    for b in folded {
+        let t = truth[&b["id"].as_u64().unwrap()];
+        for k in ["x", "y", "w", "h", "angle_deg"] {
+            let (x, y) = (b[k].as_f64().unwrap(), t[k].as_f64().unwrap());
+            assert!((x - y).abs() < 1e-9, "box {}: {k} {x} vs {y}", b["id"]);
+        }
+    }
+    // What was pulled out: the picked and the buffer, in the rack's order.
+    let mut pulled: Vec<u64> = s["picked"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(s["buffer"].as_array().unwrap())
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    let mut truth_pulled: Vec<u64> = run["pulled"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    pulled.sort_unstable();
+    truth_pulled.sort_unstable();
+    assert_eq!(pulled, truth_pulled);
+    assert!(!pulled.is_empty());
+    // Every order has its status; order 2 finished on its second attempt.
+    let orders = s["orders"].as_array().unwrap();
+    assert_eq!(orders.len(), 4);
+    assert_eq!(orders[1]["attempt"], 2);
+    assert_eq!(orders[1]["status"], "done");
+    // Mid-way (right after the rack settled) every box is still there.
+    let first = events(&rec)
+        .into_iter()
+        .find(|(_, e)| e["body"]["type"] == "rack_settled")
+        .map(|(_, e)| e["meta"]["seq"].as_u64().unwrap())
+        .unwrap();
+    let at = json_of(&ok(&[
+        "state",
+        rec.to_str().unwrap(),
+        "--at",
+        &first.to_string(),
+        "--json",
+    ]));
+    assert_eq!(
+        at["boxes"].as_array().unwrap().len(),
+        folded.len() + pulled.len()
+    );
+    assert!(at["picked"].as_array().unwrap().is_empty());
 }

@@ -257,7 +257,9 @@ pub enum Body {
         retry: Order,
     },
     /// The rack settled before the first order: where every box is (the ground truth).
-    RackSettled { boxes: Vec<BoxState> },
+    RackSettled {
+        boxes: Vec<BoxState>,
+    },
     /// The rack's own record of a robot action (the ground truth's log): what was pulled out,
     /// what moved, and where every box on the shelf is after it; `accepted: false` for a
     /// command the rack refused (`status` says why; nothing moved).

@@ -99,6 +99,8 @@ mod tests {
     /// attribute would make two header types look alike to a subscriber).
     #[test]
     fn the_envelope_has_its_own_zero_copy_name() {
+        // SAFETY: `type_name` only returns the name the derive attribute set.
+        #[allow(unsafe_code)]
         let given = unsafe { <MsgHeader as ZeroCopySend>::type_name() };
         let rust = std::any::type_name::<MsgHeader>()
             .rsplit("::")

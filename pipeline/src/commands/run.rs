@@ -103,11 +103,16 @@ pub fn run(a: Args) -> Result<()> {
     };
     let (r, out) = run_config(&a.config, &c, a.record.clone(), a.in_process, crash)?;
     if r.interrupted {
-        eprintln!("stopped by a signal; every stage shut down, the recording is complete up to here");
+        eprintln!(
+            "stopped by a signal; every stage shut down, the recording is complete up to here"
+        );
     }
     if a.json {
-        print_json(&json!({"orders": out, "recording": r.recording.display().to_string(),
-                           "transport": r.transport, "restarts": r.restarts}));
+        print_json(
+            &json!({"orders": out, "recording": r.recording.display().to_string(),
+                           "transport": r.transport, "restarts": r.restarts,
+                           "rack": r.rack, "pulled": r.pulled}),
+        );
     } else {
         print_summary(&out);
         println!("recording: {}", r.recording.display());

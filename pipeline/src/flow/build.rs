@@ -66,9 +66,7 @@ impl Setup {
 pub fn segmenter(name: &str) -> Result<Segmenter> {
     match name {
         "sim-truth" => Ok(Segmenter::SimTruth),
-        other => bail!(
-            "unknown segmenter {other:?} (only `sim-truth`, a test oracle, exists yet)"
-        ),
+        other => bail!("unknown segmenter {other:?} (only `sim-truth`, a test oracle, exists yet)"),
     }
 }
 

@@ -101,7 +101,11 @@ pub struct InSub<M> {
 impl<M: Wire> Publisher<M> for InPub<M> {
     fn send(&self, h: MsgHeader, m: Arc<M>) -> Result<()> {
         let subs = {
-            let reg = self.hub.reg.lock().map_err(|_| anyhow!("hub registry poisoned"))?;
+            let reg = self
+                .hub
+                .reg
+                .lock()
+                .map_err(|_| anyhow!("hub registry poisoned"))?;
             reg.subs.get(&M::TOPIC).cloned().unwrap_or_default()
         };
         for (node, tx) in subs {
@@ -117,7 +121,11 @@ impl<M: Wire> Publisher<M> for InPub<M> {
                     SEND_TIMEOUT.as_secs()
                 ),
             }
-            let reg = self.hub.reg.lock().map_err(|_| anyhow!("hub registry poisoned"))?;
+            let reg = self
+                .hub
+                .reg
+                .lock()
+                .map_err(|_| anyhow!("hub registry poisoned"))?;
             if let Some(b) = reg.bells.get(&node) {
                 let _ = b.try_send(());
             }
@@ -153,7 +161,11 @@ impl Transport for InProc {
 
     fn subscriber<M: Wire>(&self) -> Result<InSub<M>> {
         let (tx, rx) = bounded(QUEUE);
-        let mut reg = self.hub.reg.lock().map_err(|_| anyhow!("hub registry poisoned"))?;
+        let mut reg = self
+            .hub
+            .reg
+            .lock()
+            .map_err(|_| anyhow!("hub registry poisoned"))?;
         reg.subs.entry(M::TOPIC).or_default().push((self.me, tx));
         Ok(InSub {
             rx,

@@ -17,10 +17,10 @@
 //! ```
 
 pub mod build;
-pub mod nodes;
 pub mod inproc;
 pub mod iox;
 pub mod node;
+pub mod nodes;
 pub mod state;
 pub mod supervisor;
 pub mod transport;
@@ -124,9 +124,4 @@ pub const GRAPH: [NodeDecl; 7] = [
 /// The nodes the supervisor starts, in pipeline order.
 pub fn supervised() -> impl Iterator<Item = StageId> {
     GRAPH.iter().filter(|n| n.supervised).map(|n| n.id)
-}
-
-/// The declaration of node `id`.
-pub fn decl(id: StageId) -> Option<&'static NodeDecl> {
-    GRAPH.iter().find(|n| n.id == id)
 }

@@ -90,7 +90,11 @@ pub struct Crash {
 
 impl std::fmt::Display for Crash {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "crashed on purpose at order {} (fault injection)", self.order)
+        write!(
+            f,
+            "crashed on purpose at order {} (fault injection)",
+            self.order
+        )
     }
 }
 
@@ -172,7 +176,6 @@ where
 
 /// A node with its stage type erased: what the drive loop runs.
 pub trait Runnable<T: Transport> {
-    fn id(&self) -> StageId;
     /// Says the node is up (`stage_ready`).
     fn ready(&mut self) -> Result<()>;
     /// Handles one input, or sends an output that fell due; false when there was nothing.
@@ -274,10 +277,6 @@ where
     S::In: Wire,
     S::Out: Wire,
 {
-    fn id(&self) -> StageId {
-        S::ID
-    }
-
     fn ready(&mut self) -> Result<()> {
         let body = Body::StageReady {
             stage: S::ID,

@@ -114,11 +114,7 @@ impl Nodes for Threads {
     }
 
     fn exited(&mut self) -> Option<(StageId, String)> {
-        let id = *self
-            .threads
-            .iter()
-            .find(|(_, (h, _))| h.is_finished())?
-            .0;
+        let id = *self.threads.iter().find(|(_, (h, _))| h.is_finished())?.0;
         let (h, _) = self.threads.remove(&id)?;
         let status = match h.join() {
             Ok(Ok(())) => "exited".to_owned(),

@@ -279,10 +279,38 @@ mod tests {
         };
         let ready = vec![b(1, 0.0), b(2, 0.2), b(3, 0.4)];
         let events = vec![
-            ev(9, 1, 2, StageId::Plant, step(StepKind::SetAside, 3, true, vec![b(1, 0.0), b(2, 0.21)])),
-            ev(1, 0, 0, StageId::Plant, Body::RackSettled { boxes: ready.clone() }),
-            ev(2, 1, 1, StageId::Orders, Body::OrderReceived { order: order.clone() }),
-            ev(3, 1, 1, StageId::Plant, step(StepKind::Pick, 2, false, ready.clone())),
+            ev(
+                9,
+                1,
+                2,
+                StageId::Plant,
+                step(StepKind::SetAside, 3, true, vec![b(1, 0.0), b(2, 0.21)]),
+            ),
+            ev(
+                1,
+                0,
+                0,
+                StageId::Plant,
+                Body::RackSettled {
+                    boxes: ready.clone(),
+                },
+            ),
+            ev(
+                2,
+                1,
+                1,
+                StageId::Orders,
+                Body::OrderReceived {
+                    order: order.clone(),
+                },
+            ),
+            ev(
+                3,
+                1,
+                1,
+                StageId::Plant,
+                step(StepKind::Pick, 2, false, ready.clone()),
+            ),
             ev(
                 4,
                 1,
@@ -295,8 +323,23 @@ mod tests {
                     retry: order,
                 },
             ),
-            ev(10, 1, 2, StageId::Plant, step(StepKind::Pick, 2, true, vec![b(1, 0.0)])),
-            ev(11, 1, 2, StageId::Execute, Body::OrderDone { picked: vec![2], set_aside: vec![3] }),
+            ev(
+                10,
+                1,
+                2,
+                StageId::Plant,
+                step(StepKind::Pick, 2, true, vec![b(1, 0.0)]),
+            ),
+            ev(
+                11,
+                1,
+                2,
+                StageId::Execute,
+                Body::OrderDone {
+                    picked: vec![2],
+                    set_aside: vec![3],
+                },
+            ),
         ];
         let s = RunState::fold(&events);
         assert_eq!(s.seq, 11);

@@ -13,10 +13,10 @@ use stackpick_capture::SimRack;
 use stackpick_capture::stage::Captured;
 use stackpick_complement::stage::Complemented;
 use stackpick_execute::plant::Plant;
+use stackpick_schemas::Scene;
 use stackpick_schemas::StepKind;
 use stackpick_schemas::events::{Body, CameraSetup, Event, Order, StageId};
 use stackpick_schemas::msg::Shot;
-use stackpick_schemas::Scene;
 
 use super::build::{Setup, frame_source};
 use super::node::{Clock, IDLE, Node, Runnable};
@@ -55,6 +55,10 @@ pub struct RunOutcome {
     /// Stopped by SIGINT / SIGTERM before every order was done.
     pub interrupted: bool,
     pub transport: &'static str,
+    /// The rack at the end, from the plant itself (the ground truth, not the log).
+    pub rack: Option<Vec<stackpick_schemas::events::BoxState>>,
+    /// Boxes the plant pulled out, in order (the ground truth).
+    pub pulled: Vec<u32>,
 }
 
 /// The `run_started` event of a run.
@@ -106,7 +110,12 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
         let rack = scene
             .as_ref()
             .map(|sc| SimRack::new(sc, s.camera(), s.cfg.rack.camera_seed));
-        let plant = Node::new(Plant::new(rack, s.cfg.robot.motion()), bus, s.epoch_ns, None)?;
+        let plant = Node::new(
+            Plant::new(rack, s.cfg.robot.motion()),
+            bus,
+            s.epoch_ns,
+            None,
+        )?;
         let mut sup = Self {
             bus,
             nodes,
@@ -154,7 +163,8 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             let c = c?;
             let f = &c.frame;
             let seq = f.seq as u32;
-            self.recorder.image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
+            self.recorder
+                .image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
             if let Some(ids) = &f.instance_ids {
                 let (w, hh) = (f.image.width(), f.image.height());
                 self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;
@@ -187,11 +197,17 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
         let t = Instant::now();
         while self.ready.values().any(|r| !r) {
             if let Some((stage, status)) = self.nodes.exited() {
-                bail!("the {stage} stage exited ({status}) before it was ready; its error is above");
+                bail!(
+                    "the {stage} stage exited ({status}) before it was ready; its error is above"
+                );
             }
             if t.elapsed() > Duration::from_secs(120) {
-                let late: Vec<&StageId> =
-                    self.ready.iter().filter(|(_, r)| !**r).map(|(s, _)| s).collect();
+                let late: Vec<&StageId> = self
+                    .ready
+                    .iter()
+                    .filter(|(_, r)| !**r)
+                    .map(|(s, _)| s)
+                    .collect();
                 bail!("stages not ready after 120 s: {late:?}");
             }
             self.wait()?;
@@ -236,8 +252,10 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             self.frame_no += 1;
             let shot = self.plant.stage.shot(&remaining, frame);
             let (_, stamp) = self.clock.tick();
-            self.shots
-                .send(header(order.id, attempt, parent, stamp, parent), Arc::new(shot))?;
+            self.shots.send(
+                header(order.id, attempt, parent, stamp, parent),
+                Arc::new(shot),
+            )?;
             let mut progress = Instant::now();
             loop {
                 self.wait()?;
@@ -280,7 +298,8 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
                         retry_attempt: attempt,
                         retry: remaining.clone(),
                     };
-                    parent = self.emit(StageId::Pipeline, (order.id, attempt), parent, restarted)?;
+                    parent =
+                        self.emit(StageId::Pipeline, (order.id, attempt), parent, restarted)?;
                     continue 'attempts;
                 }
                 if progress.elapsed() > Duration::from_secs(120) {
@@ -298,6 +317,8 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
         self.plant.flush()?;
         self.pump()?;
         let recording = self.recorder.dest().to_path_buf();
+        let rack = self.plant.stage.boxes();
+        let pulled = self.plant.stage.pulled().to_vec();
         let count = self.recorder.finish()?;
         tracing::debug!(messages = count, "recording finished");
         let interrupted = match result {
@@ -310,6 +331,8 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             restarts: self.restarts,
             interrupted,
             transport: self.bus.name(),
+            rack,
+            pulled,
         })
     }
 }

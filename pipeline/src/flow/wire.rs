@@ -156,7 +156,10 @@ fn image_of(topic: Topic, w: u32, h: u32, rgb: &[u8]) -> Result<RgbImage, WireEr
         return Err(err(
             topic,
             "pixels",
-            format!("{} bytes for a {w}×{h} RGB image ({want} expected)", rgb.len()),
+            format!(
+                "{} bytes for a {w}×{h} RGB image ({want} expected)",
+                rgb.len()
+            ),
         ));
     }
     RgbImage::from_raw(w, h, rgb.to_vec()).ok_or_else(|| err(topic, "pixels", "not an image"))
@@ -488,7 +491,10 @@ mod tests {
         let (meta, bulk) = comp.encode().unwrap();
         let short = &bulk.concat()[..299];
         let e = Complemented::decode(&meta, short).unwrap_err().to_string();
-        assert!(e.contains("complement") && e.contains("pixels") && e.contains("299"), "{e}");
+        assert!(
+            e.contains("complement") && e.contains("pixels") && e.contains("299"),
+            "{e}"
+        );
         let e = Segmented::decode(&meta[..3], &[]).unwrap_err().to_string();
         assert!(e.contains("faces") && e.contains("fields"), "{e}");
     }

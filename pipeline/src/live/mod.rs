@@ -13,12 +13,10 @@ use stackpick_schemas::events::{Body, FrameSource};
 
 pub use config::RunConfig;
 
-/// Frames of a `dir` or `recording` source, with the shelf and friction the decisions assume.
+/// Frames of a `dir` or `recording` source.
 pub struct LoadedFrames {
     pub source: FrameSource,
     pub frames: Vec<Frame>,
-    pub shelf: Shelf,
-    pub friction: f64,
 }
 
 /// The frames of the config's source, or None for the simulated rack (`sim`).
@@ -27,12 +25,9 @@ pub fn load_frames(c: &RunConfig) -> Result<Option<LoadedFrames>> {
         "recording" => {
             let path = c.rack.path.as_ref().context("[rack] path")?;
             let rec = record::read(path)?;
-            let (shelf, friction) = recorded_context(&rec)?;
             Ok(Some(LoadedFrames {
                 source: FrameSource::Recording,
                 frames: replay::frames_of(&rec)?,
-                shelf,
-                friction,
             }))
         }
         "dir" => {
@@ -47,8 +42,6 @@ pub fn load_frames(c: &RunConfig) -> Result<Option<LoadedFrames>> {
             Ok(Some(LoadedFrames {
                 source: FrameSource::Dir,
                 frames: read_dir_frames(dir, cam)?,
-                shelf: scene.shelf,
-                friction: scene.friction,
             }))
         }
         _ => Ok(None),

@@ -344,10 +344,7 @@ fn decide(
         attempt: 1,
         robot: None,
     };
-    let failure = |stage: StageId, error: String| Body::OrderFailed {
-        stage,
-        error,
-    };
+    let failure = |stage: StageId, error: String| Body::OrderFailed { stage, error };
     let seg = match d.segment.process(&mut ctx, captured) {
         Ok(s) => s,
         Err(e) => {

@@ -25,6 +25,7 @@ use stackpick_schemas::events::{Body, Event};
 use stackpick_schemas::{FaceRect, Shelf, StepKind};
 
 use super::record::Topic;
+use crate::flow::state::RunState;
 
 /// The faces are a child of the frame, so the viewer's default view of the frame shows them.
 const FACES: &str = "camera/frame/faces";
@@ -56,9 +57,10 @@ pub struct Viewer {
     frames: BTreeMap<u64, FrameView>,
     /// Frame the current attempt of each order works on.
     order_frame: BTreeMap<(u64, u32), u64>,
-    /// The wall as the twin holds it: boxes on the shelf (from the latest segmentation, less
-    /// what the rack reported taken since).
-    wall: Vec<FaceRect>,
+    /// The run as the log says so far (the one fold): the wall drawn in 3-D is its boxes —
+    /// the rack's own poses where it logs them, else the latest segmentation's faces, less
+    /// what was taken since.
+    state: RunState,
     logged: u64,
     /// For a file: (name while written, name once finished).
     finished_name: Option<(PathBuf, PathBuf)>,
@@ -102,7 +104,7 @@ impl Viewer {
             shelf: None,
             frames: BTreeMap::new(),
             order_frame: BTreeMap::new(),
-            wall: Vec::new(),
+            state: RunState::default(),
             logged: 0,
             finished_name: None,
         }
@@ -138,6 +140,7 @@ impl Viewer {
     }
 
     pub fn event(&mut self, e: &Event) -> Result<()> {
+        self.state.apply(e);
         self.times(e.meta.order, e.meta.stamp_ns);
         let key = (e.meta.order, e.meta.attempt);
         let mut level = TextLog::new(summary(e)).with_level(rerun::TextLogLevel::INFO);
@@ -186,7 +189,6 @@ impl Viewer {
                 v.targets = targets.clone();
                 v.set_aside.clear();
                 v.moved.clear();
-                self.wall = faces.clone();
                 self.draw(*frame)?;
                 self.draw_wall(targets, &[], &[])?;
             }
@@ -218,6 +220,7 @@ impl Viewer {
                 .join("\n");
                 self.log("plan", &TextLog::new(text))?;
             }
+            Body::RackSettled { .. } => self.draw_wall(&[], &[], &[])?,
             Body::RackStep {
                 box_id,
                 moved,
@@ -256,7 +259,10 @@ impl Viewer {
 
     /// Boxes `ids` left the shelf (and `moved` moved) during attempt `key` of an order.
     fn taken(&mut self, key: (u64, u32), ids: &[u32], moved: &[u32]) -> Result<()> {
-        self.wall.retain(|f| !ids.contains(&f.id));
+        // Old recordings (no rack log): the execute stage's account of what left the shelf.
+        for id in ids {
+            self.state.boxes.remove(id);
+        }
         let frame = self.order_frame.get(&key).copied();
         if !moved.is_empty()
             && let Some(f) = frame
@@ -316,9 +322,10 @@ impl Viewer {
     fn draw_wall(&mut self, targets: &[u32], aside: &[u32], moved: &[u32]) -> Result<()> {
         let depth = self.shelf.map(|s| s.depth).unwrap_or(0.4) as f32;
         let (mut mins, mut sizes, mut colors, mut labels) = (vec![], vec![], vec![], vec![]);
-        for f in &self.wall {
-            mins.push((f.x as f32, f.y as f32, -depth));
-            sizes.push((f.w as f32, f.h as f32, depth));
+        for f in self.state.boxes.values() {
+            let d = if f.d > 0.0 { f.d as f32 } else { depth };
+            mins.push((f.x as f32, f.y as f32, -d));
+            sizes.push((f.w as f32, f.h as f32, d));
             let (c, l) = role(f.id, targets, aside, moved);
             colors.push(c);
             labels.push(l);

@@ -8,7 +8,7 @@
 use std::time::Duration;
 
 use stackpick_capture::SimRack;
-use stackpick_schemas::events::{AckStatus, BoxState, Body, Order, StageId};
+use stackpick_schemas::events::{AckStatus, Body, BoxState, Order, StageId};
 use stackpick_schemas::msg::{RobotCommand, RobotReply, Shot, View};
 use stackpick_stage::{Ctx, Stage, StageError};
 
@@ -30,6 +30,8 @@ pub struct Plant {
     /// The (order, attempt) that may move boxes now.
     current: Option<(u64, u32)>,
     latest_frame: u64,
+    /// Boxes pulled out, in order.
+    pulled: Vec<u32>,
 }
 
 impl Plant {
@@ -39,6 +41,7 @@ impl Plant {
             motion,
             current: None,
             latest_frame: 0,
+            pulled: vec![],
         }
     }
 
@@ -59,6 +62,11 @@ impl Plant {
                 boxes: r.current_boxes(),
             }),
         }
+    }
+
+    /// Boxes pulled out (picked or set aside), in order.
+    pub fn pulled(&self) -> &[u32] {
+        &self.pulled
     }
 
     /// Where every box is (None for a dry run).
@@ -91,6 +99,7 @@ impl Stage for Plant {
             }
         }
         if reply.status == AckStatus::Done {
+            self.pulled.push(c.box_id);
             tracing::debug!(
                 target: "stackpick::robot",
                 order = ctx.order,

@@ -1,9 +1,9 @@
 //! The execute node: a plan in, what its steps did out; the robot is the plant, reached
 //! through [`Ctx::robot`].
 
+use stackpick_schemas::StepKind;
 use stackpick_schemas::events::{AckStatus, Body, StageId, StepResult};
 use stackpick_schemas::msg::{PlanMade, RobotCommand};
-use stackpick_schemas::StepKind;
 use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
 
 use crate::{ExecuteError, Executed, Robot, StepDone, execute};
