@@ -386,7 +386,12 @@ mod tests {
             targets: (0..20).collect(),
             pixels: vec![[3, 4]; 20],
         };
-        let scene = stackpick_twin::generate_scene(5, 0);
+        let scene = stackpick_twin::generate_scene(
+            5,
+            0,
+            &[1, 2, 3, 4],
+            &stackpick_twin::PhysicsConfig::default(),
+        );
         let rack = SimRack::new(&scene, CameraConfig::default(), 7);
         let mut rack = rack;
         let shot = Shot {
