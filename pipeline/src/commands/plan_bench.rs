@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde_json::json;
-use stackpick_plan::{MinConfig, Wall, forced_set_asides, planners};
+use stackpick_plan::{MinConfig, Planner, Wall, forced_set_asides, planners};
 use stackpick_schemas::{Plan, Scene, StepKind};
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::perceive::perturb_faces;
@@ -183,13 +183,34 @@ pub fn run(a: Args) -> Result<()> {
     for s in &mut scenes {
         s.targets.truncate(a.max_targets);
     }
-    // Planning one structure at a time, so the latency is that of one order on this machine.
+    let rows = plan_all(&a, &planners, scenes)?;
+    let rows = execute_all(rows);
+    let names: Vec<String> = planners.iter().map(|p| p.name().to_owned()).collect();
+    let mut methods = serde_json::Map::new();
+    for (m, name) in names.iter().enumerate() {
+        methods.insert(name.clone(), method_figures(&a, &rows, m));
+    }
+    let out = summary(&a, &rows, &names, methods);
+    if let Some(path) = &a.out {
+        write_rows(path, &rows)?;
+    }
+    if a.json {
+        print_json(&out);
+    } else {
+        print_table(&a, &rows, &names, &out);
+    }
+    Ok(())
+}
+
+/// Plans every structure with every planner, one structure at a time (so the latency is that
+/// of one order on this machine).
+fn plan_all(a: &Args, planners: &[Box<dyn Planner>], scenes: Vec<Scene>) -> Result<Vec<Row>> {
     let pb = progress(scenes.len() as u64, "plan");
     let mut rows = Vec::with_capacity(scenes.len());
     for (i, scene) in scenes.into_iter().enumerate() {
         let wall = wall_for(&scene, a.seed, i as u64, a.noise);
         let mut plans = Vec::new();
-        for p in &planners {
+        for p in planners {
             let t = Instant::now();
             let plan = p
                 .plan(&wall, &scene.targets)
@@ -210,7 +231,11 @@ pub fn run(a: Args) -> Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
-    // Execution in the ground truth, in parallel.
+    Ok(rows)
+}
+
+/// Executes every plan in the ground truth, in parallel.
+fn execute_all(mut rows: Vec<Row>) -> Vec<Row> {
     let cfg = PhysicsConfig::execution();
     let pb = progress(rows.len() as u64, "execute");
     rows.par_iter_mut().for_each(|r| {
@@ -223,62 +248,67 @@ pub fn run(a: Args) -> Result<()> {
     });
     pb.finish_and_clear();
 
-    let names: Vec<String> = planners.iter().map(|p| p.name().to_owned()).collect();
-    let mut methods = serde_json::Map::new();
-    for (m, name) in names.iter().enumerate() {
-        let mut ms: Vec<f64> = rows.iter().map(|r| r.plans[m].1).collect();
-        ms.sort_by(f64::total_cmp);
-        let removed: usize = rows.iter().map(|r| set_asides(counted(r, m))).sum();
-        let collapses = rows
-            .iter()
-            .filter(|r| r.executions[m].collapsed_at.is_some())
-            .count();
-        let collapsed_boxes: usize = rows
-            .iter()
-            .filter_map(|r| r.executions[m].steps.last().map(|s| s.moved.len()))
-            .sum();
-        let drifts = rows
-            .iter()
-            .filter(|r| {
-                r.executions[m].drifted_at.is_some() && r.executions[m].collapsed_at.is_none()
-            })
-            .count();
-        let fallbacks = rows.iter().filter(|r| r.plans[m].0.fallback).count();
-        let refused = rows.iter().filter(|r| r.plans[m].0.refused).count();
-        let direct = rows
-            .iter()
-            .filter(|r| !r.plans[m].0.refused && set_asides(&r.plans[m].0) == 0)
-            .count();
-        let assessments: usize = rows.iter().map(|r| r.plans[m].0.assessments).sum();
-        let pick_time: f64 = rows.iter().map(|r| a.cycle.of(counted(r, m))).sum();
-        let mut per_case: BTreeMap<u8, (usize, usize, usize)> = BTreeMap::new();
-        for r in &rows {
-            let e = per_case.entry(r.scene.case).or_default();
-            e.0 += 1;
-            e.1 += set_asides(counted(r, m));
-            e.2 += usize::from(r.executions[m].collapsed_at.is_some());
-        }
-        methods.insert(
-            name.clone(),
-            json!({
-                "removed": removed,
-                "collapses": collapses,
-                "collapsed_boxes": collapsed_boxes,
-                "drifts": drifts,
-                "direct_picks": direct,
-                "fallbacks": fallbacks,
-                "refused": refused,
-                "assessments_mean": assessments as f64 / rows.len() as f64,
-                "plan_ms_p50": percentile(&ms, 0.5),
-                "plan_ms_p95": percentile(&ms, 0.95),
-                "plan_ms_max": ms.last().copied().unwrap_or(f64::NAN),
-                "pick_time_s": pick_time,
-                "per_case": per_case.iter().map(|(c, (n, rem, col))| (c.to_string(),
-                    json!({"structures": n, "removed": rem, "collapses": col})))
-                    .collect::<serde_json::Map<_, _>>(),
-            }),
-        );
+    rows
+}
+
+/// One planner's figures over every structure.
+fn method_figures(a: &Args, rows: &[Row], m: usize) -> serde_json::Value {
+    let mut ms: Vec<f64> = rows.iter().map(|r| r.plans[m].1).collect();
+    ms.sort_by(f64::total_cmp);
+    let removed: usize = rows.iter().map(|r| set_asides(counted(r, m))).sum();
+    let collapses = rows
+        .iter()
+        .filter(|r| r.executions[m].collapsed_at.is_some())
+        .count();
+    let collapsed_boxes: usize = rows
+        .iter()
+        .filter_map(|r| r.executions[m].steps.last().map(|s| s.moved.len()))
+        .sum();
+    let drifts = rows
+        .iter()
+        .filter(|r| r.executions[m].drifted_at.is_some() && r.executions[m].collapsed_at.is_none())
+        .count();
+    let fallbacks = rows.iter().filter(|r| r.plans[m].0.fallback).count();
+    let refused = rows.iter().filter(|r| r.plans[m].0.refused).count();
+    let direct = rows
+        .iter()
+        .filter(|r| !r.plans[m].0.refused && set_asides(&r.plans[m].0) == 0)
+        .count();
+    let assessments: usize = rows.iter().map(|r| r.plans[m].0.assessments).sum();
+    let pick_time: f64 = rows.iter().map(|r| a.cycle.of(counted(r, m))).sum();
+    let mut per_case: BTreeMap<u8, (usize, usize, usize)> = BTreeMap::new();
+    for r in rows {
+        let e = per_case.entry(r.scene.case).or_default();
+        e.0 += 1;
+        e.1 += set_asides(counted(r, m));
+        e.2 += usize::from(r.executions[m].collapsed_at.is_some());
     }
+    json!({
+        "removed": removed,
+        "collapses": collapses,
+        "collapsed_boxes": collapsed_boxes,
+        "drifts": drifts,
+        "direct_picks": direct,
+        "fallbacks": fallbacks,
+        "refused": refused,
+        "assessments_mean": assessments as f64 / rows.len() as f64,
+        "plan_ms_p50": percentile(&ms, 0.5),
+        "plan_ms_p95": percentile(&ms, 0.95),
+        "plan_ms_max": ms.last().copied().unwrap_or(f64::NAN),
+        "pick_time_s": pick_time,
+        "per_case": per_case.iter().map(|(c, (n, rem, col))| (c.to_string(),
+            json!({"structures": n, "removed": rem, "collapses": col})))
+            .collect::<serde_json::Map<_, _>>(),
+    })
+}
+
+/// The run's figures, with the method table and min against graph G.
+fn summary(
+    a: &Args,
+    rows: &[Row],
+    names: &[String],
+    methods: serde_json::Map<String, serde_json::Value>,
+) -> serde_json::Value {
     let idx = |n: &str| names.iter().position(|x| x == n).expect("planner");
     let (g, mi) = (idx("graph-g"), idx("min"));
     let total = |m: usize| -> (f64, f64) {
@@ -300,7 +330,7 @@ pub fn run(a: Args) -> Result<()> {
     let ratio_mean =
         mean(&|r| set_asides(counted(r, mi)) as f64 / set_asides(&r.plans[g].0) as f64);
     let ratio_time_mean = mean(&|r| a.cycle.of(counted(r, mi)) / a.cycle.of(&r.plans[g].0));
-    let out = json!({
+    json!({
         "structures": rows.len(),
         "seed": a.seed,
         "noise_m": a.noise,
@@ -318,59 +348,61 @@ pub fn run(a: Args) -> Result<()> {
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
         "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness},
-    });
-    if let Some(path) = &a.out {
-        write_lines_atomic(
-            path,
-            rows.iter().map(|r| {
-                json!({
-                    "id": r.scene.id, "case": r.scene.case, "targets": r.scene.targets,
-                    "forced_set_asides": r.forced,
-                    "plans": r.plans.iter().zip(&r.executions).map(|((p, ms), e)| json!({
-                        "plan": p, "plan_ms": ms,
-                        "collapsed_at": e.collapsed_at,
-                        "drifted_at": e.drifted_at,
-                        "moved": e.steps.last().map(|s| s.moved.clone()).unwrap_or_default(),
-                    })).collect::<Vec<_>>(),
-                })
-                .to_string()
-            }),
-        )?;
-    }
-    if a.json {
-        print_json(&out);
-    } else {
-        println!(
-            "{} structures, seed {}, noise ±{} m, assessor {}",
-            rows.len(),
-            a.seed,
-            a.noise,
-            a.assessor
-        );
-        println!(
-            "{:<8} {:>8} {:>10} {:>10} {:>8} {:>12} {:>12}",
-            "method", "removed", "collapses", "fallbacks", "refused", "plan p95 ms", "pick time s"
-        );
-        for n in &names {
-            let m = &out["methods"][n];
-            println!(
-                "{:<8} {:>8} {:>10} {:>10} {:>8} {:>12.1} {:>12.0}",
-                n,
-                m["removed"],
-                m["collapses"],
-                m["fallbacks"],
-                m["refused"],
-                m["plan_ms_p95"].as_f64().unwrap_or(f64::NAN),
-                m["pick_time_s"].as_f64().unwrap_or(f64::NAN)
-            );
-        }
-        println!(
-            "min / graph-g removals: {:.3} (totals), {:.3} (mean per structure); pick time {:.3} / {:.3}",
-            out["ratio_total"].as_f64().unwrap_or(f64::NAN),
-            ratio_mean,
-            out["ratio_pick_time_total"].as_f64().unwrap_or(f64::NAN),
-            ratio_time_mean
-        );
-    }
+    })
+}
+
+/// One line per structure: its plans and what they did.
+fn write_rows(path: &std::path::Path, rows: &[Row]) -> Result<()> {
+    write_lines_atomic(
+        path,
+        rows.iter().map(|r| {
+            json!({
+                "id": r.scene.id, "case": r.scene.case, "targets": r.scene.targets,
+                "forced_set_asides": r.forced,
+                "plans": r.plans.iter().zip(&r.executions).map(|((p, ms), e)| json!({
+                    "plan": p, "plan_ms": ms,
+                    "collapsed_at": e.collapsed_at,
+                    "drifted_at": e.drifted_at,
+                    "moved": e.steps.last().map(|s| s.moved.clone()).unwrap_or_default(),
+                })).collect::<Vec<_>>(),
+            })
+            .to_string()
+        }),
+    )?;
     Ok(())
+}
+
+/// The method table on stdout.
+fn print_table(a: &Args, rows: &[Row], names: &[String], out: &serde_json::Value) {
+    println!(
+        "{} structures, seed {}, noise ±{} m, assessor {}",
+        rows.len(),
+        a.seed,
+        a.noise,
+        a.assessor
+    );
+    println!(
+        "{:<8} {:>8} {:>10} {:>10} {:>8} {:>12} {:>12}",
+        "method", "removed", "collapses", "fallbacks", "refused", "plan p95 ms", "pick time s"
+    );
+    for n in names {
+        let m = &out["methods"][n];
+        println!(
+            "{:<8} {:>8} {:>10} {:>10} {:>8} {:>12.1} {:>12.0}",
+            n,
+            m["removed"],
+            m["collapses"],
+            m["fallbacks"],
+            m["refused"],
+            m["plan_ms_p95"].as_f64().unwrap_or(f64::NAN),
+            m["pick_time_s"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    println!(
+        "min / graph-g removals: {:.3} (totals), {:.3} (mean per structure); pick time {:.3} / {:.3}",
+        out["ratio_total"].as_f64().unwrap_or(f64::NAN),
+        out["ratio_mean"].as_f64().unwrap_or(f64::NAN),
+        out["ratio_pick_time_total"].as_f64().unwrap_or(f64::NAN),
+        out["ratio_pick_time_mean"].as_f64().unwrap_or(f64::NAN)
+    );
 }
