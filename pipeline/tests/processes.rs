@@ -190,17 +190,28 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
         "--in-process",
         "--json",
     ]));
-    for stage in ["classify", "segment", "execute"] {
-        let v = json_of(&ok(&[
+    // Over processes each of three stages; in process (threads) one: the same supervisor.
+    for (stage, threads) in [
+        ("classify", false),
+        ("segment", false),
+        ("execute", false),
+        ("plan", true),
+    ] {
+        let cfg = config(tmp.path(), ORDERS);
+        let mut args = vec![
             "run",
             "--config",
-            config(tmp.path(), ORDERS).to_str().unwrap(),
+            cfg.to_str().unwrap(),
             "--kill-stage",
             stage,
             "--kill-at-order",
             "2",
             "--json",
-        ]));
+        ];
+        if threads {
+            args.push("--in-process");
+        }
+        let v = json_of(&ok(&args));
         assert_eq!(v["restarts"], 1, "{stage}: {v}");
         // Nothing lost: every order ends as without the crash.
         assert_eq!(outcomes(&v), outcomes(&baseline), "{stage}");

@@ -194,7 +194,7 @@ pub enum Body {
         source: Option<FrameSource>,
         /// The simulated rack's wall (its ground truth: the decision side never reads it).
         #[serde(default, skip_serializing_if = "Option::is_none")]
-        scene: Option<Scene>,
+        scene: Option<Box<Scene>>,
         /// The simulated camera.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         camera: Option<CameraSetup>,

@@ -267,12 +267,68 @@ fn try_generate(
         depth: SHELF_DEPTH_M,
         side_walls: true,
     };
+    let placed = place_pool(
+        rng,
+        &env,
+        habits,
+        &pool,
+        (messiness, cantilever_p),
+        shelf,
+        cfg,
+    );
+    let nt_min = spec.targets.0;
+    if placed.len() < nt_min + 2 {
+        return None;
+    }
+    let mut scene = Scene {
+        format: SCENE_FORMAT_V1.to_owned(),
+        id: id.to_owned(),
+        case: spec.case,
+        shelf,
+        friction: stackpick_schemas::DEFAULT_FRICTION,
+        boxes: to_boxes(&placed),
+        targets: Vec::new(),
+        envelope: Some(stackpick_schemas::Envelope {
+            width: width as f64 / 1000.0,
+            height: height as f64 / 1000.0,
+            step: step.map(|(split, low, right_low)| EnvelopeStep {
+                split_x: split as f64 / 1000.0,
+                low_height: low as f64 / 1000.0,
+                low_side: if right_low { Side::Right } else { Side::Left },
+            }),
+        }),
+    };
+    let stable = settle_and_repair(&mut scene, cfg);
+    if !stable || scene.boxes.len() < nt_min + 2 {
+        return None;
+    }
+    let nt = rng.random_range(spec.targets.0..=spec.targets.1);
+    let mut ids: Vec<u32> = scene.boxes.iter().map(|b| b.id).collect();
+    ids.shuffle(rng);
+    let mut targets: Vec<u32> = ids.into_iter().take(nt).collect();
+    targets.sort_unstable();
+    scene.targets = targets;
+    debug_assert!(validate(&scene).is_ok(), "{:?}", validate(&scene));
+    Some(scene)
+}
+
+/// Places the pool's boxes one after the other where they hold still (a cantilever only with
+/// the next box of the pool on its inner end as a counterweight).
+fn place_pool(
+    rng: &mut Pcg64Mcg,
+    env: &Envelope,
+    habits: Habits,
+    pool: &[(i64, i64, i64)],
+    (messiness, cantilever_p): (f64, f64),
+    shelf: Shelf,
+    cfg: &PhysicsConfig,
+) -> Vec<Rect> {
     let mut placed: Vec<Rect> = Vec::new();
     let mut i = 0;
     while i < pool.len() {
         let (w, h, d) = pool[i];
         i += 1;
-        let options = spots(rng, &env, habits, &placed, w, h, d, messiness, cantilever_p);
+        let options = spots(rng, env, habits, &placed, w, h, d, messiness, cantilever_p);
         for (r, cantilever) in options.into_iter().take(PLACEMENT_TRIES) {
             placed.push(r);
             if !cantilever {
@@ -285,7 +341,7 @@ fn try_generate(
             // A cantilever: the next box of the pool goes on its inner end as a counterweight;
             // both stay only if the pair holds still.
             if let Some(&(cw, ch, cd)) = pool.get(i) {
-                let on_top: Vec<Rect> = spots(rng, &env, habits, &placed, cw, ch, cd, 0.0, 0.0)
+                let on_top: Vec<Rect> = spots(rng, env, habits, &placed, cw, ch, cd, 0.0, 0.0)
                     .into_iter()
                     .filter(|(c, cantilever)| {
                         !cantilever && c.y == r.top() && c.x >= r.x && c.right() <= r.right()
@@ -309,28 +365,12 @@ fn try_generate(
             placed.pop();
         }
     }
-    let nt_min = spec.targets.0;
-    if placed.len() < nt_min + 2 {
-        return None;
-    }
-    let mut scene = Scene {
-        format: SCENE_FORMAT_V1.to_owned(),
-        id: id.to_owned(),
-        case: spec.case,
-        shelf,
-        friction: stackpick_schemas::DEFAULT_FRICTION,
-        boxes: to_boxes(&placed),
-        targets: Vec::new(),
-        envelope: Some(stackpick_schemas::Envelope {
-            width: width as f64 / 1000.0,
-            height: height as f64 / 1000.0,
-            step: step.map(|(split, low, right_low)| EnvelopeStep {
-                split_x: split as f64 / 1000.0,
-                low_height: low as f64 / 1000.0,
-                low_side: if right_low { Side::Right } else { Side::Left },
-            }),
-        }),
-    };
+    placed
+}
+
+/// Settles the wall in physics with nothing removed and takes out what moves, a few rounds;
+/// true once nothing moves.
+fn settle_and_repair(scene: &mut Scene, cfg: &PhysicsConfig) -> bool {
     // Settle in physics with nothing removed; take out what moves; discard if that fails.
     // Acceptance is stricter than a label (half the thresholds), so a generated wall is
     // clearly stable, not just under the line, and stays so under other solver settings.
@@ -341,7 +381,7 @@ fn try_generate(
     };
     let mut stable = false;
     for _ in 0..REPAIR_ROUNDS {
-        let label = label_removal(&scene, &[], &check);
+        let label = label_removal(scene, &[], &check);
         let mut moved = label.moved_in_settle.clone();
         moved.extend(&label.moved);
         if moved.is_empty() {
@@ -351,17 +391,7 @@ fn try_generate(
         scene.boxes.retain(|b| !moved.contains(&b.id));
         renumber(&mut scene.boxes);
     }
-    if !stable || scene.boxes.len() < nt_min + 2 {
-        return None;
-    }
-    let nt = rng.random_range(spec.targets.0..=spec.targets.1);
-    let mut ids: Vec<u32> = scene.boxes.iter().map(|b| b.id).collect();
-    ids.shuffle(rng);
-    let mut targets: Vec<u32> = ids.into_iter().take(nt).collect();
-    targets.sort_unstable();
-    scene.targets = targets;
-    debug_assert!(validate(&scene).is_ok(), "{:?}", validate(&scene));
-    Some(scene)
+    stable
 }
 
 /// A box in shelf metres.

@@ -24,10 +24,12 @@ pub const QUEUE: usize = 16;
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(30);
 
 type Body = Arc<dyn Any + Send + Sync>;
+/// A subscriber's queue: its node's key and the sending end.
+type Queue = (usize, Sender<(MsgHeader, Body)>);
 
 #[derive(Default)]
 struct Registry {
-    subs: HashMap<Topic, Vec<(usize, Sender<(MsgHeader, Body)>)>>,
+    subs: HashMap<Topic, Vec<Queue>>,
     bells: HashMap<usize, Sender<()>>,
     next: usize,
 }

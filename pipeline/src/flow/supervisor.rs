@@ -73,7 +73,7 @@ pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
         planner: c.stages.planner.clone(),
         noise_m: c.stages.noise_m,
         source: Some(frame_source(c)),
-        scene: scene.cloned(),
+        scene: scene.cloned().map(Box::new),
         camera: scene.map(|_| CameraSetup {
             width: c.camera.width,
             height: c.camera.height,

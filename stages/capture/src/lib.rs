@@ -378,8 +378,28 @@ pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Rgb
     let (w, h) = (cam.width, cam.height);
     let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
     let mut ids = vec![0u16; (w * h) as usize];
-    let s = *shelf;
+    let mut quads = bay_quads(shelf);
+    let (faces, fronts) = box_quads(boxes, cam, seed);
+    quads.extend(faces);
+    // Far to near for the faces that can overlap; fronts last.
+    quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
+    quads.extend(fronts);
+    let light = {
+        let l = [-0.35, 0.8, -0.5];
+        let n: f64 = l[0] * l[0] + l[1] * l[1] + l[2] * l[2];
+        let n = n.sqrt();
+        [l[0] / n, l[1] / n, l[2] / n]
+    };
+    for q in &quads {
+        draw_quad(&mut img, &mut ids, cam, q, light);
+    }
+    (img, ids)
+}
+
+/// The bay: back wall, floor, uprights.
+fn bay_quads(shelf: &Shelf) -> Vec<Quad> {
     let mut quads: Vec<Quad> = Vec::new();
+    let s = *shelf;
     let grey = [110.0, 112.0, 118.0];
     // Back wall, floor and ceiling of the bay, uprights.
     quads.push(Quad {
@@ -425,6 +445,12 @@ pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Rgb
             });
         }
     }
+    quads
+}
+
+/// The boxes' top and side faces the camera sees, and their front faces.
+fn box_quads(boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Vec<Quad>, Vec<Quad>) {
+    let mut quads = Vec::new();
     let mut fronts = Vec::new();
     for b in boxes {
         let c = box_colour(seed, b.id);
@@ -465,54 +491,48 @@ pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Rgb
             depth: 0.0,
         });
     }
-    // Far to near for the faces that can overlap; fronts last.
-    quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
-    quads.extend(fronts);
-    let light = {
-        let l = [-0.35, 0.8, -0.5];
-        let n: f64 = l[0] * l[0] + l[1] * l[1] + l[2] * l[2];
-        let n = n.sqrt();
-        [l[0] / n, l[1] / n, l[2] / n]
+    (quads, fronts)
+}
+
+/// Draws one quad (and, for a front face, its box's instance id).
+fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad, light: [f64; 3]) {
+    let (w, h) = (cam.width, cam.height);
+    let Some(px): Option<Vec<(f64, f64)>> = q.corners.iter().map(|c| cam.project(*c)).collect()
+    else {
+        return;
     };
-    for q in &quads {
-        let Some(px): Option<Vec<(f64, f64)>> = q.corners.iter().map(|c| cam.project(*c)).collect()
-        else {
-            continue;
-        };
-        let lambert =
-            (q.normal[0] * light[0] + q.normal[1] * light[1] + q.normal[2] * light[2]).max(0.0);
-        let shade = 0.35 + 0.65 * lambert;
-        let (umin, umax) = px
-            .iter()
-            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
-        let (vmin, vmax) = px
-            .iter()
-            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
-        let u0 = umin.floor().max(0.0) as u32;
-        let u1 = (umax.ceil().min(w as f64)).max(0.0) as u32;
-        let v0 = vmin.floor().max(0.0) as u32;
-        let v1 = (vmax.ceil().min(h as f64)).max(0.0) as u32;
-        let id = q.id.map(|i| (i + 1).min(u16::MAX as u32) as u16);
-        for v in v0..v1 {
-            for u in u0..u1 {
-                let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
-                let Some((a, b)) = quad_coords(&px, pu, pv) else {
-                    continue;
-                };
-                let mut col = q.colour;
-                // Cardboard fibre: faint stripes along the face.
-                let fibre = 1.0 + 0.04 * ((b * 90.0).sin() * (a * 7.0).cos());
-                if q.tape && (a - 0.5).abs() < 0.06 {
-                    col = [200.0, 180.0, 140.0];
-                }
-                let rgb = col.map(|c| (c * shade * fibre).clamp(0.0, 255.0) as u8);
-                img.put_pixel(u, v, Rgb(rgb));
-                let k = (v * w + u) as usize;
-                ids[k] = id.unwrap_or(0);
+    let lambert =
+        (q.normal[0] * light[0] + q.normal[1] * light[1] + q.normal[2] * light[2]).max(0.0);
+    let shade = 0.35 + 0.65 * lambert;
+    let (umin, umax) = px
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    let (vmin, vmax) = px
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    let u0 = umin.floor().max(0.0) as u32;
+    let u1 = (umax.ceil().min(w as f64)).max(0.0) as u32;
+    let v0 = vmin.floor().max(0.0) as u32;
+    let v1 = (vmax.ceil().min(h as f64)).max(0.0) as u32;
+    let id = q.id.map(|i| (i + 1).min(u16::MAX as u32) as u16);
+    for v in v0..v1 {
+        for u in u0..u1 {
+            let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
+            let Some((a, b)) = quad_coords(&px, pu, pv) else {
+                return;
+            };
+            let mut col = q.colour;
+            // Cardboard fibre: faint stripes along the face.
+            let fibre = 1.0 + 0.04 * ((b * 90.0).sin() * (a * 7.0).cos());
+            if q.tape && (a - 0.5).abs() < 0.06 {
+                col = [200.0, 180.0, 140.0];
             }
+            let rgb = col.map(|c| (c * shade * fibre).clamp(0.0, 255.0) as u8);
+            img.put_pixel(u, v, Rgb(rgb));
+            let k = (v * w + u) as usize;
+            ids[k] = id.unwrap_or(0);
         }
     }
-    (img, ids)
 }
 
 /// Coordinates (a along edge 0→1, b along edge 0→3) of a pixel inside a convex quad, or None.

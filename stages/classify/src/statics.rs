@@ -69,31 +69,19 @@ struct Point {
     mu: f64,
 }
 
-/// Checks static equilibrium of every box of `scene` (its targets already removed or empty).
-/// `side_mu` is the friction at side contacts between faces that touch (neighbours and
-/// uprights): `mu` when the geometry is known, 0 when touching faces were only seen within the
-/// noise of each other (no pre-stress between them can be assumed, so nothing is wedged in).
-#[allow(clippy::too_many_arguments)]
-pub fn equilibrium(
+/// The contact points of every box of `scene`: supports (floor, boxes below), side
+/// neighbours within `side_gap`, uprights; each contact interval shortened by `edge_margin` at
+/// both ends. Also which boxes have a support at all.
+fn contact_points(
     scene: &Scene,
     mu: f64,
     side_mu: f64,
     edge_margin: f64,
     side_gap: f64,
     tol: f64,
-    residual_tolerance: f64,
-) -> Result<Equilibrium, AssessError> {
+) -> (Vec<Point>, Vec<bool>) {
     let boxes = &scene.boxes;
     let n = boxes.len();
-    if n == 0 {
-        return Ok(Equilibrium {
-            unbalanced: vec![],
-            unsupported: vec![],
-            residual: 0.0,
-        });
-    }
-    let mean_mass = boxes.iter().map(box_mass).sum::<f64>() / n as f64;
-    let weight: Vec<f64> = boxes.iter().map(|b| box_mass(b) / mean_mass).collect();
     let mut points: Vec<Point> = Vec::new();
     let mut has_support = vec![false; n];
     let push_interval = |points: &mut Vec<Point>,
@@ -197,6 +185,35 @@ pub fn equilibrium(
             }
         }
     }
+    (points, has_support)
+}
+
+/// Checks static equilibrium of every box of `scene` (its targets already removed or empty).
+/// `side_mu` is the friction at side contacts between faces that touch (neighbours and
+/// uprights): `mu` when the geometry is known, 0 when touching faces were only seen within the
+/// noise of each other (no pre-stress between them can be assumed, so nothing is wedged in).
+#[allow(clippy::too_many_arguments)]
+pub fn equilibrium(
+    scene: &Scene,
+    mu: f64,
+    side_mu: f64,
+    edge_margin: f64,
+    side_gap: f64,
+    tol: f64,
+    residual_tolerance: f64,
+) -> Result<Equilibrium, AssessError> {
+    let boxes = &scene.boxes;
+    let n = boxes.len();
+    if n == 0 {
+        return Ok(Equilibrium {
+            unbalanced: vec![],
+            unsupported: vec![],
+            residual: 0.0,
+        });
+    }
+    let mean_mass = boxes.iter().map(box_mass).sum::<f64>() / n as f64;
+    let weight: Vec<f64> = boxes.iter().map(|b| box_mass(b) / mean_mass).collect();
+    let (points, has_support) = contact_points(scene, mu, side_mu, edge_margin, side_gap, tol);
     let mut vars = ProblemVariables::new();
     let fnv: Vec<Variable> = points.iter().map(|_| vars.add(variable().min(0))).collect();
     let ftv: Vec<Variable> = points.iter().map(|_| vars.add(variable())).collect();
