@@ -10,8 +10,10 @@
 //! - [`read_dir_frames`] — frames from a folder of PNG images.
 //!
 //! Frames from a recording are read by the pipeline (it owns MCAP). [`stage::Capture`] is the
-//! capture node of the dataflow graph.
+//! capture node of the dataflow graph. [`aisle`] draws frames with the variety of a real aisle
+//! (the segmenter's training and test frames).
 
+pub mod aisle;
 pub mod stage;
 
 use std::path::{Path, PathBuf};
@@ -126,6 +128,8 @@ pub enum CaptureError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("a frame through JPEG at quality {quality}: {error}")]
+    Jpeg { quality: u8, error: String },
     #[error("{path}: frame is {got_w}×{got_h}, the camera is {want_w}×{want_h}")]
     WrongSize {
         path: PathBuf,
@@ -379,7 +383,7 @@ pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Rgb
     let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
     let mut ids = vec![0u16; (w * h) as usize];
     let mut quads = bay_quads(shelf);
-    let (faces, fronts) = box_quads(boxes, cam, seed);
+    let (faces, fronts) = box_quads(boxes, cam, &|id| box_colour(seed, id));
     quads.extend(faces);
     // Far to near for the faces that can overlap; fronts last.
     quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
@@ -449,11 +453,15 @@ fn bay_quads(shelf: &Shelf) -> Vec<Quad> {
 }
 
 /// The boxes' top and side faces the camera sees, and their front faces.
-fn box_quads(boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Vec<Quad>, Vec<Quad>) {
+fn box_quads(
+    boxes: &[BoxSpec],
+    cam: &Camera,
+    colour: &dyn Fn(u32) -> [f64; 3],
+) -> (Vec<Quad>, Vec<Quad>) {
     let mut quads = Vec::new();
     let mut fronts = Vec::new();
     for b in boxes {
-        let c = box_colour(seed, b.id);
+        let c = colour(b.id);
         let (x0, x1, y0, y1, d) = (b.x, b.x + b.w, b.y, b.y + b.h, b.d);
         if cam.pos[1] > y1 {
             quads.push(Quad {
@@ -519,7 +527,7 @@ fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad, light:
         for u in u0..u1 {
             let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
             let Some((a, b)) = quad_coords(&px, pu, pv) else {
-                return;
+                continue;
             };
             let mut col = q.colour;
             // Cardboard fibre: faint stripes along the face.
