@@ -51,6 +51,9 @@ enum Command {
     BenchPeer(commands::bench_ipc::PeerArgs),
     /// One stage process of `run --processes` (started by the supervisor).
     Stage(flow::nodes::StageArgs),
+    /// Frames of generated walls as a real aisle shows them (cameras, lighting, box looks,
+    /// rack steel, blur, noise, JPEG) with front-face masks: a segmenter's training data.
+    SegDataset(commands::seg_dataset::Args),
     /// The rack (boxes with poses, picked, set aside) and each order's status, folded from a
     /// recording alone (at its end, or at `--at SEQ`).
     State(commands::state::Args),
@@ -96,6 +99,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(a) => commands::run::run(a),
         Command::Stage(a) => flow::nodes::run_stage(a),
         Command::State(a) => commands::state::run(a),
+        Command::SegDataset(a) => commands::seg_dataset::run(a),
         Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),

@@ -15,6 +15,7 @@ pub mod render;
 pub mod replay;
 pub mod run;
 pub mod scenes;
+pub mod seg_dataset;
 pub mod state;
 pub mod train;
 pub mod view;

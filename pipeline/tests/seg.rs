@@ -1,0 +1,146 @@
+//! The segmenter's data: `seg-dataset` frames and their front-face labels.
+
+mod common;
+
+use common::*;
+use std::fs;
+use std::path::Path;
+
+/// Pixel of a shelf point through a frame's camera, from its recorded parameters (a second
+/// implementation of the pinhole model: yaw about y, then pitch about x; image rows down).
+fn project(cam: &serde_json::Value, p: [f64; 3]) -> (f64, f64) {
+    let g = |k: &str| cam[k].as_f64().unwrap();
+    let pos: Vec<f64> = cam["pos"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let v = [p[0] - pos[0], p[1] - pos[1], p[2] - pos[2]];
+    let (cy, sy) = (g("yaw").cos(), g("yaw").sin());
+    let (cp, sp) = (g("pitch").cos(), g("pitch").sin());
+    let x = cy * v[0] - sy * v[2];
+    let z = sy * v[0] + cy * v[2];
+    let y = cp * v[1] - sp * z;
+    let z = sp * v[1] + cp * z;
+    let f = g("f_px");
+    (g("width") / 2.0 + f * x / z, g("height") / 2.0 - f * y / z)
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for sub in ["", "images", "masks"] {
+        let d = dir.join(sub);
+        let mut names: Vec<_> = fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_file())
+            .collect();
+        names.sort();
+        for p in names {
+            out.push((p.display().to_string(), fs::read(&p).unwrap()));
+        }
+    }
+    out
+}
+
+/// The same seed writes the same bytes; the labels are the front faces where the camera
+/// puts them (within 2 px, from the recorded camera through a second projection), the masks
+/// hold exactly the labelled pixels, and the looks vary from frame to frame.
+#[test]
+fn seg_dataset_is_reproducible_and_labels_the_front_faces_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    for d in [&a, &b] {
+        ok(&[
+            "seg-dataset",
+            "--out",
+            d.to_str().unwrap(),
+            "--count",
+            "6",
+            "--seed",
+            "91",
+            "--width",
+            "480",
+            "--height",
+            "270",
+        ]);
+    }
+    let (fa, fb) = (files(&a), files(&b));
+    assert_eq!(fa.len(), 6 + 6 + 2);
+    for ((_, x), (n, y)) in fa.iter().zip(&fb) {
+        assert!(x == y, "{n} differs between two runs of one seed");
+    }
+    let text = fs::read_to_string(a.join("frames.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 6);
+    let mut lights = Vec::new();
+    for l in &lines {
+        lights.push(l["look"]["light"].as_f64().unwrap());
+        let cam = &l["camera"];
+        let faces = l["faces"].as_array().unwrap();
+        assert!(!faces.is_empty(), "{l}");
+        let mask = image::open(a.join("masks").join(l["frame"].as_str().unwrap()))
+            .unwrap()
+            .into_luma16();
+        let labelled = mask.pixels().filter(|p| p[0] != 0).count() as u64;
+        let area: u64 = faces.iter().map(|f| f["area_px"].as_u64().unwrap()).sum();
+        assert_eq!(labelled, area);
+        for f in faces {
+            let g = |k: &str| f[k].as_f64().unwrap();
+            let (x0, y0, x1, y1) = (g("x"), g("y"), g("x") + g("w"), g("y") + g("h"));
+            let px: Vec<u64> = f["px"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap())
+                .collect();
+            // A fully visible face: its mask's pixel box is the projected front rectangle.
+            let full = (g("w") * g("h")) > 0.0 && f["area_px"].as_u64().unwrap() > 50;
+            if !full {
+                continue;
+            }
+            let (ul, vt) = project(cam, [x0, y1, 0.0]);
+            let (ur, vb) = project(cam, [x1, y0, 0.0]);
+            let (w, h) = (
+                cam["width"].as_f64().unwrap(),
+                cam["height"].as_f64().unwrap(),
+            );
+            if ul < 0.0 || vt < 0.0 || ur > w || vb > h {
+                continue; // cut by the frame's edge
+            }
+            let near = |a: f64, b: u64| (a - b as f64).abs() <= 2.0;
+            assert!(
+                near(ul, px[0]) && near(vt, px[1]) && near(ur, px[2]) && near(vb, px[3]),
+                "box {}: mask {px:?}, projected ({ul:.1}, {vt:.1}, {ur:.1}, {vb:.1})",
+                f["id"]
+            );
+            // Just above the front face's top edge the mask is not this box: its top face
+            // (seen from above) is not labelled.
+            let (uc, _) = project(cam, [(x0 + x1) / 2.0, y1, 0.0]);
+            let v_above = vt - 3.0;
+            if v_above >= 0.0 && cam["pos"][1].as_f64().unwrap() > y1 {
+                let id = mask.get_pixel(uc as u32, v_above as u32)[0];
+                assert_ne!(u64::from(id), f["id"].as_u64().unwrap() + 1, "{l}");
+            }
+        }
+    }
+    lights.sort_by(f64::total_cmp);
+    lights.dedup();
+    assert_eq!(lights.len(), 6, "every frame its own light level");
+    // An existing folder is refused, and left as it was.
+    let o = run(&[
+        "seg-dataset",
+        "--out",
+        a.to_str().unwrap(),
+        "--count",
+        "1",
+        "--seed",
+        "1",
+    ]);
+    assert!(!o.status.success());
+    assert_eq!(files(&a).len(), 14);
+}
