@@ -54,6 +54,9 @@ enum Command {
     /// Frames of generated walls as a real aisle shows them (cameras, lighting, box looks,
     /// rack steel, blur, noise, JPEG) with front-face masks: a segmenter's training data.
     SegDataset(commands::seg_dataset::Args),
+    /// A segmenter on fresh aisle frames: recall and precision at IoU 0.5 and 0.9, edge
+    /// errors, frames with every box found, time per frame.
+    SegEval(commands::seg_eval::Args),
     /// The rack (boxes with poses, picked, set aside) and each order's status, folded from a
     /// recording alone (at its end, or at `--at SEQ`).
     State(commands::state::Args),
@@ -100,6 +103,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Stage(a) => flow::nodes::run_stage(a),
         Command::State(a) => commands::state::run(a),
         Command::SegDataset(a) => commands::seg_dataset::run(a),
+        Command::SegEval(a) => commands::seg_eval::run(a),
         Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),

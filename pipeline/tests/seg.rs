@@ -144,3 +144,37 @@ fn seg_dataset_is_reproducible_and_labels_the_front_faces_only() {
     assert!(!o.status.success());
     assert_eq!(files(&a).len(), 14);
 }
+
+/// `seg-eval` scores the instance-id oracle on fresh frames: it finds every fully visible face
+/// (the ids are exact), adds none, and its edges are off by pixel quantisation only (about a
+/// pixel: ≤ 1.2 cm at 480 × 270, where a pixel is ~1 cm on the front plane).
+#[test]
+fn seg_eval_scores_the_oracle_as_its_pixels_allow() {
+    let v = json_of(&ok(&[
+        "seg-eval", "--count", "4", "--seed", "1001", "--width", "480", "--height", "270", "--json",
+    ]));
+    for k in [
+        "frames",
+        "recall_50",
+        "precision_50",
+        "recall_90",
+        "precision_90",
+        "edge_cm_p50",
+        "edge_cm_p95",
+        "edge_cm_max",
+        "frames_complete",
+        "ms_p50",
+        "ms_p99",
+    ] {
+        assert!(v[k].is_number(), "{k}: {v}");
+    }
+    assert_eq!(v["oracle"], true);
+    assert!(v["faces"].as_u64().unwrap() > 20, "{v}");
+    assert_eq!(v["recall_50"], 1.0, "{v}");
+    assert_eq!(v["precision_50"], 1.0, "{v}");
+    assert_eq!(v["frames_complete"], 1.0, "{v}");
+    let f = |k: &str| v[k].as_f64().unwrap();
+    assert!(f("edge_cm_p50") <= f("edge_cm_p95") && f("edge_cm_p95") <= f("edge_cm_max"));
+    assert!(f("edge_cm_max") <= 2.4, "{v}");
+    assert!(f("ms_p50") > 0.0 && f("ms_p50") <= f("ms_p99"));
+}

@@ -16,6 +16,7 @@ pub mod replay;
 pub mod run;
 pub mod scenes;
 pub mod seg_dataset;
+pub mod seg_eval;
 pub mod state;
 pub mod train;
 pub mod view;

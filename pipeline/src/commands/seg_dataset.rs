@@ -13,6 +13,7 @@ use anyhow::{Context, Result};
 use image::{ImageBuffer, Luma};
 use rayon::prelude::*;
 use serde_json::json;
+use stackpick_capture::Camera;
 use stackpick_capture::aisle::{Look, aisle_camera, render_aisle};
 use stackpick_schemas::Scene;
 use stackpick_twin::generate::mix_seed;
@@ -56,6 +57,31 @@ pub fn wall(seed: u64, k: u64) -> Scene {
     }
 }
 
+/// Frame `k` of `seed` as drawn: the wall, the camera, the look, the image and the ids.
+pub struct AisleFrame {
+    pub scene: Scene,
+    pub camera: Camera,
+    pub look: Look,
+    pub image: image::RgbImage,
+    pub ids: Vec<u16>,
+}
+
+/// Draws frame `k` of `seed`.
+pub fn aisle_frame(seed: u64, k: u64, width: u32, height: u32) -> Result<AisleFrame> {
+    let scene = wall(seed, k);
+    let camera = aisle_camera(&scene.shelf, width, height, mix_seed(seed ^ 0x00ca_3e4a, k));
+    let look = Look::draw(mix_seed(seed ^ 0x100c, k));
+    let (image, ids) = render_aisle(&scene.shelf, &scene.boxes, &camera, &look)
+        .with_context(|| format!("frame {k} of seed {seed}"))?;
+    Ok(AisleFrame {
+        scene,
+        camera,
+        look,
+        image,
+        ids,
+    })
+}
+
 /// One frame: the image, the mask and its line of `frames.jsonl`.
 pub fn frame(
     seed: u64,
@@ -63,11 +89,13 @@ pub fn frame(
     width: u32,
     height: u32,
 ) -> Result<(image::RgbImage, Vec<u16>, serde_json::Value)> {
-    let scene = wall(seed, k);
-    let cam = aisle_camera(&scene.shelf, width, height, mix_seed(seed ^ 0x00ca_3e4a, k));
-    let look = Look::draw(mix_seed(seed ^ 0x100c, k));
-    let (img, ids) = render_aisle(&scene.shelf, &scene.boxes, &cam, &look)
-        .with_context(|| format!("frame {k} of seed {seed}"))?;
+    let AisleFrame {
+        scene,
+        camera: cam,
+        look,
+        image: img,
+        ids,
+    } = aisle_frame(seed, k, width, height)?;
     // Every visible front face: its pixel box and count, from the mask.
     let mut seen: std::collections::BTreeMap<u16, [u32; 5]> = Default::default();
     for (i, &id) in ids.iter().enumerate() {

@@ -1,0 +1,161 @@
+//! `stackpick seg-eval --count N --seed S [--segmenter NAME] --json`: a segmenter on freshly
+//! drawn aisle frames (`seg-dataset`'s, of a seed of your choice: use one no model was trained
+//! on), scored against the true front faces on the shelf plane.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use serde_json::json;
+use stackpick_capture::Frame;
+use stackpick_schemas::FaceRect;
+use stackpick_segment::score::score_frame;
+
+use super::print_json;
+use super::seg_dataset::{AisleFrame, aisle_frame};
+use crate::output::progress;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[arg(long, default_value_t = 100)]
+    pub count: u64,
+    #[arg(long)]
+    pub seed: u64,
+    /// The segmenter (only `sim-truth`, the instance-id oracle, exists yet).
+    #[arg(long, default_value = "sim-truth")]
+    pub segmenter: String,
+    #[arg(long, default_value_t = 1280)]
+    pub width: u32,
+    #[arg(long, default_value_t = 720)]
+    pub height: u32,
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn pct(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// The true faces a segmenter can be asked for: visible, and wholly inside the frame; and how
+/// many visible ones the frame's edge cuts.
+fn truths(f: &AisleFrame) -> (Vec<FaceRect>, usize) {
+    let (w, h) = (f64::from(f.camera.width), f64::from(f.camera.height));
+    let mut out = Vec::new();
+    let mut cut = 0;
+    for b in &f.scene.boxes {
+        let id = u16::try_from(b.id + 1).unwrap_or(u16::MAX);
+        if !f.ids.contains(&id) {
+            continue;
+        }
+        let inside = [
+            (b.x, b.y),
+            (b.x + b.w, b.y),
+            (b.x, b.y + b.h),
+            (b.x + b.w, b.y + b.h),
+        ]
+        .iter()
+        .all(|&(x, y)| {
+            f.camera
+                .project([x, y, 0.0])
+                .is_some_and(|(u, v)| (0.0..=w).contains(&u) && (0.0..=h).contains(&v))
+        });
+        if inside {
+            out.push(FaceRect {
+                id: b.id,
+                x: b.x,
+                y: b.y,
+                w: b.w,
+                h: b.h,
+            });
+        } else {
+            cut += 1;
+        }
+    }
+    (out, cut)
+}
+
+pub fn run(a: Args) -> Result<()> {
+    anyhow::ensure!(a.count > 0, "--count must be at least 1");
+    let segmenter = crate::flow::build::segmenter(&a.segmenter)?;
+    let pb = progress(a.count, "frames");
+    let (mut s50, mut s90) = (Vec::new(), Vec::new());
+    let (mut ms, mut cut) = (Vec::new(), 0usize);
+    for k in 0..a.count {
+        let f = aisle_frame(a.seed, k, a.width, a.height)?;
+        let (t, c) = truths(&f);
+        cut += c;
+        let frame = Frame {
+            seq: k,
+            image: f.image.clone(),
+            instance_ids: Some(f.ids.clone()),
+            camera: f.camera,
+        };
+        let started = Instant::now();
+        let seg = segmenter.segment(&frame)?;
+        ms.push(started.elapsed().as_secs_f64() * 1e3);
+        // Faces of boxes the frame's edge cuts are not asked for, and not held against it.
+        let cut_ids: Vec<u32> = f
+            .scene
+            .boxes
+            .iter()
+            .map(|b| b.id)
+            .filter(|id| !t.iter().any(|x| x.id == *id))
+            .collect();
+        let seen: Vec<FaceRect> = seg
+            .detections
+            .iter()
+            .map(|d| d.face)
+            .filter(|x| !(seg.oracle && cut_ids.contains(&x.id)))
+            .collect();
+        s50.push(score_frame(&t, &seen, 0.5));
+        s90.push(score_frame(&t, &seen, 0.9));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let sum = |v: &[stackpick_segment::score::FrameScore],
+               f: fn(&stackpick_segment::score::FrameScore) -> usize|
+     -> f64 { v.iter().map(f).sum::<usize>() as f64 };
+    let ratio = |n: f64, d: f64| if d > 0.0 { n / d } else { f64::NAN };
+    let mut edges: Vec<f64> = s50
+        .iter()
+        .flat_map(|s| s.edges.iter().map(|e| e * 100.0))
+        .collect();
+    edges.sort_by(f64::total_cmp);
+    ms.sort_by(f64::total_cmp);
+    let out = json!({
+        "frames": a.count, "seed": a.seed, "segmenter": segmenter.name(),
+        "oracle": matches!(segmenter, stackpick_segment::Segmenter::SimTruth),
+        "faces": s50.iter().map(|s| s.truths).sum::<usize>(), "faces_cut_by_the_frame": cut,
+        "recall_50": ratio(sum(&s50, |s| s.matched), sum(&s50, |s| s.truths)),
+        "precision_50": ratio(sum(&s50, |s| s.matched), sum(&s50, |s| s.seen)),
+        "recall_90": ratio(sum(&s90, |s| s.matched), sum(&s90, |s| s.truths)),
+        "precision_90": ratio(sum(&s90, |s| s.matched), sum(&s90, |s| s.seen)),
+        "edge_cm_p50": pct(&edges, 0.5), "edge_cm_p95": pct(&edges, 0.95),
+        "edge_cm_max": edges.last().copied().unwrap_or(f64::NAN),
+        "frames_complete": s50.iter().filter(|s| s.complete()).count() as f64 / a.count as f64,
+        "ms_p50": pct(&ms, 0.5), "ms_p99": pct(&ms, 0.99),
+        "width": a.width, "height": a.height,
+    });
+    if a.json {
+        print_json(&out);
+    } else {
+        println!(
+            "{} on {} frames (seed {}): recall {:.4} / precision {:.4} at IoU 0.5, {:.4} / {:.4} at 0.9; edge error p50 {:.2} cm, p95 {:.2} cm, max {:.2} cm; every box found in {:.1} % of frames; {:.1} ms a frame (p50)",
+            out["segmenter"].as_str().unwrap_or("?"),
+            a.count,
+            a.seed,
+            out["recall_50"].as_f64().unwrap_or(f64::NAN),
+            out["precision_50"].as_f64().unwrap_or(f64::NAN),
+            out["recall_90"].as_f64().unwrap_or(f64::NAN),
+            out["precision_90"].as_f64().unwrap_or(f64::NAN),
+            out["edge_cm_p50"].as_f64().unwrap_or(f64::NAN),
+            out["edge_cm_p95"].as_f64().unwrap_or(f64::NAN),
+            out["edge_cm_max"].as_f64().unwrap_or(f64::NAN),
+            100.0 * out["frames_complete"].as_f64().unwrap_or(f64::NAN),
+            out["ms_p50"].as_f64().unwrap_or(f64::NAN),
+        );
+    }
+    Ok(())
+}

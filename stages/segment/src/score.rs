@@ -1,0 +1,117 @@
+//! Scoring a segmenter against the true front faces: rectangles on the shelf plane matched by
+//! intersection over union, the error of each matched edge, and whether a frame's every box
+//! was found.
+
+use stackpick_schemas::FaceRect;
+
+/// Intersection over union of two rectangles (0 when either is empty).
+pub fn iou(a: &FaceRect, b: &FaceRect) -> f64 {
+    let w = (a.x + a.w).min(b.x + b.w) - a.x.max(b.x);
+    let h = (a.y + a.h).min(b.y + b.h) - a.y.max(b.y);
+    if w <= 0.0 || h <= 0.0 {
+        return 0.0;
+    }
+    let inter = w * h;
+    let union = a.w * a.h + b.w * b.h - inter;
+    if union <= 0.0 { 0.0 } else { inter / union }
+}
+
+/// The four edges' errors (m): left, right, bottom, top.
+pub fn edge_errors(truth: &FaceRect, seen: &FaceRect) -> [f64; 4] {
+    [
+        (truth.x - seen.x).abs(),
+        ((truth.x + truth.w) - (seen.x + seen.w)).abs(),
+        (truth.y - seen.y).abs(),
+        ((truth.y + truth.h) - (seen.y + seen.h)).abs(),
+    ]
+}
+
+/// How one frame's faces compare with the truth at one IoU threshold.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameScore {
+    pub truths: usize,
+    pub seen: usize,
+    /// Truths matched by a face at or above the threshold (each face matches one truth).
+    pub matched: usize,
+    /// Edge errors (m) of the matched pairs.
+    pub edges: Vec<f64>,
+}
+
+impl FrameScore {
+    /// Every truth was found.
+    pub fn complete(&self) -> bool {
+        self.matched == self.truths
+    }
+}
+
+/// Matches `seen` faces to `truths` greedily, best IoU first, one to one, at IoU ≥ `threshold`.
+pub fn score_frame(truths: &[FaceRect], seen: &[FaceRect], threshold: f64) -> FrameScore {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, t) in truths.iter().enumerate() {
+        for (j, s) in seen.iter().enumerate() {
+            let v = iou(t, s);
+            if v >= threshold {
+                pairs.push((v, i, j));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let (mut used_t, mut used_s) = (vec![false; truths.len()], vec![false; seen.len()]);
+    let mut out = FrameScore {
+        truths: truths.len(),
+        seen: seen.len(),
+        ..Default::default()
+    };
+    for (_, i, j) in pairs {
+        if used_t[i] || used_s[j] {
+            continue;
+        }
+        used_t[i] = true;
+        used_s[j] = true;
+        out.matched += 1;
+        out.edges.extend(edge_errors(&truths[i], &seen[j]));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn r(x: f64, y: f64, w: f64, h: f64) -> FaceRect {
+        FaceRect { id: 0, x, y, w, h }
+    }
+
+    /// IoU from geometry: the same rectangle 1; half of it shifted by half its width 1/3; apart 0.
+    #[test]
+    fn iou_is_the_overlap_over_the_union() {
+        let a = r(0.0, 0.0, 0.2, 0.1);
+        assert!((iou(&a, &a) - 1.0).abs() < 1e-12);
+        assert!((iou(&a, &r(0.1, 0.0, 0.2, 0.1)) - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(iou(&a, &r(0.3, 0.0, 0.2, 0.1)), 0.0);
+        // A face 1 cm too wide on a 20 × 10 cm box: 0.2·0.1 / 0.21·0.1.
+        assert!((iou(&a, &r(0.0, 0.0, 0.21, 0.1)) - 0.2 / 0.21).abs() < 1e-12);
+    }
+
+    /// One to one, best first: two faces over one box count once; a stray face lowers only the
+    /// precision; a face 1 cm off on its right edge shows that error on that edge alone.
+    #[test]
+    fn matching_is_one_to_one_and_edges_are_measured() {
+        let truths = [r(0.0, 0.0, 0.2, 0.2), r(0.5, 0.0, 0.2, 0.2)];
+        let seen = [
+            r(0.0, 0.0, 0.21, 0.2),
+            r(0.0, 0.0, 0.2, 0.2),
+            r(1.5, 1.0, 0.1, 0.1),
+        ];
+        let s = score_frame(&truths, &seen, 0.5);
+        assert_eq!((s.truths, s.seen, s.matched), (2, 3, 1));
+        assert!(!s.complete());
+        assert!(s.edges.iter().all(|e| *e < 1e-12), "{:?}", s.edges);
+        let s = score_frame(&truths[..1], &seen[..1], 0.9);
+        assert_eq!(s.matched, 1);
+        assert!((s.edges[1] - 0.01).abs() < 1e-12);
+        assert_eq!(s.edges.iter().filter(|e| **e > 1e-12).count(), 1);
+        // At IoU 0.99 that face is not a match.
+        assert_eq!(score_frame(&truths[..1], &seen[..1], 0.99).matched, 0);
+    }
+}
