@@ -85,6 +85,9 @@ fn strongest_step(
     Some((off, peak))
 }
 
+/// An edge on the shelf plane: its end points, and whether it is vertical (sets x).
+type Edge = ((f64, f64), (f64, f64), bool);
+
 fn median(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -102,8 +105,8 @@ pub fn refine_face(
     c: &RefineConfig,
 ) -> (FaceRect, [bool; 4]) {
     let (x0, x1, y0, y1) = (face.x, face.x + face.w, face.y, face.y + face.h);
-    // Each edge: two end points on the shelf plane, and which coordinate it sets.
-    let edges: [((f64, f64), (f64, f64), bool); 4] = [
+    // Each edge: two end points on the shelf plane, and whether it sets x (else y).
+    let edges: [Edge; 4] = [
         ((x0, y0), (x0, y1), true),
         ((x1, y0), (x1, y1), true),
         ((x0, y0), (x1, y0), false),
