@@ -10,6 +10,7 @@
 //! [`stage::Segment`] is the segment node of the dataflow graph: it also resolves the order's
 //! targets (ids checked against the faces seen, pixels to the box they show).
 
+pub mod maps;
 pub mod refine;
 pub mod score;
 pub mod stage;

@@ -1,0 +1,228 @@
+//! The learned segmenter's output contract, at ¼ of the frame's resolution: each cell of the
+//! map is background, the interior of one front face, or a seam (a cell where faces meet, or a
+//! face meets what is not one). [`maps_of_ids`] makes the training targets from a frame's
+//! front-face ids; [`faces_of_maps`] turns a map (the network's, or the targets) back into
+//! faces on the shelf plane: each 4-connected group of interior cells is one face, its cell box
+//! grown by half a cell each side (the true edge lies inside the seam around it), mapped onto
+//! the front plane through the camera — the seed that [`crate::refine`] moves onto the image.
+
+use stackpick_capture::Camera;
+use stackpick_schemas::FaceRect;
+
+/// Pixels per map cell along each axis.
+pub const STRIDE: u32 = 4;
+
+/// A map cell's class.
+pub const BACKGROUND: u8 = 0;
+pub const INTERIOR: u8 = 1;
+pub const SEAM: u8 = 2;
+
+/// The classes of a `w` × `h` frame's ids (box id + 1 per pixel, 0: none) at `STRIDE`: a
+/// cell wholly of one face, with a pixel around it, is its interior; wholly of none,
+/// background; anything else seam.
+/// Returns the map's width, height and cells (row-major).
+pub fn maps_of_ids(ids: &[u16], w: u32, h: u32) -> (u32, u32, Vec<u8>) {
+    let (mw, mh) = (w / STRIDE, h / STRIDE);
+    let mut out = vec![BACKGROUND; (mw * mh) as usize];
+    for j in 0..mh {
+        for i in 0..mw {
+            let mut first = None;
+            let mut mixed = false;
+            // The cell and a pixel around it: two faces that meet on a cell's border still get
+            // a seam between their interiors.
+            let (v0, v1) = (
+                (j * STRIDE).saturating_sub(1),
+                ((j + 1) * STRIDE + 1).min(h),
+            );
+            let (u0, u1) = (
+                (i * STRIDE).saturating_sub(1),
+                ((i + 1) * STRIDE + 1).min(w),
+            );
+            for v in v0..v1 {
+                for u in u0..u1 {
+                    let id = ids[(v * w + u) as usize];
+                    match first {
+                        None => first = Some(id),
+                        Some(f) if f != id => mixed = true,
+                        _ => {}
+                    }
+                }
+            }
+            out[(j * mw + i) as usize] = match (first, mixed) {
+                (_, true) => SEAM,
+                (Some(0) | None, false) => BACKGROUND,
+                (Some(_), false) => INTERIOR,
+            };
+        }
+    }
+    (mw, mh, out)
+}
+
+/// The faces of a map: one per 4-connected group of interior cells (ids numbered in the order
+/// found), on the shelf plane through `cam`. Groups of fewer than `min_cells` cells are noise.
+pub fn faces_of_maps(
+    cells: &[u8],
+    mw: u32,
+    mh: u32,
+    cam: &Camera,
+    min_cells: usize,
+) -> Vec<FaceRect> {
+    let mut seen = vec![false; cells.len()];
+    let mut faces = Vec::new();
+    for start in 0..cells.len() {
+        if seen[start] || cells[start] != INTERIOR {
+            continue;
+        }
+        // Flood the group, keeping its cell box.
+        let (mut c0, mut r0, mut c1, mut r1) = (u32::MAX, u32::MAX, 0, 0);
+        let mut n = 0;
+        let mut stack = vec![start];
+        seen[start] = true;
+        while let Some(k) = stack.pop() {
+            let (i, j) = (k as u32 % mw, k as u32 / mw);
+            n += 1;
+            (c0, r0, c1, r1) = (c0.min(i), r0.min(j), c1.max(i), r1.max(j));
+            let mut push = |ii: u32, jj: u32| {
+                let kk = (jj * mw + ii) as usize;
+                if !seen[kk] && cells[kk] == INTERIOR {
+                    seen[kk] = true;
+                    stack.push(kk);
+                }
+            };
+            if i > 0 {
+                push(i - 1, j);
+            }
+            if i + 1 < mw {
+                push(i + 1, j);
+            }
+            if j > 0 {
+                push(i, j - 1);
+            }
+            if j + 1 < mh {
+                push(i, j + 1);
+            }
+        }
+        if n < min_cells {
+            continue;
+        }
+        let s = f64::from(STRIDE);
+        // Pixel box of the group, grown by half a cell into the seam around it.
+        let (u0, v0) = (f64::from(c0) * s - s / 2.0, f64::from(r0) * s - s / 2.0);
+        let (u1, v1) = (
+            f64::from(c1 + 1) * s + s / 2.0,
+            f64::from(r1 + 1) * s + s / 2.0,
+        );
+        let (um, vm) = ((u0 + u1) / 2.0, (v0 + v1) / 2.0);
+        let (Some((xl, _)), Some((xr, _)), Some((_, yt)), Some((_, yb))) = (
+            cam.unproject_front(u0, vm),
+            cam.unproject_front(u1, vm),
+            cam.unproject_front(um, v0),
+            cam.unproject_front(um, v1),
+        ) else {
+            continue;
+        };
+        faces.push(FaceRect {
+            id: faces.len() as u32,
+            x: xl,
+            y: yb,
+            w: xr - xl,
+            h: yt - yb,
+        });
+    }
+    faces
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::refine::{RefineConfig, refine_face};
+    use crate::score::score_frame;
+    use stackpick_capture::aisle::{Look, aisle_camera, render_aisle};
+    use stackpick_twin::{PhysicsConfig, generate_scene, generate_skyline};
+
+    /// Hand-made: two faces side by side and one apart; the cells where they meet, or meet
+    /// the background, are seams.
+    #[test]
+    fn cells_where_faces_meet_are_seams() {
+        let (w, h) = (32u32, 8u32);
+        let mut ids = vec![0u16; (w * h) as usize];
+        for v in 0..8 {
+            for u in 0..32 {
+                ids[(v * w + u) as usize] = match u {
+                    0..=9 => 1,
+                    10..=17 => 2,
+                    22..=29 => 3,
+                    _ => 0,
+                };
+            }
+        }
+        let (mw, mh, m) = maps_of_ids(&ids, w, h);
+        assert_eq!((mw, mh), (8, 2));
+        // Columns 0..4: cell 0-1 face 1, cell 2 (u 8..11) mixes 1 and 2, cells 3 (12..15) face
+        // 2, cell 4 (16..19) mixes 2 and 0, cell 5 (20..23) mixes 0 and 3, 6 face 3, 7 mixes.
+        assert_eq!(
+            &m[..8],
+            &[
+                INTERIOR, INTERIOR, SEAM, INTERIOR, SEAM, SEAM, INTERIOR, SEAM
+            ]
+        );
+    }
+
+    /// From the true maps of aisle frames (both generators), the decoded faces match every
+    /// fully visible face at IoU ≥ 0.5 but the smallest, and refined on the image they are
+    /// within a few millimetres: the contract a network's maps must meet.
+    #[test]
+    fn true_maps_decode_to_the_faces_and_refine_onto_them() {
+        let (mut truths_n, mut matched, mut edges) = (0, 0, Vec::new());
+        for k in 0..4u64 {
+            let scene = if k % 2 == 0 {
+                generate_scene(31, k, &[1, 2, 3, 4], &PhysicsConfig::default())
+            } else {
+                generate_skyline(31, k)
+            };
+            let cam = aisle_camera(&scene.shelf, 1280, 720, 70 + k);
+            let look = Look::draw(40 + k);
+            let (img, ids) = render_aisle(&scene.shelf, &scene.boxes, &cam, &look).unwrap();
+            let (mw, mh, m) = maps_of_ids(&ids, 1280, 720);
+            let faces: Vec<FaceRect> = faces_of_maps(&m, mw, mh, &cam, 1)
+                .iter()
+                .map(|f| refine_face(&img, &cam, f, &RefineConfig::default()).0)
+                .collect();
+            // Faces at least 3 cells across each way, wholly in the frame.
+            let truths: Vec<FaceRect> = scene
+                .boxes
+                .iter()
+                .filter(|b| ids.contains(&((b.id + 1) as u16)))
+                .filter(|b| {
+                    let p0 = cam.project([b.x, b.y, 0.0]).unwrap();
+                    let p1 = cam.project([b.x + b.w, b.y + b.h, 0.0]).unwrap();
+                    let (du, dv) = ((p1.0 - p0.0).abs(), (p1.1 - p0.1).abs());
+                    du >= 12.0
+                        && dv >= 12.0
+                        && p0.0 > 0.0
+                        && p1.0 < 1280.0
+                        && p1.1 > 0.0
+                        && p0.1 < 720.0
+                })
+                .map(|b| FaceRect {
+                    id: b.id,
+                    x: b.x,
+                    y: b.y,
+                    w: b.w,
+                    h: b.h,
+                })
+                .collect();
+            let s = score_frame(&truths, &faces, 0.5);
+            truths_n += s.truths;
+            matched += s.matched;
+            edges.extend(s.edges);
+        }
+        edges.sort_by(f64::total_cmp);
+        let p50 = edges[edges.len() / 2] * 100.0;
+        let recall = matched as f64 / truths_n as f64;
+        eprintln!("{truths_n} faces: recall {recall:.4} at IoU 0.5, refined edge p50 {p50:.2} cm");
+        assert!(truths_n > 40);
+        assert!(recall >= 0.99, "recall {recall}");
+        assert!(p50 <= 0.3, "edge p50 {p50:.2} cm");
+    }
+}
