@@ -97,19 +97,7 @@ pub fn frame(
         ids,
     } = aisle_frame(seed, k, width, height)?;
     // Every visible front face: its pixel box and count, from the mask.
-    let mut seen: std::collections::BTreeMap<u16, [u32; 5]> = Default::default();
-    for (i, &id) in ids.iter().enumerate() {
-        if id == 0 {
-            continue;
-        }
-        let (u, v) = (i as u32 % width, i as u32 / width);
-        let e = seen.entry(id).or_insert([u32::MAX, u32::MAX, 0, 0, 0]);
-        e[0] = e[0].min(u);
-        e[1] = e[1].min(v);
-        e[2] = e[2].max(u + 1);
-        e[3] = e[3].max(v + 1);
-        e[4] += 1;
-    }
+    let seen = stackpick_segment::pixel_boxes(&ids, width);
     let faces: Vec<serde_json::Value> = seen
         .iter()
         .filter_map(|(&id, &[u0, v0, u1, v1, n])| {

@@ -212,16 +212,13 @@ impl SimRack {
 
     /// Boxes where the physics world has them now (moved by their centre's displacement).
     pub fn current_boxes(&self) -> Vec<BoxSpec> {
-        let spawn: std::collections::HashMap<u32, BoxPose> = self.spawn.iter().copied().collect();
-        self.twin
-            .poses()
+        self.box_states()
             .into_iter()
-            .filter_map(|(id, now)| {
-                let b = self.scene.boxes.iter().find(|b| b.id == id)?;
-                let s = spawn.get(&id)?;
+            .filter_map(|st| {
+                let b = self.scene.boxes.iter().find(|b| b.id == st.id)?;
                 Some(BoxSpec {
-                    x: b.x + now.centre[0] - s.centre[0],
-                    y: b.y + now.centre[1] - s.centre[1],
+                    x: st.x,
+                    y: st.y,
                     ..*b
                 })
             })

@@ -90,21 +90,7 @@ pub fn sim_truth(frame: &Frame) -> Result<Segmentation, SegmentError> {
             h,
         });
     }
-    let mut boxes: std::collections::BTreeMap<u16, [u32; 5]> = Default::default();
-    for v in 0..h {
-        for u in 0..w {
-            let id = ids[(v * w + u) as usize];
-            if id == 0 {
-                continue;
-            }
-            let e = boxes.entry(id).or_insert([u32::MAX, u32::MAX, 0, 0, 0]);
-            e[0] = e[0].min(u);
-            e[1] = e[1].min(v);
-            e[2] = e[2].max(u + 1);
-            e[3] = e[3].max(v + 1);
-            e[4] += 1;
-        }
-    }
+    let boxes = pixel_boxes(ids, w);
     let cam = frame.camera;
     let detections = boxes
         .into_iter()
@@ -135,6 +121,25 @@ pub fn sim_truth(frame: &Frame) -> Result<Segmentation, SegmentError> {
         oracle: true,
         detections,
     })
+}
+
+/// Each instance id's pixel box `[u0, v0, u1, v1]` (u1, v1 past the last pixel) and pixel
+/// count, from a row-major id plane `w` pixels wide (0: no face).
+pub fn pixel_boxes(ids: &[u16], w: u32) -> std::collections::BTreeMap<u16, [u32; 5]> {
+    let mut boxes: std::collections::BTreeMap<u16, [u32; 5]> = Default::default();
+    for (i, &id) in ids.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (u, v) = (i as u32 % w, i as u32 / w);
+        let e = boxes.entry(id).or_insert([u32::MAX, u32::MAX, 0, 0, 0]);
+        e[0] = e[0].min(u);
+        e[1] = e[1].min(v);
+        e[2] = e[2].max(u + 1);
+        e[3] = e[3].max(v + 1);
+        e[4] += 1;
+    }
+    boxes
 }
 
 /// The box whose face contains pixel (u, v) — the paper's "direct teaching" selection.
