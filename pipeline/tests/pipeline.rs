@@ -485,3 +485,77 @@ fn a_timed_robot_takes_its_motion_times_and_replay_does_not_wait_for_them() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("[robot] speed"), "{err}");
 }
+
+/// Folder frames take the calibrated camera of `[camera]` (f_px, pos, yaw, pitch): the frame's
+/// recorded camera is that one; half a calibration, or one for the simulated rack, is refused
+/// naming the field.
+#[test]
+fn folder_frames_run_with_the_calibrated_camera_of_the_config() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("frames");
+    fs::create_dir_all(&dir).unwrap();
+    image::RgbImage::new(640, 360)
+        .save(dir.join("000.png"))
+        .unwrap();
+    let rec = tmp.path().join("c.mcap");
+    let write = |camera: &str, source: &str| {
+        let cfg = tmp.path().join("c.toml");
+        fs::write(
+            &cfg,
+            format!(
+                "[rack]\nseed = 11\nindex = 1\n{source}\n[camera]\nwidth = 640\nheight = 360\n{camera}\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [0]\n",
+                rec.display()
+            ),
+        )
+        .unwrap();
+        cfg
+    };
+    let folder = format!("source = \"dir\"\npath = \"{}\"", dir.display());
+    let cfg = write(
+        "f_px = 530.5\npos = [1.25, 1.1, -2.4]\nyaw = 0.01\npitch = -0.02",
+        &folder,
+    );
+    ok(&["run", "--config", cfg.to_str().unwrap(), "--in-process"]);
+    let bytes = fs::read(&rec).unwrap();
+    let mut cams = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let e: serde_json::Value = match m.channel.topic.starts_with("/events/") {
+            true => serde_json::from_slice(&m.data).unwrap(),
+            false => continue,
+        };
+        if e["body"]["type"] == "frame_captured" {
+            cams.push(e["body"].clone());
+        }
+    }
+    assert_eq!(cams.len(), 1);
+    let c = &cams[0];
+    assert_eq!(
+        (c["f_px"].as_f64(), c["yaw"].as_f64(), c["pitch"].as_f64()),
+        (Some(530.5), Some(0.01), Some(-0.02))
+    );
+    assert_eq!(c["cam_pos"], serde_json::json!([1.25, 1.1, -2.4]));
+    for (camera, source, field) in [
+        ("f_px = 530.5", folder.as_str(), "[camera] pos"),
+        ("pos = [1.0, 1.0, -2.0]", folder.as_str(), "[camera] f_px"),
+        (
+            "f_px = 530.5\npos = [1.0, 1.0, 2.0]",
+            folder.as_str(),
+            "z < 0",
+        ),
+        (
+            "f_px = 530.5\npos = [1.0, 1.0, -2.0]",
+            "",
+            "source = \"dir\"",
+        ),
+    ] {
+        let cfg = write(camera, source);
+        let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+        assert!(!o.status.success(), "{camera}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(field) && err.contains("c.toml"),
+            "{camera}: {err}"
+        );
+    }
+}

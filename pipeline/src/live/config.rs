@@ -9,6 +9,8 @@
 //! [camera]
 //! width = 1280
 //! height = 720
+//! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
+//! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
 //! segmenter = "sim-truth"      # test oracle until the YOLOv8-seg model lands
 //! assessor = "ensemble"        # cnn, statics, twin, ensemble
@@ -139,6 +141,67 @@ pub struct CameraSection {
     pub jitter_m: f64,
     #[serde(default = "default_jitter_rad")]
     pub jitter_rad: f64,
+    /// A calibrated camera for frames from a folder (`[rack] source = "dir"`): focal length
+    /// in pixels (square pixels, principal point at the image centre) …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_px: Option<f64>,
+    /// … centre of projection in shelf coordinates (z < 0: the aisle) …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pos: Option<[f64; 3]>,
+    /// … and turn and tilt (radians, as `capture::Camera`; 0 when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pitch: Option<f64>,
+}
+
+impl CameraSection {
+    /// The calibrated camera, when `f_px` and `pos` are given.
+    pub fn calibrated(&self) -> Option<stackpick_capture::Camera> {
+        Some(stackpick_capture::Camera {
+            width: self.width,
+            height: self.height,
+            f_px: self.f_px?,
+            pos: self.pos?,
+            yaw: self.yaw.unwrap_or(0.0),
+            pitch: self.pitch.unwrap_or(0.0),
+        })
+    }
+
+    fn check(&self, source: &str) -> Result<()> {
+        let given =
+            self.f_px.is_some() || self.pos.is_some() || self.yaw.is_some() || self.pitch.is_some();
+        if given && source != "dir" {
+            bail!(
+                "[camera] f_px / pos / yaw / pitch: a calibrated camera is for frames from a folder \
+                 (source = \"dir\"); the simulated rack places its own"
+            );
+        }
+        match (self.f_px, self.pos) {
+            (Some(_), None) => bail!("[camera] pos: give it with f_px (the camera's position)"),
+            (None, Some(_)) => bail!("[camera] f_px: give it with pos (the focal length)"),
+            (None, None) if given => bail!("[camera] f_px, pos: yaw and pitch need them"),
+            _ => {}
+        }
+        if let Some(f) = self.f_px
+            && !(f.is_finite() && f > 0.0)
+        {
+            bail!("[camera] f_px: {f} must be a positive number of pixels");
+        }
+        if let Some(p) = self.pos
+            && !(p.iter().all(|v| v.is_finite()) && p[2] < 0.0)
+        {
+            bail!("[camera] pos: {p:?} must be finite with z < 0 (in the aisle, facing the shelf)");
+        }
+        for (k, v) in [("yaw", self.yaw), ("pitch", self.pitch)] {
+            if let Some(v) = v
+                && !(v.is_finite() && v.abs() < 0.5)
+            {
+                bail!("[camera] {k}: {v} rad is not a small turn (|{k}| < 0.5)");
+            }
+        }
+        Ok(())
+    }
 }
 
 fn default_jitter_m() -> f64 {
@@ -155,6 +218,10 @@ impl Default for CameraSection {
             height: 720,
             jitter_m: default_jitter_m(),
             jitter_rad: default_jitter_rad(),
+            f_px: None,
+            pos: None,
+            yaw: None,
+            pitch: None,
         }
     }
 }
@@ -283,6 +350,7 @@ impl RunConfig {
                 self.camera.height
             );
         }
+        self.camera.check(&self.rack.source)?;
         if !(0.0..=0.1).contains(&self.stages.noise_m) {
             bail!(
                 "[stages] noise_m: {} is outside [0, 0.1] m",

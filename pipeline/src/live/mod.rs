@@ -32,12 +32,16 @@ pub fn load_frames(c: &RunConfig) -> Result<Option<LoadedFrames>> {
         }
         "dir" => {
             let scene = c.scene()?;
-            let cam = Camera::facing(
-                scene.shelf.width,
-                scene.shelf.height,
-                c.camera.width,
-                c.camera.height,
-            );
+            // The calibrated camera of `[camera]`, or one facing the shelf as the simulated
+            // rack's nominal camera does.
+            let cam = c.camera.calibrated().unwrap_or_else(|| {
+                Camera::facing(
+                    scene.shelf.width,
+                    scene.shelf.height,
+                    c.camera.width,
+                    c.camera.height,
+                )
+            });
             let dir = c.rack.path.as_ref().context("[rack] path")?;
             Ok(Some(LoadedFrames {
                 source: FrameSource::Dir,
