@@ -13,11 +13,7 @@ use anyhow::{Context, Result};
 use image::{ImageBuffer, Luma};
 use rayon::prelude::*;
 use serde_json::json;
-use stackpick_capture::Camera;
-use stackpick_capture::aisle::{Look, aisle_camera, render_aisle};
-use stackpick_schemas::Scene;
-use stackpick_twin::generate::mix_seed;
-use stackpick_twin::{PhysicsConfig, generate_scene, generate_skyline};
+use stackpick_capture::aisle::{AisleFrame, aisle_frame};
 
 use super::print_json;
 use crate::output::{StagedDir, progress};
@@ -48,40 +44,6 @@ pub struct Args {
     pub json: bool,
 }
 
-/// Wall `k` of a dataset: the Table-1 generator's and the skyline generator's in turn.
-pub fn wall(seed: u64, k: u64) -> Scene {
-    if k.is_multiple_of(2) {
-        generate_scene(seed, k / 2, &[1, 2, 3, 4], &PhysicsConfig::default())
-    } else {
-        generate_skyline(seed, k / 2)
-    }
-}
-
-/// Frame `k` of `seed` as drawn: the wall, the camera, the look, the image and the ids.
-pub struct AisleFrame {
-    pub scene: Scene,
-    pub camera: Camera,
-    pub look: Look,
-    pub image: image::RgbImage,
-    pub ids: Vec<u16>,
-}
-
-/// Draws frame `k` of `seed`.
-pub fn aisle_frame(seed: u64, k: u64, width: u32, height: u32) -> Result<AisleFrame> {
-    let scene = wall(seed, k);
-    let camera = aisle_camera(&scene.shelf, width, height, mix_seed(seed ^ 0x00ca_3e4a, k));
-    let look = Look::draw(mix_seed(seed ^ 0x100c, k));
-    let (image, ids) = render_aisle(&scene.shelf, &scene.boxes, &camera, &look)
-        .with_context(|| format!("frame {k} of seed {seed}"))?;
-    Ok(AisleFrame {
-        scene,
-        camera,
-        look,
-        image,
-        ids,
-    })
-}
-
 /// One frame: the image, the mask and its line of `frames.jsonl`.
 pub fn frame(
     seed: u64,
@@ -95,7 +57,7 @@ pub fn frame(
         look,
         image: img,
         ids,
-    } = aisle_frame(seed, k, width, height)?;
+    } = aisle_frame(seed, k, width, height).with_context(|| format!("frame {k} of seed {seed}"))?;
     // Every visible front face: its pixel box and count, from the mask.
     let seen = stackpick_segment::pixel_boxes(&ids, width);
     let faces: Vec<serde_json::Value> = seen

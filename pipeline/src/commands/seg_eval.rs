@@ -11,8 +11,8 @@ use stackpick_schemas::FaceRect;
 use stackpick_segment::score::score_frame;
 
 use super::print_json;
-use super::seg_dataset::{AisleFrame, aisle_frame};
 use crate::output::progress;
+use stackpick_capture::aisle::{AisleFrame, aisle_frame};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -83,7 +83,8 @@ pub fn run(a: Args) -> Result<()> {
     let (mut s50, mut s90) = (Vec::new(), Vec::new());
     let (mut ms, mut cut) = (Vec::new(), 0usize);
     for k in 0..a.count {
-        let f = aisle_frame(a.seed, k, a.width, a.height)?;
+        let f = aisle_frame(a.seed, k, a.width, a.height)
+            .map_err(|e| anyhow::anyhow!("frame {k} of seed {}: {e}", a.seed))?;
         let (t, c) = truths(&f);
         cut += c;
         let frame = Frame {

@@ -11,6 +11,10 @@ use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 use stackpick_schemas::{BoxSpec, Shelf};
 
+use stackpick_schemas::Scene;
+use stackpick_twin::generate::mix_seed;
+use stackpick_twin::{PhysicsConfig, generate_scene, generate_skyline};
+
 use crate::{Camera, CaptureError, Quad, bay_quads, box_quads, draw_quad};
 
 /// How one frame of the aisle looks.
@@ -305,4 +309,37 @@ fn finish(img: &mut RgbImage, look: &Look) -> Result<(), CaptureError> {
         *img = image::load_from_memory(&buf).map_err(err)?.to_rgb8();
     }
     Ok(())
+}
+
+/// Wall `k` of a dataset: the Table-1 generator's and the skyline generator's in turn.
+pub fn wall(seed: u64, k: u64) -> Scene {
+    if k.is_multiple_of(2) {
+        generate_scene(seed, k / 2, &[1, 2, 3, 4], &PhysicsConfig::default())
+    } else {
+        generate_skyline(seed, k / 2)
+    }
+}
+
+/// Frame `k` of `seed` as drawn: the wall, the camera, the look, the image and the ids.
+pub struct AisleFrame {
+    pub scene: Scene,
+    pub camera: Camera,
+    pub look: Look,
+    pub image: RgbImage,
+    pub ids: Vec<u16>,
+}
+
+/// Draws frame `k` of `seed`.
+pub fn aisle_frame(seed: u64, k: u64, width: u32, height: u32) -> Result<AisleFrame, CaptureError> {
+    let scene = wall(seed, k);
+    let camera = aisle_camera(&scene.shelf, width, height, mix_seed(seed ^ 0x00ca_3e4a, k));
+    let look = Look::draw(mix_seed(seed ^ 0x100c, k));
+    let (image, ids) = render_aisle(&scene.shelf, &scene.boxes, &camera, &look)?;
+    Ok(AisleFrame {
+        scene,
+        camera,
+        look,
+        image,
+        ids,
+    })
 }

@@ -11,6 +11,8 @@
 //! contrast jitter, and a shift of up to ±2 px along the shelf. No vertical shift or scaling:
 //! the image scale is fixed and the floor is the bottom row.
 
+pub mod seg;
+
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
