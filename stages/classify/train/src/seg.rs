@@ -19,6 +19,7 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
 use serde::Serialize;
 use stackpick_capture::aisle::aisle_frame;
 use stackpick_segment::maps::{STRIDE, maps_of_ids};
@@ -160,9 +161,14 @@ pub fn train_seg(
     let (mh, mw) = (ch / STRIDE as usize, cw / STRIDE as usize);
     let mut losses = Vec::with_capacity(cfg.steps);
     for step in 0..cfg.steps {
+        // The batch's crops drawn in parallel (each from its own seed: the same at any
+        // thread count).
+        let crops: Vec<(Vec<f32>, Vec<i64>)> = (0..cfg.batch)
+            .into_par_iter()
+            .map(|b| crop_of(cfg.seed, (step * cfg.batch + b) as u64, cfg))
+            .collect::<Result<_, _>>()?;
         let (mut px, mut cells) = (Vec::new(), Vec::new());
-        for b in 0..cfg.batch {
-            let (p, c) = crop_of(cfg.seed, (step * cfg.batch + b) as u64, cfg)?;
+        for (p, c) in crops {
             px.extend(p);
             cells.extend(c);
         }
