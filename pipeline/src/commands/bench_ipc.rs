@@ -270,8 +270,8 @@ pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool)
         }
         // Replay in process, against the recording's own span.
         let t = Instant::now();
-        let steps = crate::live::replay::steps_of(&rec, None, None)?;
-        let report = crate::live::replay::replay(&rec, &steps)?;
+        let settings = crate::live::replay::decision_settings(&rec, None, None)?;
+        let report = crate::live::replay::replay(&rec, &settings)?;
         anyhow::ensure!(report.diffs.is_empty(), "wall {k}: replay differs");
         replay_s += t.elapsed().as_secs_f64();
         // What the same orders take at a real rack (10 s per pick, 10 + 10 s per set-aside and

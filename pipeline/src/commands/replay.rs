@@ -9,7 +9,7 @@ use serde_json::json;
 
 use super::print_json;
 use crate::live::record::read;
-use crate::live::replay::{replay, steps_of};
+use crate::live::replay::{decision_settings, replay};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -32,8 +32,8 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let t = Instant::now();
     let rec = read(&a.recording)?;
-    let steps = steps_of(&rec, a.planner.as_deref(), a.assessor.as_deref())?;
-    let report = replay(&rec, &steps)?;
+    let settings = decision_settings(&rec, a.planner.as_deref(), a.assessor.as_deref())?;
+    let report = replay(&rec, &settings)?;
     let wall = t.elapsed().as_secs_f64();
     let recorded_s = rec.events.last().map(|e| e.meta.stamp_ns).unwrap_or(0) as f64 / 1e9;
     let out = json!({

@@ -93,9 +93,9 @@ pub fn run(a: Args) -> Result<()> {
             .with_context(|| format!("creating {}", dir.join(sub).display()))?;
     }
     let pb = progress(a.count, "frames");
-    let lines: Vec<String> = (0..a.count)
+    let lines: Vec<(String, usize)> = (0..a.count)
         .into_par_iter()
-        .map(|k| -> Result<String> {
+        .map(|k| -> Result<(String, usize)> {
             let (img, ids, line) = frame(a.seed, k, a.width, a.height)?;
             let name = format!("{k:06}.png");
             let p = dir.join("images").join(&name);
@@ -107,12 +107,14 @@ pub fn run(a: Args) -> Result<()> {
             mask.save(&p)
                 .with_context(|| format!("writing {}", p.display()))?;
             pb.inc(1);
-            Ok(line.to_string())
+            let faces = line["faces"].as_array().map_or(0, Vec::len);
+            Ok((line.to_string(), faces))
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
-    let faces: usize = lines.iter().map(|l| l.matches("\"area_px\"").count()).sum();
-    std::fs::write(dir.join("frames.jsonl"), lines.join("\n") + "\n")
+    let faces: usize = lines.iter().map(|l| l.1).sum();
+    let text: Vec<&str> = lines.iter().map(|l| l.0.as_str()).collect();
+    std::fs::write(dir.join("frames.jsonl"), text.join("\n") + "\n")
         .context("writing frames.jsonl")?;
     let summary = json!({
         "format": SEG_DATASET_FORMAT_V1, "seed": a.seed, "frames": a.count, "faces": faces,

@@ -9,6 +9,7 @@ use serde_json::json;
 use stackpick_capture::Frame;
 use stackpick_schemas::FaceRect;
 use stackpick_segment::score::score_frame;
+use stackpick_twin::complement_faces;
 
 use super::print_json;
 use crate::output::progress;
@@ -38,42 +39,42 @@ fn pct(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
-/// The true faces a segmenter can be asked for: visible, and wholly inside the frame; and how
-/// many visible ones the frame's edge cuts.
-fn truths(f: &AisleFrame) -> (Vec<FaceRect>, usize) {
+/// The true faces a segmenter is asked for (visible, and wholly inside the frame), and the
+/// visible ones the frame's edge cuts.
+fn truths(f: &AisleFrame) -> (Vec<FaceRect>, Vec<FaceRect>) {
     let (w, h) = (f64::from(f.camera.width), f64::from(f.camera.height));
-    let mut out = Vec::new();
-    let mut cut = 0;
-    for b in &f.scene.boxes {
-        let id = u16::try_from(b.id + 1).unwrap_or(u16::MAX);
-        if !f.ids.contains(&id) {
-            continue;
-        }
-        let inside = [
-            (b.x, b.y),
-            (b.x + b.w, b.y),
-            (b.x, b.y + b.h),
-            (b.x + b.w, b.y + b.h),
-        ]
+    let visible: std::collections::BTreeSet<u16> = f.ids.iter().copied().collect();
+    let hidden: Vec<u32> = f
+        .scene
+        .boxes
         .iter()
-        .all(|&(x, y)| {
-            f.camera
-                .project([x, y, 0.0])
-                .is_some_and(|(u, v)| (0.0..=w).contains(&u) && (0.0..=h).contains(&v))
-        });
-        if inside {
-            out.push(FaceRect {
-                id: b.id,
-                x: b.x,
-                y: b.y,
-                w: b.w,
-                h: b.h,
-            });
-        } else {
-            cut += 1;
-        }
-    }
-    (out, cut)
+        .map(|b| b.id)
+        .filter(|id| !u16::try_from(id + 1).is_ok_and(|i| visible.contains(&i)))
+        .collect();
+    complement_faces(&f.scene, &hidden)
+        .into_iter()
+        .partition(|b| {
+            [
+                (b.x, b.y),
+                (b.x + b.w, b.y),
+                (b.x, b.y + b.h),
+                (b.x + b.w, b.y + b.h),
+            ]
+            .iter()
+            .all(|&(x, y)| {
+                f.camera
+                    .project([x, y, 0.0])
+                    .is_some_and(|(u, v)| (0.0..=w).contains(&u) && (0.0..=h).contains(&v))
+            })
+        })
+}
+
+/// Whether a face found lies on a face the frame's edge cuts (its centre inside it): such
+/// finds are neither asked for nor held against the segmenter, whichever it is.
+fn on_cut(face: &FaceRect, cut: &[FaceRect]) -> bool {
+    let (cx, cy) = (face.x + face.w / 2.0, face.y + face.h / 2.0);
+    cut.iter()
+        .any(|c| (c.x..=c.x + c.w).contains(&cx) && (c.y..=c.y + c.h).contains(&cy))
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -86,7 +87,7 @@ pub fn run(a: Args) -> Result<()> {
         let f = aisle_frame(a.seed, k, a.width, a.height)
             .map_err(|e| anyhow::anyhow!("frame {k} of seed {}: {e}", a.seed))?;
         let (t, c) = truths(&f);
-        cut += c;
+        cut += c.len();
         let frame = Frame {
             seq: k,
             image: f.image.clone(),
@@ -96,19 +97,11 @@ pub fn run(a: Args) -> Result<()> {
         let started = Instant::now();
         let seg = segmenter.segment(&frame)?;
         ms.push(started.elapsed().as_secs_f64() * 1e3);
-        // Faces of boxes the frame's edge cuts are not asked for, and not held against it.
-        let cut_ids: Vec<u32> = f
-            .scene
-            .boxes
-            .iter()
-            .map(|b| b.id)
-            .filter(|id| !t.iter().any(|x| x.id == *id))
-            .collect();
         let seen: Vec<FaceRect> = seg
             .detections
             .iter()
             .map(|d| d.face)
-            .filter(|x| !(seg.oracle && cut_ids.contains(&x.id)))
+            .filter(|x| !on_cut(x, &c))
             .collect();
         s50.push(score_frame(&t, &seen, 0.5));
         s90.push(score_frame(&t, &seen, 0.9));

@@ -120,7 +120,7 @@ impl Nodes for Threads {
             Ok(Ok(())) => "exited".to_owned(),
             Ok(Err(e)) => {
                 if !e.is::<Crash>() {
-                    eprintln!("error: the {id} stage: {e:#}");
+                    tracing::error!("the {id} stage: {e:#}");
                 }
                 format!("{e:#}")
             }

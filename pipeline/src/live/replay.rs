@@ -93,7 +93,7 @@ pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
 }
 
 /// The decision side as recorded, with the planner and assessor optionally replaced.
-pub fn steps_of(
+pub fn decision_settings(
     rec: &Recording,
     planner: Option<&str>,
     assessor: Option<&str>,

@@ -238,7 +238,8 @@ impl Viewer {
                 steps,
                 collapsed_at,
             } => {
-                // The execute stage's account (the only one in process, where no rack logs).
+                // The execute stage's account: all there is in recordings made before the rack
+                // logged its steps (schema 1); on newer ones the rack steps already did this.
                 let ids: Vec<u32> = steps.iter().map(|s| s.box_id).collect();
                 let moved: Vec<u32> = steps.iter().flat_map(|s| s.moved.clone()).collect();
                 self.taken(key, &ids, &moved)?;
@@ -259,7 +260,8 @@ impl Viewer {
 
     /// Boxes `ids` left the shelf (and `moved` moved) during attempt `key` of an order.
     fn taken(&mut self, key: (u64, u32), ids: &[u32], moved: &[u32]) -> Result<()> {
-        // Old recordings (no rack log): the execute stage's account of what left the shelf.
+        // The fold has already taken out what the rack logged; for recordings without a rack
+        // log (schema 1) this is the execute stage's account of what left the shelf.
         for id in ids {
             self.state.boxes.remove(id);
         }

@@ -15,7 +15,7 @@ use stackpick_schemas::Scene;
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::{PhysicsConfig, generate_scene, generate_skyline};
 
-use crate::{Camera, CaptureError, Quad, bay_quads, box_quads, draw_quad};
+use crate::{Camera, CaptureError, Quad, bay_quads, box_quads, draw_all, palette_colour, shade};
 
 /// How one frame of the aisle looks.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -108,20 +108,20 @@ pub fn aisle_camera(shelf: &Shelf, width: u32, height: u32, seed: u64) -> Camera
 }
 
 fn box_colour(look: &Look, id: u32) -> [f64; 3] {
-    let palette = [
-        [176.0, 134.0, 88.0],
-        [196.0, 158.0, 108.0],
-        [150.0, 112.0, 72.0],
-        [222.0, 220.0, 212.0],
-        [236.0, 236.0, 230.0],
-        [120.0, 140.0, 160.0],
-        [170.0, 60.0, 50.0],
-        [60.0, 90.0, 60.0],
-    ];
-    let h = crate::hash(look.seed, u64::from(id));
-    let k = (h * palette.len() as f64) as usize % palette.len();
-    let v = 0.9 + 0.2 * crate::hash(look.seed ^ 7, u64::from(id));
-    palette[k].map(|c| c * v)
+    palette_colour(
+        &[
+            [176.0, 134.0, 88.0],
+            [196.0, 158.0, 108.0],
+            [150.0, 112.0, 72.0],
+            [222.0, 220.0, 212.0],
+            [236.0, 236.0, 230.0],
+            [120.0, 140.0, 160.0],
+            [170.0, 60.0, 50.0],
+            [60.0, 90.0, 60.0],
+        ],
+        look.seed,
+        id,
+    )
 }
 
 /// Uprights either side of the bay and beams above and below its front, in front of
@@ -161,9 +161,6 @@ fn rack_quads(s: &Shelf) -> Vec<Quad> {
         upright(s.width + 0.005, s.width + 0.09),
     ]
 }
-
-/// The plain renderer's Lambert shade of a front face (normal towards the aisle).
-const FRONT_SHADE: f64 = 0.675;
 
 /// A label or print on a front face: an axis-aligned patch in the face's (a, b) coordinates.
 struct Patch {
@@ -233,14 +230,7 @@ pub fn render_aisle(
     }
     let (faces, fronts) = box_quads(boxes, cam, &|id| colours[&id]);
     quads.extend(faces);
-    quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
-    quads.extend(fronts);
-    let light: [f64; 3] = [-0.35, 0.8, -0.5];
-    let n = (light[0] * light[0] + light[1] * light[1] + light[2] * light[2]).sqrt();
-    let light = light.map(|v| v / n);
-    for q in &quads {
-        draw_quad(&mut img, &mut ids, cam, q, light);
-    }
+    draw_all(&mut img, &mut ids, cam, quads, fronts);
     draw_patches(&mut img, &ids, cam, boxes, &patches(look, boxes));
     finish(&mut img, look)?;
     Ok((img, ids))
@@ -270,7 +260,8 @@ fn draw_patches(img: &mut RgbImage, ids: &[u16], cam: &Camera, boxes: &[BoxSpec]
             for u in u0..u1.min(w) {
                 if ids[(v * w + u) as usize] == want {
                     // Lit as a front face is (the look's light comes after).
-                    img.put_pixel(u, v, Rgb(p.colour.map(|c| (c * FRONT_SHADE) as u8)));
+                    let lit = shade([0.0, 0.0, -1.0]);
+                    img.put_pixel(u, v, Rgb(p.colour.map(|c| (c * lit) as u8)));
                 }
             }
         }

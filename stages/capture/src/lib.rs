@@ -349,14 +349,22 @@ fn hash(a: u64, b: u64) -> f64 {
 
 /// Base colour of a box: kraft, white or printed cartons.
 fn box_colour(seed: u64, id: u32) -> [f64; 3] {
-    let palette = [
-        [176.0, 134.0, 88.0],
-        [196.0, 158.0, 108.0],
-        [150.0, 112.0, 72.0],
-        [222.0, 220.0, 212.0],
-        [120.0, 140.0, 160.0],
-        [170.0, 60.0, 50.0],
-    ];
+    palette_colour(
+        &[
+            [176.0, 134.0, 88.0],
+            [196.0, 158.0, 108.0],
+            [150.0, 112.0, 72.0],
+            [222.0, 220.0, 212.0],
+            [120.0, 140.0, 160.0],
+            [170.0, 60.0, 50.0],
+        ],
+        seed,
+        id,
+    )
+}
+
+/// One colour of `palette` for box `id`, chosen and lightened ±10 % from `seed`.
+fn palette_colour(palette: &[[f64; 3]], seed: u64, id: u32) -> [f64; 3] {
     let k = (hash(seed, id as u64) * palette.len() as f64) as usize % palette.len();
     let v = 0.9 + 0.2 * hash(seed ^ 7, id as u64);
     palette[k].map(|c| c * v)
@@ -382,19 +390,33 @@ pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (Rgb
     let mut quads = bay_quads(shelf);
     let (faces, fronts) = box_quads(boxes, cam, &|id| box_colour(seed, id));
     quads.extend(faces);
-    // Far to near for the faces that can overlap; fronts last.
+    draw_all(&mut img, &mut ids, cam, quads, fronts);
+    (img, ids)
+}
+
+/// Draws `quads` far to near (the faces that can overlap), then the front faces.
+fn draw_all(
+    img: &mut RgbImage,
+    ids: &mut [u16],
+    cam: &Camera,
+    mut quads: Vec<Quad>,
+    fronts: Vec<Quad>,
+) {
     quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
     quads.extend(fronts);
-    let light = {
-        let l = [-0.35, 0.8, -0.5];
-        let n: f64 = l[0] * l[0] + l[1] * l[1] + l[2] * l[2];
-        let n = n.sqrt();
-        [l[0] / n, l[1] / n, l[2] / n]
-    };
     for q in &quads {
-        draw_quad(&mut img, &mut ids, cam, q, light);
+        draw_quad(img, ids, cam, q);
     }
-    (img, ids)
+}
+
+/// Lambert shade of a face with normal `n` under the one light (up, left, towards the aisle),
+/// over an ambient 0.35.
+fn shade(n: [f64; 3]) -> f64 {
+    let l: [f64; 3] = [-0.35, 0.8, -0.5];
+    let len = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+    let l = l.map(|v| v / len);
+    let lambert = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
+    0.35 + 0.65 * lambert
 }
 
 /// The bay: back wall, floor, uprights.
@@ -500,15 +522,13 @@ fn box_quads(
 }
 
 /// Draws one quad (and, for a front face, its box's instance id).
-fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad, light: [f64; 3]) {
+fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad) {
     let (w, h) = (cam.width, cam.height);
     let Some(px): Option<Vec<(f64, f64)>> = q.corners.iter().map(|c| cam.project(*c)).collect()
     else {
         return;
     };
-    let lambert =
-        (q.normal[0] * light[0] + q.normal[1] * light[1] + q.normal[2] * light[2]).max(0.0);
-    let shade = 0.35 + 0.65 * lambert;
+    let shade = shade(q.normal);
     let (umin, umax) = px
         .iter()
         .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));

@@ -98,21 +98,10 @@ pub struct Executed {
     pub collapsed_at: Option<usize>,
 }
 
-/// Executes `plan` (made from frame `plan_frame`) if no newer frame than it has been seen.
-pub fn execute(
-    robot: &mut dyn Robot,
-    order: u64,
-    plan: &Plan,
-    plan_frame: u64,
-    latest_frame: u64,
-) -> Result<Executed, ExecuteError> {
-    if plan_frame < latest_frame {
-        return Err(ExecuteError::Stale {
-            order,
-            plan_frame,
-            latest_frame,
-        });
-    }
+/// Executes `plan` step by step, stopping after the first step after which boxes moved. (A
+/// plan made from an old frame is refused by the robot's side: the plant knows the latest
+/// frame, and its refusal comes back as [`ExecuteError::Stale`].)
+pub fn execute(robot: &mut dyn Robot, order: u64, plan: &Plan) -> Result<Executed, ExecuteError> {
     let mut steps = Vec::with_capacity(plan.steps.len());
     let mut collapsed_at = None;
     for (k, s) in plan.steps.iter().enumerate() {

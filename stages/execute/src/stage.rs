@@ -74,9 +74,7 @@ impl Stage for Execute {
             order,
             frame: p.frame,
         };
-        // The plant knows the latest frame and refuses a stale step itself.
-        execute(&mut robot, order, &p.plan, p.frame, p.frame)
-            .map_err(|e| StageError::new(e.to_string()))
+        execute(&mut robot, order, &p.plan).map_err(|e| StageError::new(e.to_string()))
     }
 
     fn events(&self, x: &Executed) -> Vec<Body> {

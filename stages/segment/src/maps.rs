@@ -138,7 +138,7 @@ mod tests {
     use crate::refine::{RefineConfig, refine_face};
     use crate::score::score_frame;
     use stackpick_capture::aisle::{Look, aisle_camera, render_aisle};
-    use stackpick_twin::{PhysicsConfig, generate_scene, generate_skyline};
+    use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene, generate_skyline};
 
     /// Hand-made: two faces side by side and one apart; the cells where they meet, or meet
     /// the background, are seams.
@@ -189,9 +189,8 @@ mod tests {
                 .map(|f| refine_face(&img, &cam, f, &RefineConfig::default()).0)
                 .collect();
             // Faces at least 3 cells across each way, wholly in the frame.
-            let truths: Vec<FaceRect> = scene
-                .boxes
-                .iter()
+            let truths: Vec<FaceRect> = complement_faces(&scene, &[])
+                .into_iter()
                 .filter(|b| ids.contains(&((b.id + 1) as u16)))
                 .filter(|b| {
                     let p0 = cam.project([b.x, b.y, 0.0]).unwrap();
@@ -203,13 +202,6 @@ mod tests {
                         && p1.0 < 1280.0
                         && p1.1 > 0.0
                         && p0.1 < 720.0
-                })
-                .map(|b| FaceRect {
-                    id: b.id,
-                    x: b.x,
-                    y: b.y,
-                    w: b.w,
-                    h: b.h,
                 })
                 .collect();
             let s = score_frame(&truths, &faces, 0.5);

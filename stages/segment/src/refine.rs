@@ -165,7 +165,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
     use stackpick_capture::aisle::{Look, aisle_camera, render_aisle};
-    use stackpick_twin::{PhysicsConfig, generate_scene};
+    use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene};
 
     /// Seeds ±1.5 cm off on every edge (about 4 pixels) come back to the true edges — the
     /// renderer draws each face as an exact quad, so the step is where the geometry says —
@@ -180,14 +180,8 @@ mod tests {
             let cam = aisle_camera(&scene.shelf, 1280, 720, 900 + k);
             let look = Look::draw(500 + k);
             let (img, _) = render_aisle(&scene.shelf, &scene.boxes, &cam, &look).unwrap();
-            for b in &scene.boxes {
-                let truth = FaceRect {
-                    id: b.id,
-                    x: b.x,
-                    y: b.y,
-                    w: b.w,
-                    h: b.h,
-                };
+            for truth in complement_faces(&scene, &[]) {
+                let b = &truth;
                 let mut off = || r.random_range(-0.015..0.015);
                 let (dl, dr, db, dt) = (off(), off(), off(), off());
                 let seed = FaceRect {
