@@ -6,6 +6,7 @@ mod commands;
 mod flow;
 mod live;
 mod output;
+mod perception;
 mod plots;
 
 use anyhow::Result;
@@ -57,6 +58,11 @@ enum Command {
     /// A segmenter on fresh aisle frames: recall and precision at IoU 0.5 and 0.9, edge
     /// errors, frames with every box found, time per frame.
     SegEval(commands::seg_eval::Args),
+    /// Every PNG / JPEG of a folder through a segmenter: one JSON line of front faces (shelf
+    /// metres) a frame.
+    Segment(commands::segment::Args),
+    /// Train the learned segmenter (checkpoints, resumable) and export it to ONNX with its card.
+    TrainSeg(commands::train_seg::Args),
     /// The rack (boxes with poses, picked, set aside) and each order's status, folded from a
     /// recording alone (at its end, or at `--at SEQ`).
     State(commands::state::Args),
@@ -104,6 +110,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::State(a) => commands::state::run(a),
         Command::SegDataset(a) => commands::seg_dataset::run(a),
         Command::SegEval(a) => commands::seg_eval::run(a),
+        Command::Segment(a) => commands::segment::run(a),
+        Command::TrainSeg(a) => commands::train_seg::run(a),
         Command::BenchPeer(a) => commands::bench_ipc::peer(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::PlanBench(a) => commands::plan_bench::run(a),

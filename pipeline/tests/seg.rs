@@ -151,7 +151,18 @@ fn seg_dataset_is_reproducible_and_labels_the_front_faces_only() {
 #[test]
 fn seg_eval_scores_the_oracle_as_its_pixels_allow() {
     let v = json_of(&ok(&[
-        "seg-eval", "--count", "4", "--seed", "1001", "--width", "480", "--height", "270", "--json",
+        "seg-eval",
+        "--count",
+        "4",
+        "--seed",
+        "1001",
+        "--width",
+        "480",
+        "--height",
+        "270",
+        "--segmenter",
+        "sim-truth",
+        "--json",
     ]));
     for k in [
         "frames",

@@ -16,6 +16,7 @@ use super::dataset::balanced;
 use super::{CasesArg, print_json};
 use crate::assessors;
 use crate::output::{progress, write_lines_atomic};
+use crate::perception::{Perception, PerceptionKind, Seen};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -32,6 +33,14 @@ pub struct Args {
     /// the true geometry.
     #[arg(long, default_value_t = 0.0)]
     pub noise: f64,
+    /// Where the faces come from: `noise` (the true faces ± `--noise`) or `model` (the learned
+    /// segmenter on a rendered frame of the wall; `--noise` is then the error the faces are
+    /// declared to carry, not added).
+    #[arg(long, value_enum, default_value = "noise")]
+    pub perception: PerceptionKind,
+    /// The learned segmenter's ONNX file, for `--perception model`.
+    #[arg(long)]
+    pub segmenter_model: Option<PathBuf>,
     #[command(flatten)]
     pub cases: CasesArg,
     #[command(flatten)]
@@ -144,6 +153,37 @@ pub fn complement_for(
     }
 }
 
+/// What the segmenter's faces give the assessor for a scene (`--perception model`): the
+/// faces seen but the targets', and the targets' as removed; None when a target was not seen
+/// (the order is refused).
+pub fn complement_seen(
+    scene: &Scene,
+    seen: &Seen,
+    noise: f64,
+    with_image: bool,
+    image_seed: u64,
+) -> Option<Complement> {
+    if !seen.sees(&scene.targets) {
+        return None;
+    }
+    let (removed, faces): (Vec<_>, Vec<_>) = seen
+        .faces
+        .iter()
+        .partition(|f| scene.targets.contains(&f.id));
+    let image = with_image.then(|| {
+        let f: Vec<Face> = faces.iter().copied().map(Face::from).collect();
+        render_complement(&f, &RenderConfig::default(), image_seed)
+    });
+    Some(Complement {
+        faces,
+        removed,
+        shelf: scene.shelf,
+        friction: scene.friction,
+        noise_m: noise,
+        image,
+    })
+}
+
 #[derive(Default, Clone, Copy)]
 struct Counts {
     /// [truth stable?][said stable?]
@@ -194,28 +234,58 @@ pub fn run(a: Args) -> Result<()> {
     crate::cnn::refuse_training_seed(&a.assessor, &a.opts, a.seed)?;
     let set = test_set(&a.cache, a.count, a.seed, &a.cases.cases)?;
     let with_image = assessor.needs_image();
+    let perception = Perception::new(a.perception, a.noise, a.segmenter_model.as_deref())?;
     let pb = progress(set.len() as u64, "assess");
-    let results: Vec<(bool, f64, f64, Option<String>)> = set
+    type Said = (bool, f64, f64, Option<String>);
+    let results: Vec<(Option<Said>, usize, usize)> = set
         .par_iter()
         .enumerate()
-        .map(
-            |(i, (scene, _))| -> Result<(bool, f64, f64, Option<String>)> {
-                let c = complement_for(scene, a.seed, i, a.noise, with_image);
-                let t = Instant::now();
-                let r = assessor
-                    .assess(&c)
-                    .with_context(|| format!("assessing scene {}", scene.id))?;
-                let ms = t.elapsed().as_secs_f64() * 1e3;
-                pb.inc(1);
-                Ok((r.stable, r.p_stable, ms, r.explanation.map(|e| e.reason)))
-            },
-        )
+        .map(|(i, (scene, _))| -> Result<(Option<Said>, usize, usize)> {
+            let (c, missed, phantoms) = match &perception {
+                Perception::Noise(n) => {
+                    (Some(complement_for(scene, a.seed, i, *n, with_image)), 0, 0)
+                }
+                Perception::Model { .. } => {
+                    let seen = perception
+                        .see(scene, mix_seed(a.seed ^ 0x5e6, i as u64))
+                        .with_context(|| format!("segmenting scene {}", scene.id))?;
+                    let c = complement_seen(
+                        scene,
+                        &seen,
+                        a.noise,
+                        with_image,
+                        mix_seed(a.seed ^ 0x5eed, i as u64),
+                    );
+                    (c, seen.missed.len(), seen.phantoms)
+                }
+            };
+            let said = match c {
+                Some(c) => {
+                    let t = Instant::now();
+                    let r = assessor
+                        .assess(&c)
+                        .with_context(|| format!("assessing scene {}", scene.id))?;
+                    let ms = t.elapsed().as_secs_f64() * 1e3;
+                    Some((r.stable, r.p_stable, ms, r.explanation.map(|e| e.reason)))
+                }
+                None => None,
+            };
+            pb.inc(1);
+            Ok((said, missed, phantoms))
+        })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
     let mut all = Counts::default();
     let mut per_case: BTreeMap<u8, Counts> = BTreeMap::new();
     let mut errors = Vec::new();
-    for ((scene, label), (said, p, _, why)) in set.iter().zip(&results) {
+    let (mut refused, mut missed, mut phantoms) = (0usize, 0usize, 0usize);
+    for ((scene, label), (said, m, ph)) in set.iter().zip(&results) {
+        missed += m;
+        phantoms += ph;
+        let Some((said, p, _, why)) = said else {
+            refused += 1;
+            continue;
+        };
         all.add(label.stable, *said);
         per_case
             .entry(scene.case)
@@ -229,7 +299,10 @@ pub fn run(a: Args) -> Result<()> {
             );
         }
     }
-    let mut lat: Vec<f64> = results.iter().map(|r| r.2).collect();
+    let mut lat: Vec<f64> = results
+        .iter()
+        .filter_map(|r| r.0.as_ref().map(|s| s.2))
+        .collect();
     lat.sort_by(f64::total_cmp);
     let m = all.json();
     let mut out = json!({
@@ -240,6 +313,9 @@ pub fn run(a: Args) -> Result<()> {
         "per_case": per_case.iter().map(|(c, k)| (c.to_string(), k.json())).collect::<serde_json::Map<_, _>>(),
         "latency_ms_p50": percentile(&lat, 0.5), "latency_ms_p99": percentile(&lat, 0.99),
         "threads": rayon::current_num_threads(),
+        "perception": format!("{:?}", a.perception).to_lowercase(),
+        "refused": refused, "refused_rate": refused as f64 / set.len() as f64,
+        "boxes_missed": missed, "phantom_faces": phantoms,
     });
     if a.assessor == "ensemble" {
         out["members"] = json!(a.opts.members);

@@ -17,8 +17,10 @@ pub mod run;
 pub mod scenes;
 pub mod seg_dataset;
 pub mod seg_eval;
+pub mod segment;
 pub mod state;
 pub mod train;
+pub mod train_seg;
 pub mod view;
 
 use std::path::Path;

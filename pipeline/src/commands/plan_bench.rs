@@ -34,6 +34,15 @@ pub struct Args {
     /// true geometry.
     #[arg(long, default_value_t = 0.0)]
     pub noise: f64,
+    /// Where the faces come from: `noise` (the true faces ± `--noise`) or `model` (the learned
+    /// segmenter on a rendered frame of the wall; `--noise` is then the error the planners are
+    /// told the faces carry, not added). A structure whose target the model does not find is
+    /// refused by perception and counted apart.
+    #[arg(long, value_enum, default_value = "noise")]
+    pub perception: crate::perception::PerceptionKind,
+    /// The learned segmenter's ONNX file, for `--perception model`.
+    #[arg(long)]
+    pub segmenter_model: Option<PathBuf>,
     /// Most targets per structure (the generator draws 1–3 or 1–2 by case; extra ones are
     /// dropped).
     #[arg(long, default_value_t = 2)]
@@ -183,14 +192,19 @@ pub fn run(a: Args) -> Result<()> {
     for s in &mut scenes {
         s.targets.truncate(a.max_targets);
     }
-    let rows = plan_all(&a, &planners, scenes)?;
+    let perception =
+        crate::perception::Perception::new(a.perception, a.noise, a.segmenter_model.as_deref())?;
+    let (rows, unseen) = plan_all(&a, &planners, &perception, scenes)?;
     let rows = execute_all(rows);
     let names: Vec<String> = planners.iter().map(|p| p.name().to_owned()).collect();
     let mut methods = serde_json::Map::new();
     for (m, name) in names.iter().enumerate() {
         methods.insert(name.clone(), method_figures(&a, &rows, m));
     }
-    let out = summary(&a, &rows, &names, methods);
+    let mut out = summary(&a, &rows, &names, methods);
+    out["perception"] = json!(format!("{:?}", a.perception).to_lowercase());
+    out["targets_not_seen"] = json!(unseen);
+    out["structures_planned"] = json!(rows.len());
     if let Some(path) = &a.out {
         write_rows(path, &rows)?;
     }
@@ -204,11 +218,36 @@ pub fn run(a: Args) -> Result<()> {
 
 /// Plans every structure with every planner, one structure at a time (so the latency is that
 /// of one order on this machine).
-fn plan_all(a: &Args, planners: &[Box<dyn Planner>], scenes: Vec<Scene>) -> Result<Vec<Row>> {
+/// Structures whose target perception did not find are not planned: their ids are returned.
+fn plan_all(
+    a: &Args,
+    planners: &[Box<dyn Planner>],
+    perception: &crate::perception::Perception,
+    scenes: Vec<Scene>,
+) -> Result<(Vec<Row>, Vec<String>)> {
     let pb = progress(scenes.len() as u64, "plan");
     let mut rows = Vec::with_capacity(scenes.len());
+    let mut unseen = Vec::new();
     for (i, scene) in scenes.into_iter().enumerate() {
-        let wall = wall_for(&scene, a.seed, i as u64, a.noise);
+        let wall = match perception {
+            crate::perception::Perception::Noise(n) => wall_for(&scene, a.seed, i as u64, *n),
+            crate::perception::Perception::Model { .. } => {
+                let seen = perception
+                    .see(&scene, mix_seed(a.seed ^ 0x5e6, i as u64))
+                    .with_context(|| format!("segmenting {}", scene.id))?;
+                if !seen.sees(&scene.targets) {
+                    unseen.push(scene.id.clone());
+                    pb.inc(1);
+                    continue;
+                }
+                Wall {
+                    faces: seen.faces,
+                    shelf: scene.shelf,
+                    friction: scene.friction,
+                    noise_m: a.noise,
+                }
+            }
+        };
         let mut plans = Vec::new();
         for p in planners {
             let t = Instant::now();
@@ -231,7 +270,7 @@ fn plan_all(a: &Args, planners: &[Box<dyn Planner>], scenes: Vec<Scene>) -> Resu
         pb.inc(1);
     }
     pb.finish_and_clear();
-    Ok(rows)
+    Ok((rows, unseen))
 }
 
 /// Executes every plan in the ground truth, in parallel.
@@ -242,7 +281,14 @@ fn execute_all(mut rows: Vec<Row>) -> Vec<Row> {
         r.executions = r
             .plans
             .iter()
-            .map(|(p, _)| execute_removals(&r.scene, &removal_order(p), &cfg))
+            .map(|(p, _)| {
+                // A phantom face's set-aside finds nothing to lift: a wasted move, no removal.
+                let order: Vec<u32> = removal_order(p)
+                    .into_iter()
+                    .filter(|id| *id < crate::perception::PHANTOM_ID0)
+                    .collect();
+                execute_removals(&r.scene, &order, &cfg)
+            })
             .collect();
         pb.inc(1);
     });

@@ -13,7 +13,7 @@ use stackpick_twin::complement_faces;
 
 use super::print_json;
 use crate::output::progress;
-use stackpick_capture::aisle::{AisleFrame, aisle_frame};
+use stackpick_capture::aisle::{AisleFrame, aisle_frame, seamless_boxes};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -21,9 +21,12 @@ pub struct Args {
     pub count: u64,
     #[arg(long)]
     pub seed: u64,
-    /// The segmenter (only `sim-truth`, the instance-id oracle, exists yet).
-    #[arg(long, default_value = "sim-truth")]
+    /// The segmenter: `model` (the learned one) or `sim-truth` (the instance-id oracle).
+    #[arg(long, default_value = "model")]
     pub segmenter: String,
+    /// The learned segmenter's ONNX file (its card beside it).
+    #[arg(long)]
+    pub segmenter_model: Option<std::path::PathBuf>,
     #[arg(long, default_value_t = 1280)]
     pub width: u32,
     #[arg(long, default_value_t = 720)]
@@ -79,9 +82,10 @@ fn on_cut(face: &FaceRect, cut: &[FaceRect]) -> bool {
 
 pub fn run(a: Args) -> Result<()> {
     anyhow::ensure!(a.count > 0, "--count must be at least 1");
-    let segmenter = crate::flow::build::segmenter(&a.segmenter)?;
+    let segmenter = crate::flow::build::segmenter(&a.segmenter, a.segmenter_model.as_deref())?;
     let pb = progress(a.count, "frames");
     let (mut s50, mut s90) = (Vec::new(), Vec::new());
+    let (mut seam50, mut all50) = (Vec::new(), Vec::new());
     let (mut ms, mut cut) = (Vec::new(), 0usize);
     for k in 0..a.count {
         let f = aisle_frame(a.seed, k, a.width, a.height)
@@ -103,8 +107,17 @@ pub fn run(a: Args) -> Result<()> {
             .map(|d| d.face)
             .filter(|x| !on_cut(x, &c))
             .collect();
-        s50.push(score_frame(&t, &seen, 0.5));
-        s90.push(score_frame(&t, &seen, 0.9));
+        // Faces with a touching neighbour of the same look are scored apart (the image may
+        // show no seam between them), with the finds that lie on them.
+        let seamless = seamless_boxes(&f.look, &f.scene.boxes);
+        let (t_seam, t_rest): (Vec<FaceRect>, Vec<FaceRect>) =
+            t.iter().partition(|b| seamless.contains(&b.id));
+        let (seen_seam, seen_rest): (Vec<FaceRect>, Vec<FaceRect>) =
+            seen.iter().partition(|x| on_cut(x, &t_seam));
+        s50.push(score_frame(&t_rest, &seen_rest, 0.5));
+        s90.push(score_frame(&t_rest, &seen_rest, 0.9));
+        seam50.push(score_frame(&t_seam, &seen_seam, 0.5));
+        all50.push(score_frame(&t, &seen, 0.5));
         pb.inc(1);
     }
     pb.finish_and_clear();
@@ -120,7 +133,7 @@ pub fn run(a: Args) -> Result<()> {
     ms.sort_by(f64::total_cmp);
     let out = json!({
         "frames": a.count, "seed": a.seed, "segmenter": segmenter.name(),
-        "oracle": matches!(segmenter, stackpick_segment::Segmenter::SimTruth),
+        "oracle": segmenter.is_oracle(),
         "faces": s50.iter().map(|s| s.truths).sum::<usize>(), "faces_cut_by_the_frame": cut,
         "recall_50": ratio(sum(&s50, |s| s.matched), sum(&s50, |s| s.truths)),
         "precision_50": ratio(sum(&s50, |s| s.matched), sum(&s50, |s| s.seen)),
@@ -130,6 +143,12 @@ pub fn run(a: Args) -> Result<()> {
         "edge_cm_max": edges.last().copied().unwrap_or(f64::NAN),
         "frames_complete": s50.iter().filter(|s| s.complete()).count() as f64 / a.count as f64,
         "ms_p50": pct(&ms, 0.5), "ms_p99": pct(&ms, 0.99),
+        "seamless": {"faces": seam50.iter().map(|s| s.truths).sum::<usize>(),
+                     "recall_50": ratio(sum(&seam50, |s| s.matched), sum(&seam50, |s| s.truths)),
+                     "precision_50": ratio(sum(&seam50, |s| s.matched), sum(&seam50, |s| s.seen))},
+        "all_faces": {"recall_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.truths)),
+                      "precision_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.seen)),
+                      "frames_complete": all50.iter().filter(|s| s.complete()).count() as f64 / a.count as f64},
         "width": a.width, "height": a.height,
     });
     if a.json {

@@ -62,11 +62,31 @@ impl Setup {
     }
 }
 
-/// The segmenter called `name`.
-pub fn segmenter(name: &str) -> Result<Segmenter> {
+/// The segmenter called `name`: `model` (the learned one, from `model_path` or the committed
+/// model), `yolo` (a YOLOv8-seg export at `model_path`) or `sim-truth` (the instance-id oracle).
+pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Segmenter> {
     match name {
         "sim-truth" => Ok(Segmenter::SimTruth),
-        other => bail!("unknown segmenter {other:?} (only `sim-truth`, a test oracle, exists yet)"),
+        "model" => {
+            let path = model_path.map_or_else(
+                stackpick_segment::model::default_model_path,
+                std::path::Path::to_path_buf,
+            );
+            let m = stackpick_segment::model::LearnedSegmenter::load(&path, 2)?;
+            Ok(Segmenter::Model(Arc::new(m)))
+        }
+        "yolo" => {
+            let Some(path) = model_path else {
+                bail!(
+                    "--segmenter yolo needs --segmenter-model FILE.onnx (an ultralytics YOLOv8-seg export)"
+                );
+            };
+            let m = stackpick_segment::yolo::YoloSegmenter::load(path, 2)?;
+            Ok(Segmenter::Yolo(Arc::new(m)))
+        }
+        other => bail!(
+            "unknown segmenter {other:?} (`model`, `yolo` with --segmenter-model, or `sim-truth`, the test oracle)"
+        ),
     }
 }
 
@@ -144,7 +164,7 @@ impl DecisionSettings {
     pub fn decisions(&self) -> Result<Decisions> {
         Ok(Decisions {
             segment: Segment {
-                segmenter: segmenter(&self.segmenter)?,
+                segmenter: segmenter(&self.segmenter, None)?,
             },
             complement: Complement {
                 render: RenderConfig::default(),
@@ -210,7 +230,7 @@ pub fn node<T: Transport + 'static>(
         StageId::Capture => boxed(Node::new(capture(s)?, bus, e, None)?, crash),
         StageId::Segment => {
             let stage = Segment {
-                segmenter: segmenter(&d.segmenter)?,
+                segmenter: segmenter(&d.segmenter, None)?,
             };
             boxed(Node::new(stage, bus, e, None)?, crash)
         }

@@ -168,7 +168,8 @@ impl CameraSection {
         })
     }
 
-    fn check(&self, source: &str) -> Result<()> {
+    /// Checks the keys given for frames of `source` (`sim`, `dir`, `recording`).
+    pub fn check(&self, source: &str) -> Result<()> {
         let given =
             self.f_px.is_some() || self.pos.is_some() || self.yaw.is_some() || self.pitch.is_some();
         if given && source != "dir" {

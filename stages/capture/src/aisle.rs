@@ -202,6 +202,47 @@ fn patches(look: &Look, boxes: &[BoxSpec]) -> Vec<Patch> {
     out
 }
 
+/// Each box's colour in `look`: its own, or the one before it (a seamless run of neighbours).
+pub fn box_colours(look: &Look, boxes: &[BoxSpec]) -> std::collections::HashMap<u32, [f64; 3]> {
+    let mut r = Pcg64Mcg::seed_from_u64(look.seed ^ 0x5a3e);
+    let mut colours = std::collections::HashMap::new();
+    let mut last = None;
+    for b in boxes {
+        let c = match last {
+            Some(c) if r.random_bool(look.same_look) => c,
+            _ => box_colour(look, b.id),
+        };
+        colours.insert(b.id, c);
+        last = Some(c);
+    }
+    colours
+}
+
+/// The boxes whose front face touches a neighbour's of the same colour (edges within 5 mm,
+/// overlapping along them by more than 1 cm): where the image may show no seam between two
+/// faces, so that no segmenter can be asked to part them.
+pub fn seamless_boxes(look: &Look, boxes: &[BoxSpec]) -> std::collections::BTreeSet<u32> {
+    let colours = box_colours(look, boxes);
+    let mut out = std::collections::BTreeSet::new();
+    let overlap = |a0: f64, a1: f64, b0: f64, b1: f64| a1.min(b1) - a0.max(b0) > 0.01;
+    for (i, a) in boxes.iter().enumerate() {
+        for b in &boxes[i + 1..] {
+            if colours[&a.id] != colours[&b.id] {
+                continue;
+            }
+            let side = ((a.x + a.w - b.x).abs() < 0.005 || (b.x + b.w - a.x).abs() < 0.005)
+                && overlap(a.y, a.y + a.h, b.y, b.y + b.h);
+            let stacked = ((a.y + a.h - b.y).abs() < 0.005 || (b.y + b.h - a.y).abs() < 0.005)
+                && overlap(a.x, a.x + a.w, b.x, b.x + b.w);
+            if side || stacked {
+                out.insert(a.id);
+                out.insert(b.id);
+            }
+        }
+    }
+    out
+}
+
 /// The frame and its instance ids (front faces only, box id + 1) in `look`.
 pub fn render_aisle(
     shelf: &Shelf,
@@ -216,18 +257,7 @@ pub fn render_aisle(
     if look.rack {
         quads.extend(rack_quads(shelf));
     }
-    // Box looks: each box its colour, or the one before it (a seamless run of neighbours).
-    let mut r = Pcg64Mcg::seed_from_u64(look.seed ^ 0x5a3e);
-    let mut colours = std::collections::HashMap::new();
-    let mut last = None;
-    for b in boxes {
-        let c = match last {
-            Some(c) if r.random_bool(look.same_look) => c,
-            _ => box_colour(look, b.id),
-        };
-        colours.insert(b.id, c);
-        last = Some(c);
-    }
+    let colours = box_colours(look, boxes);
     let (faces, fronts) = box_quads(boxes, cam, &|id| colours[&id]);
     quads.extend(faces);
     draw_all(&mut img, &mut ids, cam, quads, fronts);

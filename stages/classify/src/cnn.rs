@@ -4,14 +4,12 @@
 //! [0, 1] ([`preprocess`]; the trainer uses the same function). Output: P(stable), shape
 //! [N, 1]. The model file is ONNX with its config beside it (`<model>.json`).
 //!
-//! The ONNX Runtime library (1.31, from the PyPI `onnxruntime` wheel) is looked for in, in
-//! order: `ORT_DYLIB_PATH` (if set, nothing else); the path the build fetched it to (`scripts/fetch-onnxruntime.sh`,
-//! run by this crate's build script); `vendor/onnxruntime/lib` above the executable. A missing
-//! library, a missing or corrupt model, a model with the wrong input shape and a NaN output
-//! are errors that say what to do, never panics.
+//! The ONNX Runtime library is found by `stackpick_onnx` (shared with the segmenter). A
+//! missing library, a missing or corrupt model, a model with the wrong input shape and a NaN
+//! output are errors that say what to do, never panics.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 
 use image::{RgbImage, imageops};
 use ndarray::Array4;
@@ -26,8 +24,7 @@ use crate::{AssessError, Assessment, Complement, StabilityAssessor};
 /// Input size of the network (pixels): the 160 × 120 complement image halved.
 pub const INPUT_W: usize = 80;
 pub const INPUT_H: usize = 60;
-/// File name of the ONNX Runtime library inside the wheel.
-pub const ORT_LIB_FILE: &str = "libonnxruntime.so.1.31.1";
+pub use stackpick_onnx::ORT_LIB_FILE;
 
 /// The image as the network sees it: resized (triangle filter), RGB planes, values in [0, 1].
 pub fn preprocess(img: &RgbImage) -> Vec<f32> {
@@ -108,66 +105,9 @@ pub fn read_card(model: &Path) -> Result<ModelCard, AssessError> {
         .map_err(|e| AssessError::Model(format!("{}: bad model card: {e}", path.display())))
 }
 
-/// Where the library is looked for. `ORT_DYLIB_PATH`, when set, is the only place.
-fn library_candidates() -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
-        return vec![PathBuf::from(p)];
-    }
-    if let Some(p) = option_env!("STACKPICK_ORT_DYLIB") {
-        out.push(PathBuf::from(p));
-    }
-    if let Some(dir) = std::env::current_exe()
-        .ok()
-        .and_then(|e| e.parent().map(Path::to_path_buf))
-    {
-        out.push(dir.join(ORT_LIB_FILE));
-        for d in dir.ancestors() {
-            out.push(d.join("vendor/onnxruntime/lib").join(ORT_LIB_FILE));
-        }
-    }
-    out.push(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../vendor/onnxruntime/lib")
-            .join(ORT_LIB_FILE),
-    );
-    out
-}
-
-static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
-
-/// The process's one ONNX Runtime environment (ort allows one per process); the library is
-/// loaded on first use. Nothing else of ort may be called before this succeeds.
+/// The process's one ONNX Runtime environment ([`stackpick_onnx::environment`]).
 pub fn environment() -> Result<&'static Environment, AssessError> {
-    ENVIRONMENT
-        .get_or_init(|| {
-            let searched = library_candidates();
-            let Some(lib) = searched.iter().find(|p| p.is_file()) else {
-                let list: Vec<String> = searched.iter().map(|p| p.display().to_string()).collect();
-                return Err(format!(
-                    "the ONNX Runtime library {ORT_LIB_FILE} was not found; run \
-                     scripts/fetch-onnxruntime.sh (it takes it from the PyPI onnxruntime==1.31.1 \
-                     wheel) or set ORT_DYLIB_PATH. Looked in: {}",
-                    list.join(", ")
-                ));
-            };
-            let builder = ort::init_from(lib).map_err(|e| match &e {
-                ort::LoadDynamicError::Dlopen { error, .. } => {
-                    match std::error::Error::source(error) {
-                        Some(why) => format!("{e} ({why})"),
-                        None => e.to_string(),
-                    }
-                }
-                _ => e.to_string(),
-            })?;
-            builder
-                .with_name("stackpick")
-                .with_telemetry(false)
-                .build()
-                .map_err(|e| e.to_string())
-        })
-        .as_ref()
-        .map_err(|m| AssessError::Model(m.clone()))
+    stackpick_onnx::environment().map_err(AssessError::Model)
 }
 
 fn ort_err(e: impl std::fmt::Display) -> AssessError {

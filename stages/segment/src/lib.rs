@@ -1,9 +1,10 @@
 //! The segment stage: the front faces of the boxes in a frame, in pixels and in shelf
 //! coordinates.
 //!
+//! [`Segmenter::Model`] is the learned segmenter ([`model`]): a network through ONNX Runtime
+//! whose map is decoded into faces and refined on the image — pixels only.
 //! [`Segmenter::SimTruth`] reads the simulator's instance ids — a **test oracle**, not
-//! perception: every output says so (`oracle: true`). The real model (YOLOv8-seg through ort)
-//! is the next issue. A face's shelf rectangle is its pixel box mapped onto the front plane
+//! perception: every output says so (`oracle: true`). A face's shelf rectangle is its pixel box mapped onto the front plane
 //! through the calibrated camera, so it carries the pixel quantisation (~2.5 mm at rack
 //! distance) like a real segmenter's output would.
 //!
@@ -11,9 +12,12 @@
 //! targets (ids checked against the faces seen, pixels to the box they show).
 
 pub mod maps;
+pub mod model;
+pub mod net;
 pub mod refine;
 pub mod score;
 pub mod stage;
+pub mod yolo;
 
 use stackpick_capture::Frame;
 use stackpick_schemas::FaceRect;
@@ -27,6 +31,8 @@ pub struct Detection {
     pub face: FaceRect,
     /// Pixels of the face's mask.
     pub area_px: u32,
+    /// The segmenter's confidence in [0, 1] (1 for the oracle).
+    pub score: f64,
 }
 
 /// What the segment stage says of a frame.
@@ -45,6 +51,8 @@ pub enum SegmentError {
         "frame {0} carries no instance ids: the sim-truth segmenter only works on simulated frames"
     )]
     NoInstanceIds(u64),
+    #[error("frame {seq}: {err}")]
+    Model { seq: u64, err: model::ModelError },
     #[error("frame {seq}: instance buffer has {got} entries for a {w}×{h} image")]
     BadInstanceBuffer {
         seq: u64,
@@ -55,23 +63,75 @@ pub enum SegmentError {
 }
 
 /// The segmenters there are.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Clone)]
 pub enum Segmenter {
     /// The simulator's instance ids (test oracle).
     SimTruth,
+    /// The learned segmenter (ONNX Runtime): pixels only.
+    Model(std::sync::Arc<model::LearnedSegmenter>),
+    /// A user's YOLOv8-seg export (ultralytics' ONNX contract): pixels only.
+    Yolo(std::sync::Arc<yolo::YoloSegmenter>),
+}
+
+impl std::fmt::Debug for Segmenter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Segmenter::SimTruth => f.write_str("SimTruth"),
+            Segmenter::Model(m) => write!(f, "Model({})", m.path.display()),
+            Segmenter::Yolo(m) => write!(f, "Yolo({})", m.path.display()),
+        }
+    }
 }
 
 impl Segmenter {
     pub fn name(&self) -> &'static str {
         match self {
             Segmenter::SimTruth => "sim-truth",
+            Segmenter::Model(_) => "model",
+            Segmenter::Yolo(_) => "yolo",
         }
     }
 
+    /// Whether this is a test oracle (reads the simulator's ids).
+    pub fn is_oracle(&self) -> bool {
+        matches!(self, Segmenter::SimTruth)
+    }
+
     pub fn segment(&self, frame: &Frame) -> Result<Segmentation, SegmentError> {
-        match self {
-            Segmenter::SimTruth => sim_truth(frame),
+        let faces = match self {
+            Segmenter::SimTruth => return sim_truth(frame),
+            Segmenter::Model(m) => m.faces(&frame.image, &frame.camera),
+            Segmenter::Yolo(m) => m.faces(&frame.image, &frame.camera),
         }
+        .map_err(|err| SegmentError::Model {
+            seq: frame.seq,
+            err,
+        })?;
+        let detections = faces
+            .into_iter()
+            .map(|f| {
+                let clamp = |x: f64, hi: u32| x.round().clamp(0.0, f64::from(hi)) as u32;
+                let (w, h) = (frame.image.width(), frame.image.height());
+                let px = [
+                    clamp(f.px[0], w),
+                    clamp(f.px[1], h),
+                    clamp(f.px[2], w),
+                    clamp(f.px[3], h),
+                ];
+                Detection {
+                    px,
+                    face: f.face,
+                    area_px: (px[2] - px[0]) * (px[3] - px[1]),
+                    score: f.score,
+                }
+            })
+            .collect();
+        Ok(Segmentation {
+            frame_seq: frame.seq,
+            segmenter: self.name(),
+            oracle: false,
+            detections,
+        })
     }
 }
 
@@ -112,6 +172,7 @@ pub fn sim_truth(frame: &Frame) -> Result<Segmentation, SegmentError> {
                     h: yt - yb,
                 },
                 area_px: n,
+                score: 1.0,
             })
         })
         .collect();

@@ -9,20 +9,22 @@
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
 
-/// Pixels per map cell along each axis.
-pub const STRIDE: u32 = 4;
+/// Pixels of the network's input per map cell along each axis (its stem's stride).
+pub const NET_STRIDE: u32 = 4;
 
 /// A map cell's class.
 pub const BACKGROUND: u8 = 0;
 pub const INTERIOR: u8 = 1;
 pub const SEAM: u8 = 2;
 
-/// The classes of a `w` × `h` frame's ids (box id + 1 per pixel, 0: none) at `STRIDE`: a
-/// cell wholly of one face, with a pixel around it, is its interior; wholly of none,
-/// background; anything else seam.
+/// The classes of a `w` × `h` frame's ids (box id + 1 per pixel, 0: none) in cells of
+/// `stride` × `stride` frame pixels: a cell wholly of one face, with a pixel around it, is its
+/// interior; wholly of none, background; anything else seam. A partial cell at the right or
+/// bottom border is left out.
 /// Returns the map's width, height and cells (row-major).
-pub fn maps_of_ids(ids: &[u16], w: u32, h: u32) -> (u32, u32, Vec<u8>) {
-    let (mw, mh) = (w / STRIDE, h / STRIDE);
+pub fn maps_of_ids(ids: &[u16], w: u32, h: u32, stride: u32) -> (u32, u32, Vec<u8>) {
+    let s = stride;
+    let (mw, mh) = (w / s, h / s);
     let mut out = vec![BACKGROUND; (mw * mh) as usize];
     for j in 0..mh {
         for i in 0..mw {
@@ -30,14 +32,8 @@ pub fn maps_of_ids(ids: &[u16], w: u32, h: u32) -> (u32, u32, Vec<u8>) {
             let mut mixed = false;
             // The cell and a pixel around it: two faces that meet on a cell's border still get
             // a seam between their interiors.
-            let (v0, v1) = (
-                (j * STRIDE).saturating_sub(1),
-                ((j + 1) * STRIDE + 1).min(h),
-            );
-            let (u0, u1) = (
-                (i * STRIDE).saturating_sub(1),
-                ((i + 1) * STRIDE + 1).min(w),
-            );
+            let (v0, v1) = ((j * s).saturating_sub(1), ((j + 1) * s + 1).min(h));
+            let (u0, u1) = ((i * s).saturating_sub(1), ((i + 1) * s + 1).min(w));
             for v in v0..v1 {
                 for u in u0..u1 {
                     let id = ids[(v * w + u) as usize];
@@ -58,30 +54,38 @@ pub fn maps_of_ids(ids: &[u16], w: u32, h: u32) -> (u32, u32, Vec<u8>) {
     (mw, mh, out)
 }
 
-/// The faces of a map: one per 4-connected group of interior cells (ids numbered in the order
-/// found), on the shelf plane through `cam`. Groups of fewer than `min_cells` cells are noise.
-pub fn faces_of_maps(
-    cells: &[u8],
-    mw: u32,
-    mh: u32,
-    cam: &Camera,
-    min_cells: usize,
-) -> Vec<FaceRect> {
+/// A 4-connected group of interior cells: its cell box (inclusive) and its cells (indices).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Group {
+    pub c0: u32,
+    pub r0: u32,
+    pub c1: u32,
+    pub r1: u32,
+    pub cells: Vec<usize>,
+}
+
+/// The 4-connected groups of interior cells of a `mw` × `mh` map, in the order found; groups
+/// of fewer than `min_cells` cells are noise and left out.
+pub fn groups_of_maps(cells: &[u8], (mw, mh): (u32, u32), min_cells: usize) -> Vec<Group> {
     let mut seen = vec![false; cells.len()];
-    let mut faces = Vec::new();
+    let mut groups = Vec::new();
     for start in 0..cells.len() {
         if seen[start] || cells[start] != INTERIOR {
             continue;
         }
-        // Flood the group, keeping its cell box.
-        let (mut c0, mut r0, mut c1, mut r1) = (u32::MAX, u32::MAX, 0, 0);
-        let mut n = 0;
+        let mut g = Group {
+            c0: u32::MAX,
+            r0: u32::MAX,
+            c1: 0,
+            r1: 0,
+            cells: Vec::new(),
+        };
         let mut stack = vec![start];
         seen[start] = true;
         while let Some(k) = stack.pop() {
             let (i, j) = (k as u32 % mw, k as u32 / mw);
-            n += 1;
-            (c0, r0, c1, r1) = (c0.min(i), r0.min(j), c1.max(i), r1.max(j));
+            g.cells.push(k);
+            (g.c0, g.r0, g.c1, g.r1) = (g.c0.min(i), g.r0.min(j), g.c1.max(i), g.r1.max(j));
             let mut push = |ii: u32, jj: u32| {
                 let kk = (jj * mw + ii) as usize;
                 if !seen[kk] && cells[kk] == INTERIOR {
@@ -102,32 +106,52 @@ pub fn faces_of_maps(
                 push(i, j + 1);
             }
         }
-        if n < min_cells {
-            continue;
+        if g.cells.len() >= min_cells {
+            groups.push(g);
         }
-        let s = f64::from(STRIDE);
-        // Pixel box of the group, grown by half a cell into the seam around it.
-        let (u0, v0) = (f64::from(c0) * s - s / 2.0, f64::from(r0) * s - s / 2.0);
-        let (u1, v1) = (
-            f64::from(c1 + 1) * s + s / 2.0,
-            f64::from(r1 + 1) * s + s / 2.0,
-        );
-        let (um, vm) = ((u0 + u1) / 2.0, (v0 + v1) / 2.0);
-        let (Some((xl, _)), Some((xr, _)), Some((_, yt)), Some((_, yb))) = (
-            cam.unproject_front(u0, vm),
-            cam.unproject_front(u1, vm),
-            cam.unproject_front(um, v0),
-            cam.unproject_front(um, v1),
-        ) else {
-            continue;
-        };
-        faces.push(FaceRect {
-            id: faces.len() as u32,
-            x: xl,
-            y: yb,
-            w: xr - xl,
-            h: yt - yb,
-        });
+    }
+    groups
+}
+
+/// A group's face on the shelf plane through `cam` (cells of `stride` frame pixels): its cell
+/// box grown by half a cell into the seam around it; None where the camera does not see the
+/// plane there.
+pub fn rect_of_group(g: &Group, stride: u32, cam: &Camera) -> Option<FaceRect> {
+    let s = f64::from(stride);
+    let (u0, v0) = (f64::from(g.c0) * s - s / 2.0, f64::from(g.r0) * s - s / 2.0);
+    let (u1, v1) = (
+        f64::from(g.c1 + 1) * s + s / 2.0,
+        f64::from(g.r1 + 1) * s + s / 2.0,
+    );
+    let (um, vm) = ((u0 + u1) / 2.0, (v0 + v1) / 2.0);
+    let (xl, _) = cam.unproject_front(u0, vm)?;
+    let (xr, _) = cam.unproject_front(u1, vm)?;
+    let (_, yt) = cam.unproject_front(um, v0)?;
+    let (_, yb) = cam.unproject_front(um, v1)?;
+    Some(FaceRect {
+        id: 0,
+        x: xl,
+        y: yb,
+        w: xr - xl,
+        h: yt - yb,
+    })
+}
+
+/// The faces of a map of cells of `stride` frame pixels: one per group of
+/// [`groups_of_maps`] (ids numbered in the order found), on the shelf plane through `cam`.
+pub fn faces_of_maps(
+    cells: &[u8],
+    map: (u32, u32),
+    stride: u32,
+    cam: &Camera,
+    min_cells: usize,
+) -> Vec<FaceRect> {
+    let mut faces = Vec::new();
+    for g in groups_of_maps(cells, map, min_cells) {
+        if let Some(mut f) = rect_of_group(&g, stride, cam) {
+            f.id = faces.len() as u32;
+            faces.push(f);
+        }
     }
     faces
 }
@@ -156,7 +180,7 @@ mod tests {
                 };
             }
         }
-        let (mw, mh, m) = maps_of_ids(&ids, w, h);
+        let (mw, mh, m) = maps_of_ids(&ids, w, h, 4);
         assert_eq!((mw, mh), (8, 2));
         // Columns 0..4: cell 0-1 face 1, cell 2 (u 8..11) mixes 1 and 2, cells 3 (12..15) face
         // 2, cell 4 (16..19) mixes 2 and 0, cell 5 (20..23) mixes 0 and 3, 6 face 3, 7 mixes.
@@ -168,11 +192,18 @@ mod tests {
         );
     }
 
-    /// From the true maps of aisle frames (both generators), the decoded faces match every
-    /// fully visible face at IoU ≥ 0.5 but the smallest, and refined on the image they are
-    /// within a few millimetres: the contract a network's maps must meet.
+    /// From the true maps of aisle frames (both generators), at 4 and at 8 frame pixels a
+    /// cell (the network at full and at half resolution), the decoded faces match every fully
+    /// visible face at IoU ≥ 0.5 but the smallest, and refined on the image they are within a
+    /// few millimetres: the contract a network's maps must meet.
     #[test]
     fn true_maps_decode_to_the_faces_and_refine_onto_them() {
+        for stride in [4, 8] {
+            true_maps_at(stride);
+        }
+    }
+
+    fn true_maps_at(stride: u32) {
         let (mut truths_n, mut matched, mut edges) = (0, 0, Vec::new());
         for k in 0..4u64 {
             let scene = if k % 2 == 0 {
@@ -183,10 +214,10 @@ mod tests {
             let cam = aisle_camera(&scene.shelf, 1280, 720, 70 + k);
             let look = Look::draw(40 + k);
             let (img, ids) = render_aisle(&scene.shelf, &scene.boxes, &cam, &look).unwrap();
-            let (mw, mh, m) = maps_of_ids(&ids, 1280, 720);
-            let faces: Vec<FaceRect> = faces_of_maps(&m, mw, mh, &cam, 1)
+            let (mw, mh, m) = maps_of_ids(&ids, 1280, 720, stride);
+            let faces: Vec<FaceRect> = faces_of_maps(&m, (mw, mh), stride, &cam, 1)
                 .iter()
-                .map(|f| refine_face(&img, &cam, f, &RefineConfig::default()).0)
+                .map(|f| refine_face(&img, &cam, f, &RefineConfig::for_stride(stride)).0)
                 .collect();
             // Faces at least 3 cells across each way, wholly in the frame.
             let truths: Vec<FaceRect> = complement_faces(&scene, &[])
@@ -196,8 +227,8 @@ mod tests {
                     let p0 = cam.project([b.x, b.y, 0.0]).unwrap();
                     let p1 = cam.project([b.x + b.w, b.y + b.h, 0.0]).unwrap();
                     let (du, dv) = ((p1.0 - p0.0).abs(), (p1.1 - p0.1).abs());
-                    du >= 12.0
-                        && dv >= 12.0
+                    du >= 3.0 * f64::from(stride)
+                        && dv >= 3.0 * f64::from(stride)
                         && p0.0 > 0.0
                         && p1.0 < 1280.0
                         && p1.1 > 0.0
@@ -212,7 +243,10 @@ mod tests {
         edges.sort_by(f64::total_cmp);
         let p50 = edges[edges.len() / 2] * 100.0;
         let recall = matched as f64 / truths_n as f64;
-        eprintln!("{truths_n} faces: recall {recall:.4} at IoU 0.5, refined edge p50 {p50:.2} cm");
+        eprintln!(
+            "stride {stride}: {truths_n} faces, recall {recall:.4} at IoU 0.5, refined edge p50 \
+             {p50:.2} cm"
+        );
         assert!(truths_n > 40);
         assert!(recall >= 0.99, "recall {recall}");
         assert!(p50 <= 0.3, "edge p50 {p50:.2} cm");

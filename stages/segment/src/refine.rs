@@ -25,6 +25,17 @@ pub struct RefineConfig {
     pub samples: usize,
 }
 
+impl RefineConfig {
+    /// The settings for a seed from a map of cells of `stride` frame pixels: its edges lie
+    /// within a cell and a half of the true ones.
+    pub fn for_stride(stride: u32) -> Self {
+        Self {
+            search_px: (1.5 * f64::from(stride)).max(6.0),
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for RefineConfig {
     fn default() -> Self {
         Self {

@@ -13,16 +13,17 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::loss::CrossEntropyLossConfig;
 use burn::nn::{PaddingConfig2d, Relu};
+use burn::optim::ModuleOptimizer;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Int, Tensor, TensorData};
-use rand::{Rng, SeedableRng};
-use rand_pcg::Pcg64Mcg;
+
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use stackpick_capture::aisle::aisle_frame;
-use stackpick_segment::maps::{STRIDE, maps_of_ids};
+use stackpick_segment::net::{NetShape, input_of, targets_of};
+use std::path::{Path, PathBuf};
 
 /// The network.
 #[derive(Module, Debug)]
@@ -83,114 +84,255 @@ impl SegNet {
 }
 
 /// Settings of a training run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SegTrainConfig {
     pub steps: usize,
     pub batch: usize,
-    /// Crop of each training frame (multiples of 16).
-    pub crop: [usize; 2],
-    /// Frames drawn at this size, then cropped.
+    /// Frames drawn at this size (width, height), then shrunk by `scale`.
     pub frame: [u32; 2],
+    pub scale: u32,
+    /// Peak learning rate: reached after `warmup` steps, then down a cosine to 5 % of it.
     pub lr: f64,
+    pub warmup: usize,
     /// Loss weights of background, interior, seam (seams are rare and matter most).
     pub weights: [f32; 3],
-    /// Seed of the frames, the crops and the initial weights.
+    /// Seed of the frames and the initial weights.
     pub seed: u64,
 }
 
 impl Default for SegTrainConfig {
     fn default() -> Self {
         Self {
-            steps: 2000,
+            steps: 2400,
             batch: 4,
-            crop: [368, 640],
             frame: [1280, 720],
+            scale: 2,
             lr: 2e-3,
+            warmup: 50,
             weights: [1.0, 1.0, 4.0],
             seed: 17,
         }
     }
 }
 
-/// One training crop: the pixels [3, h, w] in [0, 1] and the cell classes [h/4 · w/4].
-pub fn crop_of(seed: u64, k: u64, cfg: &SegTrainConfig) -> Result<(Vec<f32>, Vec<i64>), String> {
-    let [fw, fh] = cfg.frame;
-    let [ch, cw] = cfg.crop;
-    let f = aisle_frame(seed, k, fw, fh).map_err(|e| e.to_string())?;
-    let mut r = Pcg64Mcg::seed_from_u64(seed ^ k.rotate_left(17));
-    let s = STRIDE as usize;
-    let max_u = (fw as usize).saturating_sub(cw) / s;
-    let max_v = (fh as usize).saturating_sub(ch) / s;
-    let (u0, v0) = (r.random_range(0..=max_u) * s, r.random_range(0..=max_v) * s);
-    let mut px = vec![0f32; 3 * ch * cw];
-    let mut ids = vec![0u16; ch * cw];
-    for v in 0..ch {
-        for u in 0..cw {
-            let p = f.image.get_pixel((u0 + u) as u32, (v0 + v) as u32);
-            for c in 0..3 {
-                px[c * ch * cw + v * cw + u] = f32::from(p[c]) / 255.0;
-            }
-            ids[v * cw + u] = f.ids[(v0 + v) * fw as usize + u0 + u];
-        }
+impl SegTrainConfig {
+    /// The network's input for this run's frames.
+    pub fn shape(&self) -> NetShape {
+        NetShape::for_frame(self.frame[0], self.frame[1], self.scale)
     }
-    let (_, _, cells) = maps_of_ids(&ids, cw as u32, ch as u32);
-    Ok((px, cells.into_iter().map(i64::from).collect()))
+
+    /// The learning rate of step `step` (0-based).
+    pub fn lr_at(&self, step: usize) -> f64 {
+        if step < self.warmup {
+            return self.lr * (step + 1) as f64 / self.warmup as f64;
+        }
+        let span = self.steps.saturating_sub(self.warmup).max(1) as f64;
+        let t = ((step - self.warmup) as f64 / span).min(1.0);
+        let floor = 0.05 * self.lr;
+        floor + (self.lr - floor) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+    }
 }
 
-/// What a training run did: the loss of every step.
+/// One training sample: frame `k` of `seed`, as the network sees it ([3, h, w] planes) and
+/// its cell classes.
+pub fn sample_of(seed: u64, k: u64, cfg: &SegTrainConfig) -> Result<(Vec<f32>, Vec<i64>), String> {
+    let [fw, fh] = cfg.frame;
+    let shape = cfg.shape();
+    let f = aisle_frame(seed, k, fw, fh).map_err(|e| e.to_string())?;
+    let x = input_of(&f.image, &shape)?;
+    let y = targets_of(&f.ids, fw, fh, &shape);
+    Ok((x, y.into_iter().map(i64::from).collect()))
+}
+
+/// Where and how often a run keeps its state so that it can be resumed.
+#[derive(Debug, Clone)]
+pub struct Checkpointing {
+    pub dir: PathBuf,
+    /// Steps between checkpoints.
+    pub every: usize,
+    /// Stop (after a checkpoint) once the run has taken this long; resume later.
+    pub stop_after: Option<std::time::Duration>,
+}
+
+/// What a checkpoint's `state.json` holds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SegCheckpoint {
+    pub config: SegTrainConfig,
+    /// Steps done.
+    pub step: usize,
+    pub losses: Vec<f64>,
+    /// Wall seconds spent on the steps so far, over every resumption.
+    pub seconds: f64,
+}
+
+const STATE_FILE: &str = "state.json";
+
+fn ckpt_files(dir: &Path, step: usize) -> (PathBuf, PathBuf) {
+    (
+        dir.join(format!("step-{step:06}.model.bpk")),
+        dir.join(format!("step-{step:06}.optim.bpk")),
+    )
+}
+
+/// Reads the checkpoint in `dir`, if there is one.
+pub fn read_checkpoint(dir: &Path) -> Result<Option<SegCheckpoint>, String> {
+    let path = dir.join(STATE_FILE);
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| format!("{}: not a segmenter checkpoint: {e}", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(format!("{}: {e}", path.display())),
+    }
+}
+
+/// How a run ended.
+pub enum SegRun {
+    Finished(SegTrained),
+    /// Stopped at a checkpoint after `Checkpointing::stop_after`; resume with the same call.
+    Stopped {
+        step: usize,
+    },
+}
+
+/// What a finished run did: the loss of every step and the wall seconds it took.
 pub struct SegTrained {
     pub model: SegNet,
     pub losses: Vec<f64>,
+    pub seconds: f64,
 }
 
-/// Trains from scratch; `progress(step, loss)` after every step.
+fn save_checkpoint(
+    ck: &Checkpointing,
+    state: &SegCheckpoint,
+    model: &SegNet,
+    optim: &ModuleOptimizer,
+) -> Result<(), String> {
+    std::fs::create_dir_all(&ck.dir).map_err(|e| format!("{}: {e}", ck.dir.display()))?;
+    let (m, o) = ckpt_files(&ck.dir, state.step);
+    model
+        .clone()
+        .save_file(&m)
+        .map_err(|e| format!("{}: {e}", m.display()))?;
+    optim
+        .save(&o)
+        .map_err(|e| format!("{}: {e}", o.display()))?;
+    // The state file names the step last: a crash before this leaves the previous one whole.
+    let tmp = ck.dir.join("state.json.partial");
+    let text = serde_json::to_string(state).map_err(|e| e.to_string())?;
+    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, ck.dir.join(STATE_FILE)).map_err(|e| e.to_string())?;
+    // Older checkpoints are no longer needed.
+    if let Ok(entries) = std::fs::read_dir(&ck.dir) {
+        let keep = [m.file_name(), o.file_name()];
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let s = name.to_string_lossy();
+            if s.starts_with("step-") && s.ends_with(".bpk") && !keep.contains(&Some(&name)) {
+                std::fs::remove_file(e.path()).ok();
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Trains from scratch, or from the checkpoint in `ck.dir` when there is one (made with the
+/// same settings; any other is an error naming the difference). The same settings give the
+/// same losses however often the run was stopped and resumed: frame `k` of a step is drawn
+/// from the seed and `k` alone, and a checkpoint holds the weights and the optimiser's state.
+/// `progress(step, loss)` after every step.
 pub fn train_seg(
     cfg: &SegTrainConfig,
+    ck: Option<&Checkpointing>,
     mut progress: impl FnMut(usize, f64),
-) -> Result<SegTrained, String> {
+) -> Result<SegRun, String> {
     let device = Device::flex();
     let train_device = device.clone().autodiff();
     device.seed(cfg.seed);
     train_device.seed(cfg.seed);
     let mut model = SegNet::new(&train_device);
+    let mut optim = AdamConfig::new().init();
+    let mut state = SegCheckpoint {
+        config: cfg.clone(),
+        step: 0,
+        losses: Vec::with_capacity(cfg.steps),
+        seconds: 0.0,
+    };
+    if let Some(ck) = ck
+        && let Some(found) = read_checkpoint(&ck.dir)?
+    {
+        if found.config != *cfg {
+            return Err(format!(
+                "{}: the checkpoint was made with other settings ({}) than these ({}); \
+                 use another folder or the same settings",
+                ck.dir.join(STATE_FILE).display(),
+                serde_json::to_string(&found.config).unwrap_or_default(),
+                serde_json::to_string(cfg).unwrap_or_default()
+            ));
+        }
+        let (m, o) = ckpt_files(&ck.dir, found.step);
+        model = model
+            .try_load_file(&m)
+            .map_err(|e| format!("{}: {e}", m.display()))?;
+        optim = optim
+            .load(&o)
+            .map_err(|e| format!("{}: {e}", o.display()))?;
+        state = found;
+    }
     let loss_fn = CrossEntropyLossConfig::new()
         .with_weights(Some(cfg.weights.to_vec()))
         .init(&train_device);
-    let mut optim = AdamConfig::new().init();
-    let [ch, cw] = cfg.crop;
-    let (mh, mw) = (ch / STRIDE as usize, cw / STRIDE as usize);
-    let mut losses = Vec::with_capacity(cfg.steps);
-    for step in 0..cfg.steps {
-        // The batch's crops drawn in parallel (each from its own seed: the same at any
+    let shape = cfg.shape();
+    let (h, w) = (shape.height as usize, shape.width as usize);
+    let (mw, mh) = shape.map();
+    let cells = (mw * mh) as usize;
+    let started = std::time::Instant::now();
+    let seconds_before = state.seconds;
+    while state.step < cfg.steps {
+        let step = state.step;
+        // The batch's frames drawn in parallel (each from its own seed: the same at any
         // thread count).
-        let crops: Vec<(Vec<f32>, Vec<i64>)> = (0..cfg.batch)
+        let samples: Vec<(Vec<f32>, Vec<i64>)> = (0..cfg.batch)
             .into_par_iter()
-            .map(|b| crop_of(cfg.seed, (step * cfg.batch + b) as u64, cfg))
+            .map(|b| sample_of(cfg.seed, (step * cfg.batch + b) as u64, cfg))
             .collect::<Result<_, _>>()?;
-        let (mut px, mut cells) = (Vec::new(), Vec::new());
-        for (p, c) in crops {
+        let (mut px, mut ys) = (Vec::new(), Vec::new());
+        for (p, c) in samples {
             px.extend(p);
-            cells.extend(c);
+            ys.extend(c);
         }
         let n = cfg.batch;
-        let x = Tensor::<4>::from_data(TensorData::new(px, [n, 3, ch, cw]), &device).autodiff();
-        let y =
-            Tensor::<1, Int>::from_data(TensorData::new(cells, [n * mh * mw]), &device).autodiff();
+        let x = Tensor::<4>::from_data(TensorData::new(px, [n, 3, h, w]), &device).autodiff();
+        let y = Tensor::<1, Int>::from_data(TensorData::new(ys, [n * cells]), &device).autodiff();
         let logits = model
             .forward(x)
             .permute([0, 2, 3, 1])
-            .reshape([n * mh * mw, 3]);
+            .reshape([n * cells, 3]);
         let loss = loss_fn.forward(logits, y);
         let l = f64::from(loss.clone().into_scalar::<f32>());
+        if !l.is_finite() {
+            return Err(format!("step {}: the loss is {l}", step + 1));
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(cfg.lr, model, grads);
-        losses.push(l);
-        progress(step + 1, l);
+        model = optim.step(cfg.lr_at(step), model, grads);
+        state.losses.push(l);
+        state.step += 1;
+        state.seconds = seconds_before + started.elapsed().as_secs_f64();
+        progress(state.step, l);
+        if let Some(ck) = ck
+            && (state.step % ck.every.max(1) == 0 || state.step == cfg.steps)
+        {
+            save_checkpoint(ck, &state, &model, &optim)?;
+            if state.step < cfg.steps && ck.stop_after.is_some_and(|d| started.elapsed() >= d) {
+                return Ok(SegRun::Stopped { step: state.step });
+            }
+        }
     }
-    Ok(SegTrained {
+    Ok(SegRun::Finished(SegTrained {
         model: model.valid(),
-        losses,
-    })
+        losses: state.losses,
+        seconds: state.seconds,
+    }))
 }
 
 /// Exports `model` to ONNX for frames of `height` × `width` (multiples of 16; one frame a
@@ -220,6 +362,8 @@ pub fn export_seg_onnx(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
 
     /// The flex device's random state is the process's: tests that seed it take turns.
     static DEVICE: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -242,27 +386,40 @@ mod tests {
         num / den
     }
 
-    /// A short seeded run on small crops learns more than the class priors: the loss of its
-    /// last steps is under what always answering the classes' frequencies scores on the same
-    /// crops; the same seed gives the same losses; the logits have the contract's shape (three
-    /// per ¼-resolution cell).
+    /// Small frames for the tests: 320 × 180 shrunk by 2 (input 160 × 96, 40 × 24 cells).
+    fn small(steps: usize) -> SegTrainConfig {
+        SegTrainConfig {
+            steps,
+            batch: 2,
+            frame: [320, 180],
+            scale: 2,
+            lr: 3e-3,
+            warmup: 5,
+            ..Default::default()
+        }
+    }
+
+    fn finished(run: SegRun) -> SegTrained {
+        match run {
+            SegRun::Finished(t) => t,
+            SegRun::Stopped { step } => panic!("stopped at step {step}"),
+        }
+    }
+
+    /// A short seeded run learns more than the class priors: the loss of its last steps is
+    /// under what always answering the classes' frequencies scores on other frames; the same
+    /// seed gives the same losses; the logits have the contract's shape (three per cell of
+    /// four input pixels).
     #[test]
     fn a_short_run_learns_more_than_the_priors_and_is_reproducible() {
         let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
-        let cfg = SegTrainConfig {
-            steps: 60,
-            batch: 2,
-            crop: [96, 160],
-            frame: [320, 180],
-            lr: 3e-3,
-            ..Default::default()
-        };
-        let a = train_seg(&cfg, |_, _| {}).unwrap();
+        let cfg = small(60);
+        let a = finished(train_seg(&cfg, None, |_, _| {}).unwrap());
         let last = &a.losses[50..];
         let model_loss = last.iter().sum::<f64>() / last.len() as f64;
         let mut cells = Vec::new();
-        for k in 100..120 {
-            cells.extend(crop_of(cfg.seed, k, &cfg).unwrap().1);
+        for k in 1000..1020 {
+            cells.extend(sample_of(cfg.seed, k, &cfg).unwrap().1);
         }
         let prior = prior_loss(&cells, cfg.weights);
         assert!(
@@ -270,13 +427,49 @@ mod tests {
             "loss {:.3} → {model_loss:.3}, priors {prior:.3}",
             a.losses[0]
         );
-        let b = train_seg(&cfg, |_, _| {}).unwrap();
+        let b = finished(train_seg(&cfg, None, |_, _| {}).unwrap());
         assert_eq!(a.losses, b.losses);
         let device = Device::flex();
         let out = a
             .model
             .forward(Tensor::<4>::zeros([1, 3, 96, 160], &device));
         assert_eq!(out.dims(), [1, 3, 24, 40]);
+    }
+
+    /// A run stopped at its checkpoints and resumed twice gives the losses and weights of the
+    /// same run straight through; a checkpoint of other settings is refused, naming them.
+    #[test]
+    fn a_stopped_run_resumes_to_the_same_result() {
+        let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+        let cfg = small(9);
+        let straight = finished(train_seg(&cfg, None, |_, _| {}).unwrap());
+        let dir = tempfile::tempdir().unwrap();
+        let ck = Checkpointing {
+            dir: dir.path().join("ck"),
+            every: 3,
+            stop_after: Some(std::time::Duration::ZERO),
+        };
+        let mut stops = Vec::new();
+        let resumed = loop {
+            match train_seg(&cfg, Some(&ck), |_, _| {}).unwrap() {
+                SegRun::Stopped { step } => stops.push(step),
+                SegRun::Finished(t) => break t,
+            }
+        };
+        assert_eq!(stops, vec![3, 6]);
+        assert_eq!(resumed.losses, straight.losses);
+        let device = Device::flex();
+        let x = Tensor::<4>::ones([1, 3, 96, 160], &device);
+        let (a, b) = (
+            straight.model.forward(x.clone()).into_data(),
+            resumed.model.forward(x).into_data(),
+        );
+        assert_eq!(a, b);
+        let err = train_seg(&small(10), Some(&ck), |_, _| {}).err().unwrap();
+        assert!(
+            err.contains("other settings") && err.contains("\"steps\":9"),
+            "{err}"
+        );
     }
 
     /// The exported ONNX gives what burn gives, through ONNX Runtime (the product's runtime).

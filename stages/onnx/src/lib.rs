@@ -1,0 +1,79 @@
+//! The process's one ONNX Runtime environment (ort allows one per process), shared by every
+//! model stackpick runs (the segmenter's network, the paper's CNN).
+//!
+//! The library (1.31, from the PyPI `onnxruntime` wheel) is looked for in, in order:
+//! `ORT_DYLIB_PATH` (if set, nothing else); the path the build fetched it to
+//! (`scripts/fetch-onnxruntime.sh`, run by this crate's build script); beside the executable;
+//! `vendor/onnxruntime/lib` above the executable. A missing library is an error that says what
+//! to do, never a panic.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+pub use ort;
+use ort::environment::Environment;
+
+/// File name of the ONNX Runtime library inside the wheel.
+pub const ORT_LIB_FILE: &str = "libonnxruntime.so.1.31.1";
+
+/// Where the library is looked for. `ORT_DYLIB_PATH`, when set, is the only place.
+fn library_candidates() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
+        return vec![PathBuf::from(p)];
+    }
+    if let Some(p) = option_env!("STACKPICK_ORT_DYLIB") {
+        out.push(PathBuf::from(p));
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        out.push(dir.join(ORT_LIB_FILE));
+        for d in dir.ancestors() {
+            out.push(d.join("vendor/onnxruntime/lib").join(ORT_LIB_FILE));
+        }
+    }
+    out.push(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../vendor/onnxruntime/lib")
+            .join(ORT_LIB_FILE),
+    );
+    out
+}
+
+static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
+
+/// The process's ONNX Runtime environment; the library is loaded on first use. Nothing else
+/// of ort may be called before this succeeds. The error says where it looked and what to do.
+pub fn environment() -> Result<&'static Environment, String> {
+    ENVIRONMENT
+        .get_or_init(|| {
+            let searched = library_candidates();
+            let Some(lib) = searched.iter().find(|p| p.is_file()) else {
+                let list: Vec<String> = searched.iter().map(|p| p.display().to_string()).collect();
+                return Err(format!(
+                    "the ONNX Runtime library {ORT_LIB_FILE} was not found; run \
+                     scripts/fetch-onnxruntime.sh (it takes it from the PyPI onnxruntime==1.31.1 \
+                     wheel) or set ORT_DYLIB_PATH. Looked in: {}",
+                    list.join(", ")
+                ));
+            };
+            let builder = ort::init_from(lib).map_err(|e| match &e {
+                ort::LoadDynamicError::Dlopen { error, .. } => {
+                    match std::error::Error::source(error) {
+                        Some(why) => format!("{e} ({why})"),
+                        None => e.to_string(),
+                    }
+                }
+                _ => e.to_string(),
+            })?;
+            builder
+                .with_name("stackpick")
+                .with_telemetry(false)
+                .build()
+                .map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(Clone::clone)
+}
