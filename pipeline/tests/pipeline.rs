@@ -312,7 +312,8 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     assert_eq!(v["orders"][0]["picked"], serde_json::json!([0]));
     let f = v["orders"][1]["failed"].as_str().unwrap();
     assert!(f.contains("no more frames"), "{f}");
-    // PNG frames from a folder: the sim-truth oracle cannot segment them, and says so.
+    // PNG frames from a folder go to the learned segmenter (the default there): a blank frame
+    // shows no box, so the order fails naming its target, and the run goes on to the end.
     let dir = tmp.path().join("frames");
     fs::create_dir_all(&dir).unwrap();
     image::RgbImage::new(640, 360)
@@ -322,7 +323,7 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     fs::write(
         &cfg,
         format!(
-            "[rack]\nseed = 11\nindex = 1\nsource = \"dir\"\npath = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [0]\n",
+            "[rack]\nseed = 11\nindex = 1\nsource = \"dir\"\npath = \"{}\"\n[camera]\nwidth = 640\nheight = 360\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\npixels = [[320, 180]]\n",
             dir.display(),
             tmp.path().join("b.mcap").display()
         ),
@@ -333,8 +334,40 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
         args.extend(mode);
         let v = json_of(&ok(&args));
         let f = v["orders"][0]["failed"].as_str().unwrap();
-        assert!(f.contains("no instance ids"), "{mode:?}: {f}");
+        assert!(
+            f.contains("pixel (320, 180)") && f.contains("shows no box"),
+            "{mode:?}: {f}"
+        );
     }
+    // The sim-truth oracle cannot read folder frames (no instance ids): the config says so.
+    let text = fs::read_to_string(&cfg).unwrap();
+    let oracle = tmp.path().join("oracle.toml");
+    fs::write(
+        &oracle,
+        text.replace("[record]", "[stages]\nsegmenter = \"sim-truth\"\n[record]"),
+    )
+    .unwrap();
+    let o = run(&["run", "--config", oracle.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("oracle.toml") && err.contains("no instance ids"),
+        "{err}"
+    );
+    // … and a pixel segmenter's orders name their boxes by pixel, not by id.
+    let by_id = tmp.path().join("by-id.toml");
+    fs::write(
+        &by_id,
+        text.replace("pixels = [[320, 180]]", "targets = [0]"),
+    )
+    .unwrap();
+    let o = run(&["run", "--config", by_id.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("by-id.toml") && err.contains("pixels"),
+        "{err}"
+    );
     // A frame of the wrong size in the folder is refused, naming it.
     image::RgbImage::new(320, 360)
         .save(dir.join("001.png"))
@@ -503,7 +536,7 @@ fn folder_frames_run_with_the_calibrated_camera_of_the_config() {
         fs::write(
             &cfg,
             format!(
-                "[rack]\nseed = 11\nindex = 1\n{source}\n[camera]\nwidth = 640\nheight = 360\n{camera}\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [0]\n",
+                "[rack]\nseed = 11\nindex = 1\n{source}\n[camera]\nwidth = 640\nheight = 360\n{camera}\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\npixels = [[320, 180]]\n",
                 rec.display()
             ),
         )

@@ -189,3 +189,161 @@ fn seg_eval_scores_the_oracle_as_its_pixels_allow() {
     assert!(f("edge_cm_max") <= 2.4, "{v}");
     assert!(f("ms_p50") > 0.0 && f("ms_p50") <= f("ms_p99"));
 }
+
+/// `stackpick segment` on a folder of frames with the committed model: one line a frame in
+/// name order, the faces on the shelf plane where the frame's true faces are (the camera of
+/// CAMERA.toml is the one that drew them; `seg-dataset` wrote the truth), scores in (0, 1];
+/// a frame of another size, a camera file without `[shelf]` and the oracle are refused naming
+/// what is wrong, and no output is left behind.
+#[test]
+fn segment_turns_a_folder_of_frames_into_faces_on_the_shelf() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    ok(&[
+        "seg-dataset",
+        "--out",
+        data.to_str().unwrap(),
+        "--count",
+        "1",
+        "--seed",
+        "4243",
+    ]);
+    let line: serde_json::Value = serde_json::from_str(
+        fs::read_to_string(data.join("frames.jsonl"))
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    let cam = &line["camera"];
+    let frames = tmp.path().join("frames");
+    fs::create_dir_all(&frames).unwrap();
+    let img = image::open(data.join("images/000000.png"))
+        .unwrap()
+        .to_rgb8();
+    img.save(frames.join("b.png")).unwrap();
+    img.save(frames.join("a.jpg")).unwrap();
+    fs::write(frames.join("notes.txt"), "not a frame").unwrap();
+    let camera = tmp.path().join("camera.toml");
+    let cam_text = format!(
+        "[camera]\nwidth = {}\nheight = {}\nf_px = {}\npos = {}\nyaw = {}\npitch = {}\n",
+        cam["width"], cam["height"], cam["f_px"], cam["pos"], cam["yaw"], cam["pitch"]
+    );
+    fs::write(
+        &camera,
+        format!("{cam_text}[shelf]\nwidth = 2.6\nheight = 2.2\ndepth = 0.6\nside_walls = true\n"),
+    )
+    .unwrap();
+    let out = tmp.path().join("faces.jsonl");
+    let args = |cam: &Path, out: &Path| {
+        vec![
+            "segment".to_owned(),
+            "--frames".into(),
+            frames.display().to_string(),
+            "--camera".into(),
+            cam.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ]
+    };
+    let a = args(&camera, &out);
+    ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let lines: Vec<serde_json::Value> = fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let names: Vec<&str> = lines.iter().map(|l| l["frame"].as_str().unwrap()).collect();
+    assert_eq!(names, vec!["a.jpg", "b.png"]);
+    // The PNG frame: the fully visible true faces are found at IoU ≥ 0.5 on the shelf plane as
+    // often as the committed model finds faces (51 % of held-out faces, README; 29 of 44 on
+    // this frame when it was committed): under 40 % means the folder path feeds the model
+    // wrongly (camera, scale, decoding), not that the model is weak.
+    let found = lines[1]["faces"].as_array().unwrap();
+    let rect = |f: &serde_json::Value| {
+        let g = |k: &str| f[k].as_f64().unwrap();
+        (g("x"), g("y"), g("x") + g("w"), g("y") + g("h"))
+    };
+    let iou = |a: (f64, f64, f64, f64), b: (f64, f64, f64, f64)| {
+        let w = (a.2.min(b.2) - a.0.max(b.0)).max(0.0);
+        let h = (a.3.min(b.3) - a.1.max(b.1)).max(0.0);
+        let i = w * h;
+        i / ((a.2 - a.0) * (a.3 - a.1) + (b.2 - b.0) * (b.3 - b.1) - i)
+    };
+    let (w, h) = (
+        cam["width"].as_f64().unwrap(),
+        cam["height"].as_f64().unwrap(),
+    );
+    let truths: Vec<_> = line["faces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| {
+            let px: Vec<f64> = f["px"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            px[0] > 0.0 && px[1] > 0.0 && px[2] < w && px[3] < h
+        })
+        .map(rect)
+        .collect();
+    assert!(truths.len() >= 10, "{line}");
+    let hit = truths
+        .iter()
+        .filter(|t| found.iter().any(|f| iou(**t, rect(f)) >= 0.5))
+        .count();
+    assert!(
+        hit as f64 >= 0.4 * truths.len() as f64,
+        "{hit} of {} true faces found: {found:?}",
+        truths.len()
+    );
+    for f in found {
+        let s = f["score"].as_f64().unwrap();
+        assert!(s > 0.0 && s <= 1.0, "{f}");
+    }
+    refusals(tmp.path(), &frames, &camera, &cam_text, &args);
+}
+
+/// `segment`'s refusals: each names its file or field, and leaves no output.
+fn refusals(
+    tmp: &Path,
+    frames: &Path,
+    camera: &Path,
+    cam_text: &str,
+    args: &dyn Fn(&Path, &Path) -> Vec<String>,
+) {
+    // Refusals: each names its file or field, and leaves no output.
+    let bad_out = tmp.join("bad.jsonl");
+    let no_shelf = tmp.join("no-shelf.toml");
+    fs::write(&no_shelf, cam_text).unwrap();
+    let o = run(&args(&no_shelf, &bad_out)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no-shelf.toml") && err.contains("shelf"),
+        "{err}"
+    );
+    image::RgbImage::new(64, 64)
+        .save(frames.join("c.png"))
+        .unwrap();
+    let o = run(&args(camera, &bad_out)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("c.png") && err.contains("64×64"), "{err}");
+    let mut oracle = args(camera, &bad_out);
+    oracle.extend(["--segmenter".into(), "sim-truth".into()]);
+    let o = run(&oracle.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("instance ids"));
+    assert!(!bad_out.exists());
+    assert!(!tmp.join("bad.jsonl.partial").exists());
+}

@@ -224,6 +224,49 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[k]
 }
 
+/// What an assessor said of a scene: stable, P(stable), ms, its reason.
+type Said = (bool, f64, f64, Option<String>);
+
+/// Test scene `i` as perception gives it to the assessor, and what the assessor says (None:
+/// refused, its target not seen), with the boxes missed and the phantom faces.
+fn assess_one(
+    a: &Args,
+    perception: &Perception,
+    assessor: &dyn StabilityAssessor,
+    with_image: bool,
+    i: usize,
+    scene: &Scene,
+) -> Result<(Option<Said>, usize, usize)> {
+    let (c, missed, phantoms) = match perception {
+        Perception::Noise(n) => (Some(complement_for(scene, a.seed, i, *n, with_image)), 0, 0),
+        Perception::Model { .. } => {
+            let seen = perception
+                .see(scene, mix_seed(a.seed ^ 0x5e6, i as u64))
+                .with_context(|| format!("segmenting scene {}", scene.id))?;
+            let c = complement_seen(
+                scene,
+                &seen,
+                a.noise,
+                with_image,
+                mix_seed(a.seed ^ 0x5eed, i as u64),
+            );
+            (c, seen.missed.len(), seen.phantoms)
+        }
+    };
+    let said = match c {
+        Some(c) => {
+            let t = Instant::now();
+            let r = assessor
+                .assess(&c)
+                .with_context(|| format!("assessing scene {}", scene.id))?;
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            Some((r.stable, r.p_stable, ms, r.explanation.map(|e| e.reason)))
+        }
+        None => None,
+    };
+    Ok((said, missed, phantoms))
+}
+
 pub fn run(a: Args) -> Result<()> {
     anyhow::ensure!(
         a.noise.is_finite() && (0.0..=0.1).contains(&a.noise),
@@ -236,42 +279,13 @@ pub fn run(a: Args) -> Result<()> {
     let with_image = assessor.needs_image();
     let perception = Perception::new(a.perception, a.noise, a.segmenter_model.as_deref())?;
     let pb = progress(set.len() as u64, "assess");
-    type Said = (bool, f64, f64, Option<String>);
     let results: Vec<(Option<Said>, usize, usize)> = set
         .par_iter()
         .enumerate()
-        .map(|(i, (scene, _))| -> Result<(Option<Said>, usize, usize)> {
-            let (c, missed, phantoms) = match &perception {
-                Perception::Noise(n) => {
-                    (Some(complement_for(scene, a.seed, i, *n, with_image)), 0, 0)
-                }
-                Perception::Model { .. } => {
-                    let seen = perception
-                        .see(scene, mix_seed(a.seed ^ 0x5e6, i as u64))
-                        .with_context(|| format!("segmenting scene {}", scene.id))?;
-                    let c = complement_seen(
-                        scene,
-                        &seen,
-                        a.noise,
-                        with_image,
-                        mix_seed(a.seed ^ 0x5eed, i as u64),
-                    );
-                    (c, seen.missed.len(), seen.phantoms)
-                }
-            };
-            let said = match c {
-                Some(c) => {
-                    let t = Instant::now();
-                    let r = assessor
-                        .assess(&c)
-                        .with_context(|| format!("assessing scene {}", scene.id))?;
-                    let ms = t.elapsed().as_secs_f64() * 1e3;
-                    Some((r.stable, r.p_stable, ms, r.explanation.map(|e| e.reason)))
-                }
-                None => None,
-            };
+        .map(|(i, (scene, _))| {
+            let r = assess_one(&a, &perception, assessor.as_ref(), with_image, i, scene);
             pb.inc(1);
-            Ok((said, missed, phantoms))
+            r
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde_json::json;
 use stackpick_capture::Frame;
 use stackpick_schemas::FaceRect;
@@ -33,6 +33,16 @@ pub struct Args {
     pub height: u32,
     #[arg(long)]
     pub json: bool,
+    /// The learned segmenter's seam bias and smallest group (decode settings; default: the
+    /// card's). Choose them on development seeds.
+    #[arg(long)]
+    pub seam_bias: Option<f32>,
+    #[arg(long)]
+    pub min_cells: Option<usize>,
+    /// Write these figures into the learned model's card (`metrics`, with the command), for
+    /// `--segmenter model` on held-out seeds.
+    #[arg(long)]
+    pub card: bool,
 }
 
 fn pct(sorted: &[f64], p: f64) -> f64 {
@@ -82,7 +92,27 @@ fn on_cut(face: &FaceRect, cut: &[FaceRect]) -> bool {
 
 pub fn run(a: Args) -> Result<()> {
     anyhow::ensure!(a.count > 0, "--count must be at least 1");
-    let segmenter = crate::flow::build::segmenter(&a.segmenter, a.segmenter_model.as_deref())?;
+    let mut segmenter = crate::flow::build::segmenter(&a.segmenter, a.segmenter_model.as_deref())?;
+    if let stackpick_segment::Segmenter::Model(m) = &mut segmenter
+        && (a.seam_bias.is_some() || a.min_cells.is_some())
+    {
+        let m = std::sync::Arc::get_mut(m).context("the segmenter is shared")?;
+        m.seam_bias = a.seam_bias.unwrap_or(m.seam_bias);
+        m.min_cells = a.min_cells.unwrap_or(m.min_cells);
+    }
+    if let stackpick_segment::Segmenter::Model(m) = &segmenter {
+        let trained = m
+            .card
+            .extra
+            .get("train")
+            .and_then(|t| t["config"]["seed"].as_u64());
+        anyhow::ensure!(
+            trained != Some(a.seed),
+            "--seed {}: the model {} was trained on the frames of this seed; evaluate on another",
+            a.seed,
+            m.path.display()
+        );
+    }
     let pb = progress(a.count, "frames");
     let (mut s50, mut s90) = (Vec::new(), Vec::new());
     let (mut seam50, mut all50) = (Vec::new(), Vec::new());
@@ -150,7 +180,14 @@ pub fn run(a: Args) -> Result<()> {
                       "precision_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.seen)),
                       "frames_complete": all50.iter().filter(|s| s.complete()).count() as f64 / a.count as f64},
         "width": a.width, "height": a.height,
+        "decode": match &segmenter {
+            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells}),
+            _ => json!(null),
+        },
     });
+    if a.card {
+        write_card_metrics(&a, &out)?;
+    }
     if a.json {
         print_json(&out);
     } else {
@@ -170,5 +207,32 @@ pub fn run(a: Args) -> Result<()> {
             out["ms_p50"].as_f64().unwrap_or(f64::NAN),
         );
     }
+    Ok(())
+}
+
+/// Puts `out` into the card of the model evaluated, as `metrics` (atomically).
+fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
+    anyhow::ensure!(
+        a.segmenter == "model",
+        "--card: only the learned segmenter (--segmenter model) has a card"
+    );
+    let model = a
+        .segmenter_model
+        .clone()
+        .unwrap_or_else(stackpick_segment::model::default_model_path);
+    let card = stackpick_segment::model::card_path(&model);
+    let text = std::fs::read_to_string(&card)
+        .map_err(|e| anyhow::anyhow!("reading {}: {e}", card.display()))?;
+    let mut v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: not a card: {e}", card.display()))?;
+    let mut m = out.clone();
+    m["command"] = json!(format!(
+        "stackpick seg-eval --count {} --seed {} --width {} --height {} --card",
+        a.count, a.seed, a.width, a.height
+    ));
+    v["metrics"] = m;
+    let tmp = card.with_extension("json.partial");
+    std::fs::write(&tmp, serde_json::to_string_pretty(&v)? + "\n")?;
+    std::fs::rename(&tmp, &card)?;
     Ok(())
 }

@@ -27,6 +27,10 @@ pub struct Args {
     /// on).
     #[arg(long)]
     pub stop_after_minutes: Option<f64>,
+    /// Stop at the checkpoint of this step (a multiple of --every); `--export-checkpoint`
+    /// then exports that network.
+    #[arg(long)]
+    pub stop_at_step: Option<usize>,
     #[arg(long, default_value_t = SegTrainConfig::default().steps)]
     pub steps: usize,
     /// Frames a step.
@@ -37,6 +41,10 @@ pub struct Args {
     /// Seed of the frames and the initial weights (evaluate on other seeds).
     #[arg(long, default_value_t = SegTrainConfig::default().seed)]
     pub seed: u64,
+    /// Export the network of the checkpoint as it is (a look at a run under way: the card
+    /// says which step of how many), without training.
+    #[arg(long)]
+    pub export_checkpoint: bool,
     /// Print the card as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -69,7 +77,25 @@ pub fn run(a: Args) -> Result<()> {
         stop_after: a
             .stop_after_minutes
             .map(|m| std::time::Duration::from_secs_f64(m.max(0.0) * 60.0)),
+        stop_at_step: a.stop_at_step,
     };
+    if let Some(s) = a.stop_at_step {
+        anyhow::ensure!(
+            s > 0 && s % a.every == 0,
+            "--stop-at-step {s}: a checkpoint step, a multiple of --every {}",
+            a.every
+        );
+    }
+    if a.export_checkpoint {
+        let (model, state) =
+            stackpick_train::seg::checkpoint_model(&ck.dir).map_err(|e| anyhow::anyhow!(e))?;
+        let trained = stackpick_train::seg::SegTrained {
+            model,
+            losses: state.losses,
+            seconds: state.seconds,
+        };
+        return export(&a, &state.config, &out, &trained, Some(state.step));
+    }
     let pb = progress(cfg.steps as u64, "train-seg");
     let mut smoothed = None::<f64>;
     let run = train_seg(&cfg, Some(&ck), |step, loss| {
@@ -94,13 +120,25 @@ pub fn run(a: Args) -> Result<()> {
         }
         SegRun::Finished(t) => t,
     };
+    export(&a, &cfg, &out, &trained, None)
+}
+
+/// Writes the ONNX model, its loss curve and its card (`at_step`: a checkpoint's network, not
+/// the finished run's).
+fn export(
+    a: &Args,
+    cfg: &SegTrainConfig,
+    out: &std::path::Path,
+    trained: &stackpick_train::seg::SegTrained,
+    at_step: Option<usize>,
+) -> Result<()> {
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let shape = cfg.shape();
     export_seg_onnx(
         &trained.model,
-        &out,
+        out,
         [shape.height as usize, shape.width as usize],
     )
     .map_err(|e| anyhow::anyhow!("exporting {}: {e}", out.display()))?;
@@ -118,25 +156,37 @@ pub fn run(a: Args) -> Result<()> {
         "loss",
         &[("train", means.clone())],
     )?;
-    let command = format!(
+    let base = format!(
         "stackpick train-seg --steps {} --batch {} --lr {} --seed {}",
         cfg.steps, cfg.batch, cfg.lr, cfg.seed
     );
-    let card = json!({
+    let command = match at_step {
+        None => base,
+        Some(step) => format!(
+            "{base} --every {} --stop-at-step {step} && {base} --export-checkpoint",
+            a.every
+        ),
+    };
+    let mut card = json!({
         "format": stackpick_segment::model::CARD_FORMAT,
         "shape": shape,
         "frame": cfg.frame,
         "classes": ["background", "interior", "seam"],
-        "train": {"config": cfg, "frames": cfg.steps * cfg.batch, "seconds": trained.seconds,
+        "train": {"config": cfg, "steps_done": trained.losses.len(),
+                  "frames": trained.losses.len() * cfg.batch, "seconds": trained.seconds,
                   "threads": rayon::current_num_threads(),
-                  "data": format!("capture::aisle::aisle_frame(seed {}, k) for k in 0..{}, drawn on the fly at {}×{}", cfg.seed, cfg.steps * cfg.batch, cfg.frame[0], cfg.frame[1]),
+                  "data": format!("capture::aisle::aisle_frame(seed {}, k) for k in 0..{}, drawn on the fly at {}×{}", cfg.seed, trained.losses.len() * cfg.batch, cfg.frame[0], cfg.frame[1]),
                   "loss_first_25": means.first(), "loss_last_25": means.last()},
         "command": command,
         "architecture": "conv4x4/4(24)-relu, conv3x3(48)-relu [a], conv3x3/2(64)-relu [b], conv3x3/2(96)-relu, nearest-up + [b] conv3x3(64)-relu, nearest-up + [a] conv3x3(48)-relu, conv1x1(3)",
         "onnx": {"opset": 18, "input": format!("position 0: [1, 3, {}, {}] f32 in [0,1]: the frame shrunk by {} (block means), zero-padded right and bottom", shape.height, shape.width, shape.scale),
                  "output": format!("position 0: [1, 3, {}, {}] logits of background, interior, seam per cell of {} frame pixels", shape.height / 4, shape.width / 4, shape.cell_px())},
     });
-    let card_path = stackpick_segment::model::card_path(&out);
+    if let Some(step) = at_step {
+        card["checkpoint"] = json!({"step": step, "of": cfg.steps,
+            "note": "the network of a checkpoint of a run under way, not the finished run's"});
+    }
+    let card_path = stackpick_segment::model::card_path(out);
     std::fs::write(&card_path, serde_json::to_string_pretty(&card)? + "\n")
         .with_context(|| format!("writing {}", card_path.display()))?;
     if a.json {
@@ -145,7 +195,7 @@ pub fn run(a: Args) -> Result<()> {
         println!(
             "model {} ({} steps, {:.0} s; last loss {:.4}); card {}",
             out.display(),
-            cfg.steps,
+            trained.losses.len(),
             trained.seconds,
             means.last().copied().unwrap_or(f64::NAN),
             card_path.display()

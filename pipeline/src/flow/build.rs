@@ -112,6 +112,7 @@ pub struct Decisions {
 #[derive(Debug, Clone)]
 pub struct DecisionSettings {
     pub segmenter: String,
+    pub segmenter_model: Option<std::path::PathBuf>,
     pub assessor: String,
     pub members: Vec<String>,
     pub planner: String,
@@ -125,6 +126,7 @@ impl DecisionSettings {
         let st = &s.cfg.stages;
         Self {
             segmenter: st.segmenter.clone(),
+            segmenter_model: st.segmenter_model.clone(),
             assessor: st.assessor.clone(),
             members: st.members.clone(),
             planner: st.planner.clone(),
@@ -164,7 +166,7 @@ impl DecisionSettings {
     pub fn decisions(&self) -> Result<Decisions> {
         Ok(Decisions {
             segment: Segment {
-                segmenter: segmenter(&self.segmenter, None)?,
+                segmenter: segmenter(&self.segmenter, self.segmenter_model.as_deref())?,
             },
             complement: Complement {
                 render: RenderConfig::default(),
@@ -230,7 +232,7 @@ pub fn node<T: Transport + 'static>(
         StageId::Capture => boxed(Node::new(capture(s)?, bus, e, None)?, crash),
         StageId::Segment => {
             let stage = Segment {
-                segmenter: segmenter(&d.segmenter, None)?,
+                segmenter: segmenter(&d.segmenter, d.segmenter_model.as_deref())?,
             };
             boxed(Node::new(stage, bus, e, None)?, crash)
         }

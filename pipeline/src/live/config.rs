@@ -12,7 +12,8 @@
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
-//! segmenter = "sim-truth"      # test oracle until the YOLOv8-seg model lands
+//! segmenter = "sim-truth"      # test oracle; "model" (the learned one) or "yolo" for folders
+//! # segmenter_model = "my.onnx" # model's ONNX (default: the committed one); yolo's export
 //! assessor = "ensemble"        # cnn, statics, twin, ensemble
 //! members = ["statics", "cnn", "twin"]
 //! planner = "min"              # graph-g, paper, min
@@ -230,8 +231,13 @@ impl Default for CameraSection {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StagesConfig {
-    #[serde(default = "default_segmenter")]
+    /// `sim-truth`, `model` or `yolo`; when not given, `model` for frames from a folder (they
+    /// have no instance ids) and `sim-truth` otherwise.
+    #[serde(default)]
     pub segmenter: String,
+    /// The segmenter's ONNX file: `model`'s (default: the committed one) or `yolo`'s (needed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmenter_model: Option<PathBuf>,
     #[serde(default = "default_assessor")]
     pub assessor: String,
     #[serde(default = "default_members")]
@@ -262,6 +268,7 @@ impl Default for StagesConfig {
     fn default() -> Self {
         Self {
             segmenter: default_segmenter(),
+            segmenter_model: None,
             assessor: default_assessor(),
             members: default_members(),
             planner: default_planner(),
@@ -321,11 +328,61 @@ impl RunConfig {
     pub fn read(path: &Path) -> Result<Self> {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let c: RunConfig =
+        let mut c: RunConfig =
             toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        if c.stages.segmenter.is_empty() {
+            c.stages.segmenter = match c.rack.source.as_str() {
+                "dir" => "model".into(),
+                _ => default_segmenter(),
+            };
+        }
         c.check()
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Ok(c)
+    }
+
+    /// `[stages] segmenter` against the frames' source: folder frames have no instance ids
+    /// (the oracle cannot read them); the simulated rack's robot takes box ids, which faces
+    /// found in pixels do not carry yet.
+    fn check_segmenter(&self) -> Result<()> {
+        let (seg, source) = (self.stages.segmenter.as_str(), self.rack.source.as_str());
+        match (seg, source) {
+            ("sim-truth" | "model" | "yolo", _) => {}
+            (other, _) => bail!(
+                "[stages] segmenter: {other:?} is not one of model, yolo, sim-truth (the test oracle)"
+            ),
+        }
+        if seg == "yolo" && self.stages.segmenter_model.is_none() {
+            bail!(
+                "[stages] segmenter_model: segmenter \"yolo\" needs the path of the YOLOv8-seg export"
+            );
+        }
+        if seg == "sim-truth" && self.stages.segmenter_model.is_some() {
+            bail!("[stages] segmenter_model: the sim-truth oracle has no model");
+        }
+        if seg == "sim-truth" && source == "dir" {
+            bail!(
+                "[stages] segmenter: folder frames carry no instance ids for the sim-truth \
+                 oracle; use \"model\" (or \"yolo\")"
+            );
+        }
+        if seg != "sim-truth"
+            && let Some(o) = self.orders.iter().find(|o| !o.targets.is_empty())
+        {
+            bail!(
+                "[[orders]] id {}: targets: a segmenter that sees pixels numbers the faces it \
+                 finds itself, so an order names its box by a pixel of the frame (pixels = [[u, v]])",
+                o.id
+            );
+        }
+        if seg != "sim-truth" && source == "sim" {
+            bail!(
+                "[stages] segmenter: {seg:?} on the simulated rack is not supported yet: its robot \
+                 picks by box id, and faces found in pixels are not yet tied to the rack's boxes; \
+                 use it on frames from a folder (source = \"dir\") or a recording"
+            );
+        }
+        Ok(())
     }
 
     pub fn check(&self) -> Result<()> {
@@ -370,12 +427,7 @@ impl RunConfig {
                 r.speed
             );
         }
-        if self.stages.segmenter != "sim-truth" {
-            bail!(
-                "[stages] segmenter: {:?} is unknown (only `sim-truth`, a test oracle, exists yet)",
-                self.stages.segmenter
-            );
-        }
+        self.check_segmenter()?;
         for (i, o) in self.orders.iter().enumerate() {
             if o.targets.is_empty() && o.pixels.is_empty() {
                 bail!(

@@ -113,6 +113,8 @@ pub fn decision_settings(
     };
     let d = DecisionSettings {
         segmenter: segmenter.clone(),
+        // The model is not recorded: the committed one (a `yolo` run cannot be replayed).
+        segmenter_model: None,
         assessor: assessor.unwrap_or(a).to_owned(),
         members: members.clone(),
         planner: planner.unwrap_or(p).to_owned(),

@@ -13,7 +13,7 @@ use std::sync::Mutex;
 use image::RgbImage;
 use ndarray::Array4;
 use ort::session::Session;
-use ort::session::builder::GraphOptimizationLevel;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use serde::{Deserialize, Serialize};
 use stackpick_capture::Camera;
@@ -88,7 +88,12 @@ fn read_card(model: &Path) -> Result<SegCard, ModelError> {
         )));
     }
     let s = card.shape;
-    if s.scale == 0 || s.height == 0 || s.width == 0 || s.height % 16 != 0 || s.width % 16 != 0 {
+    if s.scale == 0
+        || s.height == 0
+        || s.width == 0
+        || !s.height.is_multiple_of(16)
+        || !s.width.is_multiple_of(16)
+    {
         return Err(ModelError(format!(
             "{}: field shape {s:?}: scale must be > 0 and height, width positive multiples of 16",
             path.display()
@@ -115,6 +120,8 @@ pub struct LearnedSegmenter {
     pub refine: RefineConfig,
     /// Groups of fewer interior cells are noise.
     pub min_cells: usize,
+    /// Added to the seam logit before the argmax (the card's `decode.seam_bias`, or 0).
+    pub seam_bias: f32,
 }
 
 impl LearnedSegmenter {
@@ -130,12 +137,15 @@ impl LearnedSegmenter {
         let card = read_card(model)?;
         let env = stackpick_onnx::environment().map_err(ModelError)?;
         let err = |e: String| ModelError(format!("{}: {e}", model.display()));
+        let be = |e: ort::Error<SessionBuilder>| err(<ort::Error>::from(e).to_string());
         let session = Session::builder(env)
             .map_err(|e| err(e.to_string()))?
             .with_optimization_level(GraphOptimizationLevel::Level3)
-            .and_then(|b| b.with_intra_threads(threads))
-            .and_then(|b| b.with_inter_threads(1))
-            .map_err(|e| err(<ort::Error>::from(e).to_string()))?
+            .map_err(be)?
+            .with_intra_threads(threads)
+            .map_err(be)?
+            .with_inter_threads(1)
+            .map_err(be)?
             .commit_from_file(model)
             .map_err(|e| {
                 err(format!(
@@ -164,12 +174,18 @@ impl LearnedSegmenter {
             )));
         }
         let stride = s.cell_px();
+        let decode = |k: &str| card.extra.get("decode").and_then(|d| d.get(k)).cloned();
         Ok(Self {
             session: Mutex::new(session),
             path: model.to_path_buf(),
-            card,
             refine: RefineConfig::for_stride(stride),
-            min_cells: 2,
+            min_cells: decode("min_cells")
+                .and_then(|v| v.as_u64())
+                .map_or(2, |v| v as usize),
+            seam_bias: decode("seam_bias")
+                .and_then(|v| v.as_f64())
+                .map_or(0.0, |v| v as f32),
+            card,
         })
     }
 
@@ -205,7 +221,7 @@ impl LearnedSegmenter {
     /// The faces in `img` seen through `cam`.
     pub fn faces(&self, img: &RgbImage, cam: &Camera) -> Result<Vec<ScoredFace>, ModelError> {
         let (logits, (mw, mh)) = self.logits(img)?;
-        let classes = classes_of_logits(&logits, (mw, mh));
+        let classes = classes_of_logits(&logits, (mw, mh), self.seam_bias);
         let n = (mw * mh) as usize;
         let stride = self.card.shape.cell_px();
         let mut out = Vec::new();

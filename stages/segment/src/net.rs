@@ -97,12 +97,14 @@ pub fn targets_of(ids: &[u16], w: u32, h: u32, shape: &NetShape) -> Vec<u8> {
     out
 }
 
-/// The class of each cell: the largest of its three logits (planes of `mw · mh`).
-pub fn classes_of_logits(logits: &[f32], (mw, mh): (u32, u32)) -> Vec<u8> {
+/// The class of each cell: the largest of its three logits (planes of `mw · mh`), the seam's
+/// moved by `seam_bias` (the network was trained with seams weighted up: a negative bias
+/// takes some of that back).
+pub fn classes_of_logits(logits: &[f32], (mw, mh): (u32, u32), seam_bias: f32) -> Vec<u8> {
     let n = (mw * mh) as usize;
     (0..n)
         .map(|k| {
-            let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
+            let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k] + seam_bias);
             if i >= b && i >= s {
                 crate::maps::INTERIOR
             } else if s >= b {
@@ -173,6 +175,8 @@ mod tests {
             vec![0.5, 0.0, 1.0, 0.0],
         ]
         .concat();
-        assert_eq!(classes_of_logits(&logits, (2, 2)), vec![1, 0, 2, 1]);
+        assert_eq!(classes_of_logits(&logits, (2, 2), 0.0), vec![1, 0, 2, 1]);
+        // Cell 2 (seam 1.0 against background 0.5) goes to the background with a bias of -1.
+        assert_eq!(classes_of_logits(&logits, (2, 2), -1.0), vec![1, 0, 0, 1]);
     }
 }

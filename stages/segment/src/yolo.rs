@@ -27,7 +27,7 @@ use std::sync::Mutex;
 use image::RgbImage;
 use ndarray::Array4;
 use ort::session::Session;
-use ort::session::builder::GraphOptimizationLevel;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::value::TensorRef;
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
@@ -262,11 +262,13 @@ impl YoloSegmenter {
             return Err(err("no such YOLOv8-seg model file".into()));
         }
         let env = stackpick_onnx::environment().map_err(ModelError)?;
+        let be = |e: ort::Error<SessionBuilder>| err(<ort::Error>::from(e).to_string());
         let session = Session::builder(env)
             .map_err(|e| err(e.to_string()))?
             .with_optimization_level(GraphOptimizationLevel::Level3)
-            .and_then(|b| b.with_intra_threads(threads))
-            .map_err(|e| err(<ort::Error>::from(e).to_string()))?
+            .map_err(be)?
+            .with_intra_threads(threads)
+            .map_err(be)?
             .commit_from_file(model)
             .map_err(|e| {
                 err(format!(

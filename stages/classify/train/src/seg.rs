@@ -152,6 +152,8 @@ pub struct Checkpointing {
     pub every: usize,
     /// Stop (after a checkpoint) once the run has taken this long; resume later.
     pub stop_after: Option<std::time::Duration>,
+    /// Stop at the checkpoint of this step (a multiple of `every`).
+    pub stop_at_step: Option<usize>,
 }
 
 /// What a checkpoint's `state.json` holds.
@@ -186,9 +188,21 @@ pub fn read_checkpoint(dir: &Path) -> Result<Option<SegCheckpoint>, String> {
     }
 }
 
+/// The network of the checkpoint in `dir` (for a look at a run under way), with its state.
+pub fn checkpoint_model(dir: &Path) -> Result<(SegNet, SegCheckpoint), String> {
+    let state = read_checkpoint(dir)?
+        .ok_or_else(|| format!("{}: no checkpoint ({STATE_FILE}) there", dir.display()))?;
+    let (m, _) = ckpt_files(dir, state.step);
+    let device = Device::flex();
+    let model = SegNet::new(&device)
+        .try_load_file(&m)
+        .map_err(|e| format!("{}: {e}", m.display()))?;
+    Ok((model, state))
+}
+
 /// How a run ended.
 pub enum SegRun {
-    Finished(SegTrained),
+    Finished(Box<SegTrained>),
     /// Stopped at a checkpoint after `Checkpointing::stop_after`; resume with the same call.
     Stopped {
         step: usize,
@@ -320,7 +334,7 @@ pub fn train_seg(
         state.seconds = seconds_before + started.elapsed().as_secs_f64();
         progress(state.step, l);
         if let Some(ck) = ck
-            && (state.step % ck.every.max(1) == 0 || state.step == cfg.steps)
+            && (state.step.is_multiple_of(ck.every.max(1)) || state.step == cfg.steps)
         {
             save_checkpoint(ck, &state, &model, &optim)?;
             if state.step < cfg.steps && ck.stop_after.is_some_and(|d| started.elapsed() >= d) {
@@ -328,11 +342,11 @@ pub fn train_seg(
             }
         }
     }
-    Ok(SegRun::Finished(SegTrained {
+    Ok(SegRun::Finished(Box::new(SegTrained {
         model: model.valid(),
         losses: state.losses,
         seconds: state.seconds,
-    }))
+    })))
 }
 
 /// Exports `model` to ONNX for frames of `height` × `width` (multiples of 16; one frame a
@@ -401,7 +415,7 @@ mod tests {
 
     fn finished(run: SegRun) -> SegTrained {
         match run {
-            SegRun::Finished(t) => t,
+            SegRun::Finished(t) => *t,
             SegRun::Stopped { step } => panic!("stopped at step {step}"),
         }
     }
@@ -448,12 +462,13 @@ mod tests {
             dir: dir.path().join("ck"),
             every: 3,
             stop_after: Some(std::time::Duration::ZERO),
+            stop_at_step: None,
         };
         let mut stops = Vec::new();
         let resumed = loop {
             match train_seg(&cfg, Some(&ck), |_, _| {}).unwrap() {
                 SegRun::Stopped { step } => stops.push(step),
-                SegRun::Finished(t) => break t,
+                SegRun::Finished(t) => break *t,
             }
         };
         assert_eq!(stops, vec![3, 6]);
