@@ -267,7 +267,8 @@ fn default_noise() -> f64 {
 impl Default for StagesConfig {
     fn default() -> Self {
         Self {
-            segmenter: default_segmenter(),
+            // Unset: `read` picks it for the frames' source.
+            segmenter: String::new(),
             segmenter_model: None,
             assessor: default_assessor(),
             members: default_members(),
@@ -309,7 +310,10 @@ impl RunConfig {
                 path: None,
             },
             camera: CameraSection::default(),
-            stages: StagesConfig::default(),
+            stages: StagesConfig {
+                segmenter: default_segmenter(),
+                ..StagesConfig::default()
+            },
             robot: RobotConfig::default(),
             record: RecordConfig {
                 path: record,

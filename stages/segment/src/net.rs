@@ -170,13 +170,13 @@ mod tests {
         assert_eq!(&t[..8], &[1, 1, 2, 2, 0, 0, 0, 0]);
         assert_eq!(&t[24..32], &[0; 8]);
         let logits = [
-            vec![0.0, 1.0, 0.0, 0.0],
+            vec![0.0, 1.0, 0.2, 0.0],
             vec![1.0, 0.0, 0.0, 0.5],
             vec![0.5, 0.0, 1.0, 0.0],
         ]
         .concat();
         assert_eq!(classes_of_logits(&logits, (2, 2), 0.0), vec![1, 0, 2, 1]);
-        // Cell 2 (seam 1.0 against background 0.5) goes to the background with a bias of -1.
+        // Cell 2 (seam 1.0, background 0.2, interior 0) goes to the background with a bias of −1.
         assert_eq!(classes_of_logits(&logits, (2, 2), -1.0), vec![1, 0, 0, 1]);
     }
 }
