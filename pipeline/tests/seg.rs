@@ -257,7 +257,7 @@ fn segment_turns_a_folder_of_frames_into_faces_on_the_shelf() {
     let names: Vec<&str> = lines.iter().map(|l| l["frame"].as_str().unwrap()).collect();
     assert_eq!(names, vec!["a.jpg", "b.png"]);
     // The PNG frame: the fully visible true faces are found at IoU ≥ 0.5 on the shelf plane as
-    // often as the committed model finds faces (51 % of held-out faces, README; 29 of 44 on
+    // often as the committed model finds faces (51 % of held-out faces, README; 31 of 44 on
     // this frame when it was committed): under 40 % means the folder path feeds the model
     // wrongly (camera, scale, decoding), not that the model is weak.
     let found = lines[1]["faces"].as_array().unwrap();
