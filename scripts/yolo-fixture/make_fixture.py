@@ -11,7 +11,7 @@ Steps (all CPU, seeded):
 Training data, runs/ and checkpoints go to --work (outside the repository); only the fixture files go to --out.
 
 Usage (see README.md next to this file):
-  YOLO_OFFLINE=1 YOLO_AUTOINSTALL=0 python make_fixture.py --work /work/yolo-work \
+  YOLO_OFFLINE=1 YOLO_AUTOINSTALL=0 python make_fixture.py --work ../yolo-work \
       --out stages/segment/tests/fixtures/yolo
 """
 
@@ -355,7 +355,7 @@ def predict(model_path: Path, image_path: Path, conf: float) -> tuple[list[dict]
 # --------------------------------------------------------------------------------------------------------------------
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=Path("/work/yolo-work"), help="scratch dir (dataset, runs)")
+    ap.add_argument("--work", type=Path, default=Path("../yolo-work"), help="scratch dir (dataset, runs)")
     ap.add_argument("--out", type=Path, default=Path("stages/segment/tests/fixtures/yolo"), help="fixture dir")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-train", type=int, default=160)

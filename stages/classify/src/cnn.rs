@@ -67,22 +67,10 @@ pub const MODEL_CARD_FORMAT: &str = "stackpick.cnn/1";
 /// The committed model: `stages/classify/models/cnn.onnx` (found from this crate's source
 /// folder, or from `stages/classify/models` above the executable).
 pub fn default_model_path() -> PathBuf {
-    let near_source = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cnn.onnx");
-    if near_source.is_file() {
-        return near_source;
-    }
-    if let Some(dir) = std::env::current_exe()
-        .ok()
-        .and_then(|e| e.parent().map(Path::to_path_buf))
-    {
-        for d in dir.ancestors() {
-            let p = d.join("stages/classify/models/cnn.onnx");
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    near_source
+    stackpick_onnx::committed_model(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cnn.onnx"),
+        "stages/classify/models/cnn.onnx",
+    )
 }
 
 /// Path of the card of `model`.

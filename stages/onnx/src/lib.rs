@@ -77,3 +77,46 @@ pub fn environment() -> Result<&'static Environment, String> {
         .as_ref()
         .map_err(Clone::clone)
 }
+
+/// A committed model: `near_source` (the crate's own copy, when the sources are there), else
+/// `rel` (a path from the repository root) in a folder above the executable, else
+/// `near_source` (for the error that names it).
+pub fn committed_model(near_source: PathBuf, rel: &str) -> PathBuf {
+    if near_source.is_file() {
+        return near_source;
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        for d in dir.ancestors() {
+            let p = d.join(rel);
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    near_source
+}
+
+/// A session of the ONNX model at `path` (full graph optimisation, `threads` intra-op threads,
+/// one inter-op thread); the error names the file.
+pub fn session(path: &Path, threads: usize) -> Result<ort::session::Session, String> {
+    use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
+    let err = |e: String| format!("{}: {e}", path.display());
+    let be = |e: ort::Error<SessionBuilder>| err(<ort::Error>::from(e).to_string());
+    ort::session::Session::builder(environment()?)
+        .map_err(|e| err(e.to_string()))?
+        .with_optimization_level(GraphOptimizationLevel::Level3)
+        .map_err(be)?
+        .with_intra_threads(threads)
+        .map_err(be)?
+        .with_inter_threads(1)
+        .map_err(be)?
+        .commit_from_file(path)
+        .map_err(|e| {
+            err(format!(
+                "cannot load the model ({e}): not a valid ONNX model"
+            ))
+        })
+}

@@ -13,7 +13,6 @@ use std::sync::Mutex;
 use image::RgbImage;
 use ndarray::Array4;
 use ort::session::Session;
-use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use serde::{Deserialize, Serialize};
 use stackpick_capture::Camera;
@@ -39,22 +38,10 @@ pub struct SegCard {
 /// The committed model: `stages/segment/models/seg.onnx` (found from this crate's source
 /// folder, or from `stages/segment/models` above the executable).
 pub fn default_model_path() -> PathBuf {
-    let near_source = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/seg.onnx");
-    if near_source.is_file() {
-        return near_source;
-    }
-    if let Some(dir) = std::env::current_exe()
-        .ok()
-        .and_then(|e| e.parent().map(Path::to_path_buf))
-    {
-        for d in dir.ancestors() {
-            let p = d.join("stages/segment/models/seg.onnx");
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    near_source
+    stackpick_onnx::committed_model(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/seg.onnx"),
+        "stages/segment/models/seg.onnx",
+    )
 }
 
 /// Path of the card of `model`.
@@ -135,23 +122,8 @@ impl LearnedSegmenter {
             )));
         }
         let card = read_card(model)?;
-        let env = stackpick_onnx::environment().map_err(ModelError)?;
         let err = |e: String| ModelError(format!("{}: {e}", model.display()));
-        let be = |e: ort::Error<SessionBuilder>| err(<ort::Error>::from(e).to_string());
-        let session = Session::builder(env)
-            .map_err(|e| err(e.to_string()))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(be)?
-            .with_intra_threads(threads)
-            .map_err(be)?
-            .with_inter_threads(1)
-            .map_err(be)?
-            .commit_from_file(model)
-            .map_err(|e| {
-                err(format!(
-                    "cannot load the model ({e}): not a valid ONNX model"
-                ))
-            })?;
+        let session = stackpick_onnx::session(model, threads).map_err(ModelError)?;
         let s = card.shape;
         let want = [1, 3, i64::from(s.height), i64::from(s.width)];
         let input_ok = match session.inputs().first().map(|i| i.dtype()) {

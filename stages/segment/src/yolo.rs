@@ -27,7 +27,6 @@ use std::sync::Mutex;
 use image::RgbImage;
 use ndarray::Array4;
 use ort::session::Session;
-use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::value::TensorRef;
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
@@ -261,20 +260,7 @@ impl YoloSegmenter {
         if !model.is_file() {
             return Err(err("no such YOLOv8-seg model file".into()));
         }
-        let env = stackpick_onnx::environment().map_err(ModelError)?;
-        let be = |e: ort::Error<SessionBuilder>| err(<ort::Error>::from(e).to_string());
-        let session = Session::builder(env)
-            .map_err(|e| err(e.to_string()))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(be)?
-            .with_intra_threads(threads)
-            .map_err(be)?
-            .commit_from_file(model)
-            .map_err(|e| {
-                err(format!(
-                    "cannot load the model ({e}): not a valid ONNX model"
-                ))
-            })?;
+        let session = stackpick_onnx::session(model, threads).map_err(ModelError)?;
         let meta = session.metadata().map_err(|e| err(e.to_string()))?;
         let get = |k: &str| {
             meta.custom(k).ok_or_else(|| {
