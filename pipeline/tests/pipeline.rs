@@ -149,7 +149,7 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = config(
         tmp.path(),
-        "[[orders]]\nid = 1\ntargets = [13]\n[[orders]]\nid = 2\ntargets = [99]\n[[orders]]\nid = 3\npixels = [[320, 300]]\n[[orders]]\nid = 4\npixels = [[2, 2]]\n",
+        "[[orders]]\nid = 1\ntargets = [13]\n[[orders]]\nid = 2\ntargets = [99]\n[[orders]]\nid = 3\npixels = [[640, 600]]\n[[orders]]\nid = 4\npixels = [[2, 2]]\n",
     );
     let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
     let orders = v["orders"].as_array().unwrap();
@@ -157,8 +157,9 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
     assert!(orders[0]["failed"].is_null());
     assert_eq!(orders[0]["picked"], serde_json::json!([13]));
     let f = orders[1]["failed"].as_str().unwrap();
+    // The rack's warehouse system cannot point at a box it does not hold.
     assert!(
-        f.contains("segment") && f.contains("99") && f.contains("not in frame"),
+        f.contains("capture") && f.contains("99") && f.contains("not on the shelf"),
         "{f}"
     );
     assert!(
@@ -257,7 +258,7 @@ fn bad_configs_name_the_file_and_the_field() {
     );
     // And the same config made good does write there (so the path is the one the run uses).
     write(
-        "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\"]\n[[orders]]\nid = 1\ntargets = [13]\n",
+        "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 1280\nheight = 720\n[stages]\nmembers = [\"statics\"]\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     ok(&["run", "--config", p.to_str().unwrap()]);
     assert!(rec.exists());
@@ -266,12 +267,38 @@ fn bad_configs_name_the_file_and_the_field() {
 #[test]
 fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     let tmp = tempfile::tempdir().unwrap();
-    // The frames of a golden recording, decided again (a dry run: no robot).
+    // The frames of a golden recording, decided again (a dry run: no robot). Its orders name
+    // the box by the pixel the rack pointed at when the golden was made.
+    let golden: Vec<serde_json::Value> =
+        String::from_utf8(ok(&["state", "recordings/set-aside.mcap", "--events"]).stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+    let body = |t: &str| {
+        golden
+            .iter()
+            .map(|e| &e["body"])
+            .find(|b| b["type"] == t)
+            .unwrap()
+            .clone()
+    };
+    let pointed = body("frame_captured")["pointed"][0].clone();
+    let steps = body("planned")["plan"]["steps"].clone();
+    let of = |kind: &str| -> serde_json::Value {
+        steps
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|s| s["kind"] == kind)
+            .map(|s| s["box"].clone())
+            .collect()
+    };
     let cfg = tmp.path().join("rec.toml");
     fs::write(
         &cfg,
         format!(
-            "[rack]\nsource = \"recording\"\npath = \"recordings/set-aside.mcap\"\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\ntargets = [0]\n[[orders]]\nid = 2\ntargets = [0]\n",
+            "[rack]\nsource = \"recording\"\npath = \"recordings/set-aside.mcap\"\n[record]\npath = \"{}\"\n[[orders]]\nid = 1\npixels = [{pointed}]\n[[orders]]\nid = 2\npixels = [{pointed}]\n",
             tmp.path().join("a.mcap").display()
         ),
     )
@@ -297,19 +324,10 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     }
     let f = w["orders"][1]["failed"].as_str().unwrap();
     assert!(f.contains("no more frames"), "{f}");
-    let golden = json_of(&ok(&[
-        "run",
-        "--config",
-        "recordings/set-aside.toml",
-        "--record",
-        tmp.path().join("g.mcap").to_str().unwrap(),
-        "--json",
-    ]));
-    assert_eq!(
-        v["orders"][0]["set_aside"],
-        golden["orders"][0]["set_aside"]
-    );
-    assert_eq!(v["orders"][0]["picked"], serde_json::json!([0]));
+    // The golden's plan again, step for step (the segmenter's face ids: no rack to resolve
+    // them in a dry run).
+    assert_eq!(v["orders"][0]["set_aside"], of("set_aside"), "{v}");
+    assert_eq!(v["orders"][0]["picked"], of("pick"), "{v}");
     let f = v["orders"][1]["failed"].as_str().unwrap();
     assert!(f.contains("no more frames"), "{f}");
     // PNG frames from a folder go to the learned segmenter (the default there): a blank frame
@@ -415,24 +433,23 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
     ] {
         assert!(ent.contains_key(path), "{path} missing: {:?}", ent.keys());
     }
-    // The faces on the frame carry the plan: the target and each set-aside box, in order.
+    // The faces on the frame carry the plan: the target and each set-aside box, in order
+    // (numbered as the segmenter found them).
     let faces = ent["camera/frame/faces"].join("\n");
-    assert!(faces.contains("0 target"), "{faces}");
+    assert!(faces.contains(" target"), "{faces}");
     assert!(faces.contains("set aside #1"), "{faces}");
     let plan = ent["plan"].join("\n");
     assert!(plan.contains("SetAside box"), "{plan}");
-    // The twin's wall: first every box with the target marked, then the plan's set-asides
-    // numbered, and at the end the wall without the boxes the robot took (the golden sets
-    // aside 13, 12 and 5, then picks 0).
+    // The twin's wall, in the rack's numbering (each face drawn on the box at it): first
+    // every box with the target marked, then the plan's set-asides numbered, and at the end
+    // the wall without the boxes the robot took (the golden sets aside 13, the box it sees
+    // merged with 12 on top, and 9, the box on the target, then picks 4).
     let walls = ent["twin/boxes"].join("\n");
-    assert!(
-        walls.contains("[0 target, 1, 2, 3, 4, 5, 6, 7, 8,"),
-        "{walls}"
-    );
-    assert!(walls.contains("5 set aside #3"), "{walls}");
+    assert!(walls.contains("[0, 1, 2, 3, 4 target, 5, 6,"), "{walls}");
     assert!(walls.contains("13 set aside #1"), "{walls}");
+    assert!(walls.contains("9 set aside #2"), "{walls}");
     assert!(
-        walls.contains("[1, 2, 3, 4, 6, 7, 8, 9, 10, 11]"),
+        walls.contains("[0, 1, 2, 3, 5, 6, 7, 8, 10, 11, 12]"),
         "{walls}"
     );
 }
@@ -478,7 +495,7 @@ fn a_timed_robot_takes_its_motion_times_and_replay_does_not_wait_for_them() {
     // 10 s a motion at 5× speed: 2 s each.
     let cfg = config(
         tmp.path(),
-        "[robot]\ntimed = true\nspeed = 5.0\n[[orders]]\nid = 1\ntargets = [0]\n",
+        "[robot]\ntimed = true\nspeed = 5.0\n[[orders]]\nid = 1\ntargets = [4]\n",
     );
     let v = json_of(&ok(&[
         "run",

@@ -106,6 +106,9 @@ pub enum AckStatus {
     GivenUp,
     /// Refused: the plan was made from a frame older than the latest one.
     Stale,
+    /// Refused: a pick whose box, read by the gripper's scanner, is not one of the order's
+    /// targets (the face the plan picked was another box than the one the order points at).
+    WrongBox,
 }
 
 /// Where one box is: its front face's lower-left corner as placed, moved by its centre's
@@ -212,6 +215,10 @@ pub enum Body {
         cam_pos: [f64; 3],
         yaw: f64,
         pitch: f64,
+        /// Where the warehouse system points at the order's targets in this frame (pixels; the
+        /// simulated rack, for a segmenter that sees pixels and so cannot know box ids).
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        pointed: Vec<[u32; 2]>,
     },
     Segmented {
         frame: u64,
@@ -265,8 +272,12 @@ pub enum Body {
     /// command the rack refused (`status` says why; nothing moved).
     RackStep {
         kind: StepKind,
+        /// The rack's box the step pulled (or the commanded face's id when none was found).
         #[serde(rename = "box")]
         box_id: u32,
+        /// The face of the plan's frame the command named (the segmenter's numbering).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        face: Option<u32>,
         moved: Vec<u32>,
         accepted: bool,
         #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -65,26 +65,34 @@ pub struct Segmented {
     pub targets: Vec<u32>,
 }
 
-/// A plan and the frame it was made from, from plan to execute.
+/// A plan and the frame it was made from, from plan to execute, with the faces of that frame
+/// (the plan's box ids are theirs: the segmenter's numbering).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanMade {
     pub frame: u64,
     pub plan: Plan,
+    pub faces: Vec<FaceRect>,
 }
 
 /// A robot command, from execute to the plant: one step of a plan made from frame `frame`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// `box_id` is the face's id in that frame; `face` is where the face was seen, which is what
+/// the robot goes to (a segmenter that sees pixels numbers faces its own way, so the rack
+/// resolves the face to the box there).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RobotCommand {
     pub frame: u64,
     pub kind: StepKind,
     pub box_id: u32,
+    pub face: Option<FaceRect>,
 }
 
 /// The plant's answer to a [`RobotCommand`], sent when the motion ends.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotReply {
     pub command: RobotCommand,
     pub status: AckStatus,
+    /// The rack's box the robot found at the commanded face (its own numbering), if any.
+    pub pulled: Option<u32>,
     /// Boxes still on the shelf that moved beyond the label thresholds.
     pub moved: Vec<u32>,
     /// The newest frame the plant has been shot (a plan from an older one is stale).

@@ -51,6 +51,10 @@ pub enum What {
         /// time); without it the robot moves instantly.
         #[arg(long)]
         robot_speed: Option<f64>,
+        /// The segmenter of the runs: `model` (the pipeline's default) or `sim-truth` (the
+        /// oracle, for a baseline in the same minutes).
+        #[arg(long, default_value = "model")]
+        segmenter: String,
         #[arg(long)]
         json: bool,
     },
@@ -128,8 +132,9 @@ pub fn run(a: Args) -> Result<()> {
             walls,
             seed,
             robot_speed,
+            segmenter,
             json,
-        } => super::bench_ipc::pipeline(walls, seed, robot_speed, json),
+        } => super::bench_ipc::pipeline(walls, seed, robot_speed, &segmenter, json),
         What::Label {
             count,
             seed,

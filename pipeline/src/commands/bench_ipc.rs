@@ -219,7 +219,13 @@ pub fn ipc(frames: usize, json_out: bool) -> Result<()> {
 }
 
 /// Frame-to-plan latency over the stage processes, and replay speed of what they recorded.
-pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool) -> Result<()> {
+pub fn pipeline(
+    walls: u64,
+    seed: u64,
+    robot_speed: Option<f64>,
+    segmenter: &str,
+    json_out: bool,
+) -> Result<()> {
     use crate::live::RunConfig;
     let dir = tempfile::tempdir()?;
     let mut f2p = Vec::new();
@@ -227,6 +233,7 @@ pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool)
     let pb = crate::output::progress(walls, "walls");
     for k in 0..walls {
         let mut c = RunConfig::generated(seed, k, dir.path().join(format!("w{k}.mcap")));
+        c.stages.segmenter = segmenter.to_owned();
         if let Some(speed) = robot_speed {
             c.robot.timed = true;
             c.robot.speed = speed;
@@ -303,7 +310,7 @@ pub fn pipeline(walls: u64, seed: u64, robot_speed: Option<f64>, json_out: bool)
         "replay_speed_vs_recording": recorded_s / replay_s,
         "robot_time_s": physical_s,
         "replay_speed_vs_robot_time": physical_s / replay_s,
-        "camera": "1280x720", "transport": "iceoryx2 processes",
+        "camera": "1280x720", "transport": "iceoryx2 processes", "segmenter": segmenter,
         "robot": match robot_speed {
             Some(s) => format!("timed: 10 s a motion / {s}"),
             None => "instant".into(),

@@ -110,12 +110,17 @@ pub fn run(a: Args) -> Result<()> {
         );
     } else {
         println!(
-            "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter sim-truth (test oracle), assessor ensemble (statics, cnn, twin), planner min, stages as {}",
+            "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter {}, assessor ensemble (statics, cnn, twin), planner min, stages as {}",
             scene.id,
             scene.boxes.len(),
             scene.case,
             c.camera.width,
             c.camera.height,
+            if c.stages.segmenter == "model" {
+                "model (the learned one: pixels only; the rack points at id targets by pixel)"
+            } else {
+                c.stages.segmenter.as_str()
+            },
             if a.in_process {
                 "threads (crossbeam)"
             } else {

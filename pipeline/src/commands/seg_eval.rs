@@ -39,10 +39,46 @@ pub struct Args {
     pub seam_bias: Option<f32>,
     #[arg(long)]
     pub min_cells: Option<usize>,
+    /// The learned segmenter's smallest fill of a group's box before it is cut into
+    /// rectangles (decode setting; default: the card's).
+    #[arg(long)]
+    pub min_fill: Option<f64>,
     /// Write these figures into the learned model's card (`metrics`, with the command), for
     /// `--segmenter model` on held-out seeds.
     #[arg(long)]
     pub card: bool,
+    /// How the frames look: `aisle` (a real aisle's variety, as the model was trained on) or
+    /// `rack` (the simulated rack's plain frames, as `stackpick run` and `demo` draw them).
+    #[arg(long, default_value = "aisle")]
+    pub look: String,
+}
+
+/// Frame `k` of `seed` in `look`: an aisle frame, or the same wall as the simulated rack's
+/// camera draws it (its nominal pose with its jitter, the plain renderer).
+fn frame_of(look: &str, seed: u64, k: u64, width: u32, height: u32) -> Result<AisleFrame> {
+    let f = aisle_frame(seed, k, width, height)
+        .map_err(|e| anyhow::anyhow!("frame {k} of seed {seed}: {e}"))?;
+    match look {
+        "aisle" => Ok(f),
+        "rack" => {
+            let cfg = stackpick_capture::CameraConfig {
+                width,
+                height,
+                ..Default::default()
+            };
+            let camera = stackpick_capture::camera_for(&f.scene.shelf, &cfg, seed, k);
+            let (image, ids) =
+                stackpick_capture::render(&f.scene.shelf, &f.scene.boxes, &camera, seed);
+            Ok(AisleFrame {
+                camera,
+                look: stackpick_capture::aisle::Look::plain(seed),
+                image,
+                ids,
+                scene: f.scene,
+            })
+        }
+        other => anyhow::bail!("--look {other:?}: choose aisle or rack"),
+    }
 }
 
 fn pct(sorted: &[f64], p: f64) -> f64 {
@@ -94,11 +130,12 @@ pub fn run(a: Args) -> Result<()> {
     anyhow::ensure!(a.count > 0, "--count must be at least 1");
     let mut segmenter = crate::flow::build::segmenter(&a.segmenter, a.segmenter_model.as_deref())?;
     if let stackpick_segment::Segmenter::Model(m) = &mut segmenter
-        && (a.seam_bias.is_some() || a.min_cells.is_some())
+        && (a.seam_bias.is_some() || a.min_cells.is_some() || a.min_fill.is_some())
     {
         let m = std::sync::Arc::get_mut(m).context("the segmenter is shared")?;
         m.seam_bias = a.seam_bias.unwrap_or(m.seam_bias);
         m.min_cells = a.min_cells.unwrap_or(m.min_cells);
+        m.min_fill = a.min_fill.unwrap_or(m.min_fill);
     }
     if let stackpick_segment::Segmenter::Model(m) = &segmenter {
         let trained = m
@@ -118,8 +155,7 @@ pub fn run(a: Args) -> Result<()> {
     let (mut seam50, mut all50) = (Vec::new(), Vec::new());
     let (mut ms, mut cut) = (Vec::new(), 0usize);
     for k in 0..a.count {
-        let f = aisle_frame(a.seed, k, a.width, a.height)
-            .map_err(|e| anyhow::anyhow!("frame {k} of seed {}: {e}", a.seed))?;
+        let f = frame_of(&a.look, a.seed, k, a.width, a.height)?;
         let (t, c) = truths(&f);
         cut += c.len();
         let frame = Frame {
@@ -179,9 +215,13 @@ pub fn run(a: Args) -> Result<()> {
         "all_faces": {"recall_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.truths)),
                       "precision_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.seen)),
                       "frames_complete": all50.iter().filter(|s| s.complete()).count() as f64 / a.count as f64},
-        "width": a.width, "height": a.height,
+        "misses_50": {"merged": s50.iter().map(|s| s.misses.merged).sum::<usize>(),
+                      "split": s50.iter().map(|s| s.misses.split).sum::<usize>(),
+                      "off": s50.iter().map(|s| s.misses.off).sum::<usize>(),
+                      "none": s50.iter().map(|s| s.misses.none).sum::<usize>()},
+        "width": a.width, "height": a.height, "look": a.look,
         "decode": match &segmenter {
-            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells}),
+            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill}),
             _ => json!(null),
         },
     });

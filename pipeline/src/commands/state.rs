@@ -20,6 +20,10 @@ pub struct Args {
     /// Print the state as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Print the recorded events themselves (up to `--at`), one JSON line each, instead of
+    /// the state.
+    #[arg(long, conflicts_with = "json")]
+    pub events: bool,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -33,6 +37,16 @@ pub fn run(a: Args) -> Result<()> {
             rec.events.iter().map(|e| e.meta.seq).min().unwrap_or(0),
             rec.events.iter().map(|e| e.meta.seq).max().unwrap_or(0)
         );
+    }
+    if a.events {
+        for e in rec
+            .events
+            .iter()
+            .filter(|e| a.at.is_none_or(|at| e.meta.seq <= at))
+        {
+            println!("{}", serde_json::to_string(e)?);
+        }
+        return Ok(());
     }
     let s = match a.at {
         Some(at) => RunState::fold_until(&rec.events, at),

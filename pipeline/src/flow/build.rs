@@ -187,6 +187,7 @@ pub fn capture(s: &Setup) -> Result<Capture> {
         None => Pictures::Sim {
             camera: s.camera(),
             seed: s.cfg.rack.camera_seed,
+            point_targets: s.cfg.stages.segmenter != "sim-truth",
         },
     };
     Ok(Capture { pictures })

@@ -12,6 +12,7 @@ use stackpick_schemas::events::{Body, BoxState, Event};
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct OrderSummary {
     pub order: u64,
+    /// The rack's ids of the targets (an order by pixel: the ids of the faces they showed).
     pub targets: Vec<u32>,
     pub stable: Option<bool>,
     pub p_stable: Option<f64>,
@@ -195,7 +196,15 @@ impl RunState {
             return;
         }
         match body {
-            Body::Segmented { targets, .. } => s.targets = targets.clone(),
+            // The order's own box ids where it named them (a pixel segmenter's ids are its
+            // faces', not the rack's); else the boxes its pixels showed.
+            Body::Segmented {
+                targets, oracle, ..
+            } => {
+                if *oracle || s.targets.is_empty() {
+                    s.targets = targets.clone();
+                }
+            }
             Body::Classified {
                 stable, p_stable, ..
             } => {
@@ -260,6 +269,7 @@ mod tests {
         Body::RackStep {
             kind,
             box_id: id,
+            face: None,
             moved: vec![],
             accepted,
             status: None,

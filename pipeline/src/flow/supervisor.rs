@@ -265,12 +265,13 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
                     }
                     progress = Instant::now();
                     match &e.body {
-                        Body::Executed { steps, .. } => picked.extend(
-                            steps
-                                .iter()
-                                .filter(|s| s.kind == StepKind::Pick)
-                                .map(|s| s.box_id),
-                        ),
+                        // The rack's own record: its box ids (a plan's are the faces').
+                        Body::RackStep {
+                            kind: StepKind::Pick,
+                            box_id,
+                            accepted: true,
+                            ..
+                        } => picked.push(*box_id),
                         Body::OrderDone { .. } | Body::OrderFailed { .. } => return Ok(()),
                         _ => {}
                     }

@@ -464,6 +464,15 @@ mod tests {
                 refused: false,
                 assessments: 12,
             },
+            faces: (0..300)
+                .map(|i| FaceRect {
+                    id: i,
+                    x: 0.01 * f64::from(i),
+                    y: 0.2,
+                    w: 0.3,
+                    h: 0.25,
+                })
+                .collect(),
         };
         assert_eq!(round(&plan), plan);
         let step = PlantStep {
@@ -472,8 +481,16 @@ mod tests {
                     frame: 3,
                     kind: StepKind::Pick,
                     box_id: 4,
+                    face: Some(FaceRect {
+                        id: 4,
+                        x: 0.5,
+                        y: 0.0,
+                        w: 0.3,
+                        h: 0.2,
+                    }),
                 },
                 status: AckStatus::Stale,
+                pulled: Some(9),
                 moved: (0..400).collect(),
                 latest_frame: 5,
             },

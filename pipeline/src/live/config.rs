@@ -12,7 +12,7 @@
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
-//! segmenter = "sim-truth"      # test oracle; "model" (the learned one) or "yolo" for folders
+//! segmenter = "model"          # the learned one (default); "yolo" (your export); "sim-truth" (test oracle)
 //! # segmenter_model = "my.onnx" # model's ONNX (default: the committed one); yolo's export
 //! assessor = "ensemble"        # cnn, statics, twin, ensemble
 //! members = ["statics", "cnn", "twin"]
@@ -231,8 +231,7 @@ impl Default for CameraSection {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StagesConfig {
-    /// `sim-truth`, `model` or `yolo`; when not given, `model` for frames from a folder (they
-    /// have no instance ids) and `sim-truth` otherwise.
+    /// `model` (the default: the learned segmenter), `yolo` or `sim-truth` (the test oracle).
     #[serde(default)]
     pub segmenter: String,
     /// The segmenter's ONNX file: `model`'s (default: the committed one) or `yolo`'s (needed).
@@ -249,7 +248,7 @@ pub struct StagesConfig {
 }
 
 fn default_segmenter() -> String {
-    "sim-truth".into()
+    "model".into()
 }
 fn default_assessor() -> String {
     "ensemble".into()
@@ -335,10 +334,7 @@ impl RunConfig {
         let mut c: RunConfig =
             toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         if c.stages.segmenter.is_empty() {
-            c.stages.segmenter = match c.rack.source.as_str() {
-                "dir" => "model".into(),
-                _ => default_segmenter(),
-            };
+            c.stages.segmenter = default_segmenter();
         }
         c.check()
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
@@ -346,8 +342,8 @@ impl RunConfig {
     }
 
     /// `[stages] segmenter` against the frames' source: folder frames have no instance ids
-    /// (the oracle cannot read them); the simulated rack's robot takes box ids, which faces
-    /// found in pixels do not carry yet.
+    /// (the oracle cannot read them); orders name boxes by id only where the simulated rack's
+    /// warehouse system can point at them in the frame.
     fn check_segmenter(&self) -> Result<()> {
         let (seg, source) = (self.stages.segmenter.as_str(), self.rack.source.as_str());
         match (seg, source) {
@@ -371,19 +367,14 @@ impl RunConfig {
             );
         }
         if seg != "sim-truth"
+            && source != "sim"
             && let Some(o) = self.orders.iter().find(|o| !o.targets.is_empty())
         {
             bail!(
                 "[[orders]] id {}: targets: a segmenter that sees pixels numbers the faces it \
-                 finds itself, so an order names its box by a pixel of the frame (pixels = [[u, v]])",
+                 finds itself, and frames from a folder or a recording have nobody to point at \
+                 box ids, so an order names its box by a pixel of the frame (pixels = [[u, v]])",
                 o.id
-            );
-        }
-        if seg != "sim-truth" && source == "sim" {
-            bail!(
-                "[stages] segmenter: {seg:?} on the simulated rack is not supported yet: its robot \
-                 picks by box id, and faces found in pixels are not yet tied to the rack's boxes; \
-                 use it on frames from a folder (source = \"dir\") or a recording"
             );
         }
         Ok(())

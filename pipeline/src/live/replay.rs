@@ -289,6 +289,20 @@ fn replay_order(
     let Some((frame_no, cam)) = events.iter().find_map(|e| captured(&e.body)) else {
         return Ok(report);
     };
+    // Where the rack's warehouse system pointed at the targets in the frame (for a segmenter
+    // that sees pixels): the order the segment stage was given.
+    let pointed = events.iter().find_map(|e| match &e.body {
+        Body::FrameCaptured { pointed, .. } if !pointed.is_empty() => Some(pointed.clone()),
+        _ => None,
+    });
+    let order = match pointed {
+        Some(pixels) => Order {
+            targets: vec![],
+            pixels,
+            ..order
+        },
+        None => order,
+    };
     let (w, h) = (cam.width, cam.height);
     let Some(image) = rec.frames.get(&frame_no) else {
         if rec.truncated {

@@ -22,7 +22,7 @@ use rerun::{
 };
 use stackpick_capture::Camera;
 use stackpick_schemas::events::{Body, Event};
-use stackpick_schemas::{FaceRect, Shelf, StepKind};
+use stackpick_schemas::{BoxSpec, FaceRect, Shelf, StepKind};
 
 use super::record::Topic;
 use crate::flow::state::RunState;
@@ -190,7 +190,8 @@ impl Viewer {
                 v.set_aside.clear();
                 v.moved.clear();
                 self.draw(*frame)?;
-                self.draw_wall(targets, &[], &[])?;
+                let faces = faces.clone();
+                self.draw_wall(&faces, targets, &[], &[])?;
             }
             Body::Classified { p_stable, .. } => {
                 self.log("classify/p_stable", &Scalars::single(*p_stable))?;
@@ -204,9 +205,10 @@ impl Viewer {
                     .filter(|s| s.kind == StepKind::SetAside)
                     .map(|s| s.box_id)
                     .collect();
-                let (targets, aside) = (v.targets.clone(), v.set_aside.clone());
+                let (faces, targets, aside) =
+                    (v.faces.clone(), v.targets.clone(), v.set_aside.clone());
                 self.draw(*frame)?;
-                self.draw_wall(&targets, &aside, &[])?;
+                self.draw_wall(&faces, &targets, &aside, &[])?;
                 let text = std::iter::once(format!(
                     "plan for order {} ({}): {}",
                     e.meta.order,
@@ -220,7 +222,7 @@ impl Viewer {
                 .join("\n");
                 self.log("plan", &TextLog::new(text))?;
             }
-            Body::RackSettled { .. } => self.draw_wall(&[], &[], &[])?,
+            Body::RackSettled { .. } => self.draw_wall(&[], &[], &[], &[])?,
             Body::RackStep {
                 box_id,
                 moved,
@@ -272,11 +274,11 @@ impl Viewer {
             self.frames.entry(f).or_default().moved = moved.to_vec();
             self.draw(f)?;
         }
-        let (targets, aside) = frame
+        let (faces, targets, aside) = frame
             .and_then(|f| self.frames.get(&f))
-            .map(|v| (v.targets.clone(), v.set_aside.clone()))
+            .map(|v| (v.faces.clone(), v.targets.clone(), v.set_aside.clone()))
             .unwrap_or_default();
-        self.draw_wall(&targets, &aside, moved)
+        self.draw_wall(&faces, &targets, &aside, moved)
     }
 
     /// The faces of `frame` drawn on its camera image (once both the camera and faces exist).
@@ -320,9 +322,41 @@ impl Viewer {
         self.log(FACES, &boxes)
     }
 
-    /// The twin's wall in 3-D (shelf coordinates, metres, y up).
-    fn draw_wall(&mut self, targets: &[u32], aside: &[u32], moved: &[u32]) -> Result<()> {
+    /// The twin's wall in 3-D (shelf coordinates, metres, y up). `targets` and `aside` are
+    /// ids of `faces` (the segmenter's numbering), drawn on the rack's box at each face (the
+    /// box the robot would find there); `moved` are the rack's ids.
+    fn draw_wall(
+        &mut self,
+        faces: &[FaceRect],
+        targets: &[u32],
+        aside: &[u32],
+        moved: &[u32],
+    ) -> Result<()> {
         let depth = self.shelf.map(|s| s.depth).unwrap_or(0.4) as f32;
+        let specs: Vec<BoxSpec> = self
+            .state
+            .boxes
+            .values()
+            .map(|b| BoxSpec {
+                id: b.id,
+                x: b.x,
+                y: b.y,
+                w: b.w,
+                h: b.h,
+                d: b.d,
+                mass: None,
+            })
+            .collect();
+        let on_rack = |ids: &[u32]| -> Vec<u32> {
+            ids.iter()
+                .filter_map(|id| {
+                    let f = faces.iter().find(|f| f.id == *id)?;
+                    stackpick_execute::plant::box_at_face(&specs, f)
+                })
+                .collect()
+        };
+        let (targets, aside) = (on_rack(targets), on_rack(aside));
+        let (targets, aside) = (targets.as_slice(), aside.as_slice());
         let (mut mins, mut sizes, mut colors, mut labels) = (vec![], vec![], vec![], vec![]);
         for f in self.state.boxes.values() {
             let d = if f.d > 0.0 { f.d as f32 } else { depth };

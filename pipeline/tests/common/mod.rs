@@ -1,5 +1,6 @@
 //! What the pipeline's integration tests share: the binary run from the repository root, and
-//! a small run config on generated wall 1 of seed 11.
+//! a small run config on generated wall 1 of seed 11, seen by the learned segmenter (the
+//! pipeline's default) at the 1280 × 720 it was trained for.
 #![allow(dead_code)]
 
 use std::collections::BTreeMap;
@@ -39,8 +40,26 @@ pub fn config(dir: &Path, orders: &str) -> PathBuf {
     fs::write(
         &p,
         format!(
-            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 640\nheight = 360\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
+            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 1280\nheight = 720\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
             dir.join("run.mcap").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+/// [`config`] with a camera that holds still: every frame of the same rack is the same
+/// picture. A retry after a crash shoots a new frame; with the default jitter (±1 cm, ±0.2°)
+/// the learned segmenter's faces move by a pixel or so and its plan may differ, which a
+/// retry is entitled to (it decides afresh) but which would hide what a crash test checks.
+pub fn config_still(dir: &Path, orders: &str) -> PathBuf {
+    let p = config(dir, orders);
+    let text = fs::read_to_string(&p).unwrap();
+    fs::write(
+        &p,
+        text.replace(
+            "height = 720\n",
+            "height = 720\njitter_m = 0.0\njitter_rad = 0.0\n",
         ),
     )
     .unwrap();

@@ -4,7 +4,42 @@ use stackpick_schemas::events::{Body, FrameSource, Order, StageId};
 use stackpick_schemas::msg::Shot;
 use stackpick_stage::{Ctx, Stage, StageError};
 
-use crate::{CameraConfig, Frame, camera_for, render};
+use crate::{Camera, CameraConfig, Frame, camera_for, render};
+use stackpick_schemas::BoxSpec;
+
+/// `order` with its target ids replaced by the pixels where `cam` shows the centre of each
+/// target's front face (pixels it already names kept).
+pub fn point_at_targets(
+    order: &Order,
+    boxes: &[BoxSpec],
+    cam: &Camera,
+    frame: u64,
+) -> Result<Order, StageError> {
+    let mut pointed = order.clone();
+    pointed.targets.clear();
+    for &t in &order.targets {
+        let b = boxes.iter().find(|b| b.id == t).ok_or_else(|| {
+            StageError::new(format!(
+                "order {}: target box {t} is not on the shelf",
+                order.id
+            ))
+        })?;
+        let at = cam
+            .project([b.x + b.w / 2.0, b.y + b.h / 2.0, 0.0])
+            .filter(|&(u, v)| {
+                (0.0..f64::from(cam.width)).contains(&u)
+                    && (0.0..f64::from(cam.height)).contains(&v)
+            })
+            .ok_or_else(|| {
+                StageError::new(format!(
+                    "order {}: target box {t} is outside frame {frame}",
+                    order.id
+                ))
+            })?;
+        pointed.pixels.push([at.0 as u32, at.1 as u32]);
+    }
+    Ok(pointed)
+}
 
 /// A frame taken for an order.
 #[derive(Debug, Clone)]
@@ -16,8 +51,15 @@ pub struct Captured {
 
 /// Where the capture node's pictures come from.
 pub enum Pictures {
-    /// The simulated camera drawing the rack's boxes of each shot.
-    Sim { camera: CameraConfig, seed: u64 },
+    /// The simulated camera drawing the rack's boxes of each shot. With `point_targets`, the
+    /// order's target ids become the pixels where the frame shows them (the warehouse system
+    /// pointing at the box, as the paper's operator does): a segmenter that sees pixels
+    /// numbers the faces its own way and cannot know the rack's ids.
+    Sim {
+        camera: CameraConfig,
+        seed: u64,
+        point_targets: bool,
+    },
     /// Frames loaded from a folder or a recording; a shot names one by its index.
     Loaded {
         source: FrameSource,
@@ -36,8 +78,13 @@ impl Stage for Capture {
     const ID: StageId = StageId::Capture;
 
     fn process(&mut self, _ctx: &mut Ctx<'_>, shot: &Shot) -> Result<Captured, StageError> {
+        let mut order = shot.order.clone();
         let (source, frame) = match &self.pictures {
-            Pictures::Sim { camera, seed } => {
+            Pictures::Sim {
+                camera,
+                seed,
+                point_targets,
+            } => {
                 let view = shot.view.as_ref().ok_or_else(|| {
                     StageError::new(format!(
                         "shot {} of order {} shows no rack (the simulated camera needs one)",
@@ -46,6 +93,9 @@ impl Stage for Capture {
                 })?;
                 let cam = camera_for(&view.shelf, camera, *seed, shot.frame);
                 let (image, ids) = render(&view.shelf, &view.boxes, &cam, *seed);
+                if *point_targets {
+                    order = point_at_targets(&order, &view.boxes, &cam, shot.frame)?;
+                }
                 let frame = Frame {
                     seq: shot.frame,
                     image,
@@ -69,7 +119,7 @@ impl Stage for Capture {
             }
         };
         Ok(Captured {
-            order: shot.order.clone(),
+            order,
             source,
             frame,
         })
@@ -85,6 +135,43 @@ impl Stage for Capture {
             cam_pos: c.frame.camera.pos,
             yaw: c.frame.camera.yaw,
             pitch: c.frame.camera.pitch,
+            pointed: c.order.pixels.clone(),
         }]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_twin::{PhysicsConfig, generate_scene};
+
+    /// The pixel the rack points at for each target shows that target (the frame's own
+    /// instance ids say so); a box not on the shelf is refused, naming it.
+    #[test]
+    fn targets_are_pointed_at_where_the_frame_shows_them() {
+        for k in 0..3 {
+            let s = generate_scene(11, k, &[1, 2, 3, 4], &PhysicsConfig::default());
+            let cam = camera_for(&s.shelf, &CameraConfig::default(), 5, k);
+            let (_, ids) = render(&s.shelf, &s.boxes, &cam, 5);
+            let order = Order {
+                id: 1,
+                targets: s.boxes.iter().map(|b| b.id).collect(),
+                pixels: vec![],
+            };
+            let p = point_at_targets(&order, &s.boxes, &cam, k).unwrap();
+            assert!(p.targets.is_empty());
+            assert_eq!(p.pixels.len(), s.boxes.len());
+            for (b, [u, v]) in s.boxes.iter().zip(&p.pixels) {
+                let seen = ids[(v * cam.width + u) as usize];
+                assert_eq!(u32::from(seen), b.id + 1, "{}: box {}", s.id, b.id);
+            }
+            let missing = Order {
+                id: 2,
+                targets: vec![999],
+                pixels: vec![],
+            };
+            let e = point_at_targets(&missing, &s.boxes, &cam, k).unwrap_err();
+            assert!(e.message.contains("999") && e.message.contains("not on the shelf"));
+        }
     }
 }

@@ -34,6 +34,11 @@ pub enum ExecuteError {
     },
     #[error("the robot could not take box {0}: it is not on the shelf")]
     NoSuchBox(u32),
+    #[error(
+        "the robot did not pick face {face}: the gripper's scanner read box {}, which is not one of the order's targets",
+        found.map_or_else(|| "?".to_owned(), |b| b.to_string())
+    )]
+    WrongBox { face: u32, found: Option<u32> },
     #[error("robot: {0}")]
     Robot(String),
 }

@@ -10,6 +10,7 @@ use std::time::Duration;
 use stackpick_capture::SimRack;
 use stackpick_schemas::events::{AckStatus, Body, BoxState, Order, StageId};
 use stackpick_schemas::msg::{RobotCommand, RobotReply, Shot, View};
+use stackpick_schemas::{BoxSpec, FaceRect, StepKind};
 use stackpick_stage::{Ctx, Stage, StageError};
 
 use crate::Motion;
@@ -32,6 +33,9 @@ pub struct Plant {
     latest_frame: u64,
     /// Boxes pulled out, in order.
     pulled: Vec<u32>,
+    /// The rack's ids of the targets of the order under way (what the gripper's scanner
+    /// checks a pick against; empty when the order named its boxes by pixel only).
+    targets: Vec<u32>,
 }
 
 impl Plant {
@@ -42,6 +46,7 @@ impl Plant {
             current: None,
             latest_frame: 0,
             pulled: vec![],
+            targets: vec![],
         }
     }
 
@@ -54,6 +59,7 @@ impl Plant {
     /// now (with no rack, the source's frame `frame`).
     pub fn shot(&mut self, order: &Order, frame: u64) -> Shot {
         self.latest_frame = frame;
+        self.targets.clone_from(&order.targets);
         Shot {
             order: order.clone(),
             frame,
@@ -75,6 +81,16 @@ impl Plant {
     }
 }
 
+/// The box the robot finds at a commanded face: the one whose front face, where it is now,
+/// holds the face's centre (where the gripper goes); None if that point shows no box.
+pub fn box_at_face(boxes: &[BoxSpec], face: &FaceRect) -> Option<u32> {
+    let (cx, cy) = (face.x + face.w / 2.0, face.y + face.h / 2.0);
+    boxes
+        .iter()
+        .find(|b| (b.x..b.x + b.w).contains(&cx) && (b.y..b.y + b.h).contains(&cy))
+        .map(|b| b.id)
+}
+
 impl Stage for Plant {
     type In = RobotCommand;
     type Out = PlantStep;
@@ -84,6 +100,7 @@ impl Stage for Plant {
         let mut reply = RobotReply {
             command: *c,
             status: AckStatus::Done,
+            pulled: None,
             moved: vec![],
             latest_frame: self.latest_frame,
         };
@@ -93,18 +110,38 @@ impl Stage for Plant {
         } else if c.frame < self.latest_frame {
             reply.status = AckStatus::Stale;
         } else if let Some(rack) = self.rack.as_mut() {
-            match rack.remove(c.box_id) {
-                Some(o) => reply.moved = o.moved,
+            // The robot goes where the face was seen; without a face, to the box of that id.
+            let found = match &c.face {
+                Some(f) => box_at_face(&rack.current_boxes(), f),
+                None => Some(c.box_id),
+            };
+            reply.pulled = found;
+            match found {
+                Some(id)
+                    if c.kind == StepKind::Pick
+                        && !self.targets.is_empty()
+                        && !self.targets.contains(&id) =>
+                {
+                    reply.status = AckStatus::WrongBox;
+                }
+                Some(id) => match rack.remove(id) {
+                    Some(o) => reply.moved = o.moved,
+                    None => reply.status = AckStatus::NoSuchBox,
+                },
                 None => reply.status = AckStatus::NoSuchBox,
             }
+        } else {
+            reply.pulled = Some(c.box_id);
         }
         if reply.status == AckStatus::Done {
-            self.pulled.push(c.box_id);
+            let id = reply.pulled.unwrap_or(c.box_id);
+            self.pulled.push(id);
             tracing::debug!(
                 target: "stackpick::robot",
                 order = ctx.order,
                 attempt = ctx.attempt,
-                box_id = c.box_id,
+                face = c.box_id,
+                box_id = id,
                 "motion started"
             );
         }
@@ -118,7 +155,8 @@ impl Stage for Plant {
         let r = &s.reply;
         vec![Body::RackStep {
             kind: r.command.kind,
-            box_id: r.command.box_id,
+            box_id: r.pulled.unwrap_or(r.command.box_id),
+            face: r.command.face.map(|_| r.command.box_id),
             moved: r.moved.clone(),
             accepted: r.status == AckStatus::Done,
             status: Some(r.status),
@@ -133,5 +171,85 @@ impl Stage for Plant {
         } else {
             Duration::ZERO
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_capture::CameraConfig;
+    use stackpick_schemas::msg::RobotCommand;
+
+    /// Box 0 and box 1 side by side on the floor (40 × 30 cm, 10 cm apart), box 2 on box 0.
+    fn rack() -> SimRack {
+        let scene: stackpick_schemas::Scene = serde_json::from_str(
+            r#"{"format":"stackpick.scene/1","id":"three","shelf":{"width":2.6,"height":2.2,"depth":0.6},
+            "boxes":[{"id":0,"x":0.2,"y":0.0,"w":0.4,"h":0.3,"d":0.4},
+                     {"id":1,"x":0.7,"y":0.0,"w":0.4,"h":0.3,"d":0.4},
+                     {"id":2,"x":0.2,"y":0.3,"w":0.4,"h":0.3,"d":0.4}]}"#,
+        )
+        .unwrap();
+        SimRack::new(&scene, CameraConfig::default(), 5)
+    }
+
+    fn face(id: u32, x: f64, y: f64, w: f64, h: f64) -> Option<FaceRect> {
+        Some(FaceRect { id, x, y, w, h })
+    }
+
+    fn step(plant: &mut Plant, kind: StepKind, id: u32, f: Option<FaceRect>) -> RobotReply {
+        let mut ctx = Ctx {
+            order: 1,
+            attempt: 1,
+            robot: None,
+        };
+        let c = RobotCommand {
+            frame: 0,
+            kind,
+            box_id: id,
+            face: f,
+        };
+        plant.process(&mut ctx, &c).unwrap().reply
+    }
+
+    /// The robot goes where the face was seen: a face numbered 7 by a segmenter, 2 cm off
+    /// box 2, pulls box 2 (its centre is on box 2); a face over the gap between boxes 0 and
+    /// 1 finds nothing; a pick of a box that is not the order's target is refused by the
+    /// scanner and nothing is pulled; the target by its face is picked.
+    #[test]
+    fn a_commanded_face_is_resolved_to_the_box_at_its_centre() {
+        let mut plant = Plant::new(Some(rack()), Motion::instant());
+        plant.begin(1, 1);
+        let order = Order {
+            id: 1,
+            targets: vec![1],
+            pixels: vec![],
+        };
+        plant.shot(&order, 0);
+        let r = step(
+            &mut plant,
+            StepKind::SetAside,
+            7,
+            face(7, 0.22, 0.31, 0.4, 0.28),
+        );
+        assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(2)));
+        let r = step(
+            &mut plant,
+            StepKind::SetAside,
+            3,
+            face(3, 0.55, 0.05, 0.2, 0.2),
+        );
+        assert_eq!((r.status, r.pulled), (AckStatus::NoSuchBox, None));
+        let r = step(&mut plant, StepKind::Pick, 0, face(0, 0.2, 0.0, 0.4, 0.3));
+        assert_eq!((r.status, r.pulled), (AckStatus::WrongBox, Some(0)));
+        assert!(
+            plant.rack.as_ref().unwrap().box_ids().contains(&0),
+            "box 0 is still on the shelf"
+        );
+        let r = step(&mut plant, StepKind::Pick, 5, face(5, 0.71, 0.0, 0.38, 0.3));
+        assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(1)));
+        assert_eq!(plant.pulled(), &[2, 1]);
+        // Without a face (an oracle's plan names the rack's ids), the id itself.
+        let r = step(&mut plant, StepKind::SetAside, 0, None);
+        assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(0)));
     }
 }

@@ -1,9 +1,9 @@
 //! The execute node: a plan in, what its steps did out; the robot is the plant, reached
 //! through [`Ctx::robot`].
 
-use stackpick_schemas::StepKind;
 use stackpick_schemas::events::{AckStatus, Body, StageId, StepResult};
 use stackpick_schemas::msg::{PlanMade, RobotCommand};
+use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
 
 use crate::{ExecuteError, Executed, Robot, StepDone, execute};
@@ -11,11 +11,13 @@ use crate::{ExecuteError, Executed, Robot, StepDone, execute};
 /// The execute stage.
 pub struct Execute;
 
-/// A [`Robot`] over the link to the plant, for steps of a plan made from frame `frame`.
+/// A [`Robot`] over the link to the plant, for steps of a plan made from frame `frame`,
+/// whose faces are `faces`.
 struct Linked<'a> {
     link: &'a mut dyn RobotLink,
     order: u64,
     frame: u64,
+    faces: &'a [FaceRect],
 }
 
 impl Linked<'_> {
@@ -26,6 +28,7 @@ impl Linked<'_> {
                 frame: self.frame,
                 kind,
                 box_id,
+                face: self.faces.iter().find(|f| f.id == box_id).copied(),
             })
             .map_err(|e| ExecuteError::Robot(e.message))?;
         match r.status {
@@ -40,6 +43,10 @@ impl Linked<'_> {
                  retry is under way",
                 self.order
             ))),
+            AckStatus::WrongBox => Err(ExecuteError::WrongBox {
+                face: box_id,
+                found: r.pulled,
+            }),
             AckStatus::Stale => Err(ExecuteError::Stale {
                 order: self.order,
                 plan_frame: self.frame,
@@ -73,6 +80,7 @@ impl Stage for Execute {
             link,
             order,
             frame: p.frame,
+            faces: &p.faces,
         };
         execute(&mut robot, order, &p.plan).map_err(|e| StageError::new(e.to_string()))
     }

@@ -37,6 +37,7 @@ impl Stage for Plan {
         Ok(PlanMade {
             frame: c.frame,
             plan,
+            faces: c.faces.clone(),
         })
     }
 

@@ -113,6 +113,104 @@ pub fn groups_of_maps(cells: &[u8], (mw, mh): (u32, u32), min_cells: usize) -> V
     groups
 }
 
+impl Group {
+    /// Share of its cell box that its cells fill (1 for a rectangle).
+    pub fn fill(&self) -> f64 {
+        let area = (self.c1 - self.c0 + 1) * (self.r1 - self.r0 + 1);
+        self.cells.len() as f64 / f64::from(area)
+    }
+
+    fn of_cells(cells: Vec<usize>, mw: u32) -> Self {
+        let mut g = Group {
+            c0: u32::MAX,
+            r0: u32::MAX,
+            c1: 0,
+            r1: 0,
+            cells,
+        };
+        for &k in &g.cells {
+            let (i, j) = (k as u32 % mw, k as u32 / mw);
+            (g.c0, g.r0, g.c1, g.r1) = (g.c0.min(i), g.r0.min(j), g.c1.max(i), g.r1.max(j));
+        }
+        g
+    }
+}
+
+/// Groups cut into rectangles: front faces are rectangles, so a group that fills less than
+/// `min_fill` of its cell box (an L where a box and the one on it merged across a faint seam)
+/// is cut along the row or column that makes its parts fill their boxes best, both parts at
+/// least `min_cells`, as long as a cut raises the fill by at least 0.1; the parts likewise.
+/// An L can be cut two ways into rectangles: of the cuts within 0.02 of the best fill, the one
+/// along which the network saw most seam (`seam`: P(seam) per cell) is taken. `min_fill` 0
+/// cuts nothing.
+pub fn split_groups(
+    groups: Vec<Group>,
+    mw: u32,
+    min_fill: f64,
+    min_cells: usize,
+    seam: &[f32],
+) -> Vec<Group> {
+    let mut out = Vec::new();
+    let mut todo: Vec<(Group, u32)> = groups.into_iter().map(|g| (g, 0)).collect();
+    while let Some((g, depth)) = todo.pop() {
+        match (g.fill() < min_fill && depth < 8)
+            .then(|| best_cut(&g, mw, min_cells, seam))
+            .flatten()
+        {
+            Some((a, b)) => {
+                todo.push((b, depth + 1));
+                todo.push((a, depth + 1));
+            }
+            None => out.push(g),
+        }
+    }
+    out
+}
+
+/// The cut of `g` (between two rows or two columns) whose parts fill their cell boxes best.
+fn best_cut(g: &Group, mw: u32, min_cells: usize, seam: &[f32]) -> Option<(Group, Group)> {
+    let at = |k: usize| (k as u32 % mw, k as u32 / mw);
+    // (fill, mean P(seam) on the two lines of cells beside the cut, rows?, cut)
+    let mut cuts: Vec<(f64, f64, bool, u32)> = Vec::new();
+    for (rows, lo, hi) in [(true, g.r0, g.r1), (false, g.c0, g.c1)] {
+        for cut in lo..hi {
+            let (mut a, mut b) = ([u32::MAX, u32::MAX, 0, 0, 0], [u32::MAX, u32::MAX, 0, 0, 0]);
+            let (mut on, mut n_on) = (0.0f64, 0u32);
+            for &k in &g.cells {
+                let (i, j) = at(k);
+                let line = if rows { j } else { i };
+                if line == cut || line == cut + 1 {
+                    on += f64::from(seam.get(k).copied().unwrap_or(0.0));
+                    n_on += 1;
+                }
+                let side = if rows { j <= cut } else { i <= cut };
+                let p = if side { &mut a } else { &mut b };
+                (p[0], p[1], p[2], p[3]) = (p[0].min(i), p[1].min(j), p[2].max(i), p[3].max(j));
+                p[4] += 1;
+            }
+            if (a[4] as usize) < min_cells || (b[4] as usize) < min_cells {
+                continue;
+            }
+            let area = |p: &[u32; 5]| f64::from((p[2] - p[0] + 1) * (p[3] - p[1] + 1));
+            let fill = g.cells.len() as f64 / (area(&a) + area(&b));
+            cuts.push((fill, on / f64::from(n_on.max(1)), rows, cut));
+        }
+    }
+    let top = cuts.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max);
+    if top < g.fill() + 0.1 {
+        return None;
+    }
+    let &(_, _, rows, cut) = cuts
+        .iter()
+        .filter(|c| c.0 >= top - 0.02)
+        .max_by(|x, y| x.1.total_cmp(&y.1))?;
+    let (a, b): (Vec<usize>, Vec<usize>) = g.cells.iter().partition(|&&k| {
+        let (i, j) = at(k);
+        if rows { j <= cut } else { i <= cut }
+    });
+    Some((Group::of_cells(a, mw), Group::of_cells(b, mw)))
+}
+
 /// A group's face on the shelf plane through `cam` (cells of `stride` frame pixels): its cell
 /// box grown by half a cell into the seam around it; None where the camera does not see the
 /// plane there.
@@ -163,6 +261,57 @@ mod tests {
     use crate::score::score_frame;
     use stackpick_capture::aisle::{Look, aisle_camera, render_aisle};
     use stackpick_twin::{PhysicsConfig, complement_faces, generate_scene, generate_skyline};
+
+    /// Hand-made: a box (rows 0–3, columns 0–9) and one on it (rows 4–9, columns 0–3) seen as
+    /// one L-shaped group come apart at the row where they meet (the network's faint seam is
+    /// there; cut at column 3 the parts would be rectangles too, so the seam decides); a
+    /// rectangle with a hole (a label) stays whole; with `min_fill` 0 nothing is cut.
+    #[test]
+    fn an_l_shaped_group_is_cut_into_its_two_rectangles() {
+        let mw = 12u32;
+        let mut cells = vec![BACKGROUND; (mw * 12) as usize];
+        for j in 0..10u32 {
+            for i in 0..10u32 {
+                if j < 4 || i < 4 {
+                    cells[(j * mw + i) as usize] = INTERIOR;
+                }
+            }
+        }
+        let groups = groups_of_maps(&cells, (mw, 12), 1);
+        assert_eq!(groups.len(), 1);
+        assert!((groups[0].fill() - 64.0 / 100.0).abs() < 1e-12);
+        let mut seam = vec![0.05f32; cells.len()];
+        for i in 0..4 {
+            seam[(3 * mw + i) as usize] = 0.4;
+            seam[(4 * mw + i) as usize] = 0.4;
+        }
+        let boxes_of = |seam: &[f32]| {
+            let mut parts = split_groups(groups.clone(), mw, 0.85, 4, seam);
+            parts.sort_by_key(|g| (g.r0, g.c0));
+            parts
+                .iter()
+                .map(|g| [g.c0, g.r0, g.c1, g.r1])
+                .collect::<Vec<[u32; 4]>>()
+        };
+        assert_eq!(boxes_of(&seam), vec![[0, 0, 9, 3], [0, 4, 3, 9]]);
+        // With the seam seen down column 3/4 instead, the other cut.
+        let mut seam = vec![0.05f32; cells.len()];
+        for j in 0..4 {
+            seam[(j * mw + 3) as usize] = 0.4;
+            seam[(j * mw + 4) as usize] = 0.4;
+        }
+        assert_eq!(boxes_of(&seam), vec![[0, 0, 3, 9], [4, 0, 9, 3]]);
+        assert_eq!(split_groups(groups, mw, 0.0, 4, &seam).len(), 1);
+        // A 10 × 10 face with a 4 × 3 label inside (fill 0.88, and a cut helps no part).
+        let mut cells = vec![INTERIOR; 100];
+        for j in 3..6 {
+            for i in 3..7 {
+                cells[j * 10 + i] = SEAM;
+            }
+        }
+        let groups = groups_of_maps(&cells, (10, 10), 1);
+        assert_eq!(split_groups(groups, 10, 0.95, 4, &[0.3; 100]).len(), 1);
+    }
 
     /// Hand-made: two faces side by side and one apart; the cells where they meet, or meet
     /// the background, are seams.

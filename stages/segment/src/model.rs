@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
 
-use crate::maps::{groups_of_maps, rect_of_group};
+use crate::maps::{groups_of_maps, rect_of_group, split_groups};
 use crate::net::{NetShape, classes_of_logits, input_of};
 use crate::refine::{RefineConfig, refine_face};
 
@@ -109,6 +109,9 @@ pub struct LearnedSegmenter {
     pub min_cells: usize,
     /// Added to the seam logit before the argmax (the card's `decode.seam_bias`, or 0).
     pub seam_bias: f32,
+    /// Groups filling less of their cell box are cut into rectangles
+    /// ([`crate::maps::split_groups`]; the card's `decode.min_fill`, or 0: none).
+    pub min_fill: f64,
 }
 
 impl LearnedSegmenter {
@@ -157,6 +160,7 @@ impl LearnedSegmenter {
             seam_bias: decode("seam_bias")
                 .and_then(|v| v.as_f64())
                 .map_or(0.0, |v| v as f32),
+            min_fill: decode("min_fill").and_then(|v| v.as_f64()).unwrap_or(0.0),
             card,
         })
     }
@@ -197,7 +201,15 @@ impl LearnedSegmenter {
         let n = (mw * mh) as usize;
         let stride = self.card.shape.cell_px();
         let mut out = Vec::new();
-        for g in groups_of_maps(&classes, (mw, mh), self.min_cells) {
+        let groups = groups_of_maps(&classes, (mw, mh), self.min_cells);
+        let p_seam: Vec<f32> = (0..n)
+            .map(|k| {
+                let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
+                let m = b.max(i).max(s);
+                (s - m).exp() / ((b - m).exp() + (i - m).exp() + (s - m).exp())
+            })
+            .collect();
+        for g in split_groups(groups, mw, self.min_fill, self.min_cells, &p_seam) {
             let Some(seed) = rect_of_group(&g, stride, cam) else {
                 continue;
             };

@@ -35,6 +35,45 @@ pub struct FrameScore {
     pub matched: usize,
     /// Edge errors (m) of the matched pairs.
     pub edges: Vec<f64>,
+    /// Why each truth not matched was missed.
+    pub misses: Misses,
+}
+
+/// Why truths were missed: a found face over it that also covers another box's centre
+/// (`merged`), two or more found faces with their centres on it (`split`), a face over it but
+/// too far off (`off`), or nothing found on it (`none`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Misses {
+    pub merged: usize,
+    pub split: usize,
+    pub off: usize,
+    pub none: usize,
+}
+
+fn holds(r: &FaceRect, (x, y): (f64, f64)) -> bool {
+    (r.x..=r.x + r.w).contains(&x) && (r.y..=r.y + r.h).contains(&y)
+}
+
+fn centre(r: &FaceRect) -> (f64, f64) {
+    (r.x + r.w / 2.0, r.y + r.h / 2.0)
+}
+
+/// Why `truths[i]` was not found among `seen`.
+fn miss_of(truths: &[FaceRect], seen: &[FaceRect], i: usize, m: &mut Misses) {
+    let c = centre(&truths[i]);
+    let merged = seen
+        .iter()
+        .any(|s| holds(s, c) && truths.iter().filter(|t| holds(s, centre(t))).count() >= 2);
+    let split = seen.iter().filter(|s| holds(&truths[i], centre(s))).count() >= 2;
+    if merged {
+        m.merged += 1;
+    } else if split {
+        m.split += 1;
+    } else if seen.iter().any(|s| iou(s, &truths[i]) > 0.0) {
+        m.off += 1;
+    } else {
+        m.none += 1;
+    }
 }
 
 impl FrameScore {
@@ -70,6 +109,9 @@ pub fn score_frame(truths: &[FaceRect], seen: &[FaceRect], threshold: f64) -> Fr
         used_s[j] = true;
         out.matched += 1;
         out.edges.extend(edge_errors(&truths[i], &seen[j]));
+    }
+    for i in (0..truths.len()).filter(|&i| !used_t[i]) {
+        miss_of(truths, seen, i, &mut out.misses);
     }
     out
 }
@@ -113,5 +155,34 @@ mod tests {
         assert_eq!(s.edges.iter().filter(|e| **e > 1e-12).count(), 1);
         // At IoU 0.99 that face is not a match.
         assert_eq!(score_frame(&truths[..1], &seen[..1], 0.99).matched, 0);
+    }
+
+    /// Misses by kind, from geometry: one face over two side-by-side boxes is a merge of
+    /// both; a box seen as its two halves is a split; a box with nothing on it is `none`.
+    #[test]
+    fn misses_are_told_apart() {
+        let truths = [
+            r(0.0, 0.0, 0.2, 0.2),
+            r(0.2, 0.0, 0.2, 0.2),
+            r(0.0, 0.2, 0.42, 0.2),
+            r(1.0, 0.0, 0.2, 0.2),
+        ];
+        // (Each a little larger than half, so no IoU reaches 0.5.)
+        let seen = [
+            r(0.0, 0.0, 0.42, 0.2),
+            r(0.0, 0.2, 0.2, 0.2),
+            r(0.2, 0.2, 0.2, 0.2),
+        ];
+        let s = score_frame(&truths, &seen, 0.5);
+        assert_eq!(s.matched, 0);
+        assert_eq!(
+            s.misses,
+            Misses {
+                merged: 2,
+                split: 1,
+                off: 0,
+                none: 1
+            }
+        );
     }
 }
