@@ -264,17 +264,14 @@ fn bad_configs_name_the_file_and_the_field() {
     assert!(rec.exists());
 }
 
-#[test]
-fn frames_from_a_recording_or_a_folder_feed_the_stages() {
-    let tmp = tempfile::tempdir().unwrap();
-    // The frames of a golden recording, decided again (a dry run: no robot). Its orders name
-    // the box by the pixel the rack pointed at when the golden was made.
-    let golden: Vec<serde_json::Value> =
-        String::from_utf8(ok(&["state", "recordings/set-aside.mcap", "--events"]).stdout)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+/// A golden's pointed pixel (where its rack pointed at the target) and its plan's set-aside and
+/// picked face ids, read from the recording's events.
+fn golden_pixel_and_plan(rec: &str) -> (serde_json::Value, serde_json::Value, serde_json::Value) {
+    let golden: Vec<serde_json::Value> = String::from_utf8(ok(&["state", rec, "--events"]).stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     let body = |t: &str| {
         golden
             .iter()
@@ -283,7 +280,6 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
             .unwrap()
             .clone()
     };
-    let pointed = body("frame_captured")["pointed"][0].clone();
     let steps = body("planned")["plan"]["steps"].clone();
     let of = |kind: &str| -> serde_json::Value {
         steps
@@ -294,6 +290,19 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
             .map(|s| s["box"].clone())
             .collect()
     };
+    (
+        body("frame_captured")["pointed"][0].clone(),
+        of("set_aside"),
+        of("pick"),
+    )
+}
+
+#[test]
+fn frames_from_a_recording_or_a_folder_feed_the_stages() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The frames of a golden recording, decided again (a dry run: no robot). Its orders name
+    // the box by the pixel the rack pointed at when the golden was made.
+    let (pointed, set_aside, picked) = golden_pixel_and_plan("recordings/set-aside.mcap");
     let cfg = tmp.path().join("rec.toml");
     fs::write(
         &cfg,
@@ -326,8 +335,8 @@ fn frames_from_a_recording_or_a_folder_feed_the_stages() {
     assert!(f.contains("no more frames"), "{f}");
     // The golden's plan again, step for step (the segmenter's face ids: no rack to resolve
     // them in a dry run).
-    assert_eq!(v["orders"][0]["set_aside"], of("set_aside"), "{v}");
-    assert_eq!(v["orders"][0]["picked"], of("pick"), "{v}");
+    assert_eq!(v["orders"][0]["set_aside"], set_aside, "{v}");
+    assert_eq!(v["orders"][0]["picked"], picked, "{v}");
     let f = v["orders"][1]["failed"].as_str().unwrap();
     assert!(f.contains("no more frames"), "{f}");
     // PNG frames from a folder go to the learned segmenter (the default there): a blank frame

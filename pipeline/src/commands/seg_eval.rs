@@ -81,6 +81,9 @@ fn frame_of(look: &str, seed: u64, k: u64, width: u32, height: u32) -> Result<Ai
     }
 }
 
+/// Lower ends (cm) of the bins of a face's smaller side that recall is also reported in.
+const SIZE_BINS_CM: [f64; 4] = [0.0, 10.0, 20.0, 30.0];
+
 fn pct(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -126,8 +129,8 @@ fn on_cut(face: &FaceRect, cut: &[FaceRect]) -> bool {
         .any(|c| (c.x..=c.x + c.w).contains(&cx) && (c.y..=c.y + c.h).contains(&cy))
 }
 
-pub fn run(a: Args) -> Result<()> {
-    anyhow::ensure!(a.count > 0, "--count must be at least 1");
+/// The segmenter asked for, with the decode settings given on the command line.
+fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
     let mut segmenter = crate::flow::build::segmenter(&a.segmenter, a.segmenter_model.as_deref())?;
     if let stackpick_segment::Segmenter::Model(m) = &mut segmenter
         && (a.seam_bias.is_some() || a.min_cells.is_some() || a.min_fill.is_some())
@@ -137,6 +140,24 @@ pub fn run(a: Args) -> Result<()> {
         m.min_cells = a.min_cells.unwrap_or(m.min_cells);
         m.min_fill = a.min_fill.unwrap_or(m.min_fill);
     }
+    Ok(segmenter)
+}
+
+/// Adds each truth to its size bin (by its smaller side): (faces, found).
+fn tally_sizes(truths: &[FaceRect], found: &[bool], by_size: &mut [(usize, usize)]) {
+    for (b, f) in truths.iter().zip(found) {
+        let bin = SIZE_BINS_CM
+            .iter()
+            .rposition(|&lo| b.w.min(b.h) * 100.0 >= lo)
+            .unwrap_or(0);
+        by_size[bin].0 += 1;
+        by_size[bin].1 += usize::from(*f);
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    anyhow::ensure!(a.count > 0, "--count must be at least 1");
+    let segmenter = segmenter_of(&a)?;
     if let stackpick_segment::Segmenter::Model(m) = &segmenter {
         let trained = m
             .card
@@ -154,6 +175,8 @@ pub fn run(a: Args) -> Result<()> {
     let (mut s50, mut s90) = (Vec::new(), Vec::new());
     let (mut seam50, mut all50) = (Vec::new(), Vec::new());
     let (mut ms, mut cut) = (Vec::new(), 0usize);
+    // (faces, found at IoU 0.5) by the face's smaller side.
+    let mut by_size = [(0usize, 0usize); SIZE_BINS_CM.len()];
     for k in 0..a.count {
         let f = frame_of(&a.look, a.seed, k, a.width, a.height)?;
         let (t, c) = truths(&f);
@@ -180,7 +203,9 @@ pub fn run(a: Args) -> Result<()> {
             t.iter().partition(|b| seamless.contains(&b.id));
         let (seen_seam, seen_rest): (Vec<FaceRect>, Vec<FaceRect>) =
             seen.iter().partition(|x| on_cut(x, &t_seam));
-        s50.push(score_frame(&t_rest, &seen_rest, 0.5));
+        let sc = score_frame(&t_rest, &seen_rest, 0.5);
+        tally_sizes(&t_rest, &sc.found, &mut by_size);
+        s50.push(sc);
         s90.push(score_frame(&t_rest, &seen_rest, 0.9));
         seam50.push(score_frame(&t_seam, &seen_seam, 0.5));
         all50.push(score_frame(&t, &seen, 0.5));
@@ -215,6 +240,9 @@ pub fn run(a: Args) -> Result<()> {
         "all_faces": {"recall_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.truths)),
                       "precision_50": ratio(sum(&all50, |s| s.matched), sum(&all50, |s| s.seen)),
                       "frames_complete": all50.iter().filter(|s| s.complete()).count() as f64 / a.count as f64},
+        "recall_50_by_smaller_side_cm": SIZE_BINS_CM.iter().zip(&by_size).map(|(lo, (n, f))| {
+            json!({"from_cm": lo, "faces": n, "recall": ratio(*f as f64, *n as f64)})
+        }).collect::<Vec<_>>(),
         "misses_50": {"merged": s50.iter().map(|s| s.misses.merged).sum::<usize>(),
                       "split": s50.iter().map(|s| s.misses.split).sum::<usize>(),
                       "off": s50.iter().map(|s| s.misses.off).sum::<usize>(),

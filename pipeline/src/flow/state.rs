@@ -200,11 +200,7 @@ impl RunState {
             // faces', not the rack's); else the boxes its pixels showed.
             Body::Segmented {
                 targets, oracle, ..
-            } => {
-                if *oracle || s.targets.is_empty() {
-                    s.targets = targets.clone();
-                }
-            }
+            } if *oracle || s.targets.is_empty() => s.targets = targets.clone(),
             Body::Classified {
                 stable, p_stable, ..
             } => {

@@ -37,6 +37,8 @@ pub struct FrameScore {
     pub edges: Vec<f64>,
     /// Why each truth not matched was missed.
     pub misses: Misses,
+    /// Whether each truth (in the order given) was matched.
+    pub found: Vec<bool>,
 }
 
 /// Why truths were missed: a found face over it that also covers another box's centre
@@ -113,6 +115,7 @@ pub fn score_frame(truths: &[FaceRect], seen: &[FaceRect], threshold: f64) -> Fr
     for i in (0..truths.len()).filter(|&i| !used_t[i]) {
         miss_of(truths, seen, i, &mut out.misses);
     }
+    out.found = used_t;
     out
 }
 
@@ -175,6 +178,7 @@ mod tests {
         ];
         let s = score_frame(&truths, &seen, 0.5);
         assert_eq!(s.matched, 0);
+        assert_eq!(s.found, vec![false; 4]);
         assert_eq!(
             s.misses,
             Misses {
