@@ -121,6 +121,16 @@ pub struct Motion {
     pub rotation_deg: f64,
 }
 
+/// What a real box is that a scene does not say (and the decision side never sees): its mass,
+/// where its centre of mass lies (offset from the box's centre, metres, in the box's frame) and
+/// the friction of its faces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoxTruth {
+    pub mass_kg: f64,
+    pub com_offset_m: [f64; 3],
+    pub friction: f64,
+}
+
 /// The rapier world of one shelf with its boxes.
 pub struct Twin {
     world: PhysicsWorld,
@@ -142,6 +152,22 @@ impl Twin {
     /// As [`Twin::new`], with the boxes for which `fixed(id)` holds made immovable (the rest
     /// of a wall that a check does not need to simulate). Fixed boxes report no motion.
     pub fn with_fixed(scene: &Scene, cfg: &PhysicsConfig, fixed: impl Fn(u32) -> bool) -> Self {
+        Self::build(scene, cfg, &fixed, &HashMap::new())
+    }
+
+    /// As [`Twin::new`], each box in `truth` with its own mass, centre of mass and friction
+    /// (a contact's friction is the mean of its two faces'; the floor and uprights keep the
+    /// scene's). Boxes not in `truth` are as the scene says.
+    pub fn with_truth(scene: &Scene, cfg: &PhysicsConfig, truth: &HashMap<u32, BoxTruth>) -> Self {
+        Self::build(scene, cfg, &|_| false, truth)
+    }
+
+    fn build(
+        scene: &Scene,
+        cfg: &PhysicsConfig,
+        fixed: &dyn Fn(u32) -> bool,
+        truth: &HashMap<u32, BoxTruth>,
+    ) -> Self {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, -(cfg.gravity_m_s2 as f32), 0.0);
         world.integration_parameters.dt = cfg.dt as f32;
@@ -201,6 +227,26 @@ impl Twin {
                 (b.y + b.h / 2.0) as f32,
                 (b.d / 2.0) as f32,
             );
+            let half = Vector::new((b.w / 2.0) as f32, (b.h / 2.0) as f32, (b.d / 2.0) as f32);
+            let shape = ColliderBuilder::cuboid(half.x, half.y, half.z).restitution(0.0);
+            let shape = match truth.get(&b.id) {
+                Some(t) => {
+                    let m = t.mass_kg as f32;
+                    // A solid box's inertia about its centre of mass (the offset moves the
+                    // centre; the spread of mass is kept).
+                    let sq = half * half * 4.0;
+                    let inertia = Vector::new(sq.y + sq.z, sq.x + sq.z, sq.x + sq.y) * (m / 12.0);
+                    let com = Vector::new(
+                        t.com_offset_m[0] as f32,
+                        t.com_offset_m[1] as f32,
+                        t.com_offset_m[2] as f32,
+                    );
+                    shape
+                        .mass_properties(MassProperties::new(com, m, inertia))
+                        .friction(t.friction as f32)
+                }
+                None => shape.mass(box_mass(b) as f32).friction(mu),
+            };
             let (handle, collider) = world.insert(
                 if fixed(b.id) {
                     RigidBodyBuilder::fixed()
@@ -209,10 +255,7 @@ impl Twin {
                 }
                 .translation(centre)
                 .can_sleep(false),
-                ColliderBuilder::cuboid((b.w / 2.0) as f32, (b.h / 2.0) as f32, (b.d / 2.0) as f32)
-                    .mass(box_mass(b) as f32)
-                    .friction(mu)
-                    .restitution(0.0),
+                shape,
             );
             colliders.insert(collider, Support::Box(b.id));
             index.insert(b.id, bodies.len());
@@ -258,6 +301,42 @@ impl Twin {
             .enumerate()
             .map(|(i, (id, _))| (*id, i))
             .collect();
+    }
+
+    /// A robot pulls box `id` out towards the aisle (−z) at `speed_m_s`, as a kinematic motion
+    /// (so friction drags what rests on it or leans on it), stepping the world until the box's
+    /// back face is `clear_m` in front of the front plane; then the box leaves the world.
+    /// Returns the seconds the pull took, or None for an unknown id (or a speed that is not
+    /// positive).
+    pub fn pull(&mut self, id: u32, speed_m_s: f64, clear_m: f64) -> Option<f64> {
+        let &i = self.index.get(&id)?;
+        if speed_m_s <= 0.0 || !speed_m_s.is_finite() {
+            return None;
+        }
+        let (_, handle) = self.bodies[i];
+        let half_d = {
+            let c = self.world.bodies[handle].colliders()[0];
+            self.world.colliders[c]
+                .shape()
+                .as_cuboid()
+                .map_or(0.0, |q| f64::from(q.half_extents.z))
+        };
+        self.world.bodies[handle].set_body_type(RigidBodyType::KinematicPositionBased, true);
+        let step = (speed_m_s * self.cfg.dt) as f32;
+        let mut t = 0.0;
+        loop {
+            let body = &mut self.world.bodies[handle];
+            let at = body.translation();
+            if f64::from(at.z) + half_d < -clear_m {
+                break;
+            }
+            body.set_next_kinematic_translation(at - Vector::new(0.0, 0.0, step));
+            self.world.step();
+            self.steps_done += 1;
+            t += self.cfg.dt;
+        }
+        self.remove(&[id]);
+        Some(t)
     }
 
     /// The load-bearing contacts of the last step: `(upper, lower, impulse)` for every pair of

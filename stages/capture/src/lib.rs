@@ -166,10 +166,75 @@ impl Default for CameraConfig {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RemovalOutcome {
     pub removed: u32,
-    /// Boxes still on the shelf that moved beyond the label thresholds (a collapse).
+    /// Boxes that moved beyond the label thresholds (a collapse), those that left the shelf
+    /// with them included.
     pub moved: Vec<u32>,
+    /// Boxes that left the shelf during the step (dragged out past the front plane, or fallen
+    /// below its floor): gone from the rack.
+    pub fallen: Vec<u32>,
     pub max_displacement_m: f64,
 }
+
+/// How the simulated rack's boxes differ from what the twin (and the scene) assume.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variation {
+    /// As the scene says: uniform density, the centre of mass at the centre, one friction.
+    None,
+    /// What warehouses have, drawn per wall from the rack's seed and never shown to the stages:
+    /// density 40–400 kg/m³ (log-uniform: light and heavy boxes of one size), the centre of
+    /// mass up to ±15 % of each side off the centre, friction 0.35–0.7 per box.
+    Warehouse,
+}
+
+/// The hidden truth of `scene`'s boxes under `variation` (empty for `None`), from `seed`.
+pub fn draw_truth(
+    scene: &Scene,
+    variation: Variation,
+    seed: u64,
+) -> std::collections::HashMap<u32, stackpick_twin::BoxTruth> {
+    if variation == Variation::None {
+        return Default::default();
+    }
+    scene
+        .boxes
+        .iter()
+        .map(|b| {
+            let mut r = Pcg64Mcg::seed_from_u64(mix_seed(seed ^ 0x7a0e, u64::from(b.id)));
+            let density = (r.random_range(40f64.ln()..400f64.ln())).exp();
+            let off = |r: &mut Pcg64Mcg, side: f64| side * r.random_range(-0.15..=0.15);
+            let com_offset_m = [off(&mut r, b.w), off(&mut r, b.h), off(&mut r, b.d)];
+            let truth = stackpick_twin::BoxTruth {
+                mass_kg: density * b.w * b.h * b.d,
+                com_offset_m,
+                friction: r.random_range(0.35..=0.7),
+            };
+            (b.id, truth)
+        })
+        .collect()
+}
+
+/// How the simulated rack is built and how its robot takes boxes out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RackSettings {
+    pub variation: Variation,
+    /// Speed (m/s) the robot pulls a box towards the aisle; 0: the box vanishes at once (the
+    /// label protocol's removal).
+    pub pull_m_s: f64,
+}
+
+impl Default for RackSettings {
+    /// The label protocol's world: no variation, boxes vanish.
+    fn default() -> Self {
+        Self {
+            variation: Variation::None,
+            pull_m_s: 0.0,
+        }
+    }
+}
+
+/// How far in front of the front plane a pulled box's back face must be before it is gone
+/// from the shelf (m).
+const PULL_CLEAR_M: f64 = 0.02;
 
 /// The simulated rack: ground-truth physics and a camera.
 pub struct SimRack {
@@ -180,13 +245,26 @@ pub struct SimRack {
     camera: CameraConfig,
     seed: u64,
     frames: u64,
+    settings: RackSettings,
 }
 
 impl SimRack {
-    /// A rack holding `scene`'s wall (its targets are ignored), settled.
+    /// A rack holding `scene`'s wall (its targets are ignored), settled; boxes as the scene
+    /// says, removed by vanishing.
     pub fn new(scene: &Scene, camera: CameraConfig, seed: u64) -> Self {
+        Self::with_settings(scene, camera, seed, RackSettings::default())
+    }
+
+    /// As [`SimRack::new`], its boxes' hidden truth drawn from `seed` under `settings`.
+    pub fn with_settings(
+        scene: &Scene,
+        camera: CameraConfig,
+        seed: u64,
+        settings: RackSettings,
+    ) -> Self {
         let physics = PhysicsConfig::execution();
-        let mut twin = Twin::new(scene, &physics);
+        let truth = draw_truth(scene, settings.variation, seed);
+        let mut twin = Twin::with_truth(scene, &physics, &truth);
         let spawn = twin.poses();
         twin.simulate(physics.settle_s);
         Self {
@@ -197,7 +275,13 @@ impl SimRack {
             camera,
             seed,
             frames: 0,
+            settings,
         }
+    }
+
+    /// How the rack was built.
+    pub fn settings(&self) -> RackSettings {
+        self.settings
     }
 
     /// The ground truth (tests and the bench only; the decision side never sees it).
@@ -254,9 +338,22 @@ impl SimRack {
             return None;
         }
         let before = self.twin.poses();
-        self.twin.remove(&[id]);
+        if self.settings.pull_m_s > 0.0 {
+            self.twin.pull(id, self.settings.pull_m_s, PULL_CLEAR_M);
+        } else {
+            self.twin.remove(&[id]);
+        }
         self.twin.simulate(self.physics.simulate_s);
+        // Off the shelf: more than half in front of the front plane, or below its floor.
+        let fallen: Vec<u32> = self
+            .twin
+            .poses()
+            .into_iter()
+            .filter(|(_, p)| p.centre[2] < 0.0 || p.centre[1] < 0.0)
+            .map(|(id, _)| id)
+            .collect();
         let now = self.twin.poses();
+        self.twin.remove(&fallen);
         let mut moved = Vec::new();
         let mut max_d: f64 = 0.0;
         for (bid, p) in &now {
@@ -273,6 +370,7 @@ impl SimRack {
         Some(RemovalOutcome {
             removed: id,
             moved,
+            fallen,
             max_displacement_m: max_d,
         })
     }
