@@ -244,6 +244,17 @@ fn bad_configs_name_the_file_and_the_field() {
     let err =
         String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
     assert!(err.contains("noise_m"), "{err}");
+    write("[rack]\nseed = 11\nvariation = \"wobbly\"\n");
+    let err =
+        String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
+    assert!(
+        err.contains("rack.toml") && err.contains("[rack] variation") && err.contains("wobbly"),
+        "{err}"
+    );
+    write("[rack]\nseed = 11\n[robot]\npull_m_s = -1.0\n");
+    let err =
+        String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();
+    assert!(err.contains("[robot] pull_m_s"), "{err}");
     write("[rack]\nseed = 11\n[[orders]]\nid = 5\n");
     let err =
         String::from_utf8_lossy(&run(&["run", "--config", p.to_str().unwrap()]).stderr).to_string();

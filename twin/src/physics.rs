@@ -305,10 +305,11 @@ impl Twin {
 
     /// A robot pulls box `id` out towards the aisle (−z) at `speed_m_s`, as a kinematic motion
     /// (so friction drags what rests on it or leans on it), stepping the world until the box's
-    /// back face is `clear_m` in front of the front plane; then the box leaves the world.
-    /// Returns the seconds the pull took, or None for an unknown id (or a speed that is not
-    /// positive).
-    pub fn pull(&mut self, id: u32, speed_m_s: f64, clear_m: f64) -> Option<f64> {
+    /// back face is `clear_m` in front of the front plane; then the box leaves the world. It
+    /// first lifts the box by `lift_m` (at the same speed), as a picking robot does so as not
+    /// to drag the box it stands on. Returns the seconds the pull took, or None for an unknown
+    /// id (or a speed that is not positive).
+    pub fn pull(&mut self, id: u32, speed_m_s: f64, clear_m: f64, lift_m: f64) -> Option<f64> {
         let &i = self.index.get(&id)?;
         if speed_m_s <= 0.0 || !speed_m_s.is_finite() {
             return None;
@@ -324,7 +325,23 @@ impl Twin {
         self.world.bodies[handle].set_body_type(RigidBodyType::KinematicPositionBased, true);
         let step = (speed_m_s * self.cfg.dt) as f32;
         let mut t = 0.0;
-        loop {
+        // Whole steps of the lift (the last one shorter), counted, so rounding cannot stall it.
+        let lift_steps = (lift_m.max(0.0) / (speed_m_s * self.cfg.dt)).ceil() as usize;
+        for k in 0..lift_steps {
+            let done = (k as f64 * speed_m_s * self.cfg.dt).min(lift_m);
+            let dy = ((speed_m_s * self.cfg.dt).min(lift_m - done)) as f32;
+            let body = &mut self.world.bodies[handle];
+            let at = body.translation();
+            body.set_next_kinematic_translation(at + Vector::new(0.0, dy, 0.0));
+            self.world.step();
+            self.steps_done += 1;
+            t += self.cfg.dt;
+        }
+        // At most the steps the distance takes, and a few more for rounding.
+        let start_z = f64::from(self.world.bodies[handle].translation().z);
+        let max_steps =
+            ((start_z + half_d + clear_m) / (speed_m_s * self.cfg.dt)).ceil() as usize + 4;
+        for _ in 0..max_steps {
             let body = &mut self.world.bodies[handle];
             let at = body.translation();
             if f64::from(at.z) + half_d < -clear_m {

@@ -107,9 +107,10 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
     pub fn new(bus: &'a T, nodes: N, s: &Setup, record: &Path) -> Result<Self> {
         let frames_source = s.cfg.rack.source != "sim";
         let scene = (!frames_source).then(|| s.cfg.scene()).transpose()?;
+        let settings = s.cfg.rack_settings()?;
         let rack = scene
             .as_ref()
-            .map(|sc| SimRack::new(sc, s.camera(), s.cfg.rack.camera_seed));
+            .map(|sc| SimRack::with_settings(sc, s.camera(), s.cfg.rack.camera_seed, settings));
         let plant = Node::new(
             Plant::new(rack, s.cfg.robot.motion()),
             bus,

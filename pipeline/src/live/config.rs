@@ -6,6 +6,7 @@
 //! index = 0
 //! # scene_file = "tests/scenes/handmade.jsonl"   # … or a scene from a file
 //! # scene_id = "pyramid-corner"
+//! variation = "none"           # or "warehouse": hidden mass, centre of mass, friction per box
 //! [camera]
 //! width = 1280
 //! height = 720
@@ -23,6 +24,7 @@
 //! pick_s = 10.0
 //! set_aside_s = 10.0
 //! speed = 1.0
+//! pull_m_s = 0.0               # > 0: boxes are pulled towards the aisle at this speed
 //! [record]
 //! path = "out/run.mcap"
 //! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
@@ -71,6 +73,16 @@ pub struct RobotConfig {
     pub set_aside_s: f64,
     #[serde(default = "default_speed")]
     pub speed: f64,
+    /// Speed (m/s) the simulated robot pulls a box towards the aisle (friction drags what
+    /// rests on it); 0: the box vanishes at once, as in the label protocol.
+    #[serde(default = "default_pull_m_s")]
+    pub pull_m_s: f64,
+}
+
+fn default_pull_m_s() -> f64 {
+    // Boxes vanish until the live twin that watches pulls is in (issue 13); 0.4 m/s pulls a
+    // 40 cm box out in about a second.
+    0.0
 }
 
 fn default_motion_s() -> f64 {
@@ -87,6 +99,7 @@ impl Default for RobotConfig {
             pick_s: default_motion_s(),
             set_aside_s: default_motion_s(),
             speed: default_speed(),
+            pull_m_s: default_pull_m_s(),
         }
     }
 }
@@ -123,6 +136,15 @@ pub struct RackConfig {
     pub source: String,
     #[serde(default)]
     pub path: Option<PathBuf>,
+    /// How the simulated rack's boxes differ from what the stages assume: `none` (the default
+    /// for now: as the scene says; the golden recordings) or `warehouse` (hidden mass, centre of
+    /// mass and friction per box, drawn from `camera_seed`).
+    #[serde(default = "default_variation")]
+    pub variation: String,
+}
+
+fn default_variation() -> String {
+    "none".into()
 }
 
 fn default_source() -> String {
@@ -307,6 +329,7 @@ impl RunConfig {
                 camera_seed: default_camera_seed(),
                 source: default_source(),
                 path: None,
+                variation: default_variation(),
             },
             camera: CameraSection::default(),
             stages: StagesConfig {
@@ -380,6 +403,19 @@ impl RunConfig {
         Ok(())
     }
 
+    /// The simulated rack's settings (`[rack] variation`, `[robot] pull_m_s`).
+    pub fn rack_settings(&self) -> Result<stackpick_capture::RackSettings> {
+        let variation = match self.rack.variation.as_str() {
+            "none" => stackpick_capture::Variation::None,
+            "warehouse" => stackpick_capture::Variation::Warehouse,
+            other => bail!("[rack] variation: {other:?} is not one of none, warehouse"),
+        };
+        Ok(stackpick_capture::RackSettings {
+            variation,
+            pull_m_s: self.robot.pull_m_s,
+        })
+    }
+
     pub fn check(&self) -> Result<()> {
         match self.rack.source.as_str() {
             "sim" | "dir" => {
@@ -422,6 +458,13 @@ impl RunConfig {
                 r.speed
             );
         }
+        if !(0.0..=5.0).contains(&r.pull_m_s) {
+            bail!(
+                "[robot] pull_m_s: {} m/s is outside [0, 5] (0: boxes vanish at once)",
+                r.pull_m_s
+            );
+        }
+        self.rack_settings()?;
         self.check_segmenter()?;
         for (i, o) in self.orders.iter().enumerate() {
             if o.targets.is_empty() && o.pixels.is_empty() {

@@ -77,18 +77,18 @@ fn a_pulled_box_drags_what_rests_on_it_out_towards_the_aisle() {
     );
 }
 
-/// The pull takes as long as the box's depth and the clearance at its speed: 0.42 m at
-/// 0.4 m/s is 1.05 s (to the step).
+/// The pull takes as long as the lift, the box's depth and the clearance at its speed:
+/// 0.005 + 0.42 m at 0.4 m/s is 1.0625 s (to the step).
 #[test]
 fn a_pull_lasts_its_distance_over_its_speed() {
     let s = scene(vec![b(0, 0.2, 0.0, 0.4, 0.3)]);
     let cfg = PhysicsConfig::execution();
     let mut twin = Twin::new(&s, &cfg);
     twin.simulate(0.5);
-    let t = twin.pull(0, 0.4, 0.02).unwrap();
-    assert!((t - 1.05).abs() <= 2.0 * cfg.dt, "{t} s");
+    let t = twin.pull(0, 0.4, 0.02, 0.005).unwrap();
+    assert!((t - 1.0625).abs() <= 2.0 * cfg.dt, "{t} s");
     assert!(twin.box_ids().is_empty());
-    assert!(twin.pull(0, 0.4, 0.02).is_none(), "already gone");
+    assert!(twin.pull(0, 0.4, 0.02, 0.005).is_none(), "already gone");
 }
 
 /// A box on a narrow pedestal whose right edge lies 3 cm right of the box's centre: with the
