@@ -557,7 +557,54 @@ pub fn execute_removals_judged(
     pinned: &[u32],
     counts: &MotionFilter<'_>,
 ) -> Execution {
-    let mut twin = Twin::with_fixed(scene, cfg, |id| pinned.contains(&id));
+    let twin = Twin::with_fixed(scene, cfg, |id| pinned.contains(&id));
+    execute_in(twin, order, cfg, counts, None)
+}
+
+/// How a robot takes a box out when it pulls rather than lifts it away: the speed towards the
+/// aisle (m/s), how far in front of the front plane the box's back face goes (m), and how far
+/// it is lifted first (m) — see [`Twin::pull`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pull {
+    pub speed_m_s: f64,
+    pub clear_m: f64,
+    pub lift_m: f64,
+}
+
+impl Pull {
+    /// A picking robot's pull at `speed_m_s`: lifted 5 mm first (off the box it stands on,
+    /// which a flat pull would drag and tip by friction), gone once its back face is 2 cm in
+    /// front of the front plane.
+    pub fn picking(speed_m_s: f64) -> Self {
+        Self {
+            speed_m_s,
+            clear_m: 0.02,
+            lift_m: 0.005,
+        }
+    }
+}
+
+/// [`execute_removals`] in a world that differs from the scene: the boxes of `truth` with
+/// their own mass, centre of mass and friction ([`Twin::with_truth`]), each removal a
+/// [`Pull`] when `pull` is given (what rests on a pulled box is carried by friction).
+pub fn execute_removals_in(
+    scene: &Scene,
+    order: &[u32],
+    cfg: &PhysicsConfig,
+    truth: &HashMap<u32, BoxTruth>,
+    pull: Option<Pull>,
+) -> Execution {
+    let twin = Twin::with_truth(scene, cfg, truth);
+    execute_in(twin, order, cfg, &|_, moved| moved, pull)
+}
+
+fn execute_in(
+    mut twin: Twin,
+    order: &[u32],
+    cfg: &PhysicsConfig,
+    counts: &MotionFilter<'_>,
+    pull: Option<Pull>,
+) -> Execution {
     let spawn = twin.poses();
     twin.simulate(cfg.settle_s);
     let (_, _, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
@@ -566,7 +613,12 @@ pub fn execute_removals_judged(
     let (mut collapsed_at, mut drifted_at) = (None, None);
     for (k, &id) in order.iter().enumerate() {
         let before = twin.poses();
-        twin.remove(&[id]);
+        match pull {
+            Some(p) => {
+                twin.pull(id, p.speed_m_s, p.clear_m, p.lift_m);
+            }
+            None => twin.remove(&[id]),
+        }
         twin.simulate(cfg.simulate_s);
         let (d1, r1, moved) = judge(&twin.motions_since(&before), cfg);
         let (d2, r2, crept) = judge(&twin.motions_since(&settled), cfg);

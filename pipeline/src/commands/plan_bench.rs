@@ -56,6 +56,15 @@ pub struct Args {
     #[command(flatten)]
     pub cycle: CycleTime,
     /// Write every structure's plans and executions (JSON Lines) here.
+    /// Execute the plans in a world that differs from the scene: `warehouse` (hidden mass,
+    /// centre of mass and friction per box, as the simulated rack's `[rack] variation`) or
+    /// `none`. The planners still assume the scene.
+    #[arg(long, default_value = "none")]
+    pub variation: String,
+    /// Execute each removal as a pull towards the aisle at this speed (m/s; 0: boxes vanish,
+    /// the label protocol's removal).
+    #[arg(long, default_value_t = 0.0)]
+    pub pull_m_s: f64,
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print the result as JSON on stdout.
@@ -195,7 +204,8 @@ pub fn run(a: Args) -> Result<()> {
     let perception =
         crate::perception::Perception::new(a.perception, a.noise, a.segmenter_model.as_deref())?;
     let (rows, unseen) = plan_all(&a, &planners, &perception, scenes)?;
-    let rows = execute_all(rows);
+    let world = ExecWorld::of(&a)?;
+    let rows = execute_all(rows, &world);
     let names: Vec<String> = planners.iter().map(|p| p.name().to_owned()).collect();
     let mut methods = serde_json::Map::new();
     for (m, name) in names.iter().enumerate() {
@@ -273,11 +283,44 @@ fn plan_all(
     Ok((rows, unseen))
 }
 
-/// Executes every plan in the ground truth, in parallel.
-fn execute_all(mut rows: Vec<Row>) -> Vec<Row> {
+/// The world plans are executed in.
+struct ExecWorld {
+    variation: stackpick_capture::Variation,
+    seed: u64,
+    pull: Option<stackpick_twin::Pull>,
+}
+
+impl ExecWorld {
+    fn of(a: &Args) -> Result<Self> {
+        let variation = match a.variation.as_str() {
+            "none" => stackpick_capture::Variation::None,
+            "warehouse" => stackpick_capture::Variation::Warehouse,
+            other => anyhow::bail!("--variation {other:?}: choose none or warehouse"),
+        };
+        anyhow::ensure!(
+            (0.0..=5.0).contains(&a.pull_m_s),
+            "--pull-m-s {}: outside [0, 5] m/s (0: boxes vanish)",
+            a.pull_m_s
+        );
+        Ok(Self {
+            variation,
+            seed: a.seed,
+            pull: (a.pull_m_s > 0.0).then(|| stackpick_twin::Pull::picking(a.pull_m_s)),
+        })
+    }
+}
+
+/// Executes every plan in the ground truth (with `world`'s hidden truth and pulls), in
+/// parallel.
+fn execute_all(mut rows: Vec<Row>, world: &ExecWorld) -> Vec<Row> {
     let cfg = PhysicsConfig::execution();
     let pb = progress(rows.len() as u64, "execute");
-    rows.par_iter_mut().for_each(|r| {
+    rows.par_iter_mut().enumerate().for_each(|(k, r)| {
+        let truth = stackpick_capture::draw_truth(
+            &r.scene,
+            world.variation,
+            stackpick_twin::generate::mix_seed(world.seed ^ 0x7a11, k as u64),
+        );
         r.executions = r
             .plans
             .iter()
@@ -287,7 +330,11 @@ fn execute_all(mut rows: Vec<Row>) -> Vec<Row> {
                     .into_iter()
                     .filter(|id| *id < crate::perception::PHANTOM_ID0)
                     .collect();
-                execute_removals(&r.scene, &order, &cfg)
+                if world.variation == stackpick_capture::Variation::None && world.pull.is_none() {
+                    execute_removals(&r.scene, &order, &cfg)
+                } else {
+                    stackpick_twin::execute_removals_in(&r.scene, &order, &cfg, &truth, world.pull)
+                }
             })
             .collect();
         pb.inc(1);
@@ -379,7 +426,7 @@ fn summary(
     json!({
         "structures": rows.len(),
         "seed": a.seed,
-        "noise_m": a.noise,
+        "noise_m": a.noise, "variation": a.variation, "pull_m_s": a.pull_m_s,
         "assessor": a.assessor,
         "members": if a.assessor == "ensemble" { json!(a.opts.members) } else { json!(null) },
         "targets": rows.iter().map(|r| r.scene.targets.len()).sum::<usize>(),

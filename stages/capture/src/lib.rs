@@ -232,13 +232,6 @@ impl Default for RackSettings {
     }
 }
 
-/// How far in front of the front plane a pulled box's back face must be before it is gone
-/// from the shelf (m).
-const PULL_CLEAR_M: f64 = 0.02;
-/// How far the robot lifts a box before pulling it (m): off the box it stands on, which a
-/// flat pull would drag (and tip) by friction.
-const PULL_LIFT_M: f64 = 0.005;
-
 /// The simulated rack: ground-truth physics and a camera.
 pub struct SimRack {
     scene: Scene,
@@ -342,8 +335,8 @@ impl SimRack {
         }
         let before = self.twin.poses();
         if self.settings.pull_m_s > 0.0 {
-            self.twin
-                .pull(id, self.settings.pull_m_s, PULL_CLEAR_M, PULL_LIFT_M);
+            let p = stackpick_twin::Pull::picking(self.settings.pull_m_s);
+            self.twin.pull(id, p.speed_m_s, p.clear_m, p.lift_m);
         } else {
             self.twin.remove(&[id]);
         }

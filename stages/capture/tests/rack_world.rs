@@ -155,3 +155,30 @@ fn the_warehouse_truth_is_seeded_and_in_its_ranges() {
     let heavy = densities.iter().filter(|d| **d > 200.0).count();
     assert!(light > 0 && heavy > 0, "{light} light, {heavy} heavy");
 }
+
+/// Plans executed in a world that differs: with no hidden truth and no pull the execution is
+/// the label protocol's own, step for step, on generated walls; pulling the box under another
+/// carries that one out (a collapse at that step), and a lone box pulled out moves nothing.
+#[test]
+fn executions_in_the_other_world_reduce_to_the_protocol_and_see_the_drag() {
+    use stackpick_twin::{Pull, execute_removals, execute_removals_in};
+    let cfg = PhysicsConfig::execution();
+    for k in 0..3 {
+        let s = generate_scene(11, k, &[1, 2, 3, 4], &PhysicsConfig::default());
+        let order: Vec<u32> = s.boxes.iter().rev().take(3).map(|b| b.id).collect();
+        let plain = execute_removals(&s, &order, &cfg);
+        let same = execute_removals_in(&s, &order, &cfg, &Default::default(), None);
+        assert_eq!(plain, same, "{}", s.id);
+    }
+    let s = scene(vec![
+        b(0, 0.2, 0.0, 0.4, 0.3),
+        b(1, 0.2, 0.3, 0.4, 0.3),
+        b(2, 1.2, 0.0, 0.4, 0.3),
+    ]);
+    let pull = Some(Pull::picking(0.4));
+    let lone = execute_removals_in(&s, &[2], &cfg, &Default::default(), pull);
+    assert_eq!(lone.collapsed_at, None, "{lone:?}");
+    let under = execute_removals_in(&s, &[0], &cfg, &Default::default(), pull);
+    assert_eq!(under.collapsed_at, Some(0), "{under:?}");
+    assert_eq!(under.steps[0].moved, vec![1]);
+}
