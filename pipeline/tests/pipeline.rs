@@ -629,3 +629,73 @@ fn folder_frames_run_with_the_calibrated_camera_of_the_config() {
         );
     }
 }
+
+/// People change the rack between orders (`[[disturb]]`): a box taken away is not there for
+/// the next order (it fails at capture, naming it), a shoved box is where the shove put it
+/// and a box put down is on the shelf, in the plant's log and in the fold of the recording;
+/// a disturbance giving two actions is refused naming it.
+#[test]
+fn disturbances_between_orders_change_the_rack_and_are_logged() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "[[orders]]\nid = 1\ntargets = [13]\n[[orders]]\nid = 2\ntargets = [12]\n\
+         [[disturb]]\nafter_order = 1\nbox = 12\nremove = true\n\
+         [[disturb]]\nafter_order = 1\nbox = 4\nshift = [0.04, 0.0]\n\
+         [[disturb]]\nafter_order = 1\nbox = 20\nadd = { x = 2.46, y = 1.394, w = 0.25, h = 0.2, d = 0.3 }\n",
+    );
+    let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
+    let f = v["orders"][1]["failed"].as_str().unwrap();
+    assert!(
+        f.starts_with("capture") && f.contains("12") && f.contains("not on the shelf"),
+        "{f}"
+    );
+    let rec = tmp.path().join("run.mcap");
+    let events: Vec<serde_json::Value> =
+        String::from_utf8(ok(&["state", rec.to_str().unwrap(), "--events"]).stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+    let disturbed: Vec<&serde_json::Value> = events
+        .iter()
+        .map(|e| &e["body"])
+        .filter(|b| b["type"] == "rack_disturbed")
+        .collect();
+    assert_eq!(disturbed.len(), 3);
+    assert!(disturbed.iter().all(|b| b["after_order"] == 1));
+    let settled = events
+        .iter()
+        .map(|e| &e["body"])
+        .find(|b| b["type"] == "rack_settled")
+        .unwrap();
+    let x_of = |boxes: &serde_json::Value, id: u64| {
+        boxes
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["id"] == id)
+            .map(|b| b["x"].as_f64().unwrap())
+    };
+    let s = json_of(&ok(&["state", rec.to_str().unwrap(), "--json"]));
+    let before = x_of(&settled["boxes"], 4).unwrap();
+    let after = x_of(&s["boxes"], 4).unwrap();
+    assert!(
+        (after - before - 0.04).abs() < 0.01,
+        "box 4: {before} → {after}"
+    );
+    assert!(x_of(&s["boxes"], 12).is_none());
+    assert!((x_of(&s["boxes"], 20).unwrap() - 2.46).abs() < 0.01);
+    // Two actions at once are refused, naming the entry.
+    let bad = config(
+        tmp.path(),
+        "[[disturb]]\nafter_order = 1\nbox = 4\nshift = [0.04, 0.0]\nremove = true\n",
+    );
+    let o = run(&["run", "--config", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("rack.toml") && err.contains("[[disturb]] #1"),
+        "{err}"
+    );
+}

@@ -286,6 +286,16 @@ pub enum Body {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         boxes: Option<Vec<BoxState>>,
     },
+    /// A person changed the rack between orders (`[[disturb]]`): what was done to which box,
+    /// and where every box on the shelf is after it settled (the ground truth).
+    RackDisturbed {
+        after_order: u64,
+        #[serde(rename = "box")]
+        box_id: u32,
+        /// `shift [dx, dy]`, `remove` or `add`.
+        what: String,
+        boxes: Vec<BoxState>,
+    },
     /// The order failed at a stage; nothing after it ran.
     OrderFailed {
         stage: StageId,

@@ -15,7 +15,7 @@
 use std::collections::HashMap;
 
 use rapier3d::prelude::*;
-use stackpick_schemas::{Label, PhysicsSettings, Scene};
+use stackpick_schemas::{BoxSpec, Label, PhysicsSettings, Scene};
 
 use crate::scene::{DENSITY_KG_M3, box_mass};
 use crate::support::Support;
@@ -140,6 +140,8 @@ pub struct Twin {
     index: HashMap<u32, usize>,
     cfg: PhysicsConfig,
     steps_done: usize,
+    /// The scene's friction (floor, uprights, and boxes without a hidden truth).
+    mu: f32,
 }
 
 impl Twin {
@@ -219,56 +221,80 @@ impl Twin {
                 );
             }
         }
-        let mut bodies = Vec::with_capacity(scene.boxes.len());
-        let mut index = HashMap::with_capacity(scene.boxes.len());
-        for b in &scene.boxes {
-            let centre = Vector::new(
-                (b.x + b.w / 2.0) as f32,
-                (b.y + b.h / 2.0) as f32,
-                (b.d / 2.0) as f32,
-            );
-            let half = Vector::new((b.w / 2.0) as f32, (b.h / 2.0) as f32, (b.d / 2.0) as f32);
-            let shape = ColliderBuilder::cuboid(half.x, half.y, half.z).restitution(0.0);
-            let shape = match truth.get(&b.id) {
-                Some(t) => {
-                    let m = t.mass_kg as f32;
-                    // A solid box's inertia about its centre of mass (the offset moves the
-                    // centre; the spread of mass is kept).
-                    let sq = half * half * 4.0;
-                    let inertia = Vector::new(sq.y + sq.z, sq.x + sq.z, sq.x + sq.y) * (m / 12.0);
-                    let com = Vector::new(
-                        t.com_offset_m[0] as f32,
-                        t.com_offset_m[1] as f32,
-                        t.com_offset_m[2] as f32,
-                    );
-                    shape
-                        .mass_properties(MassProperties::new(com, m, inertia))
-                        .friction(t.friction as f32)
-                }
-                None => shape.mass(box_mass(b) as f32).friction(mu),
-            };
-            let (handle, collider) = world.insert(
-                if fixed(b.id) {
-                    RigidBodyBuilder::fixed()
-                } else {
-                    RigidBodyBuilder::dynamic()
-                }
-                .translation(centre)
-                .can_sleep(false),
-                shape,
-            );
-            colliders.insert(collider, Support::Box(b.id));
-            index.insert(b.id, bodies.len());
-            bodies.push((b.id, handle));
-        }
-        Self {
+        let mut twin = Self {
             world,
-            bodies,
+            bodies: Vec::with_capacity(scene.boxes.len()),
             colliders,
-            index,
+            index: HashMap::with_capacity(scene.boxes.len()),
             cfg: *cfg,
             steps_done: 0,
+            mu,
+        };
+        for b in &scene.boxes {
+            twin.insert_box(b, fixed(b.id), truth.get(&b.id));
         }
+        twin
+    }
+
+    /// Puts box `b` into the world where its scene line says (fixed, or with its hidden truth).
+    fn insert_box(&mut self, b: &BoxSpec, fixed: bool, truth: Option<&BoxTruth>) {
+        let centre = Vector::new(
+            (b.x + b.w / 2.0) as f32,
+            (b.y + b.h / 2.0) as f32,
+            (b.d / 2.0) as f32,
+        );
+        let half = Vector::new((b.w / 2.0) as f32, (b.h / 2.0) as f32, (b.d / 2.0) as f32);
+        let shape = ColliderBuilder::cuboid(half.x, half.y, half.z).restitution(0.0);
+        let shape = match truth {
+            Some(t) => {
+                let m = t.mass_kg as f32;
+                // A solid box's inertia about its centre of mass (the offset moves the
+                // centre; the spread of mass is kept).
+                let sq = half * half * 4.0;
+                let inertia = Vector::new(sq.y + sq.z, sq.x + sq.z, sq.x + sq.y) * (m / 12.0);
+                let com = Vector::new(
+                    t.com_offset_m[0] as f32,
+                    t.com_offset_m[1] as f32,
+                    t.com_offset_m[2] as f32,
+                );
+                shape
+                    .mass_properties(MassProperties::new(com, m, inertia))
+                    .friction(t.friction as f32)
+            }
+            None => shape.mass(box_mass(b) as f32).friction(self.mu),
+        };
+        let body = if fixed {
+            RigidBodyBuilder::fixed()
+        } else {
+            RigidBodyBuilder::dynamic()
+        };
+        let (handle, collider) = self
+            .world
+            .insert(body.translation(centre).can_sleep(false), shape);
+        self.colliders.insert(collider, Support::Box(b.id));
+        self.index.insert(b.id, self.bodies.len());
+        self.bodies.push((b.id, handle));
+    }
+
+    /// Puts a new box on the shelf (someone placed it there); false if its id is taken.
+    pub fn add_box(&mut self, b: &BoxSpec, truth: Option<&BoxTruth>) -> bool {
+        if self.index.contains_key(&b.id) {
+            return false;
+        }
+        self.insert_box(b, false, truth);
+        true
+    }
+
+    /// Moves box `id` by `(dx, dy)` on the front plane at once (someone shoved it); false for
+    /// an unknown id.
+    pub fn shift(&mut self, id: u32, dx: f64, dy: f64) -> bool {
+        let Some(&i) = self.index.get(&id) else {
+            return false;
+        };
+        let body = &mut self.world.bodies[self.bodies[i].1];
+        let at = body.translation();
+        body.set_translation(at + Vector::new(dx as f32, dy as f32, 0.0), true);
+        true
     }
 
     /// Advances the world by `seconds` (rounded to whole steps).

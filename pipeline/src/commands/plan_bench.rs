@@ -215,6 +215,8 @@ pub fn run(a: Args) -> Result<()> {
     out["perception"] = json!(format!("{:?}", a.perception).to_lowercase());
     out["targets_not_seen"] = json!(unseen);
     out["structures_planned"] = json!(rows.len());
+    out["walls_without_a_standing_truth"] =
+        json!(world.unstanding.load(std::sync::atomic::Ordering::Relaxed));
     if let Some(path) = &a.out {
         write_rows(path, &rows)?;
     }
@@ -288,6 +290,8 @@ struct ExecWorld {
     variation: stackpick_capture::Variation,
     seed: u64,
     pull: Option<stackpick_twin::Pull>,
+    /// Walls for which no drawn hidden truth stood (the last draw was used).
+    unstanding: std::sync::atomic::AtomicUsize,
 }
 
 impl ExecWorld {
@@ -306,6 +310,7 @@ impl ExecWorld {
             variation,
             seed: a.seed,
             pull: (a.pull_m_s > 0.0).then(|| stackpick_twin::Pull::picking(a.pull_m_s)),
+            unstanding: Default::default(),
         })
     }
 }
@@ -316,11 +321,18 @@ fn execute_all(mut rows: Vec<Row>, world: &ExecWorld) -> Vec<Row> {
     let cfg = PhysicsConfig::execution();
     let pb = progress(rows.len() as u64, "execute");
     rows.par_iter_mut().enumerate().for_each(|(k, r)| {
-        let truth = stackpick_capture::draw_truth(
+        // A hidden truth the wall stands under (a standing wall in a warehouse stands).
+        let (truth, stands) = stackpick_capture::draw_standing_truth(
             &r.scene,
             world.variation,
             stackpick_twin::generate::mix_seed(world.seed ^ 0x7a11, k as u64),
+            &cfg,
         );
+        if !stands {
+            world
+                .unstanding
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
         r.executions = r
             .plans
             .iter()

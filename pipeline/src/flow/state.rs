@@ -112,7 +112,9 @@ impl RunState {
         self.seq = self.seq.max(e.meta.seq);
         let (id, attempt) = (e.meta.order, e.meta.attempt);
         match &e.body {
-            Body::RackSettled { boxes } => self.rack_poses(boxes),
+            Body::RackSettled { boxes } | Body::RackDisturbed { boxes, .. } => {
+                self.rack_poses(boxes);
+            }
             Body::RackStep {
                 kind,
                 box_id,

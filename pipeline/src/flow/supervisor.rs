@@ -100,6 +100,8 @@ pub struct Supervisor<'a, T: Transport, N: Nodes> {
     restarts: usize,
     frame_no: u64,
     frames_source: bool,
+    /// `[[disturb]]`: what people do to the rack between orders.
+    disturbances: Vec<crate::live::config::DisturbConfig>,
 }
 
 impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
@@ -132,6 +134,7 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             restarts: 0,
             frame_no: 0,
             frames_source,
+            disturbances: s.cfg.disturb.clone(),
         };
         sup.emit(StageId::Pipeline, (0, 0), 0, run_started(s, scene.as_ref()))?;
         if let Some(boxes) = sup.plant.stage.boxes() {
@@ -230,6 +233,42 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
         self.wait_ready()?;
         for (index, order) in (0u64..).zip(orders) {
             self.order(index, order)?;
+            self.disturb(order.id)?;
+        }
+        Ok(())
+    }
+
+    /// What people do to the rack after order `after` (`[[disturb]]`), each logged by the
+    /// plant with where every box is after it settled.
+    fn disturb(&mut self, after: u64) -> Result<()> {
+        let todo: Vec<(usize, crate::live::config::DisturbConfig)> = self
+            .disturbances
+            .iter()
+            .cloned()
+            .enumerate()
+            .filter(|(_, d)| d.after_order == after)
+            .collect();
+        for (k, d) in todo {
+            let dist = d.disturbance(k)?;
+            let Some(rack) = self.plant.stage.rack.as_mut() else {
+                continue;
+            };
+            rack.disturb(&dist)
+                .map_err(|e| anyhow::anyhow!("[[disturb]] #{} after order {after}: {e}", k + 1))?;
+            let what = match dist {
+                stackpick_capture::Disturbance::Shift { dx, dy, .. } => {
+                    format!("shift [{dx}, {dy}]")
+                }
+                stackpick_capture::Disturbance::Remove { .. } => "remove".into(),
+                stackpick_capture::Disturbance::Add(_) => "add".into(),
+            };
+            let body = Body::RackDisturbed {
+                after_order: after,
+                box_id: d.box_id,
+                what,
+                boxes: rack.box_states(),
+            };
+            self.emit(StageId::Plant, (0, 0), 0, body)?;
         }
         Ok(())
     }

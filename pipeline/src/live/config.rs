@@ -59,6 +59,70 @@ pub struct RunConfig {
     pub record: RecordConfig,
     #[serde(default)]
     pub orders: Vec<Order>,
+    /// What people do to the simulated rack between orders.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub disturb: Vec<DisturbConfig>,
+}
+
+/// `[[disturb]]`: after order `after_order` (its id), box `box` is shoved by `shift = [dx, dy]`
+/// (m), taken away (`remove = true`), or a box is put down (`add = { x, y, w, h, d }`, with id
+/// `box`). Exactly one of the three.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbConfig {
+    pub after_order: u64,
+    #[serde(rename = "box")]
+    pub box_id: u32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shift: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remove: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub add: Option<AddBox>,
+}
+
+/// A box put down by a person: its front face's lower-left corner, size and depth (m).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AddBox {
+    pub x: f64,
+    pub y: f64,
+    pub w: f64,
+    pub h: f64,
+    pub d: f64,
+}
+
+impl DisturbConfig {
+    /// The disturbance, checked; `k` is its place in the file (for the error).
+    pub fn disturbance(&self, k: usize) -> Result<stackpick_capture::Disturbance> {
+        use stackpick_capture::Disturbance;
+        let id = self.box_id;
+        match (self.shift, self.remove, self.add) {
+            (Some([dx, dy]), None, None) if dx.is_finite() && dy.is_finite() => {
+                Ok(Disturbance::Shift { id, dx, dy })
+            }
+            (None, Some(true), None) => Ok(Disturbance::Remove { id }),
+            (None, None, Some(a))
+                if [a.x, a.y].iter().all(|v| v.is_finite() && *v >= 0.0)
+                    && [a.w, a.h, a.d].iter().all(|v| v.is_finite() && *v > 0.0) =>
+            {
+                Ok(Disturbance::Add(stackpick_schemas::BoxSpec {
+                    id,
+                    x: a.x,
+                    y: a.y,
+                    w: a.w,
+                    h: a.h,
+                    d: a.d,
+                    mass: None,
+                }))
+            }
+            _ => bail!(
+                "[[disturb]] #{} (box {id}): give exactly one of shift = [dx, dy], remove = true, \
+                 add = {{ x, y, w, h, d }} (finite; sizes above 0)",
+                k + 1
+            ),
+        }
+    }
 }
 
 /// `[robot]`: how long the simulated robot's motions take (`stackpick_execute::Motion`).
@@ -342,6 +406,7 @@ impl RunConfig {
                 rerun: None,
             },
             orders: vec![],
+            disturb: vec![],
         }
     }
 
@@ -465,6 +530,15 @@ impl RunConfig {
             );
         }
         self.rack_settings()?;
+        for (k, d) in self.disturb.iter().enumerate() {
+            d.disturbance(k)?;
+            if self.rack.source != "sim" {
+                bail!(
+                    "[[disturb]] #{}: frames from a folder or a recording have no rack to disturb",
+                    k + 1
+                );
+            }
+        }
         self.check_segmenter()?;
         for (i, o) in self.orders.iter().enumerate() {
             if o.targets.is_empty() && o.pixels.is_empty() {

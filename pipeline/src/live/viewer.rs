@@ -222,7 +222,12 @@ impl Viewer {
                 .join("\n");
                 self.log("plan", &TextLog::new(text))?;
             }
-            Body::RackSettled { .. } => self.draw_wall(&[], &[], &[], &[])?,
+            Body::RackSettled { .. } | Body::RackDisturbed { .. } => {
+                self.draw_wall(&[], &[], &[], &[])?;
+                if matches!(e.body, Body::RackDisturbed { .. }) {
+                    level = level.with_level(rerun::TextLogLevel::WARN);
+                }
+            }
             Body::RackStep {
                 box_id,
                 moved,
@@ -412,6 +417,15 @@ fn summary(e: &Event) -> String {
             assessor, planner, ..
         } => format!("run started: assessor {assessor}, planner {planner}"),
         Body::RackSettled { boxes } => format!("rack settled: {} boxes", boxes.len()),
+        Body::RackDisturbed {
+            after_order,
+            box_id,
+            what,
+            boxes,
+        } => format!(
+            "rack disturbed after order {after_order}: box {box_id} {what}; {} boxes",
+            boxes.len()
+        ),
         Body::OrderReceived { order } => format!(
             "order {o} received: targets {:?} pixels {:?}",
             order.targets, order.pixels

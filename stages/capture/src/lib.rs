@@ -213,6 +213,54 @@ pub fn draw_truth(
         .collect()
 }
 
+/// A change made to the rack by a person, between orders.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Disturbance {
+    /// Box `id` shoved by `(dx, dy)` metres on the front plane.
+    Shift { id: u32, dx: f64, dy: f64 },
+    /// Box `id` taken away.
+    Remove { id: u32 },
+    /// A box put down where its spec says.
+    Add(BoxSpec),
+}
+
+/// Most draws of a hidden truth tried before a wall that stands with it is found.
+pub const TRUTH_TRIES: u64 = 16;
+
+/// A hidden truth under which `scene`'s wall stands (a wall standing in a warehouse stands
+/// with its real masses): draws from `seed` until one settles with no box beyond the label
+/// thresholds over `settle_s + simulate_s`, at most [`TRUTH_TRIES`]; returns it and whether it
+/// stands (the last draw when none does).
+pub fn draw_standing_truth(
+    scene: &Scene,
+    variation: Variation,
+    seed: u64,
+    physics: &PhysicsConfig,
+) -> (
+    std::collections::HashMap<u32, stackpick_twin::BoxTruth>,
+    bool,
+) {
+    let mut last = Default::default();
+    for attempt in 0..TRUTH_TRIES {
+        let truth = draw_truth(scene, variation, mix_seed(seed, attempt));
+        if truth.is_empty() {
+            return (truth, true);
+        }
+        let mut twin = Twin::with_truth(scene, physics, &truth);
+        let spawn = twin.poses();
+        twin.simulate(physics.settle_s + physics.simulate_s);
+        let still = twin.motions_since(&spawn).iter().all(|m| {
+            m.displacement_m <= physics.displacement_threshold_m
+                && m.rotation_deg <= physics.rotation_threshold_deg
+        });
+        if still {
+            return (truth, true);
+        }
+        last = truth;
+    }
+    (last, false)
+}
+
 /// How the simulated rack is built and how its robot takes boxes out.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RackSettings {
@@ -251,7 +299,8 @@ impl SimRack {
         Self::with_settings(scene, camera, seed, RackSettings::default())
     }
 
-    /// As [`SimRack::new`], its boxes' hidden truth drawn from `seed` under `settings`.
+    /// As [`SimRack::new`], its boxes' hidden truth drawn from `seed` under `settings`, one
+    /// under which the wall stands ([`draw_standing_truth`]).
     pub fn with_settings(
         scene: &Scene,
         camera: CameraConfig,
@@ -259,7 +308,7 @@ impl SimRack {
         settings: RackSettings,
     ) -> Self {
         let physics = PhysicsConfig::execution();
-        let truth = draw_truth(scene, settings.variation, seed);
+        let (truth, _) = draw_standing_truth(scene, settings.variation, seed, &physics);
         let mut twin = Twin::with_truth(scene, &physics, &truth);
         let spawn = twin.poses();
         twin.simulate(physics.settle_s);
@@ -278,6 +327,40 @@ impl SimRack {
     /// How the rack was built.
     pub fn settings(&self) -> RackSettings {
         self.settings
+    }
+
+    /// What a person does to the rack while the robot is away: shoves a box, takes one, puts
+    /// one down (drawn with its own hidden truth under the rack's variation); then the rack
+    /// settles. Errors name the box.
+    pub fn disturb(&mut self, d: &Disturbance) -> Result<(), String> {
+        match d {
+            Disturbance::Shift { id, dx, dy } => {
+                if !self.twin.shift(*id, *dx, *dy) {
+                    return Err(format!("box {id} is not on the shelf"));
+                }
+            }
+            Disturbance::Remove { id } => {
+                if !self.twin.box_ids().contains(id) {
+                    return Err(format!("box {id} is not on the shelf"));
+                }
+                self.twin.remove(&[*id]);
+            }
+            Disturbance::Add(b) => {
+                if self.scene.boxes.iter().any(|x| x.id == b.id) {
+                    return Err(format!("box id {} is taken", b.id));
+                }
+                let mut one = self.scene.clone();
+                one.boxes = vec![*b];
+                let truth = draw_truth(&one, self.settings.variation, self.seed);
+                self.twin.add_box(b, truth.get(&b.id));
+                self.scene.boxes.push(*b);
+                if let Some(p) = self.twin.poses().into_iter().find(|(i, _)| *i == b.id) {
+                    self.spawn.push(p);
+                }
+            }
+        }
+        self.twin.simulate(self.physics.settle_s);
+        Ok(())
     }
 
     /// The ground truth (tests and the bench only; the decision side never sees it).

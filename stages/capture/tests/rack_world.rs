@@ -182,3 +182,42 @@ fn executions_in_the_other_world_reduce_to_the_protocol_and_see_the_drag() {
     assert_eq!(under.collapsed_at, Some(0), "{under:?}");
     assert_eq!(under.steps[0].moved, vec![1]);
 }
+
+/// A rack with warehouse variation stands before the robot touches it (a standing wall in a
+/// warehouse stands with its real masses): on generated walls the truth the rack draws leaves
+/// every box within the label thresholds of where the scene put it after settling, wherever
+/// one was found within the tries.
+#[test]
+fn a_warehouse_rack_stands_before_anything_is_taken() {
+    use stackpick_capture::draw_standing_truth;
+    let cfg = PhysicsConfig::execution();
+    let mut standing = 0;
+    for k in 0..6 {
+        let s = generate_scene(11, k, &[1, 2, 3, 4], &PhysicsConfig::default());
+        let (truth, stands) = draw_standing_truth(&s, Variation::Warehouse, 5, &cfg);
+        assert_eq!(truth.len(), s.boxes.len());
+        if !stands {
+            continue;
+        }
+        standing += 1;
+        let settings = RackSettings {
+            variation: Variation::Warehouse,
+            pull_m_s: 0.0,
+        };
+        let rack = SimRack::with_settings(&s, CameraConfig::default(), 5, settings);
+        for st in rack.box_states() {
+            let b = s.boxes.iter().find(|b| b.id == st.id).unwrap();
+            let moved = ((st.x - b.x).powi(2) + (st.y - b.y).powi(2)).sqrt();
+            assert!(moved <= 0.01, "{}: box {} moved {moved} m", s.id, b.id);
+        }
+    }
+    assert!(
+        standing >= 4,
+        "{standing} of 6 walls found a standing truth"
+    );
+    let s = generate_scene(11, 0, &[1], &PhysicsConfig::default());
+    assert_eq!(
+        draw_standing_truth(&s, Variation::None, 5, &cfg),
+        (Default::default(), true)
+    );
+}
