@@ -698,4 +698,13 @@ fn disturbances_between_orders_change_the_rack_and_are_logged() {
         err.contains("rack.toml") && err.contains("[[disturb]] #1"),
         "{err}"
     );
+    // One after an order that does not exist would never happen: refused, naming it.
+    let never = config(
+        tmp.path(),
+        "[[orders]]\nid = 1\ntargets = [13]\n[[disturb]]\nafter_order = 7\nbox = 4\nremove = true\n",
+    );
+    let o = run(&["run", "--config", never.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("after_order = 7"), "{err}");
 }

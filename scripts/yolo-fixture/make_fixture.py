@@ -234,6 +234,17 @@ def rle_encode(mask: np.ndarray) -> list[int]:
     return runs
 
 
+def strip_machine_paths(path: Path, work: Path) -> None:
+    """Ultralytics writes the dataset's absolute path into the export's `description`; keep it
+    relative to the scratch folder, so the committed fixture names no path of this machine."""
+    import onnx
+
+    m = onnx.load(str(path))
+    for p in m.metadata_props:
+        p.value = p.value.replace(str(work.resolve()) + "/", "").replace(str(work) + "/", "")
+    onnx.save(m, str(path))
+
+
 def onnx_summary(path: Path) -> dict:
     import onnx
 
@@ -420,6 +431,7 @@ def main() -> None:
                      device="cpu", verbose=False)
         dst = out / f"model_{kind}.onnx"
         shutil.move(f, dst)
+        strip_machine_paths(dst, work)
         exported[kind] = dst
 
     # ---- held-out test image ---------------------------------------------------------------------------------------

@@ -532,6 +532,15 @@ impl RunConfig {
         self.rack_settings()?;
         for (k, d) in self.disturb.iter().enumerate() {
             d.disturbance(k)?;
+            if !self.orders.iter().any(|o| o.id == d.after_order) {
+                bail!(
+                    "[[disturb]] #{} (box {}): after_order = {} is no order's id (it would \
+                     never happen)",
+                    k + 1,
+                    d.box_id,
+                    d.after_order
+                );
+            }
             if self.rack.source != "sim" {
                 bail!(
                     "[[disturb]] #{}: frames from a folder or a recording have no rack to disturb",

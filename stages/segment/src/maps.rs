@@ -141,8 +141,9 @@ impl Group {
 /// is cut along the row or column that makes its parts fill their boxes best, both parts at
 /// least `min_cells`, as long as a cut raises the fill by at least 0.1; the parts likewise.
 /// An L can be cut two ways into rectangles: of the cuts within 0.02 of the best fill, the one
-/// along which the network saw most seam (`seam`: P(seam) per cell) is taken. `min_fill` 0
-/// cuts nothing.
+/// along which the network saw most seam (`seam`: P(seam) per cell) is taken. A group is cut
+/// at most 8 times deep (more than any wall's faces need; deeper parts are kept as they are).
+/// `min_fill` 0 cuts nothing.
 pub fn split_groups(
     groups: Vec<Group>,
     mw: u32,
