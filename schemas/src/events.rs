@@ -29,11 +29,14 @@ pub enum StageId {
     #[serde(alias = "rack")]
     Plant,
     Pipeline,
+    /// The live twin: mirrors the rack from what the camera sees, predicts every step,
+    /// checks it.
+    Twin,
 }
 
 impl StageId {
     /// Every id, in pipeline order.
-    pub const ALL: [StageId; 9] = [
+    pub const ALL: [StageId; 10] = [
         StageId::Orders,
         StageId::Capture,
         StageId::Segment,
@@ -43,6 +46,7 @@ impl StageId {
         StageId::Execute,
         StageId::Plant,
         StageId::Pipeline,
+        StageId::Twin,
     ];
 
     /// The name in the log and on the command line.
@@ -57,6 +61,7 @@ impl StageId {
             StageId::Execute => "execute",
             StageId::Plant => "plant",
             StageId::Pipeline => "pipeline",
+            StageId::Twin => "twin",
         }
     }
 
@@ -109,6 +114,9 @@ pub enum AckStatus {
     /// Refused: a pick whose box, read by the gripper's scanner, is not one of the order's
     /// targets (the face the plan picked was another box than the one the order points at).
     WrongBox,
+    /// Refused by the twin before the step: the wall it sees is not the one the plan was made
+    /// on (a stale plan), or the command's face shows no box there.
+    TwinRefused,
 }
 
 /// Where one box is: its front face's lower-left corner as placed, moved by its centre's
@@ -295,6 +303,60 @@ pub enum Body {
         /// `shift [dx, dy]`, `remove` or `add`.
         what: String,
         boxes: Vec<BoxState>,
+    },
+    /// The twin's check of one robot step: the wall it predicted (its rapier world of the
+    /// wall seen before the step, the box pulled as the robot pulls it) against the wall the
+    /// camera's frame after the step shows. `moved`: faces (the before frame's numbering) seen
+    /// off their predicted place by more than the tolerance; `missing`: predicted but not seen;
+    /// `unexpected`: seen but not predicted (the after frame's numbering); `predicted_moved`:
+    /// faces the twin itself expected to move beyond the tolerance. `ok` when all are empty.
+    PickChecked {
+        step: u32,
+        kind: StepKind,
+        /// The rack's box the step pulled (its scanner's read).
+        #[serde(rename = "box")]
+        box_id: u32,
+        /// The face of the before frame the twin pulled in its world (None: no face there).
+        face: Option<u32>,
+        ok: bool,
+        max_deviation_m: f64,
+        tolerance_m: f64,
+        moved: Vec<u32>,
+        missing: Vec<u32>,
+        unexpected: Vec<u32>,
+        predicted_moved: Vec<u32>,
+        /// The frames the twin saw the wall in before and after the step.
+        frame_before: u64,
+        frame_after: u64,
+        /// The wall as predicted (the before frame's faces, moved as the twin's world moved
+        /// them; the pulled one and any that left the shelf gone) and as seen after.
+        predicted: Vec<FaceRect>,
+        observed: Vec<FaceRect>,
+        /// From the frame after the step to this verdict (segmenting it and comparing), ms.
+        check_ms: f64,
+    },
+    /// The twin stops the order: after step `step` (`before: false`) the wall is not what it
+    /// predicted, or before it (`before: true`) the wall is not the one the plan was made on.
+    TwinAlarm {
+        step: u32,
+        before: bool,
+        reason: String,
+    },
+    /// The first look of an order shows a wall that differs from the twin's mirror of the
+    /// last one (someone changed the rack between orders): what differs. The order's plan was
+    /// made on its own fresh frame; the twin's mirror is now this look.
+    RackChanged {
+        moved: Vec<u32>,
+        missing: Vec<u32>,
+        unexpected: Vec<u32>,
+        max_deviation_m: f64,
+    },
+    /// The supervisor starts a new attempt of an order after the twin stopped it: a fresh
+    /// frame, a fresh plan (targets already picked left out).
+    OrderReplanned {
+        retry_attempt: u32,
+        reason: String,
+        retry: Order,
     },
     /// The order failed at a stage; nothing after it ran.
     OrderFailed {

@@ -44,6 +44,9 @@ pub struct Shot {
     pub order: Order,
     pub frame: u64,
     pub view: Option<View>,
+    /// Drawn from the camera pose of frame `pose_frame` (the camera did not move: the twin's
+    /// frames of an order's steps are taken from the pose of the order's frame); None: its own.
+    pub pose_frame: Option<u64>,
 }
 
 /// The rack as the simulated camera is to draw it.
@@ -97,6 +100,40 @@ pub struct RobotReply {
     pub moved: Vec<u32>,
     /// The newest frame the plant has been shot (a plan from an older one is stale).
     pub latest_frame: u64,
+    /// The twin's alarm after the step (carried out, but the next must not be), or why it
+    /// refused the step before it (`status: twin_refused`).
+    pub alarm: Option<String>,
+}
+
+/// One step of a plan, from execute to the twin (which checks it and passes it on to the
+/// plant): the command, its index in the plan, and the wall the plan expects before it (the
+/// plan's faces less those its earlier steps took out).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRequest {
+    pub command: RobotCommand,
+    pub step: u32,
+    pub expected: Vec<FaceRect>,
+}
+
+/// From the twin to the plant: carry out `command`, or (`look`) only say what the camera would
+/// see now.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlantRequest {
+    pub command: RobotCommand,
+    pub look: bool,
+}
+
+/// The plant's answer to a [`PlantRequest`]: its reply, every box on the shelf after the step
+/// (the ground truth's log; None for a dry run), and, for the twin's camera, the rack as the
+/// camera is to draw it now (`view`) as frame `frame`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantReply {
+    pub reply: RobotReply,
+    pub boxes: Option<Vec<crate::events::BoxState>>,
+    pub view: Option<View>,
+    pub frame: u64,
+    /// The reply answers a look (nothing was done).
+    pub look: bool,
 }
 
 #[cfg(test)]

@@ -309,7 +309,20 @@ impl SimRack {
     ) -> Self {
         let physics = PhysicsConfig::execution();
         let (truth, _) = draw_standing_truth(scene, settings.variation, seed, &physics);
-        let mut twin = Twin::with_truth(scene, &physics, &truth);
+        Self::with_truth(scene, camera, seed, settings, &truth)
+    }
+
+    /// As [`SimRack::with_settings`], with a hidden truth given box by box (hand-built racks:
+    /// a heavy box under a light one); `settings.variation` is only used for boxes added later.
+    pub fn with_truth(
+        scene: &Scene,
+        camera: CameraConfig,
+        seed: u64,
+        settings: RackSettings,
+        truth: &std::collections::HashMap<u32, stackpick_twin::BoxTruth>,
+    ) -> Self {
+        let physics = PhysicsConfig::execution();
+        let mut twin = Twin::with_truth(scene, &physics, truth);
         let spawn = twin.poses();
         twin.simulate(physics.settle_s);
         Self {

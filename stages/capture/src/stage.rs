@@ -91,7 +91,8 @@ impl Stage for Capture {
                         shot.frame, shot.order.id
                     ))
                 })?;
-                let cam = camera_for(&view.shelf, camera, *seed, shot.frame);
+                let pose = shot.pose_frame.unwrap_or(shot.frame);
+                let cam = camera_for(&view.shelf, camera, *seed, pose);
                 let (image, ids) = render(&view.shelf, &view.boxes, &cam, *seed);
                 if *point_targets {
                     order = point_at_targets(&order, &view.boxes, &cam, shot.frame)?;

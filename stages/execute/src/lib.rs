@@ -39,6 +39,10 @@ pub enum ExecuteError {
         found.map_or_else(|| "?".to_owned(), |b| b.to_string())
     )]
     WrongBox { face: u32, found: Option<u32> },
+    #[error("the twin stopped the order after step {step}: {reason}")]
+    TwinAlarm { step: u32, reason: String },
+    #[error("the twin refused step {step} before it: {reason}")]
+    TwinRefused { step: u32, reason: String },
     #[error("robot: {0}")]
     Robot(String),
 }

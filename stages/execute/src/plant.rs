@@ -9,19 +9,15 @@ use std::time::Duration;
 
 use stackpick_capture::SimRack;
 use stackpick_schemas::events::{AckStatus, Body, BoxState, Order, StageId};
-use stackpick_schemas::msg::{RobotCommand, RobotReply, Shot, View};
+use stackpick_schemas::msg::{PlantRequest, RobotReply, Shot, View};
 use stackpick_schemas::{BoxSpec, FaceRect, StepKind};
 use stackpick_stage::{Ctx, Stage, StageError};
 
 use crate::Motion;
 
-/// A step the plant took (or refused), with the rack after it.
-#[derive(Debug, Clone)]
-pub struct PlantStep {
-    pub reply: RobotReply,
-    /// Every box on the shelf after the step (None for a dry run).
-    pub boxes: Option<Vec<BoxState>>,
-}
+/// A step the plant took (or refused), with the rack after it (every box on the shelf, None
+/// for a dry run) and the view the twin's camera is to draw as frame `frame`.
+pub use stackpick_schemas::msg::PlantReply as PlantStep;
 
 /// The plant stage.
 pub struct Plant {
@@ -31,6 +27,8 @@ pub struct Plant {
     /// The (order, attempt) that may move boxes now.
     current: Option<(u64, u32)>,
     latest_frame: u64,
+    /// The number the next frame gets (orders' frames and the twin's alike).
+    next_frame: u64,
     /// Boxes pulled out, in order.
     pulled: Vec<u32>,
     /// The rack's ids of the targets of the order under way (what the gripper's scanner
@@ -45,6 +43,7 @@ impl Plant {
             motion,
             current: None,
             latest_frame: 0,
+            next_frame: 0,
             pulled: vec![],
             targets: vec![],
         }
@@ -55,19 +54,33 @@ impl Plant {
         self.current = Some((order, attempt));
     }
 
+    /// A new frame number (each frame of the rack's camera has its own).
+    pub fn take_frame(&mut self) -> u64 {
+        let f = self.next_frame;
+        self.next_frame += 1;
+        f
+    }
+
     /// What the camera is to see for frame `frame` of `order`: the rack's boxes as they are
     /// now (with no rack, the source's frame `frame`).
     pub fn shot(&mut self, order: &Order, frame: u64) -> Shot {
         self.latest_frame = frame;
+        self.next_frame = self.next_frame.max(frame + 1);
         self.targets.clone_from(&order.targets);
         Shot {
             order: order.clone(),
             frame,
-            view: self.rack.as_ref().map(|r| View {
-                shelf: r.truth().shelf,
-                boxes: r.current_boxes(),
-            }),
+            view: self.view(),
+            pose_frame: None,
         }
+    }
+
+    /// The rack as the camera is to draw it now (None for a dry run).
+    pub fn view(&self) -> Option<View> {
+        self.rack.as_ref().map(|r| View {
+            shelf: r.truth().shelf,
+            boxes: r.current_boxes(),
+        })
     }
 
     /// Boxes pulled out (picked or set aside), in order.
@@ -92,18 +105,32 @@ pub fn box_at_face(boxes: &[BoxSpec], face: &FaceRect) -> Option<u32> {
 }
 
 impl Stage for Plant {
-    type In = RobotCommand;
+    type In = PlantRequest;
     type Out = PlantStep;
     const ID: StageId = StageId::Plant;
 
-    fn process(&mut self, ctx: &mut Ctx<'_>, c: &RobotCommand) -> Result<PlantStep, StageError> {
+    fn process(&mut self, ctx: &mut Ctx<'_>, req: &PlantRequest) -> Result<PlantStep, StageError> {
+        let c = &req.command;
         let mut reply = RobotReply {
             command: *c,
             status: AckStatus::Done,
             pulled: None,
             moved: vec![],
             latest_frame: self.latest_frame,
+            alarm: None,
         };
+        if req.look {
+            // The twin's camera looks; nothing moves.
+            let view = self.view();
+            let frame = if view.is_some() { self.take_frame() } else { 0 };
+            return Ok(PlantStep {
+                reply,
+                boxes: None,
+                view,
+                frame,
+                look: true,
+            });
+        }
         if self.current != Some((ctx.order, ctx.attempt)) {
             // An attempt given up after a crash (or an order not under way): never carried out.
             reply.status = AckStatus::GivenUp;
@@ -145,13 +172,22 @@ impl Stage for Plant {
                 "motion started"
             );
         }
+        let done = reply.status == AckStatus::Done;
+        let view = if done { self.view() } else { None };
+        let frame = if view.is_some() { self.take_frame() } else { 0 };
         Ok(PlantStep {
             reply,
             boxes: self.boxes(),
+            view,
+            frame,
+            look: false,
         })
     }
 
     fn events(&self, s: &PlantStep) -> Vec<Body> {
+        if s.look {
+            return vec![];
+        }
         let r = &s.reply;
         vec![Body::RackStep {
             kind: r.command.kind,
@@ -166,7 +202,7 @@ impl Stage for Plant {
 
     /// A step the rack carried out is answered when the robot's motion ends.
     fn due_after(&self, s: &PlantStep) -> Duration {
-        if s.reply.status == AckStatus::Done {
+        if s.reply.status == AckStatus::Done && !s.look {
             self.motion.duration(s.reply.command.kind)
         } else {
             Duration::ZERO
@@ -201,6 +237,7 @@ mod tests {
             order: 1,
             attempt: 1,
             robot: None,
+            plant: None,
         };
         let c = RobotCommand {
             frame: 0,
@@ -208,7 +245,11 @@ mod tests {
             box_id: id,
             face: f,
         };
-        plant.process(&mut ctx, &c).unwrap().reply
+        let req = PlantRequest {
+            command: c,
+            look: false,
+        };
+        plant.process(&mut ctx, &req).unwrap().reply
     }
 
     /// The robot goes where the face was seen: a face numbered 7 by a segmenter, 2 cm off

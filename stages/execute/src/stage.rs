@@ -2,7 +2,7 @@
 //! through [`Ctx::robot`].
 
 use stackpick_schemas::events::{AckStatus, Body, StageId, StepResult};
-use stackpick_schemas::msg::{PlanMade, RobotCommand};
+use stackpick_schemas::msg::{PlanMade, RobotCommand, StepRequest};
 use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
 
@@ -18,24 +18,49 @@ struct Linked<'a> {
     order: u64,
     frame: u64,
     faces: &'a [FaceRect],
+    /// Faces the plan's steps so far took out, and the index of the next step.
+    taken: Vec<u32>,
+    step: u32,
 }
 
 impl Linked<'_> {
     fn act(&mut self, kind: StepKind, box_id: u32) -> Result<StepDone, ExecuteError> {
+        let step = self.step;
+        let expected = self
+            .faces
+            .iter()
+            .filter(|f| !self.taken.contains(&f.id))
+            .copied()
+            .collect();
         let r = self
             .link
-            .act(RobotCommand {
-                frame: self.frame,
-                kind,
-                box_id,
-                face: self.faces.iter().find(|f| f.id == box_id).copied(),
+            .act(StepRequest {
+                command: RobotCommand {
+                    frame: self.frame,
+                    kind,
+                    box_id,
+                    face: self.faces.iter().find(|f| f.id == box_id).copied(),
+                },
+                step,
+                expected,
             })
             .map_err(|e| ExecuteError::Robot(e.message))?;
+        if r.status == AckStatus::Done {
+            self.taken.push(box_id);
+            self.step += 1;
+        }
         match r.status {
-            AckStatus::Done => Ok(StepDone {
-                kind,
-                box_id,
-                moved: r.moved,
+            AckStatus::Done => match r.alarm {
+                Some(reason) => Err(ExecuteError::TwinAlarm { step, reason }),
+                None => Ok(StepDone {
+                    kind,
+                    box_id,
+                    moved: r.moved,
+                }),
+            },
+            AckStatus::TwinRefused => Err(ExecuteError::TwinRefused {
+                step,
+                reason: r.alarm.unwrap_or_default(),
             }),
             AckStatus::NoSuchBox => Err(ExecuteError::NoSuchBox(box_id)),
             AckStatus::GivenUp => Err(ExecuteError::Robot(format!(
@@ -81,6 +106,8 @@ impl Stage for Execute {
             order,
             frame: p.frame,
             faces: &p.faces,
+            taken: vec![],
+            step: 0,
         };
         execute(&mut robot, order, &p.plan).map_err(|e| StageError::new(e.to_string()))
     }

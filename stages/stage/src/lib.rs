@@ -4,12 +4,13 @@
 //! names the events that record what it did. It never learns how messages reach it: the
 //! pipeline's drive loop receives its input, calls [`Stage::process`], logs [`Stage::events`]
 //! and publishes the output, over iceoryx2 between processes or crossbeam between threads.
-//! A stage that must talk to the rack mid-step (execute) does so through [`Ctx::robot`].
+//! A stage that must talk to the rack mid-step (execute) does so through [`Ctx::robot`]; the
+//! twin, which stands between execute and the plant, through [`Ctx::plant`].
 
 use std::time::Duration;
 
 use stackpick_schemas::events::{Body, StageId};
-use stackpick_schemas::msg::{RobotCommand, RobotReply};
+use stackpick_schemas::msg::{PlantReply, PlantRequest, RobotReply, StepRequest};
 
 /// A stage failed for one order: the order stops there (an `order_failed` event), the rest of
 /// the run goes on.
@@ -27,9 +28,15 @@ impl StageError {
     }
 }
 
-/// The robot as a stage sees it: a command out, its reply back (when the motion ends).
+/// The robot as execute sees it: a step out, its reply back (when the motion ends and the
+/// twin has checked it).
 pub trait RobotLink {
-    fn act(&mut self, command: RobotCommand) -> Result<RobotReply, StageError>;
+    fn act(&mut self, request: StepRequest) -> Result<RobotReply, StageError>;
+}
+
+/// The plant as the twin sees it: a command (or a look) out, the plant's answer back.
+pub trait PlantLink {
+    fn send(&mut self, request: PlantRequest) -> Result<PlantReply, StageError>;
 }
 
 /// What the drive loop tells a stage about the input at hand.
@@ -38,6 +45,8 @@ pub struct Ctx<'a> {
     pub attempt: u32,
     /// The robot, for the stages that move boxes (None elsewhere).
     pub robot: Option<&'a mut dyn RobotLink>,
+    /// The plant, for the twin that stands between execute and the rack (None elsewhere).
+    pub plant: Option<&'a mut dyn PlantLink>,
 }
 
 /// One node of the graph.

@@ -1,0 +1,299 @@
+//! The live twin: a rapier world of the wall as the camera sees it, kept beside the rack.
+//!
+//! Before each robot step it predicts the wall after it ([`predict`]: the wall seen before the
+//! step rebuilt as a scene, the box pulled out as the robot pulls it, the rest simulated);
+//! after the step it compares the prediction with what the camera's frame after the step shows
+//! ([`compare`]: faces matched by overlap, each edge's deviation against a [`Tolerance`]
+//! derived from the segmenter's measured error). [`stage::Watch`] is the node of the dataflow
+//! graph that does this between execute and the plant.
+
+pub mod stage;
+
+use stackpick_schemas::{FaceRect, Shelf};
+use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
+use stackpick_twin::{PhysicsConfig, Pull, Twin};
+
+/// How far a face may be seen from where it was expected before the twin calls it moved.
+///
+/// The rule: `edge_m = min(9 mm, max(2 px at the rack, 3 × the segmenter's measured p50 edge
+/// error))`. The twin's frames of one order are taken from the same camera pose, so a box that
+/// did not move is seen on the same pixels: what remains is a pixel or two where a neighbour's
+/// removal changes the image next to it, and the segmenter's own edge error (its p50, from
+/// `seg-eval` on held-out frames: 0.09 cm for the oracle's pixel boxes, 0.11 cm for the
+/// model). The ceiling keeps the tolerance under the 1 cm a box must move to be a surprise, so
+/// every surprise shows beyond it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerance {
+    pub edge_m: f64,
+}
+
+impl Tolerance {
+    /// Most the tolerance may be (under the 1 cm of a surprise).
+    pub const CEILING_M: f64 = 0.009;
+
+    /// The tolerance for a segmenter whose p50 edge error is `edge_p50_m`, on frames where one
+    /// pixel at the rack's distance is `px_m`.
+    pub fn rule(edge_p50_m: f64, px_m: f64) -> Self {
+        Self {
+            edge_m: (2.0 * px_m).max(3.0 * edge_p50_m).min(Self::CEILING_M),
+        }
+    }
+}
+
+/// What differs between two views of a wall.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Compared {
+    /// Largest edge deviation of a matched pair (m).
+    pub max_deviation_m: f64,
+    /// Expected faces seen off by more than the tolerance (the expected side's ids).
+    pub moved: Vec<u32>,
+    /// Expected faces not seen.
+    pub missing: Vec<u32>,
+    /// Seen faces not expected (the seen side's ids).
+    pub unexpected: Vec<u32>,
+}
+
+impl Compared {
+    /// Nothing differs beyond the tolerance.
+    pub fn clean(&self) -> bool {
+        self.moved.is_empty() && self.missing.is_empty() && self.unexpected.is_empty()
+    }
+
+    /// One line for a log or an alarm.
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if !self.moved.is_empty() {
+            parts.push(format!(
+                "moved {:?} (up to {:.1} cm)",
+                self.moved,
+                self.max_deviation_m * 100.0
+            ));
+        }
+        if !self.missing.is_empty() {
+            parts.push(format!("missing {:?}", self.missing));
+        }
+        if !self.unexpected.is_empty() {
+            parts.push(format!("unexpected {:?}", self.unexpected));
+        }
+        if parts.is_empty() {
+            "as expected".into()
+        } else {
+            parts.join(", ")
+        }
+    }
+}
+
+/// Overlap of two rectangles over their union.
+pub fn iou(a: &FaceRect, b: &FaceRect) -> f64 {
+    let ix = ((a.x + a.w).min(b.x + b.w) - a.x.max(b.x)).max(0.0);
+    let iy = ((a.y + a.h).min(b.y + b.h) - a.y.max(b.y)).max(0.0);
+    let i = ix * iy;
+    let u = a.w * a.h + b.w * b.h - i;
+    if u <= 0.0 { 0.0 } else { i / u }
+}
+
+/// Largest deviation of the four edges of two rectangles (m).
+pub fn edge_deviation(a: &FaceRect, b: &FaceRect) -> f64 {
+    [
+        (a.x - b.x).abs(),
+        ((a.x + a.w) - (b.x + b.w)).abs(),
+        (a.y - b.y).abs(),
+        ((a.y + a.h) - (b.y + b.h)).abs(),
+    ]
+    .into_iter()
+    .fold(0.0, f64::max)
+}
+
+/// Least overlap at which an expected and a seen face are taken for the same box (a box that
+/// moved a few centimetres still overlaps itself by far more; one that moved by its own size
+/// is missing where it was and unexpected where it is).
+pub const MATCH_IOU: f64 = 0.3;
+
+/// Matches expected faces with seen ones (greedily, by overlap) and says what differs beyond
+/// `tol_m`.
+pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol_m: f64) -> Compared {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, e) in expected.iter().enumerate() {
+        for (j, s) in seen.iter().enumerate() {
+            let o = iou(e, s);
+            if o >= MATCH_IOU {
+                pairs.push((o, i, j));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let (mut used_e, mut used_s) = (vec![false; expected.len()], vec![false; seen.len()]);
+    let mut out = Compared::default();
+    for (_, i, j) in pairs {
+        if used_e[i] || used_s[j] {
+            continue;
+        }
+        used_e[i] = true;
+        used_s[j] = true;
+        let d = edge_deviation(&expected[i], &seen[j]);
+        out.max_deviation_m = out.max_deviation_m.max(d);
+        if d > tol_m {
+            out.moved.push(expected[i].id);
+        }
+    }
+    out.missing = expected
+        .iter()
+        .zip(&used_e)
+        .filter(|(_, u)| !**u)
+        .map(|(f, _)| f.id)
+        .collect();
+    out.unexpected = seen
+        .iter()
+        .zip(&used_s)
+        .filter(|(_, u)| !**u)
+        .map(|(f, _)| f.id)
+        .collect();
+    out.moved.sort_unstable();
+    out.missing.sort_unstable();
+    out.unexpected.sort_unstable();
+    out
+}
+
+/// The face of `faces` whose rectangle holds the centre of `at` (where the gripper goes).
+pub fn face_at<'a>(faces: &'a [FaceRect], at: &FaceRect) -> Option<&'a FaceRect> {
+    let (cx, cy) = (at.x + at.w / 2.0, at.y + at.h / 2.0);
+    faces
+        .iter()
+        .find(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))
+}
+
+/// What the twin knows of the world besides the faces: the shelf and friction the decisions
+/// assume, the edge error faces are rebuilt for, and how the robot takes a box out (a pull at
+/// that speed, or at once when None).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldModel {
+    pub shelf: Shelf,
+    pub friction: f64,
+    pub noise_m: f64,
+    pub pull: Option<Pull>,
+}
+
+/// The wall the twin expects after a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// The face of the wall before the step the robot takes out (None: no face there).
+    pub face: Option<u32>,
+    /// The other faces, moved as the twin's world moved them (those that left the shelf gone).
+    pub faces: Vec<FaceRect>,
+    /// Faces the twin's world moved beyond the tolerance or turned more than 2°.
+    pub moved: Vec<u32>,
+    /// Faces the twin's world dropped off the shelf.
+    pub fallen: Vec<u32>,
+}
+
+/// Predicts the wall after the robot takes out the box at `at` from the wall seen as `before`:
+/// the faces rebuilt into a scene ([`rebuild_scene`], as the physics assessors do), settled,
+/// the box pulled ([`Twin::pull`]) or removed, the world run for the label protocol's
+/// `simulate_s`; each face then moved by its box's displacement since the settled pose.
+pub fn predict(
+    before: &[FaceRect],
+    at: &FaceRect,
+    world: &WorldModel,
+    tol: Tolerance,
+) -> Prediction {
+    let face = face_at(before, at).map(|f| f.id);
+    let Some(id) = face else {
+        return Prediction {
+            face,
+            faces: before.to_vec(),
+            moved: vec![],
+            fallen: vec![],
+        };
+    };
+    let cfg = PhysicsConfig::execution();
+    let rebuild = RebuildConfig::for_noise(world.noise_m);
+    let scene = rebuild_scene("twin", before, world.shelf, world.friction, &rebuild);
+    let mut twin = Twin::new(&scene, &cfg);
+    twin.simulate(cfg.settle_s);
+    let settled = twin.poses();
+    match world.pull {
+        Some(p) => {
+            twin.pull(id, p.speed_m_s, p.clear_m, p.lift_m);
+        }
+        None => twin.remove(&[id]),
+    }
+    twin.simulate(cfg.simulate_s);
+    let now: std::collections::HashMap<u32, stackpick_twin::physics::BoxPose> =
+        twin.poses().into_iter().collect();
+    let (mut faces, mut moved, mut fallen) = (Vec::new(), Vec::new(), Vec::new());
+    for f in before.iter().filter(|f| f.id != id) {
+        let Some((_, then)) = settled.iter().find(|(i, _)| *i == f.id) else {
+            // Not in the rebuilt world (clipped away): expected where it was.
+            faces.push(*f);
+            continue;
+        };
+        let Some(p) = now.get(&f.id) else {
+            fallen.push(f.id);
+            continue;
+        };
+        if p.centre[2] < 0.0 || p.centre[1] < 0.0 {
+            fallen.push(f.id);
+            continue;
+        }
+        let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
+        let m = stackpick_twin::physics::motion(f.id, then, p);
+        if dx.abs().max(dy.abs()) > tol.edge_m || m.rotation_deg > cfg.rotation_threshold_deg {
+            moved.push(f.id);
+        }
+        faces.push(FaceRect {
+            x: f.x + dx,
+            y: f.y + dy,
+            ..*f
+        });
+    }
+    Prediction {
+        face,
+        faces,
+        moved,
+        fallen,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(id: u32, x: f64, y: f64, w: f64, h: f64) -> FaceRect {
+        FaceRect { id, x, y, w, h }
+    }
+
+    /// Matching and deviations from geometry: a face 2 cm to the right is matched and moved
+    /// by 2 cm; one 3 mm off is within a 5 mm tolerance; one gone is missing; a new one is
+    /// unexpected; a face that moved by its own width does not overlap itself and is both.
+    #[test]
+    fn comparing_views_of_a_wall() {
+        let expected = [
+            f(0, 0.0, 0.0, 0.4, 0.3),
+            f(1, 0.5, 0.0, 0.4, 0.3),
+            f(2, 1.0, 0.0, 0.2, 0.2),
+            f(3, 1.5, 0.0, 0.1, 0.1),
+        ];
+        let seen = [
+            f(10, 0.02, 0.0, 0.4, 0.3),
+            f(11, 0.503, 0.0, 0.4, 0.3),
+            f(13, 1.6, 0.0, 0.1, 0.1),
+            f(14, 2.0, 0.0, 0.3, 0.3),
+        ];
+        let c = compare(&expected, &seen, 0.005);
+        assert_eq!(c.moved, vec![0]);
+        assert!((c.max_deviation_m - 0.02).abs() < 1e-9);
+        assert_eq!(c.missing, vec![2, 3]);
+        assert_eq!(c.unexpected, vec![13, 14]);
+        assert!(!c.clean());
+        let same = compare(&expected, &expected, 0.0);
+        assert!(same.clean(), "{same:?}");
+    }
+
+    /// The rule's arithmetic: the pixel floor, the segmenter's error, the ceiling.
+    #[test]
+    fn the_tolerance_rule() {
+        assert!((Tolerance::rule(0.0009, 0.0024).edge_m - 0.0048).abs() < 1e-12);
+        assert!((Tolerance::rule(0.002, 0.0024).edge_m - 0.006).abs() < 1e-12);
+        assert_eq!(Tolerance::rule(0.04, 0.0024).edge_m, Tolerance::CEILING_M);
+    }
+}

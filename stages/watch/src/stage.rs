@@ -1,0 +1,351 @@
+//! The twin node: between execute and the plant. For each step it is asked to carry out it
+//! looks at the wall (or keeps what it saw after the last step of the same attempt), refuses
+//! the step if that wall is not the one the plan was made on, predicts the wall after the step,
+//! has the plant carry it out, looks again, and compares. Its reply to execute carries the
+//! alarm that stops the order before its next step.
+
+use std::time::Instant;
+
+use stackpick_capture::CameraConfig;
+use stackpick_capture::stage::{Capture, Captured, Pictures};
+use stackpick_schemas::events::{AckStatus, Body, Order, StageId};
+use stackpick_schemas::msg::{PlantRequest, RobotReply, Shot, StepRequest, View};
+use stackpick_schemas::{FaceRect, StepKind};
+use stackpick_segment::Segmenter;
+use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
+
+use crate::{Compared, Prediction, Tolerance, WorldModel, compare, predict};
+
+/// The twin's check of one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Check {
+    pub step: u32,
+    pub kind: StepKind,
+    pub box_id: u32,
+    pub prediction: Prediction,
+    pub compared: Compared,
+    pub tolerance_m: f64,
+    pub frame_before: u64,
+    pub frame_after: u64,
+    pub observed: Vec<FaceRect>,
+    pub check_ms: f64,
+}
+
+impl Check {
+    /// Nothing the twin did not expect, and nothing it expected to move.
+    pub fn ok(&self) -> bool {
+        self.compared.clean()
+            && self.prediction.moved.is_empty()
+            && self.prediction.fallen.is_empty()
+    }
+
+    /// Why the twin stops the order (None when the check passed).
+    pub fn alarm(&self) -> Option<String> {
+        if self.ok() {
+            return None;
+        }
+        let mut why = Vec::new();
+        if !self.compared.clean() {
+            why.push(format!(
+                "seen against predicted: {}",
+                self.compared.describe()
+            ));
+        }
+        if !self.prediction.moved.is_empty() || !self.prediction.fallen.is_empty() {
+            why.push(format!(
+                "its world moved {:?} and dropped {:?}",
+                self.prediction.moved, self.prediction.fallen
+            ));
+        }
+        Some(why.join("; "))
+    }
+}
+
+/// What the twin hands back to execute for one step.
+#[derive(Debug, Clone)]
+pub struct Checked {
+    pub reply: RobotReply,
+    pub step: u32,
+    /// The check of a step carried out (None: not checked — a dry run, a refused command, or
+    /// checking switched off).
+    pub check: Option<Check>,
+    /// Why the twin refused the step before it.
+    pub refused: Option<String>,
+    /// The first look of an order differs from the mirror of the last.
+    pub rack_changed: Option<Compared>,
+    /// The frames the twin took (recorded by the supervisor).
+    pub frames: Vec<Captured>,
+}
+
+/// The wall the twin holds: what it saw last, for which attempt of which order.
+#[derive(Debug, Clone)]
+struct Mirror {
+    key: (u64, u32),
+    faces: Vec<FaceRect>,
+    frame: u64,
+    tol: Tolerance,
+}
+
+/// The twin stage.
+pub struct Watch {
+    /// The camera, drawn as the capture node draws it.
+    pub capture: Capture,
+    /// The segmenter, the segment node's.
+    pub segmenter: Segmenter,
+    pub world: WorldModel,
+    /// The segmenter's measured p50 edge error (m), for the tolerance rule.
+    pub edge_p50_m: f64,
+    /// False: steps are passed to the plant unchecked (for measuring what the check is worth).
+    pub check: bool,
+    mirror: Option<Mirror>,
+}
+
+impl Watch {
+    pub fn new(
+        camera: CameraConfig,
+        seed: u64,
+        segmenter: Segmenter,
+        world: WorldModel,
+        edge_p50_m: f64,
+        check: bool,
+    ) -> Self {
+        Self {
+            capture: Capture {
+                pictures: Pictures::Sim {
+                    camera,
+                    seed,
+                    point_targets: false,
+                },
+            },
+            segmenter,
+            world,
+            edge_p50_m,
+            check,
+            mirror: None,
+        }
+    }
+
+    /// The wall the twin saw last (its mirror), if any.
+    pub fn mirror(&self) -> Option<&[FaceRect]> {
+        self.mirror.as_ref().map(|m| m.faces.as_slice())
+    }
+
+    /// Frame `frame` of `view`, from the pose of frame `pose`, and its faces; the tolerance of
+    /// that frame.
+    fn observe(
+        &mut self,
+        ctx: &mut Ctx<'_>,
+        view: View,
+        frame: u64,
+        pose: u64,
+    ) -> Result<(Captured, Vec<FaceRect>, Tolerance, f64), StageError> {
+        let shot = Shot {
+            order: Order {
+                id: ctx.order,
+                targets: vec![],
+                pixels: vec![],
+            },
+            frame,
+            view: Some(view),
+            pose_frame: Some(pose),
+        };
+        let c = self.capture.process(ctx, &shot)?;
+        let t = Instant::now();
+        let seg = self
+            .segmenter
+            .segment(&c.frame)
+            .map_err(|e| StageError::new(format!("twin: {e}")))?;
+        let faces = seg.detections.iter().map(|d| d.face).collect();
+        let cam = &c.frame.camera;
+        // One pixel on the front plane at the camera's distance.
+        let px_m = (-cam.pos[2]).max(0.1) / cam.f_px;
+        let tol = Tolerance::rule(self.edge_p50_m, px_m);
+        Ok((c, faces, tol, t.elapsed().as_secs_f64() * 1e3))
+    }
+}
+
+fn send(
+    plant: &mut dyn PlantLink,
+    r: PlantRequest,
+) -> Result<stackpick_schemas::msg::PlantReply, StageError> {
+    plant.send(r)
+}
+
+impl Stage for Watch {
+    type In = StepRequest;
+    type Out = Checked;
+    const ID: StageId = StageId::Twin;
+
+    fn process(&mut self, ctx: &mut Ctx<'_>, req: &StepRequest) -> Result<Checked, StageError> {
+        let command = req.command;
+        let mut out = Checked {
+            reply: RobotReply {
+                command,
+                status: AckStatus::Done,
+                pulled: None,
+                moved: vec![],
+                latest_frame: 0,
+                alarm: None,
+            },
+            step: req.step,
+            check: None,
+            refused: None,
+            rack_changed: None,
+            frames: vec![],
+        };
+        let go = PlantRequest {
+            command,
+            look: false,
+        };
+        let key = (ctx.order, ctx.attempt);
+        let fresh = self.mirror.as_ref().is_none_or(|m| m.key != key);
+        if !self.check {
+            let plant = plant_of(ctx)?;
+            out.reply = send(plant, go)?.reply;
+            return Ok(out);
+        }
+        // The wall before the step: a look at the first step of an attempt, else what the
+        // twin saw after the last step.
+        let (before, frame_before, tol) = if fresh {
+            let look = send(
+                plant_of(ctx)?,
+                PlantRequest {
+                    command,
+                    look: true,
+                },
+            )?;
+            let Some(view) = look.view else {
+                // A dry run: no rack to look at; the step is passed on unchecked.
+                out.reply = send(plant_of(ctx)?, go)?.reply;
+                return Ok(out);
+            };
+            let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
+            out.frames.push(cap);
+            if let Some(m) = &self.mirror {
+                let c = compare(&m.faces, &faces, tol.edge_m);
+                if !c.clean() {
+                    out.rack_changed = Some(c);
+                }
+            }
+            // The plan's wall against the wall now: a plan made on another wall is stale.
+            let stale = compare(&req.expected, &faces, tol.edge_m);
+            self.mirror = Some(Mirror {
+                key,
+                faces: faces.clone(),
+                frame: look.frame,
+                tol,
+            });
+            if !stale.clean() {
+                let why = format!(
+                    "the wall is not the one the plan was made on (frame {}): {}",
+                    command.frame,
+                    stale.describe()
+                );
+                out.reply.status = AckStatus::TwinRefused;
+                out.reply.alarm = Some(why.clone());
+                out.refused = Some(why);
+                return Ok(out);
+            }
+            (faces, look.frame, tol)
+        } else {
+            let m = self.mirror.as_ref().expect("a mirror of this attempt");
+            (m.faces.clone(), m.frame, m.tol)
+        };
+        let at = command
+            .face
+            .or_else(|| before.iter().find(|f| f.id == command.box_id).copied());
+        let prediction = match at {
+            Some(at) => predict(&before, &at, &self.world, tol),
+            None => Prediction {
+                face: None,
+                faces: before.clone(),
+                moved: vec![],
+                fallen: vec![],
+            },
+        };
+        let done = send(plant_of(ctx)?, go)?;
+        out.reply = done.reply;
+        let Some(view) = done.view.filter(|_| out.reply.status == AckStatus::Done) else {
+            return Ok(out);
+        };
+        let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
+        let t = Instant::now();
+        let compared = compare(&prediction.faces, &observed, tol.edge_m);
+        let check = Check {
+            step: req.step,
+            kind: command.kind,
+            box_id: out.reply.pulled.unwrap_or(command.box_id),
+            prediction,
+            compared,
+            tolerance_m: tol.edge_m,
+            frame_before,
+            frame_after: done.frame,
+            observed: observed.clone(),
+            check_ms: seg_ms + t.elapsed().as_secs_f64() * 1e3,
+        };
+        out.frames.push(cap);
+        out.reply.alarm = check.alarm();
+        out.check = Some(check);
+        self.mirror = Some(Mirror {
+            key,
+            faces: observed,
+            frame: done.frame,
+            tol,
+        });
+        Ok(out)
+    }
+
+    fn events(&self, c: &Checked) -> Vec<Body> {
+        let mut out = Vec::new();
+        if let Some(r) = &c.rack_changed {
+            out.push(Body::RackChanged {
+                moved: r.moved.clone(),
+                missing: r.missing.clone(),
+                unexpected: r.unexpected.clone(),
+                max_deviation_m: r.max_deviation_m,
+            });
+        }
+        if let Some(why) = &c.refused {
+            out.push(Body::TwinAlarm {
+                step: c.step,
+                before: true,
+                reason: why.clone(),
+            });
+        }
+        if let Some(k) = &c.check {
+            out.push(Body::PickChecked {
+                step: k.step,
+                kind: k.kind,
+                box_id: k.box_id,
+                face: k.prediction.face,
+                ok: k.ok(),
+                max_deviation_m: k.compared.max_deviation_m,
+                tolerance_m: k.tolerance_m,
+                moved: k.compared.moved.clone(),
+                missing: k.compared.missing.clone(),
+                unexpected: k.compared.unexpected.clone(),
+                predicted_moved: k.prediction.moved.clone(),
+                frame_before: k.frame_before,
+                frame_after: k.frame_after,
+                predicted: k.prediction.faces.clone(),
+                observed: k.observed.clone(),
+                check_ms: k.check_ms,
+            });
+            if let Some(why) = k.alarm() {
+                out.push(Body::TwinAlarm {
+                    step: k.step,
+                    before: false,
+                    reason: why,
+                });
+            }
+        }
+        out
+    }
+}
+
+fn plant_of<'a>(ctx: &'a mut Ctx<'_>) -> Result<&'a mut dyn PlantLink, StageError> {
+    match ctx.plant.as_deref_mut() {
+        Some(p) => Ok(p),
+        None => Err(StageError::new("the twin stage was given no plant")),
+    }
+}

@@ -1,0 +1,348 @@
+//! The twin on hand-built racks: where it must alarm (a heavy box pulled from under a light one
+//! drags it; a box shoved while the robot works), where it must not (clean picks), and the stale
+//! plan it must refuse after a disturbance. Answers from the rack's ground truth (what moved)
+//! and geometry (where the boxes are), never from the twin's own last output.
+
+use std::collections::HashMap;
+
+use stackpick_capture::{CameraConfig, Disturbance, RackSettings, SimRack, Variation};
+use stackpick_execute::Motion;
+use stackpick_execute::plant::Plant;
+use stackpick_schemas::events::{AckStatus, Body, Order};
+use stackpick_schemas::msg::{PlantReply, PlantRequest, RobotCommand, StepRequest};
+use stackpick_schemas::{FaceRect, Scene, Shelf, StepKind};
+use stackpick_segment::Segmenter;
+use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
+use stackpick_twin::{BoxTruth, Pull};
+use stackpick_watch::WorldModel;
+use stackpick_watch::stage::{Checked, Watch};
+
+const SEED: u64 = 5;
+
+/// Box 0 (40 × 30 cm) on the floor with box 1 (40 × 30 cm) on it; box 2 (30 × 25 cm) alone
+/// 50 cm to the right; box 3 (30 × 20 cm) alone further right. All 40 cm deep.
+fn scene() -> Scene {
+    serde_json::from_str(
+        r#"{"format":"stackpick.scene/1","id":"hand","shelf":{"width":2.6,"height":2.2,"depth":0.6},
+        "boxes":[{"id":0,"x":0.2,"y":0.0,"w":0.4,"h":0.3,"d":0.4},
+                 {"id":1,"x":0.2,"y":0.3,"w":0.4,"h":0.3,"d":0.4},
+                 {"id":2,"x":1.1,"y":0.0,"w":0.3,"h":0.25,"d":0.4},
+                 {"id":3,"x":1.8,"y":0.0,"w":0.3,"h":0.2,"d":0.4}]}"#,
+    )
+    .unwrap()
+}
+
+const PULL_M_S: f64 = 0.4;
+
+fn camera() -> CameraConfig {
+    CameraConfig {
+        jitter_m: 0.0,
+        jitter_rad: 0.0,
+        ..CameraConfig::default()
+    }
+}
+
+/// The rack: box 0 heavy (20 kg), box 1 on it light (0.4 kg) with grippy faces, pulled out
+/// at `PULL_M_S`.
+fn rack() -> SimRack {
+    let truth: HashMap<u32, BoxTruth> = [
+        (
+            0,
+            BoxTruth {
+                mass_kg: 20.0,
+                com_offset_m: [0.0; 3],
+                friction: 0.7,
+            },
+        ),
+        (
+            1,
+            BoxTruth {
+                mass_kg: 0.4,
+                com_offset_m: [0.0; 3],
+                friction: 0.7,
+            },
+        ),
+    ]
+    .into();
+    let settings = RackSettings {
+        variation: Variation::None,
+        pull_m_s: PULL_M_S,
+    };
+    SimRack::with_truth(&scene(), camera(), SEED, settings, &truth)
+}
+
+fn watch() -> Watch {
+    let s = scene();
+    let world = WorldModel {
+        shelf: Shelf { ..s.shelf },
+        friction: 0.5,
+        noise_m: 0.005,
+        pull: Some(Pull::picking(PULL_M_S)),
+    };
+    Watch::new(camera(), SEED, Segmenter::SimTruth, world, 0.0009, true)
+}
+
+/// The plant reached directly (as the pipeline's link does over a transport), with what a
+/// person does to the rack while a step is under way.
+struct Direct<'a> {
+    plant: &'a mut Plant,
+    during: Option<Disturbance>,
+}
+
+impl PlantLink for Direct<'_> {
+    fn send(&mut self, r: PlantRequest) -> Result<PlantReply, StageError> {
+        let mut ctx = Ctx {
+            order: 1,
+            attempt: 1,
+            robot: None,
+            plant: None,
+        };
+        let mut out = self.plant.process(&mut ctx, &r)?;
+        if !r.look
+            && let Some(d) = self.during.take()
+        {
+            let rack = self.plant.rack.as_mut().unwrap();
+            rack.disturb(&d).unwrap();
+            out.view = self.plant.view();
+            out.boxes = self.plant.boxes();
+        }
+        Ok(out)
+    }
+}
+
+/// A plant for order 1 with a frame shot; the faces the camera shows in it (the plan's wall).
+fn plant_with_plan(rack: SimRack, watch: &mut Watch) -> (Plant, u64, Vec<FaceRect>) {
+    let mut plant = Plant::new(Some(rack), Motion::instant());
+    plant.begin(1, 1);
+    let order = Order {
+        id: 1,
+        targets: vec![0, 1, 2, 3],
+        pixels: vec![],
+    };
+    let frame = plant.take_frame();
+    let shot = plant.shot(&order, frame);
+    let mut ctx = Ctx {
+        order: 1,
+        attempt: 1,
+        robot: None,
+        plant: None,
+    };
+    let cap = watch.capture.process(&mut ctx, &shot).unwrap();
+    let faces = watch
+        .segmenter
+        .segment(&cap.frame)
+        .unwrap()
+        .detections
+        .iter()
+        .map(|d| d.face)
+        .collect();
+    (plant, frame, faces)
+}
+
+fn step(
+    watch: &mut Watch,
+    plant: &mut Plant,
+    during: Option<Disturbance>,
+    frame: u64,
+    k: u32,
+    kind: StepKind,
+    id: u32,
+    expected: &[FaceRect],
+) -> Checked {
+    let mut link = Direct { plant, during };
+    let mut ctx = Ctx {
+        order: 1,
+        attempt: 1,
+        robot: None,
+        plant: Some(&mut link),
+    };
+    let req = StepRequest {
+        command: RobotCommand {
+            frame,
+            kind,
+            box_id: id,
+            face: expected.iter().find(|f| f.id == id).copied(),
+        },
+        step: k,
+        expected: expected.to_vec(),
+    };
+    watch.process(&mut ctx, &req).unwrap()
+}
+
+fn alarms(watch: &Watch, c: &Checked) -> Vec<bool> {
+    watch
+        .events(c)
+        .into_iter()
+        .filter_map(|b| match b {
+            Body::TwinAlarm { before, .. } => Some(before),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Clean picks of boxes nothing rests on: a box alone, then the light box off the heavy one
+/// (lifted first, so it does not drag what it stands on): no alarm, the prediction is the
+/// wall seen after, within the tolerance.
+#[test]
+fn a_clean_pick_does_not_alarm() {
+    let mut w = watch();
+    let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+    assert_eq!(faces.len(), 4, "the oracle sees the four boxes");
+    let c = step(
+        &mut w,
+        &mut plant,
+        None,
+        frame,
+        0,
+        StepKind::Pick,
+        2,
+        &faces,
+    );
+    assert_eq!(c.reply.status, AckStatus::Done);
+    let k = c.check.as_ref().expect("a step carried out is checked");
+    assert!(k.ok(), "{:?}", k.alarm());
+    assert!(c.reply.alarm.is_none() && alarms(&w, &c).is_empty());
+    assert!(k.compared.max_deviation_m <= k.tolerance_m);
+    assert_eq!(k.observed.len(), 3);
+    let left: Vec<FaceRect> = faces.iter().filter(|f| f.id != 2).copied().collect();
+    let c = step(&mut w, &mut plant, None, frame, 1, StepKind::Pick, 1, &left);
+    let k = c.check.as_ref().unwrap();
+    assert!(k.ok(), "{:?}", k.alarm());
+    // The ground truth agrees: nothing moved in either step.
+    assert!(c.reply.moved.is_empty());
+}
+
+/// The heavy box pulled out from under the light one drags it along (the rack's ground truth
+/// says box 1 moved): the twin alarms after the step.
+#[test]
+fn a_heavy_box_pulled_from_under_a_light_one_alarms() {
+    let mut w = watch();
+    let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+    let c = step(
+        &mut w,
+        &mut plant,
+        None,
+        frame,
+        0,
+        StepKind::SetAside,
+        0,
+        &faces,
+    );
+    assert_eq!(c.reply.status, AckStatus::Done);
+    assert!(
+        c.reply.moved.contains(&1) || !plant.rack.as_ref().unwrap().box_ids().contains(&1),
+        "the ground truth: box 1 was dragged ({:?})",
+        c.reply.moved
+    );
+    let k = c.check.as_ref().unwrap();
+    assert!(!k.ok());
+    assert!(c.reply.alarm.is_some());
+    assert_eq!(alarms(&w, &c), vec![false]);
+}
+
+/// A person shoves box 3 by 4 cm while the robot picks box 2: the frame after the step shows
+/// box 3 4 cm from where the twin expects it, and the twin alarms.
+#[test]
+fn a_box_shoved_during_a_step_alarms() {
+    let mut w = watch();
+    let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+    let shove = Disturbance::Shift {
+        id: 3,
+        dx: 0.04,
+        dy: 0.0,
+    };
+    let c = step(
+        &mut w,
+        &mut plant,
+        Some(shove),
+        frame,
+        0,
+        StepKind::Pick,
+        2,
+        &faces,
+    );
+    let k = c.check.as_ref().unwrap();
+    assert!(!k.ok());
+    assert_eq!(k.compared.moved, vec![3]);
+    assert!((k.compared.max_deviation_m - 0.04).abs() < 0.006);
+    assert!(c.reply.alarm.as_deref().unwrap().contains("moved [3]"));
+}
+
+/// A plan made on the wall before a person shoved box 3 by 5 cm is refused before its first
+/// step (nothing is pulled); a plan made on the wall as it is now is carried out.
+#[test]
+fn a_stale_plan_after_a_disturbance_is_refused() {
+    let mut w = watch();
+    let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+    let rack = plant.rack.as_mut().unwrap();
+    rack.disturb(&Disturbance::Shift {
+        id: 3,
+        dx: 0.05,
+        dy: 0.0,
+    })
+    .unwrap();
+    let c = step(
+        &mut w,
+        &mut plant,
+        None,
+        frame,
+        0,
+        StepKind::Pick,
+        2,
+        &faces,
+    );
+    assert_eq!(c.reply.status, AckStatus::TwinRefused);
+    assert!(c.check.is_none());
+    assert_eq!(alarms(&w, &c), vec![true]);
+    assert_eq!(
+        plant.rack.as_ref().unwrap().box_ids().len(),
+        4,
+        "nothing pulled"
+    );
+    // The fresh plan: a new frame of the wall as it is now (a new attempt).
+    let (mut plant2, frame2, faces2) = {
+        let mut p = plant;
+        p.begin(1, 1);
+        let order = Order {
+            id: 1,
+            targets: vec![2],
+            pixels: vec![],
+        };
+        let f = p.take_frame();
+        let shot = p.shot(&order, f);
+        let mut ctx = Ctx {
+            order: 1,
+            attempt: 1,
+            robot: None,
+            plant: None,
+        };
+        let cap = w.capture.process(&mut ctx, &shot).unwrap();
+        let faces: Vec<FaceRect> = w
+            .segmenter
+            .segment(&cap.frame)
+            .unwrap()
+            .detections
+            .iter()
+            .map(|d| d.face)
+            .collect();
+        (p, f, faces)
+    };
+    let box3 = faces2.iter().find(|f| f.id == 3).unwrap();
+    assert!(
+        (box3.x - 1.85).abs() < 0.01,
+        "box 3 seen where it was shoved"
+    );
+    let mut fresh = watch();
+    let c = step(
+        &mut fresh,
+        &mut plant2,
+        None,
+        frame2,
+        0,
+        StepKind::Pick,
+        2,
+        &faces2,
+    );
+    assert_eq!(c.reply.status, AckStatus::Done);
+    assert!(c.check.as_ref().unwrap().ok());
+}
