@@ -197,7 +197,9 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
         ("classify", false),
         ("segment", false),
         ("execute", false),
+        ("twin", false),
         ("plan", true),
+        ("twin", true),
     ] {
         let cfg = config_still(tmp.path(), ORDERS);
         let mut args = vec![
@@ -244,8 +246,23 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
             "--json",
         ]));
         assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{stage}: {r}");
-        // The 7 stage starts: 6, plus the restarted one.
-        assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 7);
+        // The stage starts: the 7 nodes, plus the restarted one (the twin's caller, execute,
+        // waiting on it for a reply, is restarted with it).
+        let restarted = if stage == "twin" { 2 } else { 1 };
+        assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 7 + restarted);
+        // The twin checked every step the rack carried out, once: nothing checked twice, no
+        // step of the retry unchecked.
+        let steps: usize = counts
+            .iter()
+            .filter(|((o, _, t), _)| *o > 0 && t.starts_with("rack_step:") && t.ends_with(":true"))
+            .map(|(_, n)| n)
+            .sum();
+        let checks: usize = counts
+            .iter()
+            .filter(|((o, _, t), _)| *o > 0 && t == "pick_checked")
+            .map(|(_, n)| n)
+            .sum();
+        assert_eq!(checks, steps, "{stage}: {counts:?}");
     }
 }
 

@@ -77,6 +77,10 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
+    /// What the live twin's check is worth: surprises caught, false alarms, boxes harmed per
+    /// 1 000 orders with and without the check, check latency, on walls in a rack that differs
+    /// from the twin and pulls boxes out.
+    Twin(super::bench_twin::TwinArgs),
     /// CNN inference latency through ONNX Runtime: one image at a time (median, p99), with 1 and
     /// 2 intra-op threads, plus preprocessing, against the same network in burn.
     Cnn {
@@ -142,6 +146,7 @@ pub fn run(a: Args) -> Result<()> {
             json,
         } => label(count, seed, repeats, json),
         What::Cnn { model, runs, json } => cnn(model, runs, json),
+        What::Twin(t) => super::bench_twin::run(t),
         What::Agree {
             scenes,
             reference,

@@ -4,6 +4,7 @@ pub mod assess;
 pub mod bench;
 pub mod bench_agree;
 pub mod bench_ipc;
+pub mod bench_twin;
 pub mod dataset;
 pub mod demo;
 pub mod demo_dataset;

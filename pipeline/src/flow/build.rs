@@ -193,6 +193,48 @@ pub fn capture(s: &Setup) -> Result<Capture> {
     Ok(Capture { pictures })
 }
 
+/// The segmenter's measured p50 edge error (m): the oracle's from `seg-eval --segmenter
+/// sim-truth` (0.09 cm, README), the learned model's from its card (`seg-eval --card`); for a
+/// user's export, the configured edge error `noise_m`.
+pub fn edge_p50_m(segmenter: &Segmenter, noise_m: f64) -> f64 {
+    match segmenter {
+        Segmenter::SimTruth => 0.0009,
+        Segmenter::Model(m) => {
+            let card = stackpick_segment::model::card_path(&m.path);
+            std::fs::read_to_string(&card)
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|v| v["metrics"]["edge_cm_p50"].as_f64())
+                .map_or(noise_m, |cm| cm / 100.0)
+        }
+        Segmenter::Yolo(_) => noise_m,
+    }
+}
+
+/// The twin stage of a run: the simulated camera (as the capture node draws it), the run's
+/// segmenter, the decisions' shelf, friction and edge error, and the robot's pull.
+pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::Watch> {
+    let seg = segmenter(&d.segmenter, d.segmenter_model.as_deref())?;
+    let pull =
+        (s.cfg.robot.pull_m_s > 0.0).then(|| stackpick_twin::Pull::picking(s.cfg.robot.pull_m_s));
+    let world = stackpick_watch::WorldModel {
+        shelf: d.shelf,
+        friction: d.friction,
+        noise_m: d.noise_m,
+        pull,
+    };
+    let e50 = edge_p50_m(&seg, d.noise_m);
+    Ok(stackpick_watch::stage::Watch::new(
+        s.camera(),
+        s.cfg.rack.camera_seed,
+        seg,
+        world,
+        e50,
+        s.cfg.twin.check,
+    )
+    .with_veto(s.cfg.twin.veto))
+}
+
 /// The frame source of a run.
 pub fn frame_source(cfg: &RunConfig) -> FrameSource {
     match cfg.rack.source.as_str() {
@@ -246,8 +288,14 @@ pub fn node<T: Transport + 'static>(
         StageId::Classify => boxed(Node::new(d.classify()?, bus, e, None)?, crash),
         StageId::Plan => boxed(Node::new(d.plan()?, bus, e, None)?, crash),
         StageId::Execute => {
-            let link = Link::new(bus, reply_timeout(&s.cfg))?;
+            // Execute waits for the motion, the twin's look, prediction and check.
+            let link = Link::new(bus, reply_timeout(&s.cfg) + Duration::from_secs(30))?;
             boxed(Node::new(Execute, bus, e, Some(link))?, crash)
+        }
+        StageId::Twin => {
+            let plant = Link::new(bus, reply_timeout(&s.cfg))?;
+            let node = Node::new(twin(s, &d)?, bus, e, None)?.with_plant(plant);
+            boxed(node, crash)
         }
         StageId::Plant | StageId::Orders | StageId::Pipeline => {
             bail!("{id} is not a node the supervisor starts")
@@ -291,6 +339,7 @@ mod tests {
             topics::<Classify>(),
             topics::<Plan>(),
             topics::<Execute>(),
+            topics::<stackpick_watch::stage::Watch>(),
             topics::<PlantStage>(),
         ];
         let declared: Vec<(StageId, Topic, Topic)> =

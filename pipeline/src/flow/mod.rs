@@ -11,8 +11,10 @@
 //!      ▲   (plant: the rack)                                                          │
 //!      │                                                                          verdicts
 //!      │                                                                              ▼
-//!      └──── robot/ack ◄── plant ◄── robot/cmd ── execute ◄──────── plans ─────────  plan
-//!                   (execute's link to the robot: a command out, its reply back)
+//!      └─ plant ◄─plant/cmd─ twin ◄─robot/cmd── execute ◄──────── plans ─────────  plan
+//!           └──plant/ack──►  twin ──robot/ack──► execute
+//!   (execute's link to the robot: a step out, its reply back once the twin has checked it;
+//!    the twin's link to the plant: a look or a command out, the plant's answer back)
 //!  every node ─events─► supervisor (records; frames and complement are recorded too)
 //! ```
 
@@ -39,6 +41,8 @@ pub enum Topic {
     Plans,
     RobotCmd,
     RobotAck,
+    PlantCmd,
+    PlantAck,
     /// What execute did (events carry it to the supervisor; nothing subscribes).
     Done,
     Events,
@@ -56,6 +60,8 @@ impl Topic {
             Topic::Plans => "plans",
             Topic::RobotCmd => "robot/cmd",
             Topic::RobotAck => "robot/ack",
+            Topic::PlantCmd => "plant/cmd",
+            Topic::PlantAck => "plant/ack",
             Topic::Done => "done",
             Topic::Events => "events",
         }
@@ -76,7 +82,7 @@ pub struct NodeDecl {
 
 /// The graph declaration. Adding a stage: implement `Stage`, give its output type a topic in
 /// [`wire`], add a line here and a line in [`build::node`].
-pub const GRAPH: [NodeDecl; 7] = [
+pub const GRAPH: [NodeDecl; 8] = [
     NodeDecl {
         id: StageId::Capture,
         input: Topic::Shots,
@@ -114,9 +120,15 @@ pub const GRAPH: [NodeDecl; 7] = [
         supervised: true,
     },
     NodeDecl {
-        id: StageId::Plant,
+        id: StageId::Twin,
         input: Topic::RobotCmd,
         output: Topic::RobotAck,
+        supervised: true,
+    },
+    NodeDecl {
+        id: StageId::Plant,
+        input: Topic::PlantCmd,
+        output: Topic::PlantAck,
         supervised: false,
     },
 ];

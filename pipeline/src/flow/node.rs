@@ -9,8 +9,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{Result, anyhow};
 use stackpick_execute::plant::PlantStep;
 use stackpick_schemas::events::{Body, EVENT_SCHEMA_VERSION, Event, Meta, StageId};
-use stackpick_schemas::msg::{MsgHeader, RobotCommand, RobotReply};
-use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
+use stackpick_schemas::msg::{MsgHeader, PlantRequest, RobotReply, StepRequest};
+use stackpick_stage::{Ctx, PlantLink, RobotLink, Stage, StageError};
+use stackpick_watch::stage::Checked;
 
 use super::transport::{Publisher, Subscriber, Transport, header};
 use super::wire::Wire;
@@ -100,15 +101,37 @@ impl std::fmt::Display for Crash {
 
 impl std::error::Error for Crash {}
 
-/// Execute's link to the plant over the transport.
-pub struct Link<T: Transport> {
-    cmd: T::Pub<RobotCommand>,
-    ack: T::Sub<PlantStep>,
+/// A request whose answer comes back on another topic, and how the answer is recognised.
+pub trait Answered: Wire {
+    type Answer: Wire;
+    /// `a` answers this request.
+    fn answered_by(&self, a: &Self::Answer) -> bool;
+}
+
+impl Answered for StepRequest {
+    type Answer = Checked;
+    fn answered_by(&self, a: &Checked) -> bool {
+        a.reply.command == self.command
+    }
+}
+
+impl Answered for PlantRequest {
+    type Answer = PlantStep;
+    fn answered_by(&self, a: &PlantStep) -> bool {
+        a.reply.command == self.command && a.look == self.look
+    }
+}
+
+/// A node's link to the node that answers its requests (execute's to the twin, the twin's to
+/// the plant), over the transport.
+pub struct Link<T: Transport, R: Answered> {
+    cmd: T::Pub<R>,
+    ack: T::Sub<R::Answer>,
     /// Longest wait for a reply (the longest motion and then some).
     timeout: Duration,
 }
 
-impl<T: Transport> Link<T> {
+impl<T: Transport, R: Answered> Link<T, R> {
     pub fn new(bus: &T, timeout: Duration) -> Result<Self> {
         Ok(Self {
             cmd: bus.publisher()?,
@@ -119,41 +142,55 @@ impl<T: Transport> Link<T> {
 }
 
 /// The link bound to the order at hand.
-struct Bound<'a, T: Transport> {
-    link: &'a Link<T>,
+struct Bound<'a, T: Transport, R: Answered> {
+    link: &'a Link<T, R>,
     bus: &'a T,
     h: MsgHeader,
 }
 
-impl<T: Transport> RobotLink for Bound<'_, T> {
-    fn act(&mut self, command: RobotCommand) -> Result<RobotReply, StageError> {
+impl<T: Transport, R: Answered> Bound<'_, T, R> {
+    fn ask(&mut self, request: R, what: &str) -> Result<Arc<R::Answer>, StageError> {
         let h = self.h;
+        let request = Arc::new(request);
         self.link
             .cmd
-            .send(h, Arc::new(command))
+            .send(h, request.clone())
             .map_err(|e| StageError::new(format!("{e:#}")))?;
         let t = Instant::now();
         while t.elapsed() < self.link.timeout {
             if !self.bus.wait(IDLE) {
                 return Err(StageError::new("robot: shutting down"));
             }
-            while let Some((a, step)) = self
+            while let Some((a, answer)) = self
                 .link
                 .ack
                 .try_recv()
                 .map_err(|e| StageError::new(format!("{e:#}")))?
             {
-                let step = step.map_err(|e| StageError::new(e.to_string()))?;
-                if a.order == h.order && a.attempt == h.attempt && step.reply.command == command {
-                    return Ok(step.reply.clone());
+                let answer = answer.map_err(|e| StageError::new(e.to_string()))?;
+                if a.order == h.order && a.attempt == h.attempt && request.answered_by(&answer) {
+                    return Ok(answer);
                 }
             }
         }
         Err(StageError::new(format!(
-            "robot: no reply for box {} in {:.0} s",
-            command.box_id,
+            "robot: no reply for {what} in {:.0} s",
             self.link.timeout.as_secs_f64()
         )))
+    }
+}
+
+impl<T: Transport> RobotLink for Bound<'_, T, StepRequest> {
+    fn act(&mut self, request: StepRequest) -> Result<RobotReply, StageError> {
+        let what = format!("box {}", request.command.box_id);
+        Ok(self.ask(request, &what)?.reply.clone())
+    }
+}
+
+impl<T: Transport> PlantLink for Bound<'_, T, PlantRequest> {
+    fn send(&mut self, request: PlantRequest) -> Result<PlantStep, StageError> {
+        let what = format!("box {} from the plant", request.command.box_id);
+        Ok(Arc::unwrap_or_clone(self.ask(request, &what)?))
     }
 }
 
@@ -168,7 +205,10 @@ where
     output: T::Pub<S::Out>,
     events: T::Pub<Event>,
     clock: Clock,
-    link: Option<Link<T>>,
+    /// Execute's link to the robot (through the twin).
+    link: Option<Link<T, StepRequest>>,
+    /// The twin's link to the plant.
+    plant: Option<Link<T, PlantRequest>>,
     /// Outputs made but not yet due (a robot's motion under way), with their input's header.
     pending: VecDeque<(Instant, MsgHeader, S::Out)>,
     crash_at: Option<u64>,
@@ -187,7 +227,12 @@ where
     S::In: Wire,
     S::Out: Wire,
 {
-    pub fn new(stage: S, bus: &T, epoch_ns: u64, link: Option<Link<T>>) -> Result<Self> {
+    pub fn new(
+        stage: S,
+        bus: &T,
+        epoch_ns: u64,
+        link: Option<Link<T, StepRequest>>,
+    ) -> Result<Self> {
         Ok(Self {
             stage,
             input: bus.subscriber()?,
@@ -195,9 +240,16 @@ where
             events: bus.publisher()?,
             clock: Clock::new(epoch_ns, S::ID),
             link,
+            plant: None,
             pending: VecDeque::new(),
             crash_at: None,
         })
+    }
+
+    /// The node's link to the plant (the twin's).
+    pub fn with_plant(mut self, plant: Link<T, PlantRequest>) -> Self {
+        self.plant = Some(plant);
+        self
     }
 
     /// Crash when the input of `order` arrives (fault injection for tests).
@@ -246,10 +298,12 @@ where
             return Err(anyhow!(Crash { order: h.order }));
         }
         let mut bound = self.link.as_ref().map(|link| Bound { link, bus, h });
+        let mut to_plant = self.plant.as_ref().map(|link| Bound { link, bus, h });
         let mut ctx = Ctx {
             order: h.order,
             attempt: h.attempt,
             robot: bound.as_mut().map(|b| b as &mut dyn RobotLink),
+            plant: to_plant.as_mut().map(|b| b as &mut dyn PlantLink),
         };
         match self.stage.process(&mut ctx, input) {
             Ok(out) => {

@@ -66,6 +66,31 @@ impl Nodes for Processes {
         Some((id, status))
     }
 
+    fn stop(&mut self, id: StageId) {
+        let Some(mut c) = self.procs.remove(&id) else {
+            return;
+        };
+        if let Ok(pid) = i32::try_from(c.id()) {
+            #[allow(unsafe_code)]
+            // SAFETY: kill(2) with our child's pid and SIGTERM touches no memory of ours.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+        }
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = c.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+        if let Err(e) = iox::clean_up_dead(&self.prefix) {
+            tracing::warn!("{e:#}");
+        }
+    }
+
     fn stop_all(&mut self) {
         for c in self.procs.values_mut() {
             if let Ok(pid) = i32::try_from(c.id()) {
@@ -127,6 +152,19 @@ impl Nodes for Threads {
             Err(_) => "panicked".to_owned(),
         };
         Some((id, status))
+    }
+
+    fn stop(&mut self, id: StageId) {
+        let Some((h, stop)) = self.threads.remove(&id) else {
+            return;
+        };
+        // Its wait looks at the flag at least every IDLE.
+        stop.store(true, Ordering::SeqCst);
+        match h.join() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::warn!("the {id} stage stopped with: {e:#}"),
+            Err(_) => tracing::warn!("the {id} stage panicked"),
+        }
     }
 
     fn stop_all(&mut self) {

@@ -77,6 +77,11 @@ pub struct RunState {
     pub picked: Vec<u32>,
     /// Boxes set aside (in the buffer; the simulated robot does not put them back).
     pub buffer: Vec<u32>,
+    /// The twin's mirror: the wall its last check saw (the faces of its frame after the step).
+    pub twin_wall: Option<Vec<stackpick_schemas::FaceRect>>,
+    /// Steps the twin checked, and its alarms (after a step, or before it).
+    pub twin_checks: usize,
+    pub twin_alarms: usize,
     orders: BTreeMap<u64, OrderSummary>,
 }
 
@@ -120,6 +125,7 @@ impl RunState {
                 box_id,
                 accepted,
                 boxes,
+                moved,
                 ..
             } => {
                 if let Some(b) = boxes {
@@ -142,6 +148,10 @@ impl RunState {
                             StepKind::Pick => s.picked.push(*box_id),
                             StepKind::SetAside => s.set_aside.push(*box_id),
                         }
+                        // The rack's ground truth: boxes moved beyond the label thresholds.
+                        if !moved.is_empty() {
+                            s.collapsed = true;
+                        }
                     }
                 }
             }
@@ -150,7 +160,13 @@ impl RunState {
                 s.targets = order.targets.clone();
                 self.orders.insert(id, s);
             }
-            Body::StageRestarted { retry_attempt, .. } => {
+            Body::PickChecked { observed, .. } => {
+                self.twin_checks += 1;
+                self.twin_wall = Some(observed.clone());
+            }
+            Body::TwinAlarm { .. } => self.twin_alarms += 1,
+            Body::StageRestarted { retry_attempt, .. }
+            | Body::OrderReplanned { retry_attempt, .. } => {
                 if let Some(s) = self.orders.get_mut(&id) {
                     // The retry starts afresh; what the rack did stays.
                     let mut fresh = OrderSummary::new(id, *retry_attempt);
@@ -158,6 +174,8 @@ impl RunState {
                     fresh.picked = std::mem::take(&mut s.picked);
                     fresh.set_aside = std::mem::take(&mut s.set_aside);
                     fresh.rack_logged = s.rack_logged;
+                    // What the rack's boxes did stays too.
+                    fresh.collapsed = s.collapsed;
                     *s = fresh;
                 }
             }
@@ -213,7 +231,8 @@ impl RunState {
                 s.refused = plan.refused;
                 s.explanation = Some(plan.explanation.clone());
             }
-            Body::Executed { collapsed_at, .. } => s.collapsed = collapsed_at.is_some(),
+            // Recordings before the rack logged its steps; newer ones say it in `rack_step`.
+            Body::Executed { collapsed_at, .. } => s.collapsed |= collapsed_at.is_some(),
             Body::OrderDone { picked, set_aside } => {
                 if !s.rack_logged {
                     // A recording with no rack log (schema 1, in process): the stage's account.

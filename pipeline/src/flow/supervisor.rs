@@ -32,6 +32,8 @@ pub trait Nodes {
     fn start(&mut self, id: StageId, crash: Option<u64>) -> Result<()>;
     /// A node that has exited since last asked, and how.
     fn exited(&mut self) -> Option<(StageId, String)>;
+    /// Stops node `id` and waits for it.
+    fn stop(&mut self, id: StageId);
     /// Stops every node and waits for them.
     fn stop_all(&mut self);
 }
@@ -94,14 +96,17 @@ pub struct Supervisor<'a, T: Transport, N: Nodes> {
     events: T::Sub<Event>,
     frames: T::Sub<Captured>,
     complements: T::Sub<Complemented>,
+    /// The twin's replies to execute, for the frames it took.
+    checks: T::Sub<stackpick_watch::stage::Checked>,
     clock: Clock,
     recorder: Recorder,
     ready: BTreeMap<StageId, bool>,
     restarts: usize,
-    frame_no: u64,
     frames_source: bool,
     /// `[[disturb]]`: what people do to the rack between orders.
     disturbances: Vec<crate::live::config::DisturbConfig>,
+    /// Fresh plans an order gets after a twin alarm.
+    replans: u32,
 }
 
 impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
@@ -128,13 +133,14 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             events: bus.subscriber()?,
             frames: bus.subscriber()?,
             complements: bus.subscriber()?,
+            checks: bus.subscriber()?,
             clock: Clock::new(s.epoch_ns, StageId::Pipeline),
             recorder: Recorder::for_run(record, s.cfg.record.rerun.as_deref())?,
             ready: BTreeMap::new(),
             restarts: 0,
-            frame_no: 0,
             frames_source,
             disturbances: s.cfg.disturb.clone(),
+            replans: s.cfg.twin.replans,
         };
         sup.emit(StageId::Pipeline, (0, 0), 0, run_started(s, scene.as_ref()))?;
         if let Some(boxes) = sup.plant.stage.boxes() {
@@ -172,6 +178,18 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             if let Some(ids) = &f.instance_ids {
                 let (w, hh) = (f.image.width(), f.image.height());
                 self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;
+            }
+        }
+        while let Some((h, c)) = self.checks.try_recv()? {
+            let c = c?;
+            for f in &c.frames {
+                let f = &f.frame;
+                let seq = f.seq as u32;
+                self.recorder.image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
+                if let Some(ids) = &f.instance_ids {
+                    let (w, hh) = (f.image.width(), f.image.height());
+                    self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;
+                }
             }
         }
         while let Some((h, c)) = self.complements.try_recv()? {
@@ -276,6 +294,7 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
     /// One order, retried after a node died mid-way.
     fn order(&mut self, index: u64, order: &Order) -> Result<()> {
         let (mut attempt, mut remaining, mut picked) = (1u32, order.clone(), Vec::<u32>::new());
+        let mut replans = 0u32;
         let received = Body::OrderReceived {
             order: order.clone(),
         };
@@ -287,9 +306,8 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             let frame = if self.frames_source {
                 index
             } else {
-                self.frame_no
+                self.plant.stage.take_frame()
             };
-            self.frame_no += 1;
             let shot = self.plant.stage.shot(&remaining, frame);
             let (_, stamp) = self.clock.tick();
             self.shots.send(
@@ -297,8 +315,10 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
                 Arc::new(shot),
             )?;
             let mut progress = Instant::now();
+            let mut alarmed = None;
             loop {
                 self.wait()?;
+                let mut replan = None;
                 for e in self.pump()? {
                     if (e.meta.order, e.meta.attempt) != (order.id, attempt) {
                         continue;
@@ -312,13 +332,41 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
                             accepted: true,
                             ..
                         } => picked.push(*box_id),
+                        Body::TwinAlarm { reason, .. } => alarmed = Some(reason.clone()),
+                        // The twin stopped the order: a fresh frame and plan, while replans
+                        // are left; then the order goes to a person (its failure stands).
+                        Body::OrderFailed { .. } if alarmed.is_some() && replans < self.replans => {
+                            replan = Some(e.meta.seq);
+                        }
                         Body::OrderDone { .. } | Body::OrderFailed { .. } => return Ok(()),
                         _ => {}
                     }
                 }
+                if let Some(failed) = replan {
+                    replans += 1;
+                    attempt += 1;
+                    remaining.targets.retain(|t| !picked.contains(t));
+                    if remaining.targets.is_empty() && remaining.pixels.is_empty() {
+                        return Ok(());
+                    }
+                    let body = Body::OrderReplanned {
+                        retry_attempt: attempt,
+                        reason: alarmed.take().unwrap_or_default(),
+                        retry: remaining.clone(),
+                    };
+                    parent = self.emit(StageId::Pipeline, (order.id, attempt), failed, body)?;
+                    continue 'attempts;
+                }
                 if let Some((stage, status)) = self.nodes.exited() {
                     self.restarts += 1;
                     self.start(stage, None)?;
+                    // The twin died with a step of execute's in hand: execute waits on the
+                    // link for a reply that will never come, so it is restarted with it (its
+                    // wait ends on the stop; the retry's plan finds a fresh execute).
+                    if stage == StageId::Twin {
+                        self.nodes.stop(StageId::Execute);
+                        self.start(StageId::Execute, None)?;
+                    }
                     self.wait_ready()?;
                     if attempt >= MAX_ATTEMPTS {
                         let failed = Body::OrderFailed {

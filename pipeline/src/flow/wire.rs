@@ -15,7 +15,11 @@ use stackpick_complement::stage::Complemented;
 use stackpick_execute::plant::PlantStep;
 use stackpick_execute::{Executed, StepDone};
 use stackpick_schemas::events::{BoxState, Event, FrameSource, Order};
-use stackpick_schemas::msg::{PlanMade, RobotCommand, RobotReply, Segmented, Shot};
+use stackpick_schemas::msg::{
+    PlanMade, PlantRequest, RobotReply, Segmented, Shot, StepRequest, View,
+};
+use stackpick_watch::Compared;
+use stackpick_watch::stage::{Check, Checked};
 use stackpick_schemas::{FaceRect, StepKind};
 
 use super::Topic;
@@ -92,29 +96,52 @@ fn no_bulk(topic: Topic, bulk: &[u8]) -> Result<(), WireError> {
 /// cannot read back).
 type BoxFields = (u32, [f64; 5], Option<f64>);
 
+type ViewFields = (stackpick_schemas::Shelf, Vec<BoxFields>);
+
+fn view_fields(v: &View) -> ViewFields {
+    let boxes = v
+        .boxes
+        .iter()
+        .map(|b| (b.id, [b.x, b.y, b.w, b.h, b.d], b.mass))
+        .collect();
+    (v.shelf, boxes)
+}
+
+fn view_of((shelf, boxes): ViewFields) -> View {
+    View {
+        shelf,
+        boxes: boxes
+            .into_iter()
+            .map(|(id, [x, y, w, h, d], mass)| stackpick_schemas::BoxSpec {
+                id,
+                x,
+                y,
+                w,
+                h,
+                d,
+                mass,
+            })
+            .collect(),
+    }
+}
+
 #[derive(Serialize, Deserialize)]
 struct ShotFields<'a> {
     order: Cow<'a, Order>,
     frame: u64,
-    view: Option<(stackpick_schemas::Shelf, Vec<BoxFields>)>,
+    view: Option<ViewFields>,
+    pose_frame: Option<u64>,
 }
 
 impl Wire for Shot {
     const TOPIC: Topic = Topic::Shots;
 
     fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
-        let view = self.view.as_ref().map(|v| {
-            let boxes = v
-                .boxes
-                .iter()
-                .map(|b| (b.id, [b.x, b.y, b.w, b.h, b.d], b.mass))
-                .collect();
-            (v.shelf, boxes)
-        });
         let fields = ShotFields {
             order: Cow::Borrowed(&self.order),
             frame: self.frame,
-            view,
+            view: self.view.as_ref().map(view_fields),
+            pose_frame: self.pose_frame,
         };
         Ok((to_meta(Self::TOPIC, &fields)?, vec![]))
     }
@@ -125,21 +152,8 @@ impl Wire for Shot {
         Ok(Shot {
             order: m.order.into_owned(),
             frame: m.frame,
-            view: m.view.map(|(shelf, boxes)| stackpick_schemas::msg::View {
-                shelf,
-                boxes: boxes
-                    .into_iter()
-                    .map(|(id, [x, y, w, h, d], mass)| stackpick_schemas::BoxSpec {
-                        id,
-                        x,
-                        y,
-                        w,
-                        h,
-                        d,
-                        mass,
-                    })
-                    .collect(),
-            }),
+            view: m.view.map(view_of),
+            pose_frame: m.pose_frame,
         })
     }
 }
@@ -147,7 +161,8 @@ impl Wire for Shot {
 plain!(Segmented, Topic::Faces);
 plain!(Classified, Topic::Verdicts);
 plain!(PlanMade, Topic::Plans);
-plain!(RobotCommand, Topic::RobotCmd);
+plain!(StepRequest, Topic::RobotCmd);
+plain!(PlantRequest, Topic::PlantCmd);
 
 /// An image from its bulk bytes, checked against its size.
 fn image_of(topic: Topic, w: u32, h: u32, rgb: &[u8]) -> Result<RgbImage, WireError> {
@@ -289,17 +304,96 @@ impl Wire for Complemented {
     }
 }
 
+type PlantStepFields = (RobotReply, Option<Vec<BoxState>>, Option<ViewFields>, u64, bool);
+
 impl Wire for PlantStep {
-    const TOPIC: Topic = Topic::RobotAck;
+    const TOPIC: Topic = Topic::PlantAck;
 
     fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
-        Ok((to_meta(Self::TOPIC, &(&self.reply, &self.boxes))?, vec![]))
+        let fields = (
+            &self.reply,
+            &self.boxes,
+            self.view.as_ref().map(view_fields),
+            self.frame,
+            self.look,
+        );
+        Ok((to_meta(Self::TOPIC, &fields)?, vec![]))
     }
 
     fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
         no_bulk(Self::TOPIC, bulk)?;
-        let (reply, boxes): (RobotReply, Option<Vec<BoxState>>) = from_meta(Self::TOPIC, meta)?;
-        Ok(PlantStep { reply, boxes })
+        let (reply, boxes, view, frame, look): PlantStepFields = from_meta(Self::TOPIC, meta)?;
+        Ok(PlantStep {
+            reply,
+            boxes,
+            view: view.map(view_of),
+            frame,
+            look,
+        })
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct CheckedFields<'a> {
+    reply: Cow<'a, RobotReply>,
+    step: u32,
+    check: Option<Cow<'a, Check>>,
+    refused: Option<Cow<'a, str>>,
+    rack_changed: Option<Cow<'a, Compared>>,
+    /// Each frame's fields and the bytes of its bulk.
+    frames: Vec<(Vec<u8>, u64)>,
+}
+
+impl Wire for Checked {
+    const TOPIC: Topic = Topic::RobotAck;
+    const TYPICAL_LEN: usize = 1280 * 720 * 5;
+
+    fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
+        let mut frames = Vec::with_capacity(self.frames.len());
+        let mut bulk = Vec::new();
+        for f in &self.frames {
+            let (meta, b) = f.encode()?;
+            let len: usize = b.iter().map(|x| x.len()).sum();
+            frames.push((meta, len as u64));
+            bulk.extend(b);
+        }
+        let fields = CheckedFields {
+            reply: Cow::Borrowed(&self.reply),
+            step: self.step,
+            check: self.check.as_ref().map(Cow::Borrowed),
+            refused: self.refused.as_deref().map(Cow::Borrowed),
+            rack_changed: self.rack_changed.as_ref().map(Cow::Borrowed),
+            frames,
+        };
+        Ok((to_meta(Self::TOPIC, &fields)?, bulk))
+    }
+
+    fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
+        let m: CheckedFields = from_meta(Self::TOPIC, meta)?;
+        let mut rest = bulk;
+        let mut frames = Vec::with_capacity(m.frames.len());
+        for (fm, len) in &m.frames {
+            let len = usize::try_from(*len).unwrap_or(usize::MAX);
+            if len > rest.len() {
+                return Err(err(
+                    Self::TOPIC,
+                    "frames",
+                    format!("a frame of {len} bytes where {} are left", rest.len()),
+                ));
+            }
+            let (one, more) = rest.split_at(len);
+            frames.push(Captured::decode(fm, one)?);
+            rest = more;
+        }
+        no_bulk(Self::TOPIC, rest)?;
+        Ok(Checked {
+            reply: m.reply.into_owned(),
+            step: m.step,
+            check: m.check.map(Cow::into_owned),
+            refused: m.refused.map(Cow::into_owned),
+            rack_changed: m.rack_changed.map(Cow::into_owned),
+            frames,
+        })
     }
 }
 
@@ -357,6 +451,7 @@ mod tests {
     use stackpick_capture::{CameraConfig, SimRack};
     use stackpick_classify::Assessment;
     use stackpick_schemas::events::AckStatus;
+    use stackpick_schemas::msg::RobotCommand;
     use stackpick_schemas::{Plan, PlanStep};
 
     fn round<T: Wire>(m: &T) -> T {
@@ -401,6 +496,7 @@ mod tests {
                 shelf: scene.shelf,
                 boxes: rack.current_boxes(),
             }),
+            pose_frame: Some(1),
         };
         assert_eq!(round(&shot), shot);
         let frame = rack.capture();
@@ -493,12 +589,38 @@ mod tests {
                 pulled: Some(9),
                 moved: (0..400).collect(),
                 latest_frame: 5,
+                alarm: Some("why".into()),
             },
             boxes: Some(rack.box_states()),
+            view: Some(stackpick_schemas::msg::View {
+                shelf: scene.shelf,
+                boxes: rack.current_boxes(),
+            }),
+            frame: 8,
+            look: false,
         };
-        let back = round(&step);
-        assert_eq!(back.reply, step.reply);
-        assert_eq!(back.boxes, step.boxes);
+        assert_eq!(round(&step), step);
+        // The twin's reply, with its two frames.
+        let checked = Checked {
+            reply: step.reply.clone(),
+            step: 2,
+            check: None,
+            refused: Some("stale".into()),
+            rack_changed: Some(Compared {
+                max_deviation_m: 0.04,
+                moved: vec![3],
+                missing: vec![],
+                unexpected: vec![9],
+            }),
+            frames: vec![c.clone(), c.clone()],
+        };
+        let back = round(&checked);
+        assert_eq!(back.reply, checked.reply);
+        assert_eq!(back.rack_changed, checked.rack_changed);
+        assert_eq!(back.refused, checked.refused);
+        assert_eq!(back.frames.len(), 2);
+        assert_eq!(back.frames[1].frame.image, c.frame.image);
+        assert_eq!(back.frames[1].frame.instance_ids, c.frame.instance_ids);
     }
 
     /// A message whose bytes do not add up is refused, naming the topic and the field.

@@ -25,6 +25,10 @@
 //! set_aside_s = 10.0
 //! speed = 1.0
 //! pull_m_s = 0.0               # > 0: boxes are pulled towards the aisle at this speed
+//! [twin]            # the live twin between execute and the rack (optional)
+//! check = true                 # false: steps go to the rack unchecked (measuring only)
+//! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
+//! veto = true                  # refuse a step the twin's world says moves or drops boxes
 //! [record]
 //! path = "out/run.mcap"
 //! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
@@ -57,6 +61,8 @@ pub struct RunConfig {
     pub robot: RobotConfig,
     #[serde(default)]
     pub record: RecordConfig,
+    #[serde(default)]
+    pub twin: TwinConfig,
     #[serde(default)]
     pub orders: Vec<Order>,
     /// What people do to the simulated rack between orders.
@@ -121,6 +127,38 @@ impl DisturbConfig {
                  add = {{ x, y, w, h, d }} (finite; sizes above 0)",
                 k + 1
             ),
+        }
+    }
+}
+
+/// `[twin]`: the live twin's check of every robot step.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwinConfig {
+    /// Check every step (look, predict, compare); false passes steps to the rack unchecked.
+    #[serde(default = "yes")]
+    pub check: bool,
+    /// Fresh plans an order gets after the twin stopped it, before it goes to a person.
+    #[serde(default = "one_replan")]
+    pub replans: u32,
+    /// Refuse a step the twin's world says moves or drops boxes, before it is carried out.
+    #[serde(default = "yes")]
+    pub veto: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+fn one_replan() -> u32 {
+    1
+}
+
+impl Default for TwinConfig {
+    fn default() -> Self {
+        Self {
+            check: true,
+            replans: one_replan(),
+            veto: true,
         }
     }
 }
@@ -396,6 +434,7 @@ impl RunConfig {
                 variation: default_variation(),
             },
             camera: CameraSection::default(),
+            twin: TwinConfig::default(),
             stages: StagesConfig {
                 segmenter: default_segmenter(),
                 ..StagesConfig::default()

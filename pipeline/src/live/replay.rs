@@ -359,6 +359,7 @@ fn decide(
         order: id,
         attempt: 1,
         robot: None,
+        plant: None,
     };
     let failure = |stage: StageId, error: String| Body::OrderFailed { stage, error };
     let seg = match d.segment.process(&mut ctx, captured) {

@@ -257,12 +257,67 @@ impl Viewer {
             Body::OrderFailed { .. } => {
                 level = level.with_level(rerun::TextLogLevel::ERROR);
             }
-            Body::StageRestarted { .. } => {
+            Body::StageRestarted { .. } | Body::RackChanged { .. } | Body::OrderReplanned { .. } => {
                 level = level.with_level(rerun::TextLogLevel::WARN);
+            }
+            Body::PickChecked {
+                ok,
+                predicted,
+                observed,
+                moved,
+                frame_after,
+                ..
+            } => {
+                self.rec.set_time_sequence("frame", *frame_after as i64);
+                self.ghosts(predicted, observed, *ok, moved)?;
+                if !ok {
+                    level = level.with_level(rerun::TextLogLevel::ERROR);
+                }
+            }
+            Body::TwinAlarm { .. } => {
+                level = level.with_level(rerun::TextLogLevel::ERROR);
             }
             _ => {}
         }
         self.log(&format!("events/{}", e.meta.stage), &level)
+    }
+
+    /// The twin's check of a step: the wall it predicted as ghost boxes (thin slabs on the
+    /// front plane, translucent cyan) and the wall the frame after the step showed (green, or
+    /// red for the faces off their prediction and all of them when the check failed).
+    fn ghosts(
+        &mut self,
+        predicted: &[FaceRect],
+        observed: &[FaceRect],
+        ok: bool,
+        moved: &[u32],
+    ) -> Result<()> {
+        let slab = |faces: &[FaceRect], z: f32| {
+            let mins: Vec<(f32, f32, f32)> =
+                faces.iter().map(|f| (f.x as f32, f.y as f32, z)).collect();
+            let sizes: Vec<(f32, f32, f32)> =
+                faces.iter().map(|f| (f.w as f32, f.h as f32, 0.01)).collect();
+            Boxes3D::from_mins_and_sizes(mins, sizes)
+        };
+        let ghost = slab(predicted, 0.0)
+            .with_colors([Color::from_unmultiplied_rgba(60, 220, 240, 90)])
+            .with_labels(predicted.iter().map(|f| format!("{} predicted", f.id)));
+        self.log("twin/predicted", &ghost)?;
+        let seen_colors: Vec<Color> = observed
+            .iter()
+            .map(|_| if ok { color([40, 200, 80]) } else { color(RED) })
+            .collect();
+        let seen = slab(observed, 0.012)
+            .with_colors(seen_colors)
+            .with_labels(observed.iter().map(|f| format!("{} seen", f.id)));
+        self.log("twin/observed", &seen)?;
+        let off: Vec<FaceRect> = predicted
+            .iter()
+            .filter(|f| moved.contains(&f.id))
+            .copied()
+            .collect();
+        let off = slab(&off, 0.024).with_colors([color(RED)]);
+        self.log("twin/off", &off)
     }
 
     /// Boxes `ids` left the shelf (and `moved` moved) during attempt `key` of an order.
@@ -495,6 +550,46 @@ fn summary(e: &Event) -> String {
                 format!(", boxes moved: {moved:?}")
             }
         ),
+        Body::PickChecked {
+            step,
+            box_id,
+            ok,
+            max_deviation_m,
+            tolerance_m,
+            moved,
+            missing,
+            unexpected,
+            check_ms,
+            ..
+        } => format!(
+            "order {o}: twin checked step {} (box {box_id}): {} — deviation {:.1} cm (tolerance {:.1}), moved {moved:?}, missing {missing:?}, unexpected {unexpected:?}, {check_ms:.0} ms",
+            step + 1,
+            if *ok { "as predicted" } else { "NOT as predicted" },
+            max_deviation_m * 100.0,
+            tolerance_m * 100.0
+        ),
+        Body::TwinAlarm {
+            step,
+            before,
+            reason,
+        } => format!(
+            "order {o}: TWIN ALARM {} step {}: {reason}",
+            if *before { "before" } else { "after" },
+            step + 1
+        ),
+        Body::RackChanged {
+            moved,
+            missing,
+            unexpected,
+            ..
+        } => format!(
+            "order {o}: the rack changed since the last order: moved {moved:?}, missing {missing:?}, unexpected {unexpected:?}"
+        ),
+        Body::OrderReplanned {
+            retry_attempt,
+            reason,
+            ..
+        } => format!("order {o}: replanned from a fresh frame (attempt {retry_attempt}) after: {reason}"),
         Body::OrderFailed { stage, error } => format!("order {o} failed at {stage}: {error}"),
         Body::OrderDone { picked, set_aside } => {
             format!("order {o} done: picked {picked:?}, set aside {set_aside:?}")

@@ -21,6 +21,9 @@ struct Linked<'a> {
     /// Faces the plan's steps so far took out, and the index of the next step.
     taken: Vec<u32>,
     step: u32,
+    /// Steps in the plan (an alarm after the last one stops nothing: the order is done, and
+    /// the alarm stays in the log).
+    steps: usize,
 }
 
 impl Linked<'_> {
@@ -51,11 +54,15 @@ impl Linked<'_> {
         }
         match r.status {
             AckStatus::Done => match r.alarm {
-                Some(reason) => Err(ExecuteError::TwinAlarm { step, reason }),
-                None => Ok(StepDone {
+                Some(reason) if (step as usize) + 1 < self.steps => {
+                    Err(ExecuteError::TwinAlarm { step, reason })
+                }
+                // The robot cannot tell what moved (the rack's own log, `rack_step`, holds the
+                // ground truth): what stops an order is the twin's alarm.
+                _ => Ok(StepDone {
                     kind,
                     box_id,
-                    moved: r.moved,
+                    moved: vec![],
                 }),
             },
             AckStatus::TwinRefused => Err(ExecuteError::TwinRefused {
@@ -108,6 +115,7 @@ impl Stage for Execute {
             faces: &p.faces,
             taken: vec![],
             step: 0,
+            steps: p.plan.steps.len(),
         };
         execute(&mut robot, order, &p.plan).map_err(|e| StageError::new(e.to_string()))
     }

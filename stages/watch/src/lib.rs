@@ -22,7 +22,7 @@ use stackpick_twin::{PhysicsConfig, Pull, Twin};
 /// `seg-eval` on held-out frames: 0.09 cm for the oracle's pixel boxes, 0.11 cm for the
 /// model). The ceiling keeps the tolerance under the 1 cm a box must move to be a surprise, so
 /// every surprise shows beyond it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Tolerance {
     pub edge_m: f64,
 }
@@ -41,7 +41,7 @@ impl Tolerance {
 }
 
 /// What differs between two views of a wall.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Compared {
     /// Largest edge deviation of a matched pair (m).
     pub max_deviation_m: f64,
@@ -94,14 +94,26 @@ pub fn iou(a: &FaceRect, b: &FaceRect) -> f64 {
 
 /// Largest deviation of the four edges of two rectangles (m).
 pub fn edge_deviation(a: &FaceRect, b: &FaceRect) -> f64 {
+    edge_deviations(a, b).into_iter().fold(0.0, f64::max)
+}
+
+/// Deviations of the left, right, bottom and top edges of two rectangles (m).
+pub fn edge_deviations(a: &FaceRect, b: &FaceRect) -> [f64; 4] {
     [
         (a.x - b.x).abs(),
         ((a.x + a.w) - (b.x + b.w)).abs(),
         (a.y - b.y).abs(),
         ((a.y + a.h) - (b.y + b.h)).abs(),
     ]
-    .into_iter()
-    .fold(0.0, f64::max)
+}
+
+/// A box seen off where it was expected: at least two of its face's edges beyond the
+/// tolerance. A rigid box that moves shifts two opposite edges of its face (a slide), or all
+/// four (a turn grows its outline on every side; a fall moves everything); one edge alone is
+/// how a segmenter answers a neighbour leaving (the seam between the two becomes an outline
+/// against the shelf behind, and the edge it finds there moves by a pixel or a centimetre).
+pub fn moved_beyond(a: &FaceRect, b: &FaceRect, tol_m: f64) -> bool {
+    edge_deviations(a, b).iter().filter(|d| **d > tol_m).count() >= 2
 }
 
 /// Least overlap at which an expected and a seen face are taken for the same box (a box that
@@ -110,7 +122,37 @@ pub fn edge_deviation(a: &FaceRect, b: &FaceRect) -> f64 {
 pub const MATCH_IOU: f64 = 0.3;
 
 /// Matches expected faces with seen ones (greedily, by overlap) and says what differs beyond
-/// `tol_m`.
+/// `tol_m` ([`moved_beyond`]). Seen faces that lie mostly inside `vacated` (where the box the
+/// robot took out was) are not unexpected: the sides of its neighbours and the shelf behind
+/// it show there now, and a box that fell into the gap is already missing or moved where it
+/// was.
+pub fn compare_after(
+    expected: &[FaceRect],
+    seen: &[FaceRect],
+    tol_m: f64,
+    vacated: Option<&FaceRect>,
+) -> Compared {
+    let mut c = compare(expected, seen, tol_m);
+    if let Some(v) = vacated {
+        c.unexpected.retain(|id| {
+            seen.iter()
+                .find(|f| f.id == *id)
+                .is_none_or(|f| inside_share(f, v) <= 0.5)
+        });
+    }
+    c
+}
+
+/// Share of `a`'s area inside `b`.
+pub fn inside_share(a: &FaceRect, b: &FaceRect) -> f64 {
+    let ix = ((a.x + a.w).min(b.x + b.w) - a.x.max(b.x)).max(0.0);
+    let iy = ((a.y + a.h).min(b.y + b.h) - a.y.max(b.y)).max(0.0);
+    let area = a.w * a.h;
+    if area <= 0.0 { 0.0 } else { ix * iy / area }
+}
+
+/// Matches expected faces with seen ones (greedily, by overlap) and says what differs beyond
+/// `tol_m` ([`moved_beyond`]).
 pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol_m: f64) -> Compared {
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, e) in expected.iter().enumerate() {
@@ -132,7 +174,7 @@ pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol_m: f64) -> Compared
         used_s[j] = true;
         let d = edge_deviation(&expected[i], &seen[j]);
         out.max_deviation_m = out.max_deviation_m.max(d);
-        if d > tol_m {
+        if moved_beyond(&expected[i], &seen[j], tol_m) {
             out.moved.push(expected[i].id);
         }
     }
@@ -174,7 +216,7 @@ pub struct WorldModel {
 }
 
 /// The wall the twin expects after a step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Prediction {
     /// The face of the wall before the step the robot takes out (None: no face there).
     pub face: Option<u32>,
@@ -262,8 +304,9 @@ mod tests {
         FaceRect { id, x, y, w, h }
     }
 
-    /// Matching and deviations from geometry: a face 2 cm to the right is matched and moved
-    /// by 2 cm; one 3 mm off is within a 5 mm tolerance; one gone is missing; a new one is
+    /// Matching and deviations from geometry: a face 2 cm to the right (two edges off) is
+    /// matched and moved by 2 cm; one whose right edge alone is 2 cm off is not moved (a
+    /// segmenter's answer to a neighbour leaving); one gone is missing; a new one is
     /// unexpected; a face that moved by its own width does not overlap itself and is both.
     #[test]
     fn comparing_views_of_a_wall() {
@@ -275,7 +318,7 @@ mod tests {
         ];
         let seen = [
             f(10, 0.02, 0.0, 0.4, 0.3),
-            f(11, 0.503, 0.0, 0.4, 0.3),
+            f(11, 0.5, 0.0, 0.42, 0.3),
             f(13, 1.6, 0.0, 0.1, 0.1),
             f(14, 2.0, 0.0, 0.3, 0.3),
         ];
@@ -285,6 +328,10 @@ mod tests {
         assert_eq!(c.missing, vec![2, 3]);
         assert_eq!(c.unexpected, vec![13, 14]);
         assert!(!c.clean());
+        // Face 14 lies where a box was taken out: not unexpected there.
+        let vacated = f(99, 1.95, 0.0, 0.4, 0.35);
+        let c = compare_after(&expected, &seen, 0.005, Some(&vacated));
+        assert_eq!(c.unexpected, vec![13]);
         let same = compare(&expected, &expected, 0.0);
         assert!(same.clean(), "{same:?}");
     }

@@ -14,10 +14,10 @@ use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
 
-use crate::{Compared, Prediction, Tolerance, WorldModel, compare, predict};
+use crate::{Compared, Prediction, Tolerance, WorldModel, compare, compare_after, predict};
 
 /// The twin's check of one step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Check {
     pub step: u32,
     pub kind: StepKind,
@@ -97,6 +97,8 @@ pub struct Watch {
     pub edge_p50_m: f64,
     /// False: steps are passed to the plant unchecked (for measuring what the check is worth).
     pub check: bool,
+    /// Refuse a step the twin's world says moves or drops boxes, before it is carried out.
+    pub veto: bool,
     mirror: Option<Mirror>,
 }
 
@@ -121,8 +123,16 @@ impl Watch {
             world,
             edge_p50_m,
             check,
+            veto: true,
             mirror: None,
         }
+    }
+
+    /// As built, refusing (`true`) or carrying out (`false`) a step its world says moves or
+    /// drops boxes (the check after it stands either way).
+    pub fn with_veto(mut self, veto: bool) -> Self {
+        self.veto = veto;
+        self
     }
 
     /// The wall the twin saw last (its mirror), if any.
@@ -263,6 +273,19 @@ impl Stage for Watch {
                 fallen: vec![],
             },
         };
+        if self.veto && (!prediction.moved.is_empty() || !prediction.fallen.is_empty()) {
+            let why = format!(
+                "its world of the wall seen before the step moves {:?} and drops {:?} when face \
+                 {} is taken out",
+                prediction.moved,
+                prediction.fallen,
+                prediction.face.map_or_else(|| "?".to_owned(), |f| f.to_string())
+            );
+            out.reply.status = AckStatus::TwinRefused;
+            out.reply.alarm = Some(why.clone());
+            out.refused = Some(why);
+            return Ok(out);
+        }
         let done = send(plant_of(ctx)?, go)?;
         out.reply = done.reply;
         let Some(view) = done.view.filter(|_| out.reply.status == AckStatus::Done) else {
@@ -270,7 +293,10 @@ impl Stage for Watch {
         };
         let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
         let t = Instant::now();
-        let compared = compare(&prediction.faces, &observed, tol.edge_m);
+        let vacated = prediction
+            .face
+            .and_then(|id| before.iter().find(|f| f.id == id));
+        let compared = compare_after(&prediction.faces, &observed, tol.edge_m, vacated);
         let check = Check {
             step: req.step,
             kind: command.kind,

@@ -1,0 +1,405 @@
+//! `stackpick bench twin`: what the live twin's check is worth, over generated walls in a rack
+//! that differs from the twin (`warehouse` variation: hidden mass, centre of mass and friction
+//! per box) and pulls boxes out. Each order runs the pipeline's own stages, called directly
+//! (capture → segment → complement → classify → plan → execute → twin → plant), twice on the
+//! same rack: with the twin's check (an alarm stops the order; one fresh plan, as `[twin]
+//! replans = 1`) and without it. Surprises come from the rack's ground truth: a box still on
+//! the shelf that moved more than 1 cm or turned more than 2° during a step, or left the shelf.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+use serde_json::json;
+use stackpick_capture::stage::{Capture, Pictures};
+use stackpick_capture::{CameraConfig, RackSettings, SimRack, Variation};
+use stackpick_execute::Motion;
+use stackpick_execute::plant::Plant;
+use stackpick_execute::stage::Execute;
+use stackpick_schemas::events::{AckStatus, Order};
+use stackpick_schemas::msg::{PlantReply, PlantRequest, RobotReply, StepRequest};
+use stackpick_schemas::{Scene, Shelf};
+use stackpick_stage::{Ctx, PlantLink, RobotLink, Stage, StageError};
+use stackpick_twin::{PhysicsConfig, Pull, generate_scene};
+use stackpick_watch::WorldModel;
+use stackpick_watch::stage::Watch;
+
+use super::print_json;
+use crate::flow::build::{DecisionSettings, Decisions, edge_p50_m, segmenter};
+
+/// `bench twin`'s options.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TwinArgs {
+    /// Orders (one generated wall each, its targets the order's).
+    #[arg(long, default_value_t = 300)]
+    pub orders: u64,
+    #[arg(long, default_value_t = 31)]
+    pub seed: u64,
+    /// Only the run without the twin's check.
+    #[arg(long)]
+    pub no_check: bool,
+    /// Carry out steps the twin's world says move or drop boxes (only the check after them
+    /// stops the order).
+    #[arg(long)]
+    pub no_veto: bool,
+    /// The segmenter the decisions and the twin see with.
+    #[arg(long, default_value = "model")]
+    pub segmenter: String,
+    /// Speed the robot pulls boxes out (m/s).
+    #[arg(long, default_value_t = 0.4)]
+    pub pull_m_s: f64,
+    /// The rack's variation from the twin: `warehouse` or `none`.
+    #[arg(long, default_value = "warehouse")]
+    pub variation: String,
+    /// Write every alarm and every surprise of the checked run here (JSON Lines: order, step,
+    /// surprise, the rack's moved boxes, the twin's reason).
+    #[arg(long)]
+    pub alarms: Option<std::path::PathBuf>,
+    /// Print a machine-readable result on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What one step did and what the twin said of it.
+#[derive(Debug, Clone, Default)]
+struct StepStat {
+    surprise: bool,
+    /// The twin alarmed after it (or refused it before).
+    alarm: bool,
+    refused: bool,
+    moved: Vec<u32>,
+    check_ms: Option<f64>,
+    /// The twin's alarm, if any.
+    reason: Option<String>,
+}
+
+/// One order's run.
+#[derive(Debug, Clone, Default)]
+struct OrderRun {
+    steps: Vec<StepStat>,
+    /// Boxes that moved beyond the thresholds or left the shelf, over the order.
+    harmed: usize,
+    picked: bool,
+}
+
+/// The robot as execute reaches it: the twin, then the plant, in this thread.
+struct Local<'a> {
+    watch: &'a mut Watch,
+    plant: &'a mut Plant,
+    order: u64,
+    attempt: u32,
+    steps: &'a mut Vec<StepStat>,
+}
+
+struct Direct<'a> {
+    plant: &'a mut Plant,
+    order: u64,
+    attempt: u32,
+}
+
+impl PlantLink for Direct<'_> {
+    fn send(&mut self, r: PlantRequest) -> Result<PlantReply, StageError> {
+        let mut ctx = Ctx {
+            order: self.order,
+            attempt: self.attempt,
+            robot: None,
+            plant: None,
+        };
+        self.plant.process(&mut ctx, &r)
+    }
+}
+
+impl RobotLink for Local<'_> {
+    fn act(&mut self, request: StepRequest) -> Result<RobotReply, StageError> {
+        let mut direct = Direct {
+            plant: self.plant,
+            order: self.order,
+            attempt: self.attempt,
+        };
+        let mut ctx = Ctx {
+            order: self.order,
+            attempt: self.attempt,
+            robot: None,
+            plant: Some(&mut direct),
+        };
+        let c = self.watch.process(&mut ctx, &request)?;
+        let refused = c.refused.is_some();
+        if c.reply.status == AckStatus::Done || refused {
+            self.steps.push(StepStat {
+                surprise: !c.reply.moved.is_empty(),
+                alarm: refused || c.check.as_ref().is_some_and(|k| !k.ok()),
+                refused,
+                moved: c.reply.moved.clone(),
+                check_ms: c.check.as_ref().map(|k| k.check_ms),
+                reason: c.reply.alarm.clone(),
+            });
+        }
+        Ok(c.reply)
+    }
+}
+
+struct Setting {
+    camera: CameraConfig,
+    settings: RackSettings,
+    decisions: DecisionSettings,
+    pull: Option<Pull>,
+    veto: bool,
+}
+
+/// One order on `scene`'s wall: the decisions on a fresh frame, the plan executed through
+/// the twin (`check`), one fresh plan after an alarm when checking.
+fn run_order(
+    k: u64,
+    scene: &Scene,
+    seed: u64,
+    s: &Setting,
+    d: &mut Decisions,
+    check: bool,
+) -> Result<OrderRun> {
+    let rack_seed = seed.wrapping_mul(1000).wrapping_add(k);
+    let rack = SimRack::with_settings(scene, s.camera, rack_seed, s.settings);
+    let mut plant = Plant::new(Some(rack), Motion::instant());
+    let seg = d.segment.segmenter.clone();
+    let world = WorldModel {
+        shelf: s.decisions.shelf,
+        friction: s.decisions.friction,
+        noise_m: s.decisions.noise_m,
+        pull: s.pull,
+    };
+    let e50 = edge_p50_m(&seg, s.decisions.noise_m);
+    let mut watch = Watch::new(s.camera, rack_seed, seg, world, e50, check).with_veto(s.veto);
+    let mut capture = Capture {
+        pictures: Pictures::Sim {
+            camera: s.camera,
+            seed: rack_seed,
+            point_targets: !d.segment.segmenter.is_oracle(),
+        },
+    };
+    let mut run = OrderRun::default();
+    let mut order = Order {
+        id: k + 1,
+        targets: scene.targets.clone(),
+        pixels: vec![],
+    };
+    let before: Vec<u32> = plant.rack.as_ref().map(SimRack::box_ids).unwrap_or_default();
+    for attempt in 1..=2u32 {
+        plant.begin(order.id, attempt);
+        let frame = plant.take_frame();
+        let shot = plant.shot(&order, frame);
+        let mut ctx = Ctx {
+            order: order.id,
+            attempt,
+            robot: None,
+            plant: None,
+        };
+        // A decision stage's failure (a target not found, a refusal) ends the order there.
+        let Ok(cap) = capture.process(&mut ctx, &shot) else {
+            break;
+        };
+        let Ok(segd) = d.segment.process(&mut ctx, &cap) else {
+            break;
+        };
+        let Ok(comp) = d.complement.process(&mut ctx, &segd) else {
+            break;
+        };
+        let Ok(cls) = d.classify.process(&mut ctx, &comp) else {
+            break;
+        };
+        let Ok(plan) = d.plan.process(&mut ctx, &cls) else {
+            break;
+        };
+        if plan.plan.refused {
+            break;
+        }
+        let n0 = run.steps.len();
+        let mut local = Local {
+            watch: &mut watch,
+            plant: &mut plant,
+            order: order.id,
+            attempt,
+            steps: &mut run.steps,
+        };
+        let mut ctx = Ctx {
+            order: order.id,
+            attempt,
+            robot: Some(&mut local),
+            plant: None,
+        };
+        let out = Execute.process(&mut ctx, &plan);
+        let alarmed = run.steps[n0..].iter().any(|s| s.alarm);
+        let picked: Vec<u32> = plant.pulled().to_vec();
+        order.targets.retain(|t| !picked.contains(t));
+        if order.targets.is_empty() {
+            run.picked = true;
+            break;
+        }
+        if out.is_ok() || !alarmed || !check {
+            break;
+        }
+    }
+    let after: Vec<u32> = plant.rack.as_ref().map(SimRack::box_ids).unwrap_or_default();
+    let pulled = plant.pulled().to_vec();
+    let mut harmed: Vec<u32> = run.steps.iter().flat_map(|s| s.moved.clone()).collect();
+    // Boxes that left the shelf without the robot taking them.
+    harmed.extend(
+        before
+            .iter()
+            .filter(|b| !after.contains(b) && !pulled.contains(b)),
+    );
+    harmed.sort_unstable();
+    harmed.dedup();
+    run.harmed = harmed.len();
+    Ok(run)
+}
+
+fn pct(sorted: &[f64], p: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    Some(sorted[((sorted.len() - 1) as f64 * p).round() as usize])
+}
+
+pub fn run(a: TwinArgs) -> Result<()> {
+    anyhow::ensure!(a.orders > 0, "--orders must be at least 1");
+    anyhow::ensure!(a.pull_m_s >= 0.0, "--pull-m-s must not be negative");
+    let variation = match a.variation.as_str() {
+        "warehouse" => Variation::Warehouse,
+        "none" => Variation::None,
+        other => anyhow::bail!("--variation {other:?}: choose warehouse or none"),
+    };
+    let cfg = PhysicsConfig::default();
+    let scenes: Vec<Scene> = (0..a.orders)
+        .map(|k| generate_scene(a.seed, k, &[1, 2, 3, 4], &cfg))
+        .collect();
+    let shelf: Shelf = scenes[0].shelf;
+    let decisions = DecisionSettings {
+        segmenter: a.segmenter.clone(),
+        segmenter_model: None,
+        assessor: "ensemble".into(),
+        members: vec!["statics".into(), "cnn".into(), "twin".into()],
+        planner: "min".into(),
+        noise_m: 0.005,
+        shelf,
+        friction: scenes[0].friction,
+    };
+    segmenter(&a.segmenter, None).context("--segmenter")?;
+    let setting = Setting {
+        camera: CameraConfig::default(),
+        settings: RackSettings {
+            variation,
+            pull_m_s: a.pull_m_s,
+        },
+        decisions,
+        pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
+        veto: !a.no_veto,
+    };
+    let pb = crate::output::progress(a.orders * if a.no_check { 1 } else { 2 }, "orders");
+    let t = Instant::now();
+    let runs: Vec<(OrderRun, Option<OrderRun>)> = scenes
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || setting.decisions.decisions().expect("the decision stages"),
+            |d, (k, scene)| -> Result<(OrderRun, Option<OrderRun>)> {
+                let mut s = setting.decisions.clone();
+                s.shelf = scene.shelf;
+                s.friction = scene.friction;
+                let one = Setting {
+                    decisions: s,
+                    ..clone_setting(&setting)
+                };
+                d.plan.shelf = scene.shelf;
+                d.plan.friction = scene.friction;
+                d.classify.shelf = scene.shelf;
+                d.classify.friction = scene.friction;
+                let without = run_order(k as u64, scene, a.seed, &one, d, false)?;
+                pb.inc(1);
+                let with = if a.no_check {
+                    None
+                } else {
+                    let r = run_order(k as u64, scene, a.seed, &one, d, true)?;
+                    pb.inc(1);
+                    Some(r)
+                };
+                Ok((without, with))
+            },
+        )
+        .collect::<Result<_>>()?;
+    pb.finish_and_clear();
+    let secs = t.elapsed().as_secs_f64();
+    let n = a.orders as f64;
+    let harm_without: usize = runs.iter().map(|r| r.0.harmed).sum();
+    if let Some(path) = &a.alarms {
+        let mut lines = Vec::new();
+        for (k, r) in runs.iter().enumerate() {
+            for (i, st) in r.1.iter().flat_map(|w| w.steps.iter()).enumerate() {
+                if st.alarm || st.surprise {
+                    lines.push(serde_json::to_string(&json!({
+                        "order": k + 1, "step": i, "surprise": st.surprise,
+                        "moved": st.moved, "alarm": st.reason,
+                    }))?);
+                }
+            }
+        }
+        crate::output::write_lines_atomic(path, lines)?;
+    }
+    let out = if a.no_check {
+        json!({
+            "orders": a.orders, "seed": a.seed, "segmenter": a.segmenter,
+            "variation": a.variation, "pull_m_s": a.pull_m_s,
+            "fallen_per_1000_without_check": harm_without as f64 * 1000.0 / n,
+            "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
+            "seconds": secs,
+        })
+    } else {
+        let with: Vec<&OrderRun> = runs.iter().filter_map(|r| r.1.as_ref()).collect();
+        // Steps carried out (a refused one moved nothing and is counted apart).
+        let all: Vec<&StepStat> = with.iter().flat_map(|r| r.steps.iter()).collect();
+        let refusals = all.iter().filter(|s| s.refused).count();
+        let steps: Vec<&&StepStat> = all.iter().filter(|s| !s.refused).collect();
+        let surprises = steps.iter().filter(|s| s.surprise).count();
+        let caught = steps.iter().filter(|s| s.surprise && s.alarm).count();
+        let false_alarms = steps.iter().filter(|s| s.alarm && !s.surprise).count();
+        let mut ms: Vec<f64> = steps.iter().filter_map(|s| s.check_ms).collect();
+        ms.sort_by(f64::total_cmp);
+        let harm_with: usize = with.iter().map(|r| r.harmed).sum();
+        // Steps without the check, for the surprises a run without it met.
+        let steps_without: Vec<&StepStat> = runs.iter().flat_map(|r| r.0.steps.iter()).collect();
+        json!({
+            "orders": a.orders,
+            "steps": steps.len(),
+            "surprises": surprises,
+            "caught": caught,
+            "false_alarms": false_alarms,
+            "false_alarm_rate": if steps.is_empty() { 0.0 } else { false_alarms as f64 / steps.len() as f64 },
+            "fallen_per_1000_with_check": harm_with as f64 * 1000.0 / n,
+            "fallen_per_1000_without_check": harm_without as f64 * 1000.0 / n,
+            "check_ms_p50": pct(&ms, 0.5),
+            "check_ms_p99": pct(&ms, 0.99),
+            "refused_before_a_step": refusals,
+            "orders_refused_by_the_twin": with.iter().filter(|r| r.steps.last().is_some_and(|s| s.refused)).count(),
+            "steps_without_check": steps_without.len(),
+            "surprises_without_check": steps_without.iter().filter(|s| s.surprise).count(),
+            "picked_with_check": with.iter().filter(|r| r.picked).count(),
+            "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
+            "seed": a.seed, "segmenter": a.segmenter, "variation": a.variation,
+            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "seconds": secs,
+        })
+    };
+    if a.json {
+        print_json(&out);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(())
+}
+
+fn clone_setting(s: &Setting) -> Setting {
+    Setting {
+        camera: s.camera,
+        settings: s.settings,
+        decisions: s.decisions.clone(),
+        pull: s.pull,
+        veto: s.veto,
+    }
+}
