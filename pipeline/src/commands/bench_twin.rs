@@ -25,7 +25,7 @@ use stackpick_watch::WorldModel;
 use stackpick_watch::stage::Watch;
 
 use super::print_json;
-use crate::flow::build::{DecisionSettings, Decisions, edge_p50_m, segmenter};
+use crate::flow::build::{DecisionSettings, Decisions, edge_error, segmenter};
 
 /// `bench twin`'s options.
 #[derive(Debug, Clone, clap::Args)]
@@ -166,8 +166,8 @@ fn run_order(
         noise_m: s.decisions.noise_m,
         pull: s.pull,
     };
-    let e50 = edge_p50_m(&seg, s.decisions.noise_m);
-    let mut watch = Watch::new(s.camera, rack_seed, seg, world, e50, check).with_veto(s.veto);
+    let edge = edge_error(&seg, s.decisions.noise_m)?;
+    let mut watch = Watch::new(s.camera, rack_seed, seg, world, edge, check).with_veto(s.veto);
     let mut capture = Capture {
         pictures: Pictures::Sim {
             camera: s.camera,
@@ -181,7 +181,11 @@ fn run_order(
         targets: scene.targets.clone(),
         pixels: vec![],
     };
-    let before: Vec<u32> = plant.rack.as_ref().map(SimRack::box_ids).unwrap_or_default();
+    let before: Vec<u32> = plant
+        .rack
+        .as_ref()
+        .map(SimRack::box_ids)
+        .unwrap_or_default();
     for attempt in 1..=2u32 {
         plant.begin(order.id, attempt);
         let frame = plant.take_frame();
@@ -237,7 +241,11 @@ fn run_order(
             break;
         }
     }
-    let after: Vec<u32> = plant.rack.as_ref().map(SimRack::box_ids).unwrap_or_default();
+    let after: Vec<u32> = plant
+        .rack
+        .as_ref()
+        .map(SimRack::box_ids)
+        .unwrap_or_default();
     let pulled = plant.pulled().to_vec();
     let mut harmed: Vec<u32> = run.steps.iter().flat_map(|s| s.moved.clone()).collect();
     // Boxes that left the shelf without the robot taking them.

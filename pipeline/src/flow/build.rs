@@ -193,22 +193,40 @@ pub fn capture(s: &Setup) -> Result<Capture> {
     Ok(Capture { pictures })
 }
 
-/// The segmenter's measured p50 edge error (m): the oracle's from `seg-eval --segmenter
-/// sim-truth` (0.09 cm, README), the learned model's from its card (`seg-eval --card`); for a
-/// user's export, the configured edge error `noise_m`.
-pub fn edge_p50_m(segmenter: &Segmenter, noise_m: f64) -> f64 {
-    match segmenter {
-        Segmenter::SimTruth => 0.0009,
+/// The segmenter's measured edge error: the oracle's from `seg-eval --segmenter sim-truth`
+/// (p50 0.09 cm, max 0.95 cm, README), the learned model's from its card (`seg-eval --card`);
+/// for a user's export, the configured edge error `noise_m` (p50) and ten times it (max).
+pub fn edge_error(segmenter: &Segmenter, noise_m: f64) -> Result<stackpick_watch::EdgeError> {
+    use stackpick_watch::EdgeError;
+    Ok(match segmenter {
+        Segmenter::SimTruth => EdgeError {
+            p50_m: 0.0009,
+            max_m: 0.0095,
+        },
         Segmenter::Model(m) => {
             let card = stackpick_segment::model::card_path(&m.path);
-            std::fs::read_to_string(&card)
-                .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                .and_then(|v| v["metrics"]["edge_cm_p50"].as_f64())
-                .map_or(noise_m, |cm| cm / 100.0)
+            let text = std::fs::read_to_string(&card)
+                .with_context(|| format!("reading the segmenter's card {}", card.display()))?;
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not JSON", card.display()))?;
+            let cm = |k: &str| {
+                v["metrics"][k].as_f64().with_context(|| {
+                    format!(
+                        "{}: metrics.{k} is missing (`stackpick seg-eval --card` writes it)",
+                        card.display()
+                    )
+                })
+            };
+            EdgeError {
+                p50_m: cm("edge_cm_p50")? / 100.0,
+                max_m: cm("edge_cm_max")? / 100.0,
+            }
         }
-        Segmenter::Yolo(_) => noise_m,
-    }
+        Segmenter::Yolo(_) => EdgeError {
+            p50_m: noise_m,
+            max_m: 10.0 * noise_m,
+        },
+    })
 }
 
 /// The twin stage of a run: the simulated camera (as the capture node draws it), the run's
@@ -223,13 +241,13 @@ pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::W
         noise_m: d.noise_m,
         pull,
     };
-    let e50 = edge_p50_m(&seg, d.noise_m);
+    let edge = edge_error(&seg, d.noise_m)?;
     Ok(stackpick_watch::stage::Watch::new(
         s.camera(),
         s.cfg.rack.camera_seed,
         seg,
         world,
-        e50,
+        edge,
         s.cfg.twin.check,
     )
     .with_veto(s.cfg.twin.veto))

@@ -185,7 +185,8 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             for f in &c.frames {
                 let f = &f.frame;
                 let seq = f.seq as u32;
-                self.recorder.image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
+                self.recorder
+                    .image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
                 if let Some(ids) = &f.instance_ids {
                     let (w, hh) = (f.image.width(), f.image.height());
                     self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;

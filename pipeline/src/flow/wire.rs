@@ -18,9 +18,9 @@ use stackpick_schemas::events::{BoxState, Event, FrameSource, Order};
 use stackpick_schemas::msg::{
     PlanMade, PlantRequest, RobotReply, Segmented, Shot, StepRequest, View,
 };
+use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_watch::Compared;
 use stackpick_watch::stage::{Check, Checked};
-use stackpick_schemas::{FaceRect, StepKind};
 
 use super::Topic;
 
@@ -304,7 +304,13 @@ impl Wire for Complemented {
     }
 }
 
-type PlantStepFields = (RobotReply, Option<Vec<BoxState>>, Option<ViewFields>, u64, bool);
+type PlantStepFields = (
+    RobotReply,
+    Option<Vec<BoxState>>,
+    Option<ViewFields>,
+    u64,
+    bool,
+);
 
 impl Wire for PlantStep {
     const TOPIC: Topic = Topic::PlantAck;

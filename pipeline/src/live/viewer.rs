@@ -257,7 +257,9 @@ impl Viewer {
             Body::OrderFailed { .. } => {
                 level = level.with_level(rerun::TextLogLevel::ERROR);
             }
-            Body::StageRestarted { .. } | Body::RackChanged { .. } | Body::OrderReplanned { .. } => {
+            Body::StageRestarted { .. }
+            | Body::RackChanged { .. }
+            | Body::OrderReplanned { .. } => {
                 level = level.with_level(rerun::TextLogLevel::WARN);
             }
             Body::PickChecked {
@@ -295,8 +297,10 @@ impl Viewer {
         let slab = |faces: &[FaceRect], z: f32| {
             let mins: Vec<(f32, f32, f32)> =
                 faces.iter().map(|f| (f.x as f32, f.y as f32, z)).collect();
-            let sizes: Vec<(f32, f32, f32)> =
-                faces.iter().map(|f| (f.w as f32, f.h as f32, 0.01)).collect();
+            let sizes: Vec<(f32, f32, f32)> = faces
+                .iter()
+                .map(|f| (f.w as f32, f.h as f32, 0.01))
+                .collect();
             Boxes3D::from_mins_and_sizes(mins, sizes)
         };
         let ghost = slab(predicted, 0.0)
@@ -564,7 +568,11 @@ fn summary(e: &Event) -> String {
         } => format!(
             "order {o}: twin checked step {} (box {box_id}): {} — deviation {:.1} cm (tolerance {:.1}), moved {moved:?}, missing {missing:?}, unexpected {unexpected:?}, {check_ms:.0} ms",
             step + 1,
-            if *ok { "as predicted" } else { "NOT as predicted" },
+            if *ok {
+                "as predicted"
+            } else {
+                "NOT as predicted"
+            },
             max_deviation_m * 100.0,
             tolerance_m * 100.0
         ),
@@ -589,7 +597,9 @@ fn summary(e: &Event) -> String {
             retry_attempt,
             reason,
             ..
-        } => format!("order {o}: replanned from a fresh frame (attempt {retry_attempt}) after: {reason}"),
+        } => format!(
+            "order {o}: replanned from a fresh frame (attempt {retry_attempt}) after: {reason}"
+        ),
         Body::OrderFailed { stage, error } => format!("order {o} failed at {stage}: {error}"),
         Body::OrderDone { picked, set_aside } => {
             format!("order {o} done: picked {picked:?}, set aside {set_aside:?}")

@@ -9,33 +9,53 @@
 
 pub mod stage;
 
+use std::collections::{BTreeSet, HashMap};
+
+use stackpick_classify::observed::{near_removal, touch_tol, traced_to_removal};
 use stackpick_schemas::{FaceRect, Shelf};
 use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
-use stackpick_twin::{PhysicsConfig, Pull, Twin};
+use stackpick_twin::physics::BoxPose;
+use stackpick_twin::{PhysicsConfig, Pull, Twin, label_removal};
 
-/// How far a face may be seen from where it was expected before the twin calls it moved.
+/// A segmenter's measured edge error on held-out frames (m): its p50 and its largest.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EdgeError {
+    pub p50_m: f64,
+    pub max_m: f64,
+}
+
+/// How far a face may be seen from where it was expected before the twin calls its box moved.
 ///
-/// The rule: `edge_m = min(9 mm, max(2 px at the rack, 3 × the segmenter's measured p50 edge
-/// error))`. The twin's frames of one order are taken from the same camera pose, so a box that
-/// did not move is seen on the same pixels: what remains is a pixel or two where a neighbour's
-/// removal changes the image next to it, and the segmenter's own edge error (its p50, from
-/// `seg-eval` on held-out frames: 0.09 cm for the oracle's pixel boxes, 0.11 cm for the
-/// model). The ceiling keeps the tolerance under the 1 cm a box must move to be a surprise, so
-/// every surprise shows beyond it.
+/// The rule: `edge_m = min(9 mm, max(2 px at the rack, 3 × the segmenter's p50 edge error))`,
+/// and a box is moved when two edges of its face are off by more than `edge_m`, or one edge by
+/// more than `single_edge_m = max(edge_m, the segmenter's largest edge error)`. The twin's
+/// frames of one order are taken from the same camera pose, so a box that did not move is seen
+/// on the same pixels: what remains is a pixel or two where the image next to it changed, and
+/// the segmenter's own error (from `seg-eval` on held-out frames: p50 / max 0.09 / 0.95 cm for
+/// the oracle's pixel boxes, 0.11 / 59 cm for the model). The ceiling keeps `edge_m` under the
+/// 1 cm a box must move to be a surprise. A rigid box that slides moves two opposite edges of
+/// its face, one that turns or falls moves all four; one edge alone is also how a learned
+/// segmenter answers a neighbour leaving (the seam between them becomes an outline against the
+/// shelf, and the edge it finds there moves by centimetres: on the development walls by more
+/// than the model's p95 error, 4.1 cm), so a single edge counts only beyond the largest error
+/// the segmenter made.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Tolerance {
     pub edge_m: f64,
+    pub single_edge_m: f64,
 }
 
 impl Tolerance {
-    /// Most the tolerance may be (under the 1 cm of a surprise).
+    /// Most `edge_m` may be (under the 1 cm of a surprise).
     pub const CEILING_M: f64 = 0.009;
 
-    /// The tolerance for a segmenter whose p50 edge error is `edge_p50_m`, on frames where one
-    /// pixel at the rack's distance is `px_m`.
-    pub fn rule(edge_p50_m: f64, px_m: f64) -> Self {
+    /// The tolerance for a segmenter with edge error `e`, on frames where one pixel at the
+    /// rack's distance is `px_m`.
+    pub fn rule(e: EdgeError, px_m: f64) -> Self {
+        let edge_m = (2.0 * px_m).max(3.0 * e.p50_m).min(Self::CEILING_M);
         Self {
-            edge_m: (2.0 * px_m).max(3.0 * edge_p50_m).min(Self::CEILING_M),
+            edge_m,
+            single_edge_m: edge_m.max(e.max_m),
         }
     }
 }
@@ -107,13 +127,11 @@ pub fn edge_deviations(a: &FaceRect, b: &FaceRect) -> [f64; 4] {
     ]
 }
 
-/// A box seen off where it was expected: at least two of its face's edges beyond the
-/// tolerance. A rigid box that moves shifts two opposite edges of its face (a slide), or all
-/// four (a turn grows its outline on every side; a fall moves everything); one edge alone is
-/// how a segmenter answers a neighbour leaving (the seam between the two becomes an outline
-/// against the shelf behind, and the edge it finds there moves by a pixel or a centimetre).
-pub fn moved_beyond(a: &FaceRect, b: &FaceRect, tol_m: f64) -> bool {
-    edge_deviations(a, b).iter().filter(|d| **d > tol_m).count() >= 2
+/// A box seen off where it was expected, by the [`Tolerance`] rule: two edges of its face
+/// beyond `edge_m`, or one beyond `single_edge_m`.
+pub fn moved_beyond(a: &FaceRect, b: &FaceRect, tol: &Tolerance) -> bool {
+    let d = edge_deviations(a, b);
+    d.iter().filter(|d| **d > tol.edge_m).count() >= 2 || d.iter().any(|d| *d > tol.single_edge_m)
 }
 
 /// Least overlap at which an expected and a seen face are taken for the same box (a box that
@@ -122,17 +140,17 @@ pub fn moved_beyond(a: &FaceRect, b: &FaceRect, tol_m: f64) -> bool {
 pub const MATCH_IOU: f64 = 0.3;
 
 /// Matches expected faces with seen ones (greedily, by overlap) and says what differs beyond
-/// `tol_m` ([`moved_beyond`]). Seen faces that lie mostly inside `vacated` (where the box the
+/// `tol` ([`moved_beyond`]). Seen faces that lie mostly inside `vacated` (where the box the
 /// robot took out was) are not unexpected: the sides of its neighbours and the shelf behind
 /// it show there now, and a box that fell into the gap is already missing or moved where it
 /// was.
 pub fn compare_after(
     expected: &[FaceRect],
     seen: &[FaceRect],
-    tol_m: f64,
+    tol: &Tolerance,
     vacated: Option<&FaceRect>,
 ) -> Compared {
-    let mut c = compare(expected, seen, tol_m);
+    let mut c = compare(expected, seen, tol);
     if let Some(v) = vacated {
         c.unexpected.retain(|id| {
             seen.iter()
@@ -152,8 +170,8 @@ pub fn inside_share(a: &FaceRect, b: &FaceRect) -> f64 {
 }
 
 /// Matches expected faces with seen ones (greedily, by overlap) and says what differs beyond
-/// `tol_m` ([`moved_beyond`]).
-pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol_m: f64) -> Compared {
+/// `tol` ([`moved_beyond`]).
+pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol: &Tolerance) -> Compared {
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, e) in expected.iter().enumerate() {
         for (j, s) in seen.iter().enumerate() {
@@ -174,7 +192,7 @@ pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol_m: f64) -> Compared
         used_s[j] = true;
         let d = edge_deviation(&expected[i], &seen[j]);
         out.max_deviation_m = out.max_deviation_m.max(d);
-        if moved_beyond(&expected[i], &seen[j], tol_m) {
+        if moved_beyond(&expected[i], &seen[j], tol) {
             out.moved.push(expected[i].id);
         }
     }
@@ -232,6 +250,12 @@ pub struct Prediction {
 /// the faces rebuilt into a scene ([`rebuild_scene`], as the physics assessors do), settled,
 /// the box pulled ([`Twin::pull`]) or removed, the world run for the label protocol's
 /// `simulate_s`; each face then moved by its box's displacement since the settled pose.
+///
+/// As the planner's rehearsal does, the camera's evidence comes first: boxes the twin's model
+/// of the wall cannot hold still with nothing removed, away from the removal, are held in
+/// place, and motion the twin cannot trace to the removal (through a chain of moving boxes
+/// touching the removed one, `stackpick_classify::observed::traced_to_removal`) is its model's
+/// error: those faces are expected where they were seen.
 pub fn predict(
     before: &[FaceRect],
     at: &FaceRect,
@@ -250,7 +274,28 @@ pub fn predict(
     let cfg = PhysicsConfig::execution();
     let rebuild = RebuildConfig::for_noise(world.noise_m);
     let scene = rebuild_scene("twin", before, world.shelf, world.friction, &rebuild);
-    let mut twin = Twin::new(&scene, &cfg);
+    let touch = touch_tol(world.noise_m);
+    let removed: BTreeSet<u32> = [id].into();
+    let near = near_removal(&scene, &removed, touch);
+    // A pull takes about as long as its distance at its speed; the null run spans it too.
+    let pull_s = world.pull.map_or(0.0, |p| {
+        (world.shelf.depth + p.clear_m + p.lift_m) / p.speed_m_s
+    });
+    let null = label_removal(
+        &scene,
+        &[],
+        &PhysicsConfig {
+            simulate_s: cfg.simulate_s + pull_s,
+            ..cfg
+        },
+    );
+    let pinned: Vec<u32> = null
+        .moved
+        .iter()
+        .copied()
+        .filter(|b| !near.contains(b) && *b != id)
+        .collect();
+    let mut twin = Twin::with_fixed(&scene, &cfg, |b| pinned.contains(&b));
     twin.simulate(cfg.settle_s);
     let settled = twin.poses();
     match world.pull {
@@ -260,33 +305,48 @@ pub fn predict(
         None => twin.remove(&[id]),
     }
     twin.simulate(cfg.simulate_s);
-    let now: std::collections::HashMap<u32, stackpick_twin::physics::BoxPose> =
-        twin.poses().into_iter().collect();
-    let (mut faces, mut moved, mut fallen) = (Vec::new(), Vec::new(), Vec::new());
+    let now: HashMap<u32, BoxPose> = twin.poses().into_iter().collect();
+    // What moved beyond the tolerance (or left the shelf), then what of it the removal explains.
+    let mut beyond = Vec::new();
     for f in before.iter().filter(|f| f.id != id) {
         let Some((_, then)) = settled.iter().find(|(i, _)| *i == f.id) else {
-            // Not in the rebuilt world (clipped away): expected where it was.
+            continue;
+        };
+        let gone = now
+            .get(&f.id)
+            .is_none_or(|p| p.centre[2] < 0.0 || p.centre[1] < 0.0);
+        let off = now.get(&f.id).is_some_and(|p| {
+            let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
+            dx.abs().max(dy.abs()) > tol.edge_m
+                || stackpick_twin::physics::motion(f.id, then, p).rotation_deg
+                    > cfg.rotation_threshold_deg
+        });
+        if gone || off {
+            beyond.push(f.id);
+        }
+    }
+    let traced = traced_to_removal(&scene, &removed, &beyond, touch);
+    let (mut faces, mut moved, mut fallen) = (Vec::new(), Vec::new(), Vec::new());
+    for f in before.iter().filter(|f| f.id != id) {
+        let then = settled.iter().find(|(i, _)| *i == f.id).map(|(_, p)| p);
+        let (Some(then), true) = (then, traced.contains(&f.id)) else {
+            // Not moved, not in the rebuilt world (clipped away), or moved on the model's own
+            // account: expected where it was seen.
             faces.push(*f);
             continue;
         };
-        let Some(p) = now.get(&f.id) else {
-            fallen.push(f.id);
-            continue;
-        };
-        if p.centre[2] < 0.0 || p.centre[1] < 0.0 {
-            fallen.push(f.id);
-            continue;
+        match now.get(&f.id) {
+            Some(p) if p.centre[2] >= 0.0 && p.centre[1] >= 0.0 => {
+                let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
+                moved.push(f.id);
+                faces.push(FaceRect {
+                    x: f.x + dx,
+                    y: f.y + dy,
+                    ..*f
+                });
+            }
+            _ => fallen.push(f.id),
         }
-        let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
-        let m = stackpick_twin::physics::motion(f.id, then, p);
-        if dx.abs().max(dy.abs()) > tol.edge_m || m.rotation_deg > cfg.rotation_threshold_deg {
-            moved.push(f.id);
-        }
-        faces.push(FaceRect {
-            x: f.x + dx,
-            y: f.y + dy,
-            ..*f
-        });
     }
     Prediction {
         face,
@@ -322,7 +382,11 @@ mod tests {
             f(13, 1.6, 0.0, 0.1, 0.1),
             f(14, 2.0, 0.0, 0.3, 0.3),
         ];
-        let c = compare(&expected, &seen, 0.005);
+        let tol = Tolerance {
+            edge_m: 0.005,
+            single_edge_m: 0.03,
+        };
+        let c = compare(&expected, &seen, &tol);
         assert_eq!(c.moved, vec![0]);
         assert!((c.max_deviation_m - 0.02).abs() < 1e-9);
         assert_eq!(c.missing, vec![2, 3]);
@@ -330,17 +394,31 @@ mod tests {
         assert!(!c.clean());
         // Face 14 lies where a box was taken out: not unexpected there.
         let vacated = f(99, 1.95, 0.0, 0.4, 0.35);
-        let c = compare_after(&expected, &seen, 0.005, Some(&vacated));
+        let c = compare_after(&expected, &seen, &tol, Some(&vacated));
         assert_eq!(c.unexpected, vec![13]);
-        let same = compare(&expected, &expected, 0.0);
+        // An oracle's tolerance: one edge 2 cm off is a move.
+        let exact = Tolerance {
+            edge_m: 0.005,
+            single_edge_m: 0.005,
+        };
+        assert_eq!(compare(&expected, &seen, &exact).moved, vec![0, 1]);
+        let zero = Tolerance {
+            edge_m: 0.0,
+            single_edge_m: 0.0,
+        };
+        let same = compare(&expected, &expected, &zero);
         assert!(same.clean(), "{same:?}");
     }
 
-    /// The rule's arithmetic: the pixel floor, the segmenter's error, the ceiling.
+    /// The rule's arithmetic: the pixel floor, the segmenter's error, the ceiling, the single
+    /// edge at the largest error.
     #[test]
     fn the_tolerance_rule() {
-        assert!((Tolerance::rule(0.0009, 0.0024).edge_m - 0.0048).abs() < 1e-12);
-        assert!((Tolerance::rule(0.002, 0.0024).edge_m - 0.006).abs() < 1e-12);
-        assert_eq!(Tolerance::rule(0.04, 0.0024).edge_m, Tolerance::CEILING_M);
+        let e = |p50_m, max_m| EdgeError { p50_m, max_m };
+        let t = Tolerance::rule(e(0.0009, 0.0095), 0.0024);
+        assert!((t.edge_m - 0.0048).abs() < 1e-12 && (t.single_edge_m - 0.0095).abs() < 1e-12);
+        assert!((Tolerance::rule(e(0.002, 0.003), 0.0024).edge_m - 0.006).abs() < 1e-12);
+        let m = Tolerance::rule(e(0.04, 0.59), 0.0024);
+        assert_eq!((m.edge_m, m.single_edge_m), (Tolerance::CEILING_M, 0.59));
     }
 }

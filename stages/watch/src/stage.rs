@@ -14,7 +14,9 @@ use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
 
-use crate::{Compared, Prediction, Tolerance, WorldModel, compare, compare_after, predict};
+use crate::{
+    Compared, EdgeError, Prediction, Tolerance, WorldModel, compare, compare_after, predict,
+};
 
 /// The twin's check of one step.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -93,8 +95,8 @@ pub struct Watch {
     /// The segmenter, the segment node's.
     pub segmenter: Segmenter,
     pub world: WorldModel,
-    /// The segmenter's measured p50 edge error (m), for the tolerance rule.
-    pub edge_p50_m: f64,
+    /// The segmenter's measured edge error, for the tolerance rule.
+    pub edge: EdgeError,
     /// False: steps are passed to the plant unchecked (for measuring what the check is worth).
     pub check: bool,
     /// Refuse a step the twin's world says moves or drops boxes, before it is carried out.
@@ -108,7 +110,7 @@ impl Watch {
         seed: u64,
         segmenter: Segmenter,
         world: WorldModel,
-        edge_p50_m: f64,
+        edge: EdgeError,
         check: bool,
     ) -> Self {
         Self {
@@ -121,7 +123,7 @@ impl Watch {
             },
             segmenter,
             world,
-            edge_p50_m,
+            edge,
             check,
             veto: true,
             mirror: None,
@@ -169,7 +171,7 @@ impl Watch {
         let cam = &c.frame.camera;
         // One pixel on the front plane at the camera's distance.
         let px_m = (-cam.pos[2]).max(0.1) / cam.f_px;
-        let tol = Tolerance::rule(self.edge_p50_m, px_m);
+        let tol = Tolerance::rule(self.edge, px_m);
         Ok((c, faces, tol, t.elapsed().as_secs_f64() * 1e3))
     }
 }
@@ -232,13 +234,13 @@ impl Stage for Watch {
             let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
             out.frames.push(cap);
             if let Some(m) = &self.mirror {
-                let c = compare(&m.faces, &faces, tol.edge_m);
+                let c = compare(&m.faces, &faces, &tol);
                 if !c.clean() {
                     out.rack_changed = Some(c);
                 }
             }
             // The plan's wall against the wall now: a plan made on another wall is stale.
-            let stale = compare(&req.expected, &faces, tol.edge_m);
+            let stale = compare(&req.expected, &faces, &tol);
             self.mirror = Some(Mirror {
                 key,
                 faces: faces.clone(),
@@ -279,7 +281,9 @@ impl Stage for Watch {
                  {} is taken out",
                 prediction.moved,
                 prediction.fallen,
-                prediction.face.map_or_else(|| "?".to_owned(), |f| f.to_string())
+                prediction
+                    .face
+                    .map_or_else(|| "?".to_owned(), |f| f.to_string())
             );
             out.reply.status = AckStatus::TwinRefused;
             out.reply.alarm = Some(why.clone());
@@ -296,7 +300,7 @@ impl Stage for Watch {
         let vacated = prediction
             .face
             .and_then(|id| before.iter().find(|f| f.id == id));
-        let compared = compare_after(&prediction.faces, &observed, tol.edge_m, vacated);
+        let compared = compare_after(&prediction.faces, &observed, &tol, vacated);
         let check = Check {
             step: req.step,
             kind: command.kind,

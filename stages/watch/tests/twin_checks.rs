@@ -14,8 +14,8 @@ use stackpick_schemas::{FaceRect, Scene, Shelf, StepKind};
 use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
 use stackpick_twin::{BoxTruth, Pull};
-use stackpick_watch::WorldModel;
 use stackpick_watch::stage::{Checked, Watch};
+use stackpick_watch::{EdgeError, WorldModel};
 
 const SEED: u64 = 5;
 
@@ -79,7 +79,12 @@ fn watch() -> Watch {
         noise_m: 0.005,
         pull: Some(Pull::picking(PULL_M_S)),
     };
-    Watch::new(camera(), SEED, Segmenter::SimTruth, world, 0.0009, true)
+    // The oracle's measured edge error (README: seg-eval --segmenter sim-truth).
+    let edge = EdgeError {
+        p50_m: 0.0009,
+        max_m: 0.0095,
+    };
+    Watch::new(camera(), SEED, Segmenter::SimTruth, world, edge, true)
 }
 
 /// The plant reached directly (as the pipeline's link does over a transport), with what a
