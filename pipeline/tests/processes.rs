@@ -46,9 +46,11 @@ fn event_counts(rec: &Path) -> BTreeMap<(u64, u64, String), usize> {
         }
         let e: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
         let t = e["body"]["type"].as_str().unwrap();
-        // The rack logs one step per box: key those by box.
+        // The rack logs one step per box, the twin one check per step: key those by both.
         let t = if t == "rack_step" {
             format!("rack_step:{}:{}", e["body"]["box"], e["body"]["accepted"])
+        } else if t == "pick_checked" {
+            format!("pick_checked:{}:{}", e["body"]["step"], e["body"]["box"])
         } else {
             t.to_owned()
         };
@@ -171,9 +173,9 @@ fn processes_decide_as_the_in_process_pipeline_does() {
     ]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     assert_eq!(r["orders"], 4);
-    // Every stage started once; every event of an order once.
+    // Every stage started once (the seven nodes); every event of an order once.
     let counts = event_counts(&b.path().join("run.mcap"));
-    assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 6);
+    assert_eq!(counts[&(0, 0, "stage_ready".to_owned())], 7);
     for ((order, _, t), n) in &counts {
         if *order > 0 {
             assert_eq!(*n, 1, "order {order}: {t} recorded {n} times");
@@ -259,7 +261,7 @@ fn a_stage_killed_mid_order_is_restarted_and_the_order_completes_once() {
             .sum();
         let checks: usize = counts
             .iter()
-            .filter(|((o, _, t), _)| *o > 0 && t == "pick_checked")
+            .filter(|((o, _, t), _)| *o > 0 && t.starts_with("pick_checked:"))
             .map(|(_, n)| n)
             .sum();
         assert_eq!(checks, steps, "{stage}: {counts:?}");
@@ -653,9 +655,9 @@ fn both_transports_record_the_same_events_field_by_field() {
     };
     let (threads_setup, threads) = run(a.path(), true);
     let (procs_setup, procs) = run(b.path(), false);
-    // The run's settings (the scene, the camera), the rack settled, six stages ready.
+    // The run's settings (the scene, the camera), the rack settled, seven nodes ready.
     assert_eq!(threads_setup, procs_setup);
-    assert_eq!(threads_setup.len(), 8, "{threads_setup:#?}");
+    assert_eq!(threads_setup.len(), 9, "{threads_setup:#?}");
     assert_eq!(threads.len(), 4);
     for (order, t) in &threads {
         let p = &procs[order];

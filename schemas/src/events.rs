@@ -318,16 +318,24 @@ pub enum Body {
         box_id: u32,
         /// The face of the before frame the twin pulled in its world (None: no face there).
         face: Option<u32>,
+        /// The commanded face (where the gripper went, in the plan's frame).
+        at: Option<FaceRect>,
         ok: bool,
         max_deviation_m: f64,
+        /// Two edges beyond `tolerance_m`, or one beyond `single_edge_tolerance_m`: moved.
         tolerance_m: f64,
+        single_edge_tolerance_m: f64,
         moved: Vec<u32>,
         missing: Vec<u32>,
         unexpected: Vec<u32>,
         predicted_moved: Vec<u32>,
-        /// The frames the twin saw the wall in before and after the step.
+        /// The frames the twin saw the wall in before and after the step, both from the pose
+        /// of the plan's frame `camera_frame`; the robot's pull speed its world assumed (0: the
+        /// box vanishes).
         frame_before: u64,
         frame_after: u64,
+        camera_frame: u64,
+        pull_m_s: f64,
         /// The wall as predicted (the before frame's faces, moved as the twin's world moved
         /// them; the pulled one and any that left the shelf gone) and as seen after.
         predicted: Vec<FaceRect>,

@@ -279,7 +279,9 @@ fn replay_order(
     let order = events
         .iter()
         .find_map(|e| match &e.body {
-            Body::StageRestarted { retry, .. } => Some(retry.clone()),
+            Body::StageRestarted { retry, .. } | Body::OrderReplanned { retry, .. } => {
+                Some(retry.clone())
+            }
             _ => None,
         })
         .unwrap_or(order);
@@ -336,7 +338,100 @@ fn replay_order(
         },
     };
     decide(&mut report, d, &events, rec, &captured);
+    twin_checks(&mut report, d, &events, rec, cam)?;
     Ok(report)
+}
+
+/// The twin's checks of the attempt, again: its frames before and after each step segmented
+/// by the current segmenter, the step predicted in a fresh rapier world of the wall seen
+/// before it, the prediction compared with the wall seen after — each `pick_checked` compared
+/// with the recorded one (all but `check_ms`, a timing).
+fn twin_checks(
+    report: &mut ReplayReport,
+    d: &Decisions,
+    events: &[&Event],
+    rec: &Recording,
+    cam: Camera,
+) -> Result<()> {
+    for e in events {
+        let Body::PickChecked {
+            step,
+            kind,
+            box_id,
+            at,
+            tolerance_m,
+            single_edge_tolerance_m,
+            frame_before,
+            frame_after,
+            pull_m_s,
+            check_ms,
+            ..
+        } = &e.body
+        else {
+            continue;
+        };
+        let id = e.meta.order;
+        let faces_of = |frame: u64| -> Result<Vec<stackpick_schemas::FaceRect>> {
+            let image = rec.frames.get(&frame).with_context(|| {
+                format!("order {id}: the twin's frame {frame} is not in the recording")
+            })?;
+            let f = Frame {
+                seq: frame,
+                image: (**image).clone(),
+                instance_ids: rec.ids.get(&frame).map(|v| (**v).clone()),
+                camera: cam,
+            };
+            let seg = d
+                .segment
+                .segmenter
+                .segment(&f)
+                .map_err(|e| anyhow::anyhow!("order {id}: the twin's frame {frame}: {e}"))?;
+            Ok(seg.detections.iter().map(|d| d.face).collect())
+        };
+        let before = faces_of(*frame_before)?;
+        let observed = faces_of(*frame_after)?;
+        let tol = stackpick_watch::Tolerance {
+            edge_m: *tolerance_m,
+            single_edge_m: *single_edge_tolerance_m,
+        };
+        let world = stackpick_watch::WorldModel {
+            shelf: d.plan.shelf,
+            friction: d.plan.friction,
+            noise_m: d.plan.noise_m,
+            pull: (*pull_m_s > 0.0).then(|| stackpick_twin::Pull::picking(*pull_m_s)),
+        };
+        let prediction = match at {
+            Some(at) => stackpick_watch::predict(&before, at, &world, tol),
+            None => stackpick_watch::Prediction {
+                face: None,
+                faces: before.clone(),
+                moved: vec![],
+                fallen: vec![],
+            },
+        };
+        let compared = stackpick_watch::compare_step(&before, &prediction, &observed, &tol);
+        let Body::PickChecked { camera_frame, .. } = &e.body else {
+            unreachable!()
+        };
+        let check = stackpick_watch::stage::Check {
+            step: *step,
+            kind: *kind,
+            box_id: *box_id,
+            at: *at,
+            prediction,
+            compared,
+            tolerance: tol,
+            frame_before: *frame_before,
+            frame_after: *frame_after,
+            camera_frame: *camera_frame,
+            pull_m_s: *pull_m_s,
+            observed,
+            check_ms: *check_ms,
+        };
+        let now = stackpick_watch::stage::checked_event(&check);
+        compare(report, id, "twin", Some(&e.body), Some(now));
+    }
+    Ok(())
 }
 
 /// The first event of `events` whose body `pred` picks.

@@ -15,7 +15,7 @@ use stackpick_classify::observed::{near_removal, touch_tol, traced_to_removal};
 use stackpick_schemas::{FaceRect, Shelf};
 use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::physics::BoxPose;
-use stackpick_twin::{PhysicsConfig, Pull, Twin, label_removal};
+use stackpick_twin::{PhysicsConfig, Pull, Twin};
 
 /// A segmenter's measured edge error on held-out frames (m): its p50 and its largest.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -161,6 +161,20 @@ pub fn compare_after(
     c
 }
 
+/// The check of a step: the wall predicted from `before` against the wall seen after (the
+/// pulled face's place vacated).
+pub fn compare_step(
+    before: &[FaceRect],
+    prediction: &Prediction,
+    observed: &[FaceRect],
+    tol: &Tolerance,
+) -> Compared {
+    let vacated = prediction
+        .face
+        .and_then(|id| before.iter().find(|f| f.id == id));
+    compare_after(&prediction.faces, observed, tol, vacated)
+}
+
 /// Share of `a`'s area inside `b`.
 pub fn inside_share(a: &FaceRect, b: &FaceRect) -> f64 {
     let ix = ((a.x + a.w).min(b.x + b.w) - a.x.max(b.x)).max(0.0);
@@ -247,15 +261,17 @@ pub struct Prediction {
 }
 
 /// Predicts the wall after the robot takes out the box at `at` from the wall seen as `before`:
-/// the faces rebuilt into a scene ([`rebuild_scene`], as the physics assessors do), settled,
-/// the box pulled ([`Twin::pull`]) or removed, the world run for the label protocol's
-/// `simulate_s`; each face then moved by its box's displacement since the settled pose.
+/// the faces rebuilt into a scene ([`rebuild_scene`], as the physics assessors do) and run
+/// twice in rapier for as long as the step takes — once as it is (the null run) and once with
+/// the box pulled ([`Twin::pull`]) or removed. What the step does is the difference between the
+/// two: each face moves by its box's displacement from the null run.
 ///
-/// As the planner's rehearsal does, the camera's evidence comes first: boxes the twin's model
-/// of the wall cannot hold still with nothing removed, away from the removal, are held in
-/// place, and motion the twin cannot trace to the removal (through a chain of moving boxes
-/// touching the removed one, `stackpick_classify::observed::traced_to_removal`) is its model's
-/// error: those faces are expected where they were seen.
+/// The camera's evidence comes first, as in the planner's rehearsal: the camera saw this wall
+/// standing, so what the model of it does on its own (boxes it cannot hold, a grid of small
+/// boxes that creeps) is the model's error, not the step's. Boxes the null run moves beyond the
+/// thresholds away from the removal are held in place in both runs; motion the twin cannot
+/// trace to the removal (through a chain of moving boxes touching the removed one,
+/// `stackpick_classify::observed::traced_to_removal`) is expected where it was seen.
 pub fn predict(
     before: &[FaceRect],
     at: &FaceRect,
@@ -281,62 +297,76 @@ pub fn predict(
     let pull_s = world.pull.map_or(0.0, |p| {
         (world.shelf.depth + p.clear_m + p.lift_m) / p.speed_m_s
     });
-    let null = label_removal(
-        &scene,
-        &[],
-        &PhysicsConfig {
-            simulate_s: cfg.simulate_s + pull_s,
-            ..cfg
-        },
-    );
-    let pinned: Vec<u32> = null
-        .moved
+    let run = |pinned: &[u32], step: bool| -> HashMap<u32, BoxPose> {
+        let mut twin = Twin::with_fixed(&scene, &cfg, |b| pinned.contains(&b));
+        twin.simulate(cfg.settle_s);
+        if step {
+            match world.pull {
+                Some(p) => {
+                    twin.pull(id, p.speed_m_s, p.clear_m, p.lift_m);
+                }
+                None => twin.remove(&[id]),
+            }
+            twin.simulate(cfg.simulate_s);
+        } else {
+            twin.simulate(cfg.simulate_s + pull_s);
+        }
+        twin.poses().into_iter().collect()
+    };
+    // The model on its own: what it cannot hold, away from the removal, is held.
+    let spawn: HashMap<u32, BoxPose> = Twin::new(&scene, &cfg).poses().into_iter().collect();
+    let free = run(&[], false);
+    let pinned: Vec<u32> = free
         .iter()
-        .copied()
+        .filter(|(b, p)| {
+            spawn.get(b).is_some_and(|s| {
+                let m = stackpick_twin::physics::motion(**b, s, p);
+                m.displacement_m > cfg.displacement_threshold_m
+                    || m.rotation_deg > cfg.rotation_threshold_deg
+            })
+        })
+        .map(|(b, _)| *b)
         .filter(|b| !near.contains(b) && *b != id)
         .collect();
-    let mut twin = Twin::with_fixed(&scene, &cfg, |b| pinned.contains(&b));
-    twin.simulate(cfg.settle_s);
-    let settled = twin.poses();
-    match world.pull {
-        Some(p) => {
-            twin.pull(id, p.speed_m_s, p.clear_m, p.lift_m);
-        }
-        None => twin.remove(&[id]),
-    }
-    twin.simulate(cfg.simulate_s);
-    let now: HashMap<u32, BoxPose> = twin.poses().into_iter().collect();
-    // What moved beyond the tolerance (or left the shelf), then what of it the removal explains.
+    let null = if pinned.is_empty() {
+        free
+    } else {
+        run(&pinned, false)
+    };
+    let now = run(&pinned, true);
+    let off_shelf = |p: &BoxPose| p.centre[2] < 0.0 || p.centre[1] < 0.0;
+    // What the step changes beyond the tolerance (or drops), then what of it the removal explains.
     let mut beyond = Vec::new();
     for f in before.iter().filter(|f| f.id != id) {
-        let Some((_, then)) = settled.iter().find(|(i, _)| *i == f.id) else {
+        let Some(then) = null.get(&f.id) else {
             continue;
         };
-        let gone = now
-            .get(&f.id)
-            .is_none_or(|p| p.centre[2] < 0.0 || p.centre[1] < 0.0);
-        let off = now.get(&f.id).is_some_and(|p| {
-            let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
-            dx.abs().max(dy.abs()) > tol.edge_m
-                || stackpick_twin::physics::motion(f.id, then, p).rotation_deg
-                    > cfg.rotation_threshold_deg
-        });
-        if gone || off {
+        let changed = match now.get(&f.id) {
+            None => true,
+            Some(p) if off_shelf(p) => true,
+            Some(p) => {
+                let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
+                dx.abs().max(dy.abs()) > tol.edge_m
+                    || stackpick_twin::physics::motion(f.id, then, p).rotation_deg
+                        > cfg.rotation_threshold_deg
+            }
+        };
+        if changed {
             beyond.push(f.id);
         }
     }
     let traced = traced_to_removal(&scene, &removed, &beyond, touch);
     let (mut faces, mut moved, mut fallen) = (Vec::new(), Vec::new(), Vec::new());
     for f in before.iter().filter(|f| f.id != id) {
-        let then = settled.iter().find(|(i, _)| *i == f.id).map(|(_, p)| p);
+        let then = null.get(&f.id);
         let (Some(then), true) = (then, traced.contains(&f.id)) else {
-            // Not moved, not in the rebuilt world (clipped away), or moved on the model's own
-            // account: expected where it was seen.
+            // Not changed, not in the rebuilt world (clipped away), or changed on the model's
+            // own account: expected where it was seen.
             faces.push(*f);
             continue;
         };
         match now.get(&f.id) {
-            Some(p) if p.centre[2] >= 0.0 && p.centre[1] >= 0.0 => {
+            Some(p) if !off_shelf(p) => {
                 let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
                 moved.push(f.id);
                 faces.push(FaceRect {

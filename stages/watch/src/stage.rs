@@ -15,7 +15,7 @@ use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
 
 use crate::{
-    Compared, EdgeError, Prediction, Tolerance, WorldModel, compare, compare_after, predict,
+    Compared, EdgeError, Prediction, Tolerance, WorldModel, compare, compare_step, predict,
 };
 
 /// The twin's check of one step.
@@ -24,11 +24,16 @@ pub struct Check {
     pub step: u32,
     pub kind: StepKind,
     pub box_id: u32,
+    /// The commanded face.
+    pub at: Option<FaceRect>,
     pub prediction: Prediction,
     pub compared: Compared,
-    pub tolerance_m: f64,
+    pub tolerance: Tolerance,
     pub frame_before: u64,
     pub frame_after: u64,
+    /// The plan's frame, whose camera pose the twin's frames are taken from.
+    pub camera_frame: u64,
+    pub pull_m_s: f64,
     pub observed: Vec<FaceRect>,
     pub check_ms: f64,
 }
@@ -297,19 +302,19 @@ impl Stage for Watch {
         };
         let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
         let t = Instant::now();
-        let vacated = prediction
-            .face
-            .and_then(|id| before.iter().find(|f| f.id == id));
-        let compared = compare_after(&prediction.faces, &observed, &tol, vacated);
+        let compared = compare_step(&before, &prediction, &observed, &tol);
         let check = Check {
             step: req.step,
             kind: command.kind,
             box_id: out.reply.pulled.unwrap_or(command.box_id),
+            at,
             prediction,
             compared,
-            tolerance_m: tol.edge_m,
+            tolerance: tol,
             frame_before,
             frame_after: done.frame,
+            camera_frame: command.frame,
+            pull_m_s: self.world.pull.map_or(0.0, |p| p.speed_m_s),
             observed: observed.clone(),
             check_ms: seg_ms + t.elapsed().as_secs_f64() * 1e3,
         };
@@ -343,24 +348,7 @@ impl Stage for Watch {
             });
         }
         if let Some(k) = &c.check {
-            out.push(Body::PickChecked {
-                step: k.step,
-                kind: k.kind,
-                box_id: k.box_id,
-                face: k.prediction.face,
-                ok: k.ok(),
-                max_deviation_m: k.compared.max_deviation_m,
-                tolerance_m: k.tolerance_m,
-                moved: k.compared.moved.clone(),
-                missing: k.compared.missing.clone(),
-                unexpected: k.compared.unexpected.clone(),
-                predicted_moved: k.prediction.moved.clone(),
-                frame_before: k.frame_before,
-                frame_after: k.frame_after,
-                predicted: k.prediction.faces.clone(),
-                observed: k.observed.clone(),
-                check_ms: k.check_ms,
-            });
+            out.push(checked_event(k));
             if let Some(why) = k.alarm() {
                 out.push(Body::TwinAlarm {
                     step: k.step,
@@ -370,6 +358,32 @@ impl Stage for Watch {
             }
         }
         out
+    }
+}
+
+/// The `pick_checked` event of a check.
+pub fn checked_event(k: &Check) -> Body {
+    Body::PickChecked {
+        step: k.step,
+        kind: k.kind,
+        box_id: k.box_id,
+        face: k.prediction.face,
+        at: k.at,
+        ok: k.ok(),
+        max_deviation_m: k.compared.max_deviation_m,
+        tolerance_m: k.tolerance.edge_m,
+        single_edge_tolerance_m: k.tolerance.single_edge_m,
+        moved: k.compared.moved.clone(),
+        missing: k.compared.missing.clone(),
+        unexpected: k.compared.unexpected.clone(),
+        predicted_moved: k.prediction.moved.clone(),
+        frame_before: k.frame_before,
+        frame_after: k.frame_after,
+        camera_frame: k.camera_frame,
+        pull_m_s: k.pull_m_s,
+        predicted: k.prediction.faces.clone(),
+        observed: k.observed.clone(),
+        check_ms: k.check_ms,
     }
 }
 

@@ -207,7 +207,7 @@ fn a_clean_pick_does_not_alarm() {
     let k = c.check.as_ref().expect("a step carried out is checked");
     assert!(k.ok(), "{:?}", k.alarm());
     assert!(c.reply.alarm.is_none() && alarms(&w, &c).is_empty());
-    assert!(k.compared.max_deviation_m <= k.tolerance_m);
+    assert!(k.compared.max_deviation_m <= k.tolerance.edge_m);
     assert_eq!(k.observed.len(), 3);
     let left: Vec<FaceRect> = faces.iter().filter(|f| f.id != 2).copied().collect();
     let c = step(&mut w, &mut plant, None, frame, 1, StepKind::Pick, 1, &left);
