@@ -449,8 +449,13 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
         ),
     }
     assert!(orders[1]["picked"].as_array().unwrap().len() <= 1, "{v}");
-    assert!(orders[2]["failed"].is_null(), "{v}");
-    assert_eq!(orders[2]["picked"].as_array().unwrap().len(), 1, "{v}");
+    // The box chosen by pixel (bottom row) has a box resting on it that a pull drags out (the
+    // default rack pulls boxes, and its masses differ from the twin's): picked, or refused by
+    // the twin before the step (its world drops what rests on it).
+    match orders[2]["failed"].as_str() {
+        None => assert_eq!(orders[2]["picked"].as_array().unwrap().len(), 1, "{v}"),
+        Some(f) => assert!(f.starts_with("execute: the twin refused"), "{v}"),
+    }
     assert!(orders.iter().all(|o| o["collapsed"] != true), "{v}");
     assert!(
         orders[3]["failed"].as_str().unwrap().starts_with("capture"),
@@ -460,6 +465,9 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
     assert_eq!(v["rerun"], rrd.to_str().unwrap());
     let ent = rrd_entities(&rrd);
     assert!(ent.contains_key("camera/frame/faces"), "{:?}", ent.keys());
+    // The twin's checks are drawn: its predicted wall (ghosts) against the one it saw.
+    assert!(ent.contains_key("twin/predicted"), "{:?}", ent.keys());
+    assert!(ent.contains_key("twin/observed"), "{:?}", ent.keys());
     let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     assert_eq!(r["orders"], 4);
@@ -532,7 +540,7 @@ fn grid_run(scene: &Path, stages: &str, orders: &str, in_process: bool) -> serde
     fs::write(
         &cfg,
         format!(
-            "[rack]\nscene_file = \"{}\"\nscene_id = \"grid\"\n[camera]\nwidth = 1280\nheight = 720\n[stages]\n{stages}\n[record]\npath = \"{}\"\n{orders}",
+            "[rack]\nscene_file = \"{}\"\nscene_id = \"grid\"\nvariation = \"none\"\n[camera]\nwidth = 1280\nheight = 720\n[stages]\n{stages}\n[robot]\npull_m_s = 0.0\n[record]\npath = \"{}\"\n{orders}",
             scene.display(),
             dir.join("run.mcap").display()
         ),
@@ -625,7 +633,9 @@ fn transport_free_events(rec: &Path) -> (Vec<String>, BTreeMap<u64, Vec<serde_js
             meta.remove(k);
         }
         if let Some(b) = e["body"].as_object_mut() {
+            // A process id, and the twin's check time: the machine's, not the run's.
             b.remove("pid");
+            b.remove("check_ms");
         }
         if order == 0 {
             setup.push(e.to_string());

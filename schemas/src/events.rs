@@ -309,7 +309,9 @@ pub enum Body {
     /// camera's frame after the step shows. `moved`: faces (the before frame's numbering) seen
     /// off their predicted place by more than the tolerance; `missing`: predicted but not seen;
     /// `unexpected`: seen but not predicted (the after frame's numbering); `predicted_moved`:
-    /// faces the twin itself expected to move beyond the tolerance. `ok` when all are empty.
+    /// faces the twin's world moved beyond the tolerance (reported; under 3 cm and 5° they are
+    /// expected where they were seen), `predicted_collapse`: faces it moved beyond 3 cm or 5°
+    /// or dropped. `ok` when `moved`, `missing`, `unexpected` and `predicted_collapse` are empty.
     PickChecked {
         step: u32,
         kind: StepKind,
@@ -329,6 +331,7 @@ pub enum Body {
         missing: Vec<u32>,
         unexpected: Vec<u32>,
         predicted_moved: Vec<u32>,
+        predicted_collapse: Vec<u32>,
         /// The frames the twin saw the wall in before and after the step, both from the pose
         /// of the plan's frame `camera_frame`; the robot's pull speed its world assumed (0: the
         /// box vanishes).

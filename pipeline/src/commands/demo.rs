@@ -34,11 +34,12 @@ pub struct Args {
     /// this speed-up, instead of moving instantly.
     #[arg(long)]
     pub robot_speed: Option<f64>,
-    /// A rack that differs from the twin: hidden mass, centre of mass and friction per box
-    /// (`[rack] variation = "warehouse"`), and boxes pulled out at 0.4 m/s (`[robot] pull_m_s`)
-    /// so friction drags what rests on them. Nothing watches for it yet (the live twin).
+    /// A rack as the scene says, boxes vanishing when taken (`[rack] variation = "none"`,
+    /// `[robot] pull_m_s = 0`), instead of the default: a rack that differs from the twin
+    /// (hidden mass, centre of mass and friction per box) and pulls boxes out at 0.4 m/s, with
+    /// the live twin watching.
     #[arg(long)]
-    pub warehouse: bool,
+    pub plain: bool,
     /// Print the outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -56,9 +57,9 @@ pub fn run(a: Args) -> Result<()> {
                 .into_owned()
         }))
     };
-    if a.warehouse {
-        c.rack.variation = "warehouse".into();
-        c.robot.pull_m_s = 0.4;
+    if a.plain {
+        c.rack.variation = "none".into();
+        c.robot.pull_m_s = 0.0;
     }
     if let Some(speed) = a.robot_speed {
         c.robot.timed = true;

@@ -6,7 +6,7 @@
 //! index = 0
 //! # scene_file = "tests/scenes/handmade.jsonl"   # … or a scene from a file
 //! # scene_id = "pyramid-corner"
-//! variation = "none"           # or "warehouse": hidden mass, centre of mass, friction per box
+//! variation = "warehouse"      # hidden mass, centre of mass, friction per box; "none": as the scene says
 //! [camera]
 //! width = 1280
 //! height = 720
@@ -24,7 +24,7 @@
 //! pick_s = 10.0
 //! set_aside_s = 10.0
 //! speed = 1.0
-//! pull_m_s = 0.0               # > 0: boxes are pulled towards the aisle at this speed
+//! pull_m_s = 0.4               # boxes are pulled towards the aisle at this speed; 0: they vanish
 //! [twin]            # the live twin between execute and the rack (optional)
 //! check = true                 # false: steps go to the rack unchecked (measuring only)
 //! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
@@ -182,9 +182,8 @@ pub struct RobotConfig {
 }
 
 fn default_pull_m_s() -> f64 {
-    // Boxes vanish until the live twin that watches pulls is in (issue 13); 0.4 m/s pulls a
-    // 40 cm box out in about a second.
-    0.0
+    // 0.4 m/s pulls a 40 cm box out in about a second; the live twin watches what it drags.
+    0.4
 }
 
 fn default_motion_s() -> f64 {
@@ -238,15 +237,15 @@ pub struct RackConfig {
     pub source: String,
     #[serde(default)]
     pub path: Option<PathBuf>,
-    /// How the simulated rack's boxes differ from what the stages assume: `none` (the default
-    /// for now: as the scene says; the golden recordings) or `warehouse` (hidden mass, centre of
-    /// mass and friction per box, drawn from `camera_seed`).
+    /// How the simulated rack's boxes differ from what the stages assume: `warehouse` (the
+    /// default: hidden mass, centre of mass and friction per box, drawn from `camera_seed`) or
+    /// `none` (as the scene says: the golden recordings and the label protocol).
     #[serde(default = "default_variation")]
     pub variation: String,
 }
 
 fn default_variation() -> String {
-    "none".into()
+    "warehouse".into()
 }
 
 fn default_source() -> String {

@@ -371,6 +371,15 @@ fn twin_checks(
             continue;
         };
         let id = e.meta.order;
+        if rec.truncated
+            && !(rec.frames.contains_key(frame_before) && rec.frames.contains_key(frame_after))
+        {
+            // Cut off before the twin's frames were written: nothing more of this order.
+            if !report.incomplete_orders.contains(&id) {
+                report.incomplete_orders.push(id);
+            }
+            return Ok(());
+        }
         let faces_of = |frame: u64| -> Result<Vec<stackpick_schemas::FaceRect>> {
             let image = rec.frames.get(&frame).with_context(|| {
                 format!("order {id}: the twin's frame {frame} is not in the recording")
@@ -406,6 +415,7 @@ fn twin_checks(
                 face: None,
                 faces: before.clone(),
                 moved: vec![],
+                clear: vec![],
                 fallen: vec![],
             },
         };

@@ -35,12 +35,21 @@ pub fn json_of(o: &Output) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
 }
 
+/// A run's config for the pipeline's mechanics: wall 1 of seed 11, the rack as the scene says
+/// and boxes vanishing (the warehouse rack and its pulls, the default, are the demo's test and
+/// the twin's).
 pub fn config(dir: &Path, orders: &str) -> PathBuf {
+    // Boxes vanish: `pull_m_s = 0` in the `[robot]` table (the caller's, if it brings one).
+    let robot = if orders.contains("[robot]\n") {
+        orders.replacen("[robot]\n", "[robot]\npull_m_s = 0.0\n", 1)
+    } else {
+        format!("[robot]\npull_m_s = 0.0\n{orders}")
+    };
     let p = dir.join("rack.toml");
     fs::write(
         &p,
         format!(
-            "[rack]\nseed = 11\nindex = 1\n[camera]\nwidth = 1280\nheight = 720\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{orders}",
+            "[rack]\nseed = 11\nindex = 1\nvariation = \"none\"\n[camera]\nwidth = 1280\nheight = 720\n[stages]\nmembers = [\"statics\", \"twin\"]\n[record]\npath = \"{}\"\n{robot}",
             dir.join("run.mcap").display()
         ),
     )

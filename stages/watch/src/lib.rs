@@ -252,19 +252,30 @@ pub struct WorldModel {
 pub struct Prediction {
     /// The face of the wall before the step the robot takes out (None: no face there).
     pub face: Option<u32>,
-    /// The other faces, moved as the twin's world moved them (those that left the shelf gone).
+    /// The other faces where the twin expects them: moved as its world moved them when that
+    /// is a clear collapse (`clear`), else where they were seen; those it drops are gone.
     pub faces: Vec<FaceRect>,
-    /// Faces the twin's world moved beyond the tolerance or turned more than 2°.
+    /// Faces the twin's world moved beyond the tolerance or turned more than 2° (reported; a
+    /// motion under the clear thresholds is within what a world rebuilt from faces seen to
+    /// ±5 mm gets wrong, so the wall is expected as seen there).
     pub moved: Vec<u32>,
+    /// Faces the twin's world moved clearly (more than 3 cm or 5°, the clear thresholds of the
+    /// MuJoCo cross-check) or dropped off the shelf: a collapse it predicts.
+    pub clear: Vec<u32>,
     /// Faces the twin's world dropped off the shelf.
     pub fallen: Vec<u32>,
 }
+
+/// A motion the twin's world is trusted on: beyond 3 cm or 5°.
+pub const CLEAR_DISPLACEMENT_M: f64 = 0.03;
+pub const CLEAR_ROTATION_DEG: f64 = 5.0;
 
 /// Predicts the wall after the robot takes out the box at `at` from the wall seen as `before`:
 /// the faces rebuilt into a scene ([`rebuild_scene`], as the physics assessors do) and run
 /// twice in rapier for as long as the step takes — once as it is (the null run) and once with
 /// the box pulled ([`Twin::pull`]) or removed. What the step does is the difference between the
-/// two: each face moves by its box's displacement from the null run.
+/// two: each face moves by its box's displacement from the null run where that is a clear
+/// collapse (see [`Prediction`]).
 ///
 /// The camera's evidence comes first, as in the planner's rehearsal: the camera saw this wall
 /// standing, so what the model of it does on its own (boxes it cannot hold, a grid of small
@@ -284,6 +295,7 @@ pub fn predict(
             face,
             faces: before.to_vec(),
             moved: vec![],
+            clear: vec![],
             fallen: vec![],
         };
     };
@@ -356,7 +368,8 @@ pub fn predict(
         }
     }
     let traced = traced_to_removal(&scene, &removed, &beyond, touch);
-    let (mut faces, mut moved, mut fallen) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut faces, mut moved, mut clear, mut fallen) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for f in before.iter().filter(|f| f.id != id) {
         let then = null.get(&f.id);
         let (Some(then), true) = (then, traced.contains(&f.id)) else {
@@ -368,20 +381,30 @@ pub fn predict(
         match now.get(&f.id) {
             Some(p) if !off_shelf(p) => {
                 let (dx, dy) = (p.centre[0] - then.centre[0], p.centre[1] - then.centre[1]);
+                let m = stackpick_twin::physics::motion(f.id, then, p);
                 moved.push(f.id);
-                faces.push(FaceRect {
-                    x: f.x + dx,
-                    y: f.y + dy,
-                    ..*f
-                });
+                if m.displacement_m > CLEAR_DISPLACEMENT_M || m.rotation_deg > CLEAR_ROTATION_DEG {
+                    clear.push(f.id);
+                    faces.push(FaceRect {
+                        x: f.x + dx,
+                        y: f.y + dy,
+                        ..*f
+                    });
+                } else {
+                    faces.push(*f);
+                }
             }
-            _ => fallen.push(f.id),
+            _ => {
+                fallen.push(f.id);
+                clear.push(f.id);
+            }
         }
     }
     Prediction {
         face,
         faces,
         moved,
+        clear,
         fallen,
     }
 }

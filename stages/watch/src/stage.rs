@@ -58,10 +58,10 @@ impl Check {
                 self.compared.describe()
             ));
         }
-        if !self.prediction.moved.is_empty() || !self.prediction.fallen.is_empty() {
+        if !self.prediction.clear.is_empty() {
             why.push(format!(
-                "its world moved {:?} and dropped {:?}",
-                self.prediction.moved, self.prediction.fallen
+                "its world collapsed {:?} (dropped {:?})",
+                self.prediction.clear, self.prediction.fallen
             ));
         }
         Some(why.join("; "))
@@ -277,14 +277,15 @@ impl Stage for Watch {
                 face: None,
                 faces: before.clone(),
                 moved: vec![],
+                clear: vec![],
                 fallen: vec![],
             },
         };
-        if self.veto && (!prediction.moved.is_empty() || !prediction.fallen.is_empty()) {
+        if self.veto && !prediction.clear.is_empty() {
             let why = format!(
-                "its world of the wall seen before the step moves {:?} and drops {:?} when face \
-                 {} is taken out",
-                prediction.moved,
+                "its world of the wall seen before the step collapses {:?} (drops {:?}) when \
+                 face {} is taken out",
+                prediction.clear,
                 prediction.fallen,
                 prediction
                     .face
@@ -377,6 +378,7 @@ pub fn checked_event(k: &Check) -> Body {
         missing: k.compared.missing.clone(),
         unexpected: k.compared.unexpected.clone(),
         predicted_moved: k.prediction.moved.clone(),
+        predicted_collapse: k.prediction.clear.clone(),
         frame_before: k.frame_before,
         frame_after: k.frame_after,
         camera_frame: k.camera_frame,

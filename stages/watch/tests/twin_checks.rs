@@ -217,11 +217,38 @@ fn a_clean_pick_does_not_alarm() {
     assert!(c.reply.moved.is_empty());
 }
 
-/// The heavy box pulled out from under the light one drags it along (the rack's ground truth
-/// says box 1 moved): the twin alarms after the step.
+/// The heavy box pulled out from under the light one drags it along. The twin's world sees it
+/// coming (box 1 carried off the shelf) and refuses the step before it, nothing pulled; with
+/// the veto off the step is carried out, the rack's ground truth says box 1 was dragged, and
+/// the twin alarms after the step.
 #[test]
 fn a_heavy_box_pulled_from_under_a_light_one_alarms() {
     let mut w = watch();
+    let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+    let c = step(
+        &mut w,
+        &mut plant,
+        None,
+        frame,
+        0,
+        StepKind::SetAside,
+        0,
+        &faces,
+    );
+    assert_eq!(c.reply.status, AckStatus::TwinRefused);
+    assert!(
+        c.refused.as_deref().unwrap().contains("collapses"),
+        "{:?}",
+        c.refused
+    );
+    assert_eq!(alarms(&w, &c), vec![true]);
+    assert_eq!(
+        plant.rack.as_ref().unwrap().box_ids().len(),
+        4,
+        "nothing pulled"
+    );
+
+    let mut w = watch().with_veto(false);
     let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
     let c = step(
         &mut w,
