@@ -71,6 +71,9 @@ struct StepStat {
     check_ms: Option<f64>,
     /// The twin's alarm, if any.
     reason: Option<String>,
+    /// For each box the step moved (ground truth): how far on the front plane (cm) and how
+    /// far it turned about the depth axis (°) — what a front camera can see of its motion.
+    seen_motion: Vec<(u32, f64, f64)>,
 }
 
 /// One order's run.
@@ -109,8 +112,16 @@ impl PlantLink for Direct<'_> {
     }
 }
 
+impl Local<'_> {
+    /// Where the rack's boxes are (its ground truth).
+    fn plant_boxes(&self) -> Vec<stackpick_schemas::events::BoxState> {
+        self.plant.boxes().unwrap_or_default()
+    }
+}
+
 impl RobotLink for Local<'_> {
     fn act(&mut self, request: StepRequest) -> Result<RobotReply, StageError> {
+        let before = self.plant_boxes();
         let mut direct = Direct {
             plant: self.plant,
             order: self.order,
@@ -132,6 +143,27 @@ impl RobotLink for Local<'_> {
                 moved: c.reply.moved.clone(),
                 check_ms: c.check.as_ref().map(|k| k.check_ms),
                 reason: c.reply.alarm.clone(),
+                seen_motion: c
+                    .reply
+                    .moved
+                    .iter()
+                    .map(|id| {
+                        let now = self.plant_boxes();
+                        let (b, n) = (
+                            before.iter().find(|b| b.id == *id),
+                            now.iter().find(|b| b.id == *id),
+                        );
+                        match (b, n) {
+                            (Some(b), Some(n)) => (
+                                *id,
+                                100.0 * (n.x - b.x).hypot(n.y - b.y),
+                                (n.angle_deg - b.angle_deg).abs(),
+                            ),
+                            // Left the shelf.
+                            _ => (*id, f64::INFINITY, f64::INFINITY),
+                        }
+                    })
+                    .collect(),
             });
         }
         Ok(c.reply)
@@ -335,23 +367,61 @@ pub fn run(a: TwinArgs) -> Result<()> {
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
-    let n = a.orders as f64;
-    let harm_without: usize = runs.iter().map(|r| r.0.harmed).sum();
     if let Some(path) = &a.alarms {
-        let mut lines = Vec::new();
-        for (k, r) in runs.iter().enumerate() {
-            for (i, st) in r.1.iter().flat_map(|w| w.steps.iter()).enumerate() {
-                if st.alarm || st.surprise {
-                    lines.push(serde_json::to_string(&json!({
-                        "order": k + 1, "step": i, "surprise": st.surprise,
-                        "moved": st.moved, "alarm": st.reason,
-                    }))?);
-                }
+        write_alarms(path, &runs)?;
+    }
+    let out = figures(&a, &runs, secs);
+    if a.json {
+        print_json(&out);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(())
+}
+
+fn clone_setting(s: &Setting) -> Setting {
+    Setting {
+        camera: s.camera,
+        settings: s.settings,
+        decisions: s.decisions.clone(),
+        pull: s.pull,
+        veto: s.veto,
+    }
+}
+
+/// Every alarm and every surprise of the checked run, a JSON line each.
+fn write_alarms(path: &std::path::Path, runs: &[(OrderRun, Option<OrderRun>)]) -> Result<()> {
+    let mut lines = Vec::new();
+    for (k, r) in runs.iter().enumerate() {
+        for (i, st) in r.1.iter().flat_map(|w| w.steps.iter()).enumerate() {
+            if st.alarm || st.surprise {
+                let seen: Vec<serde_json::Value> = st
+                    .seen_motion
+                    .iter()
+                    .map(|(id, cm, deg)| {
+                        if cm.is_finite() {
+                            json!([id, cm, deg])
+                        } else {
+                            json!([id, "off the shelf", null])
+                        }
+                    })
+                    .collect();
+                lines.push(serde_json::to_string(&json!({
+                    "order": k + 1, "step": i, "surprise": st.surprise,
+                    "moved": st.moved, "alarm": st.reason, "seen_motion_cm_deg": seen,
+                }))?);
             }
         }
-        crate::output::write_lines_atomic(path, lines)?;
     }
-    let out = if a.no_check {
+    crate::output::write_lines_atomic(path, lines)?;
+    Ok(())
+}
+
+/// The benchmark's figures.
+fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> serde_json::Value {
+    let n = a.orders as f64;
+    let harm_without: usize = runs.iter().map(|r| r.0.harmed).sum();
+    if a.no_check {
         json!({
             "orders": a.orders, "seed": a.seed, "segmenter": a.segmenter,
             "variation": a.variation, "pull_m_s": a.pull_m_s,
@@ -393,21 +463,5 @@ pub fn run(a: TwinArgs) -> Result<()> {
             "seed": a.seed, "segmenter": a.segmenter, "variation": a.variation,
             "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "seconds": secs,
         })
-    };
-    if a.json {
-        print_json(&out);
-    } else {
-        println!("{}", serde_json::to_string_pretty(&out)?);
-    }
-    Ok(())
-}
-
-fn clone_setting(s: &Setting) -> Setting {
-    Setting {
-        camera: s.camera,
-        settings: s.settings,
-        decisions: s.decisions.clone(),
-        pull: s.pull,
-        veto: s.veto,
     }
 }

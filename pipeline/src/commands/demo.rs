@@ -120,10 +120,18 @@ pub fn run(a: Args) -> Result<()> {
         );
     } else {
         println!(
-            "simulated rack: wall {} ({} boxes, case {}), camera {}×{}, segmenter {}, assessor ensemble (statics, cnn, twin), planner min, stages as {}",
+            "simulated rack: wall {} ({} boxes, case {}; {}), camera {}×{}, segmenter {}, assessor ensemble (statics, cnn, twin), planner min, the live twin checking every step, stages as {}",
             scene.id,
             scene.boxes.len(),
             scene.case,
+            if c.rack.variation == "warehouse" && c.robot.pull_m_s > 0.0 {
+                format!(
+                    "hidden masses, centres of mass and friction; boxes pulled at {} m/s",
+                    c.robot.pull_m_s
+                )
+            } else {
+                "as the scene says; boxes vanish when taken".to_owned()
+            },
             c.camera.width,
             c.camera.height,
             if c.stages.segmenter == "model" {

@@ -583,13 +583,7 @@ mod tests {
                     frame: 3,
                     kind: StepKind::Pick,
                     box_id: 4,
-                    face: Some(FaceRect {
-                        id: 4,
-                        x: 0.5,
-                        y: 0.0,
-                        w: 0.3,
-                        h: 0.2,
-                    }),
+                    face: Some(faces(5)[4]),
                 },
                 status: AckStatus::Stale,
                 pulled: Some(9),
@@ -606,6 +600,46 @@ mod tests {
             look: false,
         };
         assert_eq!(round(&step), step);
+    }
+
+    /// The twin's reply to execute comes back whole, with its frames (pixels and instance ids).
+    #[test]
+    fn the_twins_reply_round_trips_with_its_frames() {
+        let scene = stackpick_twin::generate_scene(
+            5,
+            0,
+            &[1, 2, 3, 4],
+            &stackpick_twin::PhysicsConfig::default(),
+        );
+        let mut rack = SimRack::new(&scene, CameraConfig::default(), 7);
+        let c = Captured {
+            order: Order {
+                id: 2,
+                targets: vec![],
+                pixels: vec![],
+            },
+            source: FrameSource::Sim,
+            frame: rack.capture(),
+        };
+        let step = PlantStep {
+            reply: RobotReply {
+                command: RobotCommand {
+                    frame: 3,
+                    kind: StepKind::Pick,
+                    box_id: 4,
+                    face: None,
+                },
+                status: AckStatus::Done,
+                pulled: Some(9),
+                moved: vec![],
+                latest_frame: 5,
+                alarm: None,
+            },
+            boxes: None,
+            view: None,
+            frame: 8,
+            look: false,
+        };
         // The twin's reply, with its two frames.
         let checked = Checked {
             reply: step.reply.clone(),

@@ -145,27 +145,7 @@ impl Viewer {
         let key = (e.meta.order, e.meta.attempt);
         let mut level = TextLog::new(summary(e)).with_level(rerun::TextLogLevel::INFO);
         match &e.body {
-            Body::RunStarted { shelf, .. } => {
-                self.shelf = Some(*shelf);
-                let s = *shelf;
-                // Shelf coordinates are x right, y up, z into the rack (left-handed); the
-                // viewer's 3-D space is right-handed, so z is drawn mirrored (towards the aisle
-                // is +z), which keeps the picture as the camera sees it.
-                self.rec
-                    .log_static("twin", &rerun::ViewCoordinates::RIGHT_HAND_Y_UP())
-                    .context("logging the twin's axes to rerun")?;
-                self.rec
-                    .log_static(
-                        "twin/shelf",
-                        &Boxes3D::from_mins_and_sizes(
-                            [(0.0, 0.0, -s.depth as f32)],
-                            [(s.width as f32, s.height as f32, s.depth as f32)],
-                        )
-                        .with_colors([color(GREY)])
-                        .with_labels(["shelf"]),
-                    )
-                    .context("logging the shelf to rerun")?;
-            }
+            Body::RunStarted { shelf, .. } => self.shelf_drawn(*shelf)?,
             Body::FrameCaptured { .. } => {
                 let (frame, camera) = super::replay::captured(&e.body).expect("a frame event");
                 self.rec.set_time_sequence("frame", frame as i64);
@@ -254,7 +234,7 @@ impl Viewer {
                     level = level.with_level(rerun::TextLogLevel::ERROR);
                 }
             }
-            Body::OrderFailed { .. } => {
+            Body::OrderFailed { .. } | Body::TwinAlarm { .. } => {
                 level = level.with_level(rerun::TextLogLevel::ERROR);
             }
             Body::StageRestarted { .. }
@@ -262,38 +242,57 @@ impl Viewer {
             | Body::OrderReplanned { .. } => {
                 level = level.with_level(rerun::TextLogLevel::WARN);
             }
-            Body::PickChecked {
-                ok,
-                predicted,
-                observed,
-                moved,
-                frame_after,
-                ..
-            } => {
-                self.rec.set_time_sequence("frame", *frame_after as i64);
-                self.ghosts(predicted, observed, *ok, moved)?;
+            Body::PickChecked { ok, .. } => {
+                self.ghosts(&e.body)?;
                 if !ok {
                     level = level.with_level(rerun::TextLogLevel::ERROR);
                 }
-            }
-            Body::TwinAlarm { .. } => {
-                level = level.with_level(rerun::TextLogLevel::ERROR);
             }
             _ => {}
         }
         self.log(&format!("events/{}", e.meta.stage), &level)
     }
 
+    /// The shelf, drawn once.
+    fn shelf_drawn(&mut self, s: Shelf) -> Result<()> {
+        self.shelf = Some(s);
+        // Shelf coordinates are x right, y up, z into the rack (left-handed); the
+        // viewer's 3-D space is right-handed, so z is drawn mirrored (towards the aisle
+        // is +z), which keeps the picture as the camera sees it.
+        self.rec
+            .log_static("twin", &rerun::ViewCoordinates::RIGHT_HAND_Y_UP())
+            .context("logging the twin's axes to rerun")?;
+        self.rec
+            .log_static(
+                "twin/shelf",
+                &Boxes3D::from_mins_and_sizes(
+                    [(0.0, 0.0, -s.depth as f32)],
+                    [(s.width as f32, s.height as f32, s.depth as f32)],
+                )
+                .with_colors([color(GREY)])
+                .with_labels(["shelf"]),
+            )
+            .context("logging the shelf to rerun")?;
+        Ok(())
+    }
+
     /// The twin's check of a step: the wall it predicted as ghost boxes (thin slabs on the
     /// front plane, translucent cyan) and the wall the frame after the step showed (green, or
     /// red for the faces off their prediction and all of them when the check failed).
-    fn ghosts(
-        &mut self,
-        predicted: &[FaceRect],
-        observed: &[FaceRect],
-        ok: bool,
-        moved: &[u32],
-    ) -> Result<()> {
+    fn ghosts(&mut self, check: &Body) -> Result<()> {
+        let Body::PickChecked {
+            ok,
+            predicted,
+            observed,
+            moved,
+            frame_after,
+            ..
+        } = check
+        else {
+            return Ok(());
+        };
+        let ok = *ok;
+        self.rec.set_time_sequence("frame", *frame_after as i64);
         let slab = |faces: &[FaceRect], z: f32| {
             let mins: Vec<(f32, f32, f32)> =
                 faces.iter().map(|f| (f.x as f32, f.y as f32, z)).collect();
@@ -471,6 +470,9 @@ fn role(id: u32, targets: &[u32], aside: &[u32], moved: &[u32]) -> (Color, Strin
 /// One line on an event, for the text log.
 fn summary(e: &Event) -> String {
     let o = e.meta.order;
+    if let Some(line) = twin_summary(o, &e.body) {
+        return line;
+    }
     match &e.body {
         Body::RunStarted {
             assessor, planner, ..
@@ -554,6 +556,20 @@ fn summary(e: &Event) -> String {
                 format!(", boxes moved: {moved:?}")
             }
         ),
+        Body::OrderFailed { stage, error } => format!("order {o} failed at {stage}: {error}"),
+        Body::PickChecked { .. }
+        | Body::TwinAlarm { .. }
+        | Body::RackChanged { .. }
+        | Body::OrderReplanned { .. } => unreachable!("twin_summary says these"),
+        Body::OrderDone { picked, set_aside } => {
+            format!("order {o} done: picked {picked:?}, set aside {set_aside:?}")
+        }
+    }
+}
+
+/// One line on an event of the live twin (or the replan it causes); None for the others.
+fn twin_summary(o: u64, body: &Body) -> Option<String> {
+    Some(match body {
         Body::PickChecked {
             step,
             box_id,
@@ -600,9 +616,6 @@ fn summary(e: &Event) -> String {
         } => format!(
             "order {o}: replanned from a fresh frame (attempt {retry_attempt}) after: {reason}"
         ),
-        Body::OrderFailed { stage, error } => format!("order {o} failed at {stage}: {error}"),
-        Body::OrderDone { picked, set_aside } => {
-            format!("order {o} done: picked {picked:?}, set aside {set_aside:?}")
-        }
-    }
+        _ => return None,
+    })
 }

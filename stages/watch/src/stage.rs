@@ -179,6 +179,62 @@ impl Watch {
         let tol = Tolerance::rule(self.edge, px_m);
         Ok((c, faces, tol, t.elapsed().as_secs_f64() * 1e3))
     }
+    /// The first look of an attempt: the wall now, compared with the mirror of the last order
+    /// (`rack_changed`) and with the wall the plan was made on (a stale plan is refused, `out`
+    /// says so). None when `out` is the answer already (refused, or a dry run passed on).
+    fn first_look(
+        &mut self,
+        ctx: &mut Ctx<'_>,
+        req: &StepRequest,
+        out: &mut Checked,
+    ) -> Result<Option<(Vec<FaceRect>, u64, Tolerance)>, StageError> {
+        let command = req.command;
+        let key = (ctx.order, ctx.attempt);
+        let go = PlantRequest {
+            command,
+            look: false,
+        };
+        let look = send(
+            plant_of(ctx)?,
+            PlantRequest {
+                command,
+                look: true,
+            },
+        )?;
+        let Some(view) = look.view else {
+            // A dry run: no rack to look at; the step is passed on unchecked.
+            out.reply = send(plant_of(ctx)?, go)?.reply;
+            return Ok(None);
+        };
+        let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
+        out.frames.push(cap);
+        if let Some(m) = &self.mirror {
+            let c = compare(&m.faces, &faces, &tol);
+            if !c.clean() {
+                out.rack_changed = Some(c);
+            }
+        }
+        // The plan's wall against the wall now: a plan made on another wall is stale.
+        let stale = compare(&req.expected, &faces, &tol);
+        self.mirror = Some(Mirror {
+            key,
+            faces: faces.clone(),
+            frame: look.frame,
+            tol,
+        });
+        if !stale.clean() {
+            let why = format!(
+                "the wall is not the one the plan was made on (frame {}): {}",
+                command.frame,
+                stale.describe()
+            );
+            out.reply.status = AckStatus::TwinRefused;
+            out.reply.alarm = Some(why.clone());
+            out.refused = Some(why);
+            return Ok(None);
+        }
+        Ok(Some((faces, look.frame, tol)))
+    }
 }
 
 fn send(
@@ -224,46 +280,10 @@ impl Stage for Watch {
         // The wall before the step: a look at the first step of an attempt, else what the
         // twin saw after the last step.
         let (before, frame_before, tol) = if fresh {
-            let look = send(
-                plant_of(ctx)?,
-                PlantRequest {
-                    command,
-                    look: true,
-                },
-            )?;
-            let Some(view) = look.view else {
-                // A dry run: no rack to look at; the step is passed on unchecked.
-                out.reply = send(plant_of(ctx)?, go)?.reply;
-                return Ok(out);
-            };
-            let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
-            out.frames.push(cap);
-            if let Some(m) = &self.mirror {
-                let c = compare(&m.faces, &faces, &tol);
-                if !c.clean() {
-                    out.rack_changed = Some(c);
-                }
+            match self.first_look(ctx, req, &mut out)? {
+                Some(seen) => seen,
+                None => return Ok(out),
             }
-            // The plan's wall against the wall now: a plan made on another wall is stale.
-            let stale = compare(&req.expected, &faces, &tol);
-            self.mirror = Some(Mirror {
-                key,
-                faces: faces.clone(),
-                frame: look.frame,
-                tol,
-            });
-            if !stale.clean() {
-                let why = format!(
-                    "the wall is not the one the plan was made on (frame {}): {}",
-                    command.frame,
-                    stale.describe()
-                );
-                out.reply.status = AckStatus::TwinRefused;
-                out.reply.alarm = Some(why.clone());
-                out.refused = Some(why);
-                return Ok(out);
-            }
-            (faces, look.frame, tol)
         } else {
             let m = self.mirror.as_ref().expect("a mirror of this attempt");
             (m.faces.clone(), m.frame, m.tol)

@@ -150,8 +150,7 @@ fn step(
     during: Option<Disturbance>,
     frame: u64,
     k: u32,
-    kind: StepKind,
-    id: u32,
+    (kind, id): (StepKind, u32),
     expected: &[FaceRect],
 ) -> Checked {
     let mut link = Direct { plant, during };
@@ -199,8 +198,7 @@ fn a_clean_pick_does_not_alarm() {
         None,
         frame,
         0,
-        StepKind::Pick,
-        2,
+        (StepKind::Pick, 2),
         &faces,
     );
     assert_eq!(c.reply.status, AckStatus::Done);
@@ -210,7 +208,15 @@ fn a_clean_pick_does_not_alarm() {
     assert!(k.compared.max_deviation_m <= k.tolerance.edge_m);
     assert_eq!(k.observed.len(), 3);
     let left: Vec<FaceRect> = faces.iter().filter(|f| f.id != 2).copied().collect();
-    let c = step(&mut w, &mut plant, None, frame, 1, StepKind::Pick, 1, &left);
+    let c = step(
+        &mut w,
+        &mut plant,
+        None,
+        frame,
+        1,
+        (StepKind::Pick, 1),
+        &left,
+    );
     let k = c.check.as_ref().unwrap();
     assert!(k.ok(), "{:?}", k.alarm());
     // The ground truth agrees: nothing moved in either step.
@@ -231,8 +237,7 @@ fn a_heavy_box_pulled_from_under_a_light_one_alarms() {
         None,
         frame,
         0,
-        StepKind::SetAside,
-        0,
+        (StepKind::SetAside, 0),
         &faces,
     );
     assert_eq!(c.reply.status, AckStatus::TwinRefused);
@@ -256,8 +261,7 @@ fn a_heavy_box_pulled_from_under_a_light_one_alarms() {
         None,
         frame,
         0,
-        StepKind::SetAside,
-        0,
+        (StepKind::SetAside, 0),
         &faces,
     );
     assert_eq!(c.reply.status, AckStatus::Done);
@@ -289,8 +293,7 @@ fn a_box_shoved_during_a_step_alarms() {
         Some(shove),
         frame,
         0,
-        StepKind::Pick,
-        2,
+        (StepKind::Pick, 2),
         &faces,
     );
     let k = c.check.as_ref().unwrap();
@@ -319,8 +322,7 @@ fn a_stale_plan_after_a_disturbance_is_refused() {
         None,
         frame,
         0,
-        StepKind::Pick,
-        2,
+        (StepKind::Pick, 2),
         &faces,
     );
     assert_eq!(c.reply.status, AckStatus::TwinRefused);
@@ -371,8 +373,7 @@ fn a_stale_plan_after_a_disturbance_is_refused() {
         None,
         frame2,
         0,
-        StepKind::Pick,
-        2,
+        (StepKind::Pick, 2),
         &faces2,
     );
     assert_eq!(c.reply.status, AckStatus::Done);
