@@ -355,6 +355,77 @@ fn the_ipc_and_pipeline_benchmarks_run_and_report_their_figures() {
     assert!(robot > 0.0 && (vs_robot - robot / rep).abs() < 1e-9 * vs_robot);
 }
 
+/// `bench twin` reports the figures the issue names, consistent with each other and with its
+/// list of alarms and surprises; without the check only the run without it; no orders is
+/// refused by name.
+#[test]
+fn the_twin_benchmark_reports_its_figures() {
+    let d = tempfile::tempdir().unwrap();
+    let list = d.path().join("alarms.jsonl");
+    let v = json_of(&ok(&[
+        "bench",
+        "twin",
+        "--orders",
+        "4",
+        "--seed",
+        "31",
+        "--segmenter",
+        "sim-truth",
+        "--alarms",
+        list.to_str().unwrap(),
+        "--json",
+    ]));
+    for k in [
+        "orders",
+        "steps",
+        "surprises",
+        "caught",
+        "false_alarms",
+        "false_alarm_rate",
+        "fallen_per_1000_with_check",
+        "fallen_per_1000_without_check",
+        "check_ms_p50",
+        "check_ms_p99",
+    ] {
+        assert!(!v[k].is_null(), "{k} missing: {v}");
+    }
+    let n = |k: &str| v[k].as_u64().unwrap();
+    assert_eq!(n("orders"), 4);
+    assert!(n("steps") > 0 && n("caught") <= n("surprises"), "{v}");
+    let rate = v["false_alarm_rate"].as_f64().unwrap();
+    assert!((rate - n("false_alarms") as f64 / n("steps") as f64).abs() < 1e-12);
+    let (p50, p99) = (
+        v["check_ms_p50"].as_f64().unwrap(),
+        v["check_ms_p99"].as_f64().unwrap(),
+    );
+    assert!(0.0 < p50 && p50 <= p99, "{v}");
+    // One line per step that alarmed (caught, false, refused before) or surprised uncaught.
+    let lines = fs::read_to_string(&list).unwrap().lines().count() as u64;
+    assert_eq!(
+        lines,
+        n("false_alarms") + n("refused_before_a_step") + n("surprises")
+    );
+    let v = json_of(&ok(&[
+        "bench",
+        "twin",
+        "--orders",
+        "2",
+        "--seed",
+        "31",
+        "--segmenter",
+        "sim-truth",
+        "--no-check",
+        "--json",
+    ]));
+    assert!(
+        v["caught"].is_null() && !v["fallen_per_1000_without_check"].is_null(),
+        "{v}"
+    );
+    let o = run(&["bench", "twin", "--orders", "0"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--orders"));
+}
+
 /// (stamp s, body) of every event of a recording, in stamp order.
 fn events(rec: &Path) -> Vec<(f64, serde_json::Value)> {
     let bytes = fs::read(rec).unwrap();
