@@ -667,10 +667,27 @@ fn the_first_order_after_a_disturbance_sees_the_rack_changed() {
         let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
         assert!(v["orders"][0]["failed"].is_null(), "{v}");
         let rec = tmp.path().join("run.mcap");
-        String::from_utf8(ok(&["state", rec.to_str().unwrap(), "--events"]).stdout)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        let events: Vec<serde_json::Value> =
+            String::from_utf8(ok(&["state", rec.to_str().unwrap(), "--events"]).stdout)
+                .unwrap()
+                .lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect();
+        // The twin's state folded from the log: its checks, and its mirror (the wall its last
+        // check saw).
+        let checks: Vec<&serde_json::Value> = events
+            .iter()
+            .filter(|e| e["body"]["type"] == "pick_checked")
+            .collect();
+        let st = json_of(&ok(&["state", rec.to_str().unwrap(), "--json"]));
+        assert_eq!(st["twin"]["checks"], checks.len());
+        assert!(!checks.is_empty());
+        assert_eq!(
+            st["twin"]["wall"],
+            checks.last().unwrap()["body"]["observed"]
+        );
+        events
+            .into_iter()
             .filter(|e| e["body"]["type"] == "rack_changed")
             .collect()
     };

@@ -170,6 +170,7 @@ impl RobotLink for Local<'_> {
     }
 }
 
+#[derive(Clone)]
 struct Setting {
     camera: CameraConfig,
     settings: RackSettings,
@@ -346,7 +347,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
                 s.friction = scene.friction;
                 let one = Setting {
                     decisions: s,
-                    ..clone_setting(&setting)
+                    ..setting.clone()
                 };
                 d.plan.shelf = scene.shelf;
                 d.plan.friction = scene.friction;
@@ -377,16 +378,6 @@ pub fn run(a: TwinArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(())
-}
-
-fn clone_setting(s: &Setting) -> Setting {
-    Setting {
-        camera: s.camera,
-        settings: s.settings,
-        decisions: s.decisions.clone(),
-        pull: s.pull,
-        veto: s.veto,
-    }
 }
 
 /// Every alarm and every surprise of the checked run, a JSON line each.

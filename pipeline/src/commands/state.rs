@@ -70,6 +70,7 @@ pub fn run(a: Args) -> Result<()> {
         "seq": s.seq,
         "poses_from": if s.rack_known { "rack" } else { "camera" },
         "boxes": boxes, "picked": s.picked, "buffer": s.buffer, "orders": orders,
+        "twin": {"checks": s.twin_checks, "alarms": s.twin_alarms, "wall": s.twin_wall},
         "truncated": rec.truncated,
     });
     if a.json {

@@ -67,17 +67,35 @@ impl Nodes for Processes {
     }
 
     fn stop(&mut self, id: StageId) {
-        let Some(mut c) = self.procs.remove(&id) else {
+        let Some(c) = self.procs.remove(&id) else {
             return;
         };
+        terminate(&mut [c]);
+        if let Err(e) = iox::clean_up_dead(&self.prefix) {
+            tracing::warn!("{e:#}");
+        }
+    }
+
+    fn stop_all(&mut self) {
+        let mut all: Vec<Child> = std::mem::take(&mut self.procs).into_values().collect();
+        terminate(&mut all);
+    }
+}
+
+/// SIGTERM to each child, then up to 5 s together for them to exit; whoever is still there
+/// is killed.
+fn terminate(children: &mut [Child]) {
+    for c in children.iter() {
         if let Ok(pid) = i32::try_from(c.id()) {
             #[allow(unsafe_code)]
-            // SAFETY: kill(2) with our child's pid and SIGTERM touches no memory of ours.
+            // SAFETY: kill(2) with a child's pid and SIGTERM touches no memory of ours.
             unsafe {
                 libc::kill(pid, libc::SIGTERM);
             }
         }
-        let t = Instant::now();
+    }
+    let t = Instant::now();
+    for c in children.iter_mut() {
         while t.elapsed() < Duration::from_secs(5) {
             if let Ok(Some(_)) = c.try_wait() {
                 break;
@@ -86,32 +104,6 @@ impl Nodes for Processes {
         }
         let _ = c.kill();
         let _ = c.wait();
-        if let Err(e) = iox::clean_up_dead(&self.prefix) {
-            tracing::warn!("{e:#}");
-        }
-    }
-
-    fn stop_all(&mut self) {
-        for c in self.procs.values_mut() {
-            if let Ok(pid) = i32::try_from(c.id()) {
-                #[allow(unsafe_code)]
-                // SAFETY: kill(2) with a child's pid and SIGTERM touches no memory of ours.
-                unsafe {
-                    libc::kill(pid, libc::SIGTERM);
-                }
-            }
-        }
-        let t = Instant::now();
-        for c in self.procs.values_mut() {
-            while t.elapsed() < Duration::from_secs(5) {
-                if let Ok(Some(_)) = c.try_wait() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
     }
 }
 

@@ -170,27 +170,11 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             got.push(Arc::unwrap_or_clone(e));
         }
         while let Some((h, c)) = self.frames.try_recv()? {
-            let c = c?;
-            let f = &c.frame;
-            let seq = f.seq as u32;
-            self.recorder
-                .image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
-            if let Some(ids) = &f.instance_ids {
-                let (w, hh) = (f.image.width(), f.image.height());
-                self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;
-            }
+            self.record_frame(&c?.frame, h.stamp_ns)?;
         }
         while let Some((h, c)) = self.checks.try_recv()? {
-            let c = c?;
-            for f in &c.frames {
-                let f = &f.frame;
-                let seq = f.seq as u32;
-                self.recorder
-                    .image(Topic::Frame, seq, h.stamp_ns, &f.image)?;
-                if let Some(ids) = &f.instance_ids {
-                    let (w, hh) = (f.image.width(), f.image.height());
-                    self.recorder.ids(seq, h.stamp_ns, w, hh, ids)?;
-                }
+            for f in &c?.frames {
+                self.record_frame(&f.frame, h.stamp_ns)?;
             }
         }
         while let Some((h, c)) = self.complements.try_recv()? {
@@ -200,6 +184,17 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
                 .image(Topic::Complement, seq, h.stamp_ns, &c.image)?;
         }
         Ok(got)
+    }
+
+    /// Records a frame's image and, for a simulated one, its instance ids.
+    fn record_frame(&mut self, f: &stackpick_capture::Frame, stamp_ns: u64) -> Result<()> {
+        let seq = f.seq as u32;
+        self.recorder.image(Topic::Frame, seq, stamp_ns, &f.image)?;
+        if let Some(ids) = &f.instance_ids {
+            let (w, h) = (f.image.width(), f.image.height());
+            self.recorder.ids(seq, stamp_ns, w, h, ids)?;
+        }
+        Ok(())
     }
 
     /// Sleeps until something arrives, the plant's motion under way ends, or IDLE passed.

@@ -142,11 +142,6 @@ impl Watch {
         self
     }
 
-    /// The wall the twin saw last (its mirror), if any.
-    pub fn mirror(&self) -> Option<&[FaceRect]> {
-        self.mirror.as_ref().map(|m| m.faces.as_slice())
-    }
-
     /// Frame `frame` of `view`, from the pose of frame `pose`, and its faces; the tolerance of
     /// that frame.
     fn observe(
@@ -194,16 +189,13 @@ impl Watch {
             command,
             look: false,
         };
-        let look = send(
-            plant_of(ctx)?,
-            PlantRequest {
-                command,
-                look: true,
-            },
-        )?;
+        let look = plant_of(ctx)?.send(PlantRequest {
+            command,
+            look: true,
+        })?;
         let Some(view) = look.view else {
             // A dry run: no rack to look at; the step is passed on unchecked.
-            out.reply = send(plant_of(ctx)?, go)?.reply;
+            out.reply = plant_of(ctx)?.send(go)?.reply;
             return Ok(None);
         };
         let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
@@ -237,13 +229,6 @@ impl Watch {
     }
 }
 
-fn send(
-    plant: &mut dyn PlantLink,
-    r: PlantRequest,
-) -> Result<stackpick_schemas::msg::PlantReply, StageError> {
-    plant.send(r)
-}
-
 impl Stage for Watch {
     type In = StepRequest;
     type Out = Checked;
@@ -274,7 +259,7 @@ impl Stage for Watch {
         let fresh = self.mirror.as_ref().is_none_or(|m| m.key != key);
         if !self.check {
             let plant = plant_of(ctx)?;
-            out.reply = send(plant, go)?.reply;
+            out.reply = plant.send(go)?.reply;
             return Ok(out);
         }
         // The wall before the step: a look at the first step of an attempt, else what the
@@ -316,7 +301,7 @@ impl Stage for Watch {
             out.refused = Some(why);
             return Ok(out);
         }
-        let done = send(plant_of(ctx)?, go)?;
+        let done = plant_of(ctx)?.send(go)?;
         out.reply = done.reply;
         let Some(view) = done.view.filter(|_| out.reply.status == AckStatus::Done) else {
             return Ok(out);
