@@ -130,7 +130,9 @@ pub struct Label {
     pub max_displacement_m: f64,
     /// Largest rotation of any remaining box between the settled pose and the end (degrees).
     pub max_rotation_deg: f64,
-    /// Ids of the remaining boxes beyond either threshold, ascending.
+    /// Ids of the remaining boxes beyond either threshold, ascending. A labeller that stops
+    /// once the answer is decided (`PhysicsSettings::stop_when_decided`) reports the boxes and
+    /// the largest motion at that moment, and nothing here if the wall fell while settling.
     pub moved: Vec<u32>,
     /// False when the scene already moved during settling, before any box was removed; such a
     /// scene is labelled unstable whatever happens after.
@@ -215,6 +217,10 @@ pub struct PhysicsSettings {
     /// Density used where a box has no mass (kg/m³).
     pub density_kg_m3: f64,
     pub gravity_m_s2: f64,
+    /// Each label's run stopped once a box moved far enough to decide it "unstable" (3 × the
+    /// displacement threshold or 5 × the rotation threshold); absent in older summaries.
+    #[serde(default)]
+    pub stop_when_decided: bool,
 }
 
 fn default_damping() -> f64 {

@@ -151,3 +151,72 @@ fn support_graph_matches_the_settled_contacts() {
     }
     assert!(pairs > 400, "{pairs}");
 }
+
+/// The labeller of datasets stops a run once a box has moved 3 × / turned 5 × the thresholds;
+/// the answer must be the whole run's, on hand-built walls, Table-1 walls and skyline walls
+/// (which often fall while settling). (Which boxes it names may differ: those beyond the
+/// thresholds when it stopped, in a wall still falling.) The walls are of seeds not used to choose the factors (31 and 101 were).
+#[test]
+fn stopping_once_decided_gives_the_whole_runs_answers() {
+    let whole = PhysicsConfig::default();
+    let early = PhysicsConfig::labelling();
+    assert!(early.stop_when_decided && !whole.stop_when_decided);
+    let mut scenes: Vec<_> = handmade().into_iter().map(|h| h.scene).collect();
+    scenes.extend((0..24).map(|i| stackpick_twin::generate_scene(57, i, &[1, 2, 3, 4], &whole)));
+    scenes.extend((0..40).map(|i| stackpick_twin::generate_skyline(57, i)));
+    let (mut unstable, mut fell) = (0, 0);
+    for s in &scenes {
+        let a = label_scene(s, &whole);
+        let b = label_scene(s, &early);
+        assert_eq!(
+            (a.stable, a.base_stable),
+            (b.stable, b.base_stable),
+            "{}: whole run {a:?}, stopped once decided {b:?}",
+            s.id
+        );
+        // An unstable answer names what moved (at the moment it was decided).
+        assert!(
+            b.stable || !b.moved.is_empty() || !b.moved_in_settle.is_empty(),
+            "{}: {b:?}",
+            s.id
+        );
+        if a.stable {
+            // Nothing decided early: the same run, bit for bit.
+            assert_eq!(a, b, "{}", s.id);
+        }
+        unstable += usize::from(!a.stable);
+        fell += usize::from(!a.base_stable);
+    }
+    // The check covers both ways a label is decided early.
+    assert!(
+        unstable >= 20 && fell >= 3,
+        "{unstable} unstable, {fell} fell while settling"
+    );
+}
+
+/// A run that is decided stops at once: pulling the only support from under a box decides it
+/// within a fraction of the 2 s; a wall that stands runs to the end.
+#[test]
+fn a_decided_run_stops_early_and_a_standing_wall_runs_to_the_end() {
+    let cfg = PhysicsConfig::labelling();
+    let steps = |id: &str| {
+        let s = handmade_scene(id);
+        let mut twin = stackpick_twin::Twin::new(&s, &cfg);
+        let settled = twin.poses();
+        twin.remove(&s.targets);
+        let decided = twin.simulate_until_decided(cfg.simulate_s, &settled);
+        (decided, twin.steps_done())
+    };
+    let full = (cfg.simulate_s / cfg.dt).round() as usize;
+    let (decided, n) = steps("only-support");
+    // Free fall of 3 cm takes 0.08 s (5 steps); allow for the box tipping rather than falling.
+    assert!(
+        decided && n <= full / 4,
+        "decided {decided} after {n} of {full} steps"
+    );
+    let (decided, n) = steps("pyramid-middle");
+    assert!(
+        !decided && n == full,
+        "decided {decided} after {n} of {full} steps"
+    );
+}

@@ -12,8 +12,9 @@ pub mod support;
 
 pub use generate::{case_spec, generate_scene, scene_id};
 pub use physics::{
-    BoxTruth, Execution, PhysicsConfig, Pull, Twin, execute_removals, execute_removals_in,
-    execute_removals_judged, label_removal, label_removal_pinned, label_scene,
+    BoxTruth, DECIDED_FACTOR_DEG, DECIDED_FACTOR_M, Execution, PhysicsConfig, Pull, Twin,
+    execute_removals, execute_removals_in, execute_removals_judged, label_removal,
+    label_removal_pinned, label_scene,
 };
 pub use scene::{DENSITY_KG_M3, box_mass, complement_faces, read_scenes, validate};
 pub use skyline::{generate_skyline, skyline_id};

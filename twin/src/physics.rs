@@ -54,7 +54,23 @@ pub struct PhysicsConfig {
     pub displacement_threshold_m: f64,
     pub rotation_threshold_deg: f64,
     pub gravity_m_s2: f64,
+    /// Stop a label's run as soon as its answer is decided: a box has moved more than
+    /// [`DECIDED_FACTOR_M`] × the displacement threshold or [`DECIDED_FACTOR_DEG`] × the
+    /// rotation threshold from its pose at the start of the phase (settle or after the
+    /// removal), so the label is "unstable" whatever the rest of the run does (no box that went
+    /// that far came back under the thresholds on the development walls; `bench label` counts
+    /// the labels it changes). `moved` then lists the boxes beyond the thresholds at that
+    /// moment and the largest motion is the one at that moment. Off by default: the generator,
+    /// the twin assessor and the planner's rehearsal need the whole run's `moved`.
+    pub stop_when_decided: bool,
 }
+
+/// A box that moved this many times the displacement threshold decides a label (3 cm at 1 cm).
+/// On the development walls (Table-1 seed 31, skyline seed 101) no box of a wall labelled
+/// stable by the whole run ever moved more than 2 cm or turned more than 4°.
+pub const DECIDED_FACTOR_M: f64 = 3.0;
+/// A box that turned this many times the rotation threshold decides a label (10° at 2°).
+pub const DECIDED_FACTOR_DEG: f64 = 5.0;
 
 impl Default for PhysicsConfig {
     fn default() -> Self {
@@ -70,6 +86,7 @@ impl Default for PhysicsConfig {
             displacement_threshold_m: 0.01,
             rotation_threshold_deg: 2.0,
             gravity_m_s2: 9.81,
+            stop_when_decided: false,
         }
     }
 }
@@ -80,6 +97,15 @@ impl PhysicsConfig {
     /// alone crept with 4; at the labeller's 16 substeps and 240 Hz contacts nothing creeps.)
     pub fn execution() -> Self {
         Self::default()
+    }
+
+    /// The labeller of datasets and of `stackpick label`: the default protocol, stopping each
+    /// run once its answer is decided (see [`PhysicsConfig::stop_when_decided`]).
+    pub fn labelling() -> Self {
+        Self {
+            stop_when_decided: true,
+            ..Self::default()
+        }
     }
 
     /// The settings as written next to a dataset.
@@ -97,6 +123,7 @@ impl PhysicsConfig {
             rotation_threshold_deg: self.rotation_threshold_deg,
             density_kg_m3: DENSITY_KG_M3,
             gravity_m_s2: self.gravity_m_s2,
+            stop_when_decided: self.stop_when_decided,
         }
     }
 
@@ -305,6 +332,30 @@ impl Twin {
         }
     }
 
+    /// Advances the world by `seconds` (rounded to whole steps), stopping early once a box has
+    /// moved from its pose in `reference` far enough to decide a label (when the config says
+    /// so, see [`PhysicsConfig::stop_when_decided`]). True if it stopped early.
+    pub fn simulate_until_decided(&mut self, seconds: f64, reference: &[(u32, BoxPose)]) -> bool {
+        if !self.cfg.stop_when_decided {
+            self.simulate(seconds);
+            return false;
+        }
+        let far_m = DECIDED_FACTOR_M * self.cfg.displacement_threshold_m;
+        let far_deg = DECIDED_FACTOR_DEG * self.cfg.rotation_threshold_deg;
+        for _ in 0..self.cfg.steps(seconds) {
+            self.world.step();
+            self.steps_done += 1;
+            if self
+                .motions_since(reference)
+                .iter()
+                .any(|m| m.displacement_m > far_m || m.rotation_deg > far_deg)
+            {
+                return true;
+            }
+        }
+        false
+    }
+
     /// Steps taken so far.
     pub fn steps_done(&self) -> usize {
         self.steps_done
@@ -409,6 +460,17 @@ impl Twin {
         out
     }
 
+    /// Largest linear speed (m/s) and angular speed (rad/s) of any box still in the world.
+    pub fn max_speeds(&self) -> (f64, f64) {
+        self.bodies.iter().fold((0.0f64, 0.0f64), |(v, w), (_, h)| {
+            let body = &self.world.bodies[*h];
+            (
+                v.max(body.linvel().length() as f64),
+                w.max(body.angvel().length() as f64),
+            )
+        })
+    }
+
     /// Ids of the boxes still in the world, in insertion order.
     pub fn box_ids(&self) -> Vec<u32> {
         self.bodies.iter().map(|(id, _)| *id).collect()
@@ -502,13 +564,26 @@ pub fn label_removal_pinned(
 ) -> Label {
     let mut twin = Twin::with_fixed(scene, cfg, |id| pinned.contains(&id));
     let spawn = twin.poses();
-    twin.simulate(cfg.settle_s);
-    let (_, _, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
+    let fell = twin.simulate_until_decided(cfg.settle_s, &spawn);
+    let (d0, r0, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
+    let base_stable = moved_in_settle.is_empty();
+    if fell {
+        // Decided while settling: the wall does not stand even with every box present.
+        return Label {
+            id: scene.id.clone(),
+            case: scene.case,
+            stable: false,
+            max_displacement_m: d0,
+            max_rotation_deg: r0,
+            moved: Vec::new(),
+            base_stable,
+            moved_in_settle,
+        };
+    }
     let settled = twin.poses();
     twin.remove(removed);
-    twin.simulate(cfg.simulate_s);
+    twin.simulate_until_decided(cfg.simulate_s, &settled);
     let (max_d, max_r, moved) = judge(&twin.motions_since(&settled), cfg);
-    let base_stable = moved_in_settle.is_empty();
     Label {
         id: scene.id.clone(),
         case: scene.case,

@@ -242,7 +242,8 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
         count > 0 && repeats > 0,
         "--count and --repeats must be > 0"
     );
-    let cfg = PhysicsConfig::default();
+    // The labeller as datasets and `stackpick label` run it: stopping once decided.
+    let cfg = PhysicsConfig::labelling();
     let threads = rayon::current_num_threads();
     let all = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -261,22 +262,40 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
     }
     let multi = throughput(&all, &mixed, repeats, &cfg);
     let single = throughput(&one, &mixed, repeats, &cfg);
-    // The same scenes under the lighter solver used before the MuJoCo cross-check (4 substeps,
-    // 60 Hz contacts), in the same process and minutes: what fidelity costs.
+    // Baselines on the same scenes, in the same process and minutes: the whole run of the
+    // protocol (what stopping once decided saves), and the lighter solver used before the
+    // MuJoCo cross-check (4 substeps, 60 Hz contacts; what fidelity costs).
+    let whole = PhysicsConfig {
+        stop_when_decided: false,
+        ..cfg
+    };
+    let whole_multi = throughput(&all, &mixed, repeats, &whole);
     let light = PhysicsConfig {
         solver_iterations: 4,
         contact_hz: 60.0,
-        ..cfg
+        ..whole
     };
     let light_multi = throughput(&all, &mixed, repeats, &light);
+    // Stopping once decided must not change an answer: count the labels that differ.
+    let answers = |c: &PhysicsConfig| -> Vec<bool> {
+        all.install(|| mixed.par_iter().map(|s| label_scene(s, c).stable).collect())
+    };
+    let changed = answers(&cfg)
+        .iter()
+        .zip(answers(&whole))
+        .filter(|(a, b)| **a != *b)
+        .count();
+    let stable = answers(&cfg).iter().filter(|s| **s).count();
     let result = json!({
         "bench": "label", "threads": threads, "repeats": repeats, "seed": seed,
-        "physics": serde_json::to_value(PhysicsConfig::default().settings())?,
+        "physics": serde_json::to_value(cfg.settings())?,
         "per_case": rows,
-        "overall": {"scenes": mixed.len(), "scenes_per_s": multi,
+        "overall": {"scenes": mixed.len(), "stable": stable, "scenes_per_s": multi,
                     "scenes_per_s_1_thread": single, "speedup": multi / single},
-        "light_solver": {"solver_iterations": 4, "contact_hz": 60.0, "scenes_per_s": light_multi,
-                         "cost_ratio": light_multi / multi},
+        "whole_run": {"scenes_per_s": whole_multi, "saving": multi / whole_multi,
+                      "labels_changed": changed},
+        "light_solver": {"solver_iterations": 4, "contact_hz": 60.0, "stop_when_decided": false,
+                         "scenes_per_s": light_multi, "cost_ratio": light_multi / whole_multi},
     });
     if json {
         print_json(&result);
@@ -293,8 +312,13 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
         }
         println!("  overall: {multi:7.1} /s  (1 thread {single:6.1} /s)");
         println!(
-            "  the same scenes with 4 substeps and 60 Hz contacts: {light_multi:7.1} /s ({:.2}× faster)",
-            light_multi / multi
+            "  the same scenes simulated to the end: {whole_multi:7.1} /s (stopping once decided is {:.2}× faster; {changed} of {} labels differ)",
+            multi / whole_multi,
+            mixed.len()
+        );
+        println!(
+            "  ... and with 4 substeps and 60 Hz contacts: {light_multi:7.1} /s ({:.2}× the whole run's speed)",
+            light_multi / whole_multi
         );
     }
     Ok(())

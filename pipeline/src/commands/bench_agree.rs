@@ -141,6 +141,10 @@ pub struct PhysicsOverrides {
     /// Contact recycling (true / false).
     #[arg(long)]
     pub recycling: Option<bool>,
+    /// Simulate the whole protocol even once a label is decided (complete `moved` lists;
+    /// the same stable / unstable answers, slower).
+    #[arg(long)]
+    pub whole_run: bool,
 }
 
 impl PhysicsOverrides {
@@ -173,6 +177,9 @@ impl PhysicsOverrides {
         if let Some(r) = self.recycling {
             cfg.contact_recycling = r;
         }
+        if self.whole_run {
+            cfg.stop_when_decided = false;
+        }
         Ok(cfg)
     }
 }
@@ -199,7 +206,7 @@ pub fn run(
             missing[0]
         );
     }
-    let cfg = over.apply(PhysicsConfig::default())?;
+    let cfg = over.apply(PhysicsConfig::labelling())?;
     let (labels, secs) = super::label::label_all(&scenes, &cfg, "rapier");
     let t = tally(&labels, &refs);
     let engine = refs

@@ -57,7 +57,10 @@ pub fn balanced(
         count >= 2 && count.is_multiple_of(2),
         "--count must be an even number ≥ 2 (half stable, half unstable), got {count}"
     );
+    // Walls are generated under the whole protocol (the generator takes out what moves) and
+    // labelled by the labeller that stops once decided.
     let cfg = PhysicsConfig::default();
+    let labeller = PhysicsConfig::labelling();
     let nc = cases.len();
     // need[case_idx][stable as usize]
     let mut need: Vec<[usize; 2]> = (0..nc)
@@ -84,7 +87,7 @@ pub fn balanced(
             .into_par_iter()
             .map(|i| {
                 let s = generate_scene(seed, i, cases, &cfg);
-                let l = label_scene(&s, &cfg);
+                let l = label_scene(&s, &labeller);
                 (s, l)
             })
             .collect();
@@ -127,7 +130,6 @@ pub fn build(
         "--count must be an even number ≥ 2 (half stable, half unstable), got {count}"
     );
     let t0 = Instant::now();
-    let cfg = PhysicsConfig::default();
     let (accepted, next) = balanced(count, seed, cases, show_progress)?;
     let images = dir.join("images");
     std::fs::create_dir_all(&images).with_context(|| format!("creating {}", images.display()))?;
@@ -187,7 +189,7 @@ pub fn build(
         px_per_m: render.px_per_m,
         image_width: render.width_px(),
         image_height: render.height_px(),
-        physics: cfg.settings(),
+        physics: PhysicsConfig::labelling().settings(),
         scenes_file: "scenes.jsonl".into(),
         labels_file: "labels.jsonl".into(),
     };

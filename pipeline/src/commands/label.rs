@@ -18,6 +18,12 @@ pub struct Args {
     /// Label file to write, one line per scene.
     #[arg(long)]
     pub out: PathBuf,
+    /// Simulate the whole protocol (settle, removal, 2 s) even once a label is decided: every
+    /// box that ends beyond the thresholds in `moved`, the largest motion by the end. Without
+    /// it a run stops once a box has moved 3 × / turned 5 × the thresholds (the same stable /
+    /// unstable answer, about twice as fast).
+    #[arg(long)]
+    pub whole_run: bool,
     /// Print a machine-readable summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -43,7 +49,10 @@ pub fn label_all(scenes: &[Scene], cfg: &PhysicsConfig, what: &str) -> (Vec<Labe
 
 pub fn run(a: Args) -> Result<()> {
     let scenes = load_scenes(&a.scenes)?;
-    let cfg = PhysicsConfig::default();
+    let cfg = PhysicsConfig {
+        stop_when_decided: !a.whole_run,
+        ..PhysicsConfig::labelling()
+    };
     tracing::info!(scenes = scenes.len(), file = %a.scenes.display(), "labelling");
     let (labels, secs) = label_all(&scenes, &cfg, "label");
     write_lines_atomic(
