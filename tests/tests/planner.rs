@@ -263,3 +263,48 @@ fn the_wall_seen_standing_makes_a_box_the_model_cannot_hold_matter_only_near_the
     assert_eq!(set_asides(&under), vec![1], "{under:?}");
     assert_eq!(picks(&under), vec![0]);
 }
+
+/// A skyline wall (development seed 101, the 88th wall MuJoCo holds still) seen with ±1 cm on
+/// every edge, as `stackpick plan --noise 0.01` sees it: no plan the assessors accept, and
+/// graph G's plan fails its rehearsal because pulling a box moves boxes the support graph of
+/// the wall seen does not put above the target. The fallback's repair sets those aside first;
+/// without the repair the order is refused. The repaired plan holds in the true wall (rapier,
+/// true geometry), which the planner never saw.
+#[test]
+fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
+    let path = stackpick_tests::scene_file("skyline-k101-000126.jsonl");
+    let s = stackpick_twin::read_scenes(&path).unwrap().remove(0);
+    let w = Wall {
+        faces: perturb_faces(
+            &complement_faces(&s, &[]),
+            0.01,
+            stackpick_twin::generate::mix_seed(0x91a7, 87),
+        ),
+        noise_m: 0.01,
+        ..wall(&s)
+    };
+    let plain = Min {
+        assessor: physics(),
+        cfg: MinConfig {
+            fallback_repairs: 0,
+            ..MinConfig::default()
+        },
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(plain.refused, "{}", plain.explanation);
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(m.fallback && !m.refused, "{}", m.explanation);
+    let g = GraphG.plan(&w, &s.targets).unwrap();
+    let (ours, theirs) = (set_asides(&m), set_asides(&g));
+    assert!(
+        theirs.iter().all(|b| ours.contains(b)) && ours.len() > theirs.len(),
+        "graph G sets aside {theirs:?}, the repaired fallback {ours:?}"
+    );
+    assert!(
+        m.explanation.contains("rehearsal repair"),
+        "{}",
+        m.explanation
+    );
+    assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
+}

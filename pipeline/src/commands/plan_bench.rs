@@ -90,6 +90,10 @@ pub struct MinArgs {
     /// The rehearsal's motion thresholds as a fraction of the label's.
     #[arg(long, default_value_t = MinConfig::default().rehearsal_strictness)]
     pub rehearsal_strictness: f64,
+    /// Rounds of rehearsal repair of the `min` planner's graph-G fallback (0: refuse at the
+    /// fallback's first failed rehearsal).
+    #[arg(long, default_value_t = MinConfig::default().fallback_repairs)]
+    pub fallback_repairs: usize,
 }
 
 impl MinArgs {
@@ -100,6 +104,7 @@ impl MinArgs {
             max_rehearsals: self.max_rehearsals,
             rehearsal_strictness: self.rehearsal_strictness,
             rehearsal_step_s: self.rehearsal_step_s,
+            fallback_repairs: self.fallback_repairs,
             ..MinConfig::default()
         }
     }

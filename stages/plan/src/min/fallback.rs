@@ -1,17 +1,47 @@
 //! When the assessor accepts no plan: graph G's, if its rehearsal in the twin passes on the
 //! wall as seen and on `fallback_variants` other walls the same faces could be (each edge moved
-//! again within the noise); otherwise the order is refused and goes to a person.
+//! again within the noise). When a rehearsal fails because pulling a box moves others beside it
+//! (a neighbour pushed against it, a box it counterweights), those boxes and whatever rests on
+//! them are set aside first and the plan is rehearsed again, up to `fallback_repairs` times —
+//! clearing the neighbourhood, as a person would. Otherwise the order is refused and goes to a
+//! person.
 
-use stackpick_schemas::{Plan, StepKind};
+use std::collections::{BTreeSet, HashMap};
+
+use stackpick_schemas::{Plan, PlanStep, StepKind};
 use stackpick_twin::SupportGraph;
 use stackpick_twin::perceive::perturb_faces;
 
 use super::Min;
 use super::search::{Search, rehearse_on};
 use crate::graph_g::GraphG;
-use crate::{Wall, list, rebuilt};
+use crate::{Wall, list, rebuilt, top_down};
 
-/// Graph G's plan as the fallback, or a refusal; `how` is what the search tried.
+/// The first failing step of `order` over the rehearsals the fallback must pass (the wall as
+/// seen, then its variants), with the boxes it moves; None when all pass.
+fn rehearse_all(
+    min: &Min,
+    s: &mut Search<'_>,
+    wall: &Wall,
+    order: &[u32],
+) -> Option<(usize, Vec<u32>)> {
+    s.max_rehearsals = usize::MAX;
+    let mut bad = s.rehearse(order).flatten();
+    for v in 0..min.cfg.fallback_variants {
+        if bad.is_some() || wall.noise_m <= 0.0 {
+            break;
+        }
+        let variant = Wall {
+            faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + v as u64),
+            ..wall.clone()
+        };
+        bad = rehearse_on(&rebuilt(&variant), order, &s.physics, wall.noise_m);
+    }
+    bad
+}
+
+/// Graph G's plan as the fallback (repaired by the rehearsal if need be), or a refusal; `how`
+/// is what the search tried.
 pub(super) fn graph_g_or_refuse(
     min: &Min,
     s: &mut Search<'_>,
@@ -21,25 +51,13 @@ pub(super) fn graph_g_or_refuse(
     how: &[String],
 ) -> Plan {
     let mut p = GraphG.plan_with(wall, targets, g);
-    let order: Vec<u32> = p.steps.iter().map(|st| st.box_id).collect();
-    // The first step that fails, with the boxes it moves; None when every rehearsal passed.
-    let rehearsal = if min.cfg.max_rehearsals > 0 {
-        s.max_rehearsals = usize::MAX;
-        let mut bad = s.rehearse(&order).flatten();
-        for v in 0..min.cfg.fallback_variants {
-            if bad.is_some() || wall.noise_m <= 0.0 {
-                break;
-            }
-            let variant = Wall {
-                faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + v as u64),
-                ..wall.clone()
-            };
-            bad = rehearse_on(&rebuilt(&variant), &order, &s.physics, wall.noise_m);
-        }
-        bad
-    } else {
-        None
-    };
+    let Repaired {
+        order,
+        mut reasons,
+        added,
+        rounds: repaired,
+        bad: rehearsal,
+    } = repair(min, s, wall, targets, g, &p);
     let searched = if how.is_empty() {
         "greedy repair did not converge".to_owned()
     } else {
@@ -51,10 +69,32 @@ pub(super) fn graph_g_or_refuse(
     let budget = min.cfg.max_assessments;
     match rehearsal {
         None => {
+            if repaired > 0 {
+                p.steps = order
+                    .iter()
+                    .map(|&id| PlanStep {
+                        kind: if targets.contains(&id) {
+                            StepKind::Pick
+                        } else {
+                            StepKind::SetAside
+                        },
+                        box_id: id,
+                        reason: reasons.remove(&id).unwrap_or_default(),
+                    })
+                    .collect();
+            }
             p.fallback = true;
+            let repairs = if repaired > 0 {
+                format!(
+                    ", with {} more set-aside(s) found by {repaired} round(s) of rehearsal repair",
+                    added
+                )
+            } else {
+                String::new()
+            };
             p.explanation = format!(
                 "min: no plan the {assessor} assessor accepts within {budget} assessments \
-                 ({searched}); fell back to graph G{} — {}",
+                 ({searched}); fell back to graph G{repairs}{} — {}",
                 if min.cfg.max_rehearsals > 0 {
                     ", whose rehearsal in the twin passed"
                 } else {
@@ -67,8 +107,13 @@ pub(super) fn graph_g_or_refuse(
             p.refused = true;
             p.explanation = format!(
                 "min: refused — no plan the {assessor} assessor accepts within {budget} \
-                 assessments ({searched}), and graph G's plan fails its rehearsal in the twin \
+                 assessments ({searched}), and graph G's plan{} fails its rehearsal in the twin \
                  (removing box {} moves box(es) {}); the order needs a person",
+                if repaired > 0 {
+                    format!(" (after {repaired} round(s) of rehearsal repair)")
+                } else {
+                    String::new()
+                },
                 order[k],
                 list(&moving)
             );
@@ -77,4 +122,92 @@ pub(super) fn graph_g_or_refuse(
     }
     debug_assert!(p.refused || p.steps.iter().any(|s| s.kind == StepKind::Pick));
     p
+}
+
+/// Graph G's plan after the rehearsal's repair rounds.
+struct Repaired {
+    order: Vec<u32>,
+    /// Each step's reason.
+    reasons: HashMap<u32, String>,
+    /// Set-asides added to graph G's.
+    added: usize,
+    rounds: usize,
+    /// The first step that fails, with the boxes it moves; None when every rehearsal passed.
+    bad: Option<(usize, Vec<u32>)>,
+}
+
+/// Rehearses graph G's plan `p`; while a step moves boxes that are not set aside, sets those
+/// aside first (with what rests on them) and rehearses again, `fallback_repairs` rounds at most.
+fn repair(
+    min: &Min,
+    s: &mut Search<'_>,
+    wall: &Wall,
+    targets: &[u32],
+    g: &SupportGraph,
+    p: &Plan,
+) -> Repaired {
+    let mut order: Vec<u32> = p.steps.iter().map(|st| st.box_id).collect();
+    let mut reasons: HashMap<u32, String> = p
+        .steps
+        .iter()
+        .map(|st| (st.box_id, st.reason.clone()))
+        .collect();
+    let mut set: BTreeSet<u32> = p
+        .steps
+        .iter()
+        .filter(|st| st.kind == StepKind::SetAside)
+        .map(|st| st.box_id)
+        .collect();
+    let graph_g_set = set.len();
+    let mut repaired = 0usize;
+    // The first step that fails, with the boxes it moves; None when every rehearsal passed.
+    let bad = if min.cfg.max_rehearsals > 0 {
+        loop {
+            let bad = rehearse_all(min, s, wall, &order);
+            let Some((k, moving)) = &bad else {
+                break None;
+            };
+            if repaired >= min.cfg.fallback_repairs {
+                break bad;
+            }
+            let mut add = BTreeSet::new();
+            for &m in moving {
+                if set.contains(&m) || targets.contains(&m) {
+                    continue;
+                }
+                add.insert(m);
+                add.extend(
+                    g.above(m)
+                        .into_iter()
+                        .filter(|b| !set.contains(b) && !targets.contains(b)),
+                );
+            }
+            if add.is_empty() {
+                break bad;
+            }
+            let pulled = order[*k];
+            for &b in &add {
+                reasons.insert(
+                    b,
+                    format!(
+                        "set aside first: in the twin, pulling box {pulled} moved box(es) {} \
+                         (this one, or one it rests on)",
+                        list(moving)
+                    ),
+                );
+            }
+            set.extend(add);
+            order = top_down(wall, set.iter().copied().chain(targets.iter().copied()));
+            repaired += 1;
+        }
+    } else {
+        None
+    };
+    Repaired {
+        order,
+        reasons,
+        added: set.len() - graph_g_set,
+        rounds: repaired,
+        bad,
+    }
 }

@@ -39,6 +39,10 @@ pub struct MinConfig {
     /// on this many variants of the perceived wall (every edge moved again within the noise);
     /// all must pass, or the order is refused.
     pub fallback_variants: usize,
+    /// Rounds of repair of the fallback: when its rehearsal fails because pulling a box moves
+    /// boxes that are not set aside, those and what rests on them are set aside first and the
+    /// plan is rehearsed again (0: refuse at the first failure).
+    pub fallback_repairs: usize,
     /// Simulated time after each removal in a rehearsal (s); the label's is 2 s.
     pub rehearsal_step_s: f64,
 }
@@ -51,6 +55,7 @@ impl Default for MinConfig {
             max_rehearsals: 8,
             rehearsal_strictness: 0.5,
             fallback_variants: 2,
+            fallback_repairs: 3,
             rehearsal_step_s: 1.0,
         }
     }
