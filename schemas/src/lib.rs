@@ -199,6 +199,9 @@ pub struct PhysicsSettings {
     /// Simulated time after removal (s).
     pub simulate_s: f64,
     pub solver_iterations: usize,
+    /// rapier's stabilization passes per substep; absent in older summaries (rapier's 1).
+    #[serde(default = "default_one")]
+    pub stabilization_iterations: usize,
     /// Natural frequency of contacts (Hz), box–box and with the floor and uprights alike.
     pub contact_hz: f64,
     /// Damping ratio of contacts.
@@ -221,6 +224,10 @@ pub struct PhysicsSettings {
     /// displacement threshold or 5 × the rotation threshold); absent in older summaries.
     #[serde(default)]
     pub stop_when_decided: bool,
+}
+
+fn default_one() -> usize {
+    1
 }
 
 fn default_damping() -> f64 {

@@ -39,6 +39,8 @@ pub struct PhysicsConfig {
     pub simulate_s: f64,
     /// Rapier solver iterations: substeps of each time step (rapier's default 4; ours 16).
     pub solver_iterations: usize,
+    /// rapier's stabilization (unbiased relax) passes per substep (rapier's default 1).
+    pub stabilization_iterations: usize,
     /// Natural frequency of contacts (Hz), box–box and box–floor/upright alike.
     /// Rapier's default is 30; ours 240, with 16 substeps (ω·dt per substep ≈ 1.6; beyond
     /// about 2 the contacts jitter).
@@ -79,6 +81,7 @@ impl Default for PhysicsConfig {
             settle_s: 0.5,
             simulate_s: 2.0,
             solver_iterations: 16,
+            stabilization_iterations: 1,
             contact_hz: 240.0,
             contact_damping: 10.0,
             coulomb_friction: false,
@@ -115,6 +118,7 @@ impl PhysicsConfig {
             settle_s: self.settle_s,
             simulate_s: self.simulate_s,
             solver_iterations: self.solver_iterations,
+            stabilization_iterations: self.stabilization_iterations,
             contact_hz: self.contact_hz,
             contact_damping: self.contact_damping,
             coulomb_friction: self.coulomb_friction,
@@ -201,6 +205,9 @@ impl Twin {
         world.gravity = Vector::new(0.0, -(cfg.gravity_m_s2 as f32), 0.0);
         world.integration_parameters.dt = cfg.dt as f32;
         world.integration_parameters.num_solver_iterations = cfg.solver_iterations;
+        world
+            .integration_parameters
+            .num_internal_stabilization_iterations = cfg.stabilization_iterations;
         // Much stiffer contacts than rapier's default (30 Hz), with the substeps to carry them:
         // soft contacts let stacks sink and rock while settling, and walls MuJoCo holds still
         // (slender boxes, small boxes, centres of mass near a support edge) moved beyond the

@@ -138,6 +138,9 @@ pub struct PhysicsOverrides {
     /// Coulomb friction (true / false).
     #[arg(long)]
     pub coulomb: Option<bool>,
+    /// rapier's stabilization passes per substep (its default 1; 0: none).
+    #[arg(long)]
+    pub stabilization: Option<usize>,
     /// Contact recycling (true / false).
     #[arg(long)]
     pub recycling: Option<bool>,
@@ -155,6 +158,9 @@ impl PhysicsOverrides {
                 "--steps-per-s must be ≥ 10, got {f}"
             );
             cfg.dt = 1.0 / f;
+        }
+        if let Some(n) = self.stabilization {
+            cfg.stabilization_iterations = n;
         }
         if let Some(n) = self.iterations {
             anyhow::ensure!(n >= 1, "--iterations must be ≥ 1");

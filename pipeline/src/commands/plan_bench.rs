@@ -457,7 +457,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs},
     })
 }
 
