@@ -3,8 +3,9 @@
 //! again within the noise). When a rehearsal fails because pulling a box moves others beside it
 //! (a neighbour pushed against it, a box it counterweights), those boxes and whatever rests on
 //! them are set aside first and the plan is rehearsed again, up to `fallback_repairs` times —
-//! clearing the neighbourhood, as a person would. Otherwise the order is refused and goes to a
-//! person.
+//! clearing the neighbourhood, as a person would; when every box it moves is pulled later in
+//! the plan anyway, those are pulled first where nothing still rests on them. Otherwise the
+//! order is refused and goes to a person.
 
 use std::collections::{BTreeSet, HashMap};
 
@@ -160,6 +161,8 @@ fn repair(
         .collect();
     let graph_g_set = set.len();
     let mut repaired = 0usize;
+    // (m, a): pull m just before a (the repair found that pulling a moves m).
+    let mut before: Vec<(u32, u32)> = Vec::new();
     // The first step that fails, with the boxes it moves; None when every rehearsal passed.
     let bad = if min.cfg.max_rehearsals > 0 {
         loop {
@@ -182,10 +185,32 @@ fn repair(
                         .filter(|b| !set.contains(b) && !targets.contains(b)),
                 );
             }
-            if add.is_empty() {
-                break bad;
-            }
             let pulled = order[*k];
+            if add.is_empty() {
+                // Every box it moves is pulled later anyway: pull those first, where nothing
+                // still rests on them (a box lower than the pulled one but not under it).
+                let earlier: BTreeSet<u32> = order[..*k].iter().copied().collect();
+                let up: Vec<u32> = moving
+                    .iter()
+                    .copied()
+                    .filter(|m| {
+                        order[*k + 1..].contains(m)
+                            && g.above(*m).iter().all(|b| earlier.contains(b))
+                    })
+                    .collect();
+                if up.is_empty() {
+                    break bad;
+                }
+                for &m in &up {
+                    before.push((m, pulled));
+                    let why =
+                        format!("; pulled before box {pulled}, whose pull moved it in the twin");
+                    reasons.entry(m).or_default().push_str(&why);
+                }
+                order = reorder(order, &before, g);
+                repaired += 1;
+                continue;
+            }
             for &b in &add {
                 reasons.insert(
                     b,
@@ -197,7 +222,11 @@ fn repair(
                 );
             }
             set.extend(add);
-            order = top_down(wall, set.iter().copied().chain(targets.iter().copied()));
+            order = reorder(
+                top_down(wall, set.iter().copied().chain(targets.iter().copied())),
+                &before,
+                g,
+            );
             repaired += 1;
         }
     } else {
@@ -209,5 +238,77 @@ fn repair(
         added: set.len() - graph_g_set,
         rounds: repaired,
         bad,
+    }
+}
+
+/// `order` with each `(m, a)` of `before` applied: m moved to just before a, when m comes after
+/// a and every box resting on m is pulled before a (else left where it is).
+fn reorder(mut order: Vec<u32>, before: &[(u32, u32)], g: &SupportGraph) -> Vec<u32> {
+    for &(m, a) in before {
+        let (Some(i), Some(j)) = (
+            order.iter().position(|&b| b == m),
+            order.iter().position(|&b| b == a),
+        ) else {
+            continue;
+        };
+        if i > j && g.above(m).iter().all(|b| order[..j].contains(b)) {
+            order.remove(i);
+            order.insert(j, m);
+        }
+    }
+    order
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
+
+    fn b(id: u32, x: f64, y: f64, w: f64, h: f64) -> BoxSpec {
+        BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        }
+    }
+
+    /// Pillar 0 carries box 1 (high); box 2 stands on the floor beside it, box 3 on box 2.
+    fn graph() -> SupportGraph {
+        SupportGraph::from_scene(&Scene {
+            format: SCENE_FORMAT_V1.to_owned(),
+            id: "reorder".to_owned(),
+            case: 0,
+            shelf: Shelf {
+                width: 2.0,
+                height: 2.0,
+                depth: 0.6,
+                side_walls: false,
+            },
+            friction: 0.5,
+            boxes: vec![
+                b(0, 0.0, 0.0, 0.3, 0.6),
+                b(1, 0.0, 0.6, 0.3, 0.3),
+                b(2, 0.5, 0.0, 0.3, 0.3),
+                b(3, 0.5, 0.3, 0.3, 0.2),
+            ],
+            targets: vec![],
+            envelope: None,
+        })
+    }
+
+    #[test]
+    fn a_box_moves_before_the_pull_that_moved_it_only_once_nothing_rests_on_it() {
+        let g = graph();
+        // Box 2 carries nothing still on the wall once 3 is gone: it may go before 1.
+        assert_eq!(reorder(vec![3, 1, 2, 0], &[(2, 1)], &g), vec![3, 2, 1, 0]);
+        // Box 3 still rests on 2 when 1 is pulled: 2 stays where it is.
+        assert_eq!(reorder(vec![1, 3, 2], &[(2, 1)], &g), vec![1, 3, 2]);
+        // Already before it, or not in the plan: nothing changes.
+        assert_eq!(reorder(vec![2, 1], &[(2, 1)], &g), vec![2, 1]);
+        assert_eq!(reorder(vec![1, 0], &[(2, 1)], &g), vec![1, 0]);
     }
 }
