@@ -94,6 +94,9 @@ pub struct MinArgs {
     /// fallback's first failed rehearsal).
     #[arg(long, default_value_t = MinConfig::default().fallback_repairs)]
     pub fallback_repairs: usize,
+    /// The fallback's rehearsal thresholds as a fraction of the label's.
+    #[arg(long, default_value_t = MinConfig::default().fallback_strictness)]
+    pub fallback_strictness: f64,
 }
 
 impl MinArgs {
@@ -105,6 +108,7 @@ impl MinArgs {
             rehearsal_strictness: self.rehearsal_strictness,
             rehearsal_step_s: self.rehearsal_step_s,
             fallback_repairs: self.fallback_repairs,
+            fallback_strictness: self.fallback_strictness,
             ..MinConfig::default()
         }
     }
@@ -457,7 +461,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness},
     })
 }
 

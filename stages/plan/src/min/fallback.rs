@@ -52,6 +52,11 @@ pub(super) fn graph_g_or_refuse(
     how: &[String],
 ) -> Plan {
     let mut p = GraphG.plan_with(wall, targets, g);
+    if min.cfg.fallback_strictness != min.cfg.rehearsal_strictness {
+        // Other thresholds: the search's rehearsals do not count for the fallback's.
+        s.physics = min.rehearsal_physics(min.cfg.fallback_strictness);
+        s.rehearsed.clear();
+    }
     let Repaired {
         order,
         mut reasons,

@@ -43,6 +43,9 @@ pub struct MinConfig {
     /// boxes that are not set aside, those and what rests on them are set aside first and the
     /// plan is rehearsed again (0: refuse at the first failure).
     pub fallback_repairs: usize,
+    /// The fallback's rehearsal thresholds as a fraction of the label's (its rehearsal must
+    /// pass on the wall seen and on its variants, which already stand for perception error).
+    pub fallback_strictness: f64,
     /// Simulated time after each removal in a rehearsal (s); the label's is 2 s.
     pub rehearsal_step_s: f64,
 }
@@ -56,6 +59,7 @@ impl Default for MinConfig {
             rehearsal_strictness: 0.5,
             fallback_variants: 2,
             fallback_repairs: 3,
+            fallback_strictness: 0.5,
             rehearsal_step_s: 1.0,
         }
     }
@@ -240,11 +244,11 @@ fn enumerate_smaller(
 impl Min {
     /// The rehearsal's physics: the execution settings, the label's thresholds scaled by the
     /// strictness, `rehearsal_step_s` after each removal.
-    fn rehearsal_physics(&self) -> PhysicsConfig {
+    fn rehearsal_physics(&self, strictness: f64) -> PhysicsConfig {
         let x = PhysicsConfig::execution();
         PhysicsConfig {
-            displacement_threshold_m: x.displacement_threshold_m * self.cfg.rehearsal_strictness,
-            rotation_threshold_deg: x.rotation_threshold_deg * self.cfg.rehearsal_strictness,
+            displacement_threshold_m: x.displacement_threshold_m * strictness,
+            rotation_threshold_deg: x.rotation_threshold_deg * strictness,
             simulate_s: self.cfg.rehearsal_step_s,
             ..x
         }
@@ -335,7 +339,7 @@ impl Planner for Min {
             memo: HashMap::new(),
             budget: self.cfg.max_assessments,
             scene: &scene,
-            physics: self.rehearsal_physics(),
+            physics: self.rehearsal_physics(self.cfg.rehearsal_strictness),
             rehearsed: HashMap::new(),
             max_rehearsals: self.cfg.max_rehearsals,
             given: given.map(|a| {
