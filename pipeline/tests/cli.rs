@@ -611,6 +611,25 @@ fn plan_explains_each_step_and_names_a_bad_target() {
             && err.contains("42"),
         "{err}"
     );
+    // A rehearsal threshold that is not a positive number is refused, naming the flag, and
+    // nothing is written.
+    let out = tmp.path().join("plans.jsonl");
+    let o = run(&[
+        "plan",
+        "--scenes",
+        p(&handmade()),
+        "--fallback-strictness",
+        "nan",
+        "--out",
+        p(&out),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--fallback-strictness") && err.contains("above 0"),
+        "{err}"
+    );
+    assert!(!out.exists());
 }
 
 /// `bench agree` against a reference that answers as geometry does (each hand-built scene's

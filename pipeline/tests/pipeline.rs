@@ -286,11 +286,7 @@ fn bad_configs_name_the_file_and_the_field() {
 /// A golden's pointed pixel (where its rack pointed at the target) and its plan's set-aside and
 /// picked face ids, read from the recording's events.
 fn golden_pixel_and_plan(rec: &str) -> (serde_json::Value, serde_json::Value, serde_json::Value) {
-    let golden: Vec<serde_json::Value> = String::from_utf8(ok(&["state", rec, "--events"]).stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let golden = events_of(Path::new(rec));
     let body = |t: &str| {
         golden
             .iter()
@@ -667,12 +663,7 @@ fn the_first_order_after_a_disturbance_sees_the_rack_changed() {
         let v = json_of(&ok(&["run", "--config", cfg.to_str().unwrap(), "--json"]));
         assert!(v["orders"][0]["failed"].is_null(), "{v}");
         let rec = tmp.path().join("run.mcap");
-        let events: Vec<serde_json::Value> =
-            String::from_utf8(ok(&["state", rec.to_str().unwrap(), "--events"]).stdout)
-                .unwrap()
-                .lines()
-                .map(|l| serde_json::from_str(l).unwrap())
-                .collect();
+        let events = events_of(&rec);
         // The twin's state folded from the log: its checks, and its mirror (the wall its last
         // check saw).
         let checks: Vec<&serde_json::Value> = events
@@ -720,12 +711,7 @@ fn disturbances_between_orders_change_the_rack_and_are_logged() {
         "{f}"
     );
     let rec = tmp.path().join("run.mcap");
-    let events: Vec<serde_json::Value> =
-        String::from_utf8(ok(&["state", rec.to_str().unwrap(), "--events"]).stdout)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+    let events = events_of(&rec);
     let disturbed: Vec<&serde_json::Value> = events
         .iter()
         .map(|e| &e["body"])

@@ -467,17 +467,6 @@ impl Twin {
         out
     }
 
-    /// Largest linear speed (m/s) and angular speed (rad/s) of any box still in the world.
-    pub fn max_speeds(&self) -> (f64, f64) {
-        self.bodies.iter().fold((0.0f64, 0.0f64), |(v, w), (_, h)| {
-            let body = &self.world.bodies[*h];
-            (
-                v.max(body.linvel().length() as f64),
-                w.max(body.angvel().length() as f64),
-            )
-        })
-    }
-
     /// Ids of the boxes still in the world, in insertion order.
     pub fn box_ids(&self) -> Vec<u32> {
         self.bodies.iter().map(|(id, _)| *id).collect()
@@ -574,23 +563,15 @@ pub fn label_removal_pinned(
     let fell = twin.simulate_until_decided(cfg.settle_s, &spawn);
     let (d0, r0, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
     let base_stable = moved_in_settle.is_empty();
-    if fell {
+    let (max_d, max_r, moved) = if fell {
         // Decided while settling: the wall does not stand even with every box present.
-        return Label {
-            id: scene.id.clone(),
-            case: scene.case,
-            stable: false,
-            max_displacement_m: d0,
-            max_rotation_deg: r0,
-            moved: Vec::new(),
-            base_stable,
-            moved_in_settle,
-        };
-    }
-    let settled = twin.poses();
-    twin.remove(removed);
-    twin.simulate_until_decided(cfg.simulate_s, &settled);
-    let (max_d, max_r, moved) = judge(&twin.motions_since(&settled), cfg);
+        (d0, r0, Vec::new())
+    } else {
+        let settled = twin.poses();
+        twin.remove(removed);
+        twin.simulate_until_decided(cfg.simulate_s, &settled);
+        judge(&twin.motions_since(&settled), cfg)
+    };
     Label {
         id: scene.id.clone(),
         case: scene.case,

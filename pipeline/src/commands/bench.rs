@@ -280,12 +280,13 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
     let answers = |c: &PhysicsConfig| -> Vec<bool> {
         all.install(|| mixed.par_iter().map(|s| label_scene(s, c).stable).collect())
     };
-    let changed = answers(&cfg)
+    let decided = answers(&cfg);
+    let changed = decided
         .iter()
         .zip(answers(&whole))
         .filter(|(a, b)| **a != *b)
         .count();
-    let stable = answers(&cfg).iter().filter(|s| **s).count();
+    let stable = decided.iter().filter(|s| **s).count();
     let result = json!({
         "bench": "label", "threads": threads, "repeats": repeats, "seed": seed,
         "physics": serde_json::to_value(cfg.settings())?,

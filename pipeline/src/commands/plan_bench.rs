@@ -85,18 +85,27 @@ pub struct MinArgs {
     #[arg(long, default_value_t = MinConfig::default().max_rehearsals)]
     pub max_rehearsals: usize,
     /// Simulated seconds after each removal in a rehearsal.
-    #[arg(long, default_value_t = MinConfig::default().rehearsal_step_s)]
+    #[arg(long, value_parser = positive, default_value_t = MinConfig::default().rehearsal_step_s)]
     pub rehearsal_step_s: f64,
     /// The rehearsal's motion thresholds as a fraction of the label's.
-    #[arg(long, default_value_t = MinConfig::default().rehearsal_strictness)]
+    #[arg(long, value_parser = positive, default_value_t = MinConfig::default().rehearsal_strictness)]
     pub rehearsal_strictness: f64,
     /// Rounds of rehearsal repair of the `min` planner's graph-G fallback (0: refuse at the
     /// fallback's first failed rehearsal).
     #[arg(long, default_value_t = MinConfig::default().fallback_repairs)]
     pub fallback_repairs: usize,
     /// The fallback's rehearsal thresholds as a fraction of the label's.
-    #[arg(long, default_value_t = MinConfig::default().fallback_strictness)]
+    #[arg(long, value_parser = positive, default_value_t = MinConfig::default().fallback_strictness)]
     pub fallback_strictness: f64,
+}
+
+/// A finite number above 0 (a time or a fraction of the label's thresholds).
+fn positive(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        Ok(x) => Err(format!("must be a finite number above 0, got {x}")),
+        Err(e) => Err(format!("not a number: {e}")),
+    }
 }
 
 impl MinArgs {

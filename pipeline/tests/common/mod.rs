@@ -31,6 +31,15 @@ pub fn ok(args: &[&str]) -> Output {
     o
 }
 
+/// The events of a recording, in order, as `stackpick state REC --events` prints them.
+pub fn events_of(rec: &Path) -> Vec<serde_json::Value> {
+    String::from_utf8(ok(&["state", rec.to_str().unwrap(), "--events"]).stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 pub fn json_of(o: &Output) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("stdout is one JSON object")
 }
