@@ -630,6 +630,23 @@ fn plan_explains_each_step_and_names_a_bad_target() {
         "{err}"
     );
     assert!(!out.exists());
+    // A share outside 0..1 of the fallback's rehearsals.
+    let o = run(&[
+        "plan",
+        "--scenes",
+        p(&handmade()),
+        "--fallback-accept",
+        "1.5",
+        "--out",
+        p(&out),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--fallback-accept") && err.contains("share from 0 to 1"),
+        "{err}"
+    );
+    assert!(!out.exists());
 }
 
 /// `bench agree` against a reference that answers as geometry does (each hand-built scene's

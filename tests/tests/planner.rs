@@ -283,17 +283,28 @@ fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
         noise_m: 0.01,
         ..wall(&s)
     };
+    // The fallback as it was before its rehearsals were counted: all three must pass.
+    let strict = MinConfig {
+        fallback_variants: 2,
+        fallback_accept: 0.0,
+        ..MinConfig::default()
+    };
     let plain = Min {
         assessor: physics(),
         cfg: MinConfig {
             fallback_repairs: 0,
-            ..MinConfig::default()
+            ..strict
         },
     }
     .plan(&w, &s.targets)
     .unwrap();
     assert!(plain.refused, "{}", plain.explanation);
-    let m = min().plan(&w, &s.targets).unwrap();
+    let m = Min {
+        assessor: physics(),
+        cfg: strict,
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
     assert!(m.fallback && !m.refused, "{}", m.explanation);
     let g = GraphG.plan(&w, &s.targets).unwrap();
     let (ours, theirs) = (set_asides(&m), set_asides(&g));
@@ -307,4 +318,76 @@ fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
         m.explanation
     );
     assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
+}
+
+/// A development skyline wall (seed 101) seen with ±1 cm faces, as `stackpick plan --noise 0.01`
+/// sees line `index` of the file (its noise seed).
+fn seen_skyline(file: &str, index: u64) -> (Scene, Wall) {
+    let path = stackpick_tests::scene_file(file);
+    let s = stackpick_twin::read_scenes(&path).unwrap().remove(0);
+    let w = Wall {
+        faces: perturb_faces(
+            &complement_faces(&s, &[]),
+            0.01,
+            stackpick_twin::generate::mix_seed(0x91a7, index),
+        ),
+        noise_m: 0.01,
+        ..wall(&s)
+    };
+    (s, w)
+}
+
+/// The fallback counts its rehearsals over walls the faces could be: a plan that fails on a few
+/// of them (perception error, not the wall) is taken where "all must pass" refused the order,
+/// and it holds in the true wall (rapier here; MuJoCo held graph G's plan for this wall too,
+/// `scripts/mujoco_execute.py`).
+#[test]
+fn a_fallback_that_holds_on_most_walls_the_faces_could_be_is_taken() {
+    let (s, w) = seen_skyline("skyline-k101-000136.jsonl", 96);
+    let strict = Min {
+        assessor: physics(),
+        cfg: MinConfig {
+            fallback_variants: 2,
+            fallback_accept: 0.0,
+            ..MinConfig::default()
+        },
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(strict.refused, "{}", strict.explanation);
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(m.fallback && !m.refused, "{}", m.explanation);
+    assert!(
+        m.explanation.contains("rehearsed walls the faces could be"),
+        "{}",
+        m.explanation
+    );
+    assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
+}
+
+/// ... and one that fails on every one of them is still refused: graph G's plan for this wall
+/// collapses in the true wall, in rapier and in MuJoCo.
+#[test]
+fn a_fallback_that_fails_on_every_wall_the_faces_could_be_is_refused() {
+    let (s, w) = seen_skyline("skyline-k101-000018.jsonl", 11);
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(m.refused, "{}", m.explanation);
+    // Every wall it was rehearsed on failed, more than the share accepted of all of them.
+    let counts: Vec<usize> = m
+        .explanation
+        .split("fails its rehearsal in the twin on ")
+        .nth(1)
+        .and_then(|t| t.split(" rehearsed walls").next())
+        .map(|t| t.split(" of ").filter_map(|n| n.parse().ok()).collect())
+        .unwrap_or_default();
+    let cfg = MinConfig::default();
+    assert!(
+        counts.len() == 2
+            && counts[0] == counts[1]
+            && counts[0] as f64 > cfg.fallback_accept * (1 + cfg.fallback_variants) as f64,
+        "{}",
+        m.explanation
+    );
+    let g = GraphG.plan(&w, &s.targets).unwrap();
+    assert!(collapses(&s, &g).is_some(), "{:?}", g.steps);
 }

@@ -97,6 +97,23 @@ pub struct MinArgs {
     /// The fallback's rehearsal thresholds as a fraction of the label's.
     #[arg(long, value_parser = positive, default_value_t = MinConfig::default().fallback_strictness)]
     pub fallback_strictness: f64,
+    /// Walls the faces could be (each edge moved again within the noise) on which the
+    /// fallback is rehearsed besides the wall as seen.
+    #[arg(long, default_value_t = MinConfig::default().fallback_variants)]
+    pub fallback_variants: usize,
+    /// The fallback is accepted when at most this share of its rehearsals fail (0: all must
+    /// pass).
+    #[arg(long, value_parser = share, default_value_t = MinConfig::default().fallback_accept)]
+    pub fallback_accept: f64,
+}
+
+/// A number from 0 to 1 (a share).
+fn share(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        Ok(x) => Err(format!("must be a share from 0 to 1, got {x}")),
+        Err(e) => Err(format!("not a number: {e}")),
+    }
 }
 
 /// A finite number above 0 (a time or a fraction of the label's thresholds).
@@ -118,7 +135,8 @@ impl MinArgs {
             rehearsal_step_s: self.rehearsal_step_s,
             fallback_repairs: self.fallback_repairs,
             fallback_strictness: self.fallback_strictness,
-            ..MinConfig::default()
+            fallback_variants: self.fallback_variants,
+            fallback_accept: self.fallback_accept,
         }
     }
 }
@@ -470,7 +488,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept},
     })
 }
 

@@ -1,6 +1,6 @@
-//! When the assessor accepts no plan: graph G's, if its rehearsal in the twin passes on the
-//! wall as seen and on `fallback_variants` other walls the same faces could be (each edge moved
-//! again within the noise). When a rehearsal fails because pulling a box moves others beside it
+//! When the assessor accepts no plan: graph G's, if its rehearsal in the twin fails on at most
+//! `fallback_accept` of the walls the faces could be (the wall as seen and `fallback_variants`
+//! others, each edge moved again within the noise: samples of what the camera saw). When a rehearsal fails because pulling a box moves others beside it
 //! (a neighbour pushed against it, a box it counterweights), those boxes and whatever rests on
 //! them are set aside first and the plan is rehearsed again, up to `fallback_repairs` times —
 //! clearing the neighbourhood, as a person would; when every box it moves is pulled later in
@@ -18,27 +18,57 @@ use super::search::{Search, rehearse_on};
 use crate::graph_g::GraphG;
 use crate::{Wall, list, rebuilt, top_down};
 
-/// The first failing step of `order` over the rehearsals the fallback must pass (the wall as
-/// seen, then its variants), with the boxes it moves; None when all pass.
-fn rehearse_all(
-    min: &Min,
-    s: &mut Search<'_>,
-    wall: &Wall,
-    order: &[u32],
-) -> Option<(usize, Vec<u32>)> {
+/// What the fallback's rehearsals found: how many of them failed, of how many, and the first
+/// failing step of the first that failed (the wall as seen first), with the boxes it moves.
+struct Rehearsals {
+    failed: usize,
+    of: usize,
+    first_bad: Option<(usize, Vec<u32>)>,
+}
+
+impl Rehearsals {
+    /// The plan passes: at most `accept` of `total` rehearsals fail, counting those not made
+    /// (the outcome was decided without them) as passed.
+    fn pass(&self, accept: f64, total: usize) -> bool {
+        self.failed as f64 <= accept * total.max(self.of) as f64
+    }
+}
+
+/// `order` rehearsed on the wall as seen and on `fallback_variants` walls the same faces could
+/// have been seen from (every edge moved again within the noise; none without noise), until the
+/// outcome under the accepted share is decided either way.
+fn rehearse_all(min: &Min, s: &mut Search<'_>, wall: &Wall, order: &[u32]) -> Rehearsals {
     s.max_rehearsals = usize::MAX;
-    let mut bad = s.rehearse(order).flatten();
+    let seen = s.rehearse(order).flatten();
+    let mut r = Rehearsals {
+        failed: usize::from(seen.is_some()),
+        of: 1,
+        first_bad: seen,
+    };
+    if wall.noise_m <= 0.0 {
+        return r;
+    }
+    let total = 1 + min.cfg.fallback_variants;
+    let allowed = min.cfg.fallback_accept * total as f64;
     for v in 0..min.cfg.fallback_variants {
-        if bad.is_some() || wall.noise_m <= 0.0 {
+        // Decided: too many failed already, or too few are left to fail.
+        if r.failed as f64 > allowed || (r.failed + total - r.of) as f64 <= allowed {
             break;
         }
         let variant = Wall {
             faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + v as u64),
             ..wall.clone()
         };
-        bad = rehearse_on(&rebuilt(&variant), order, &s.physics, wall.noise_m);
+        let bad = rehearse_on(&rebuilt(&variant), order, &s.physics, wall.noise_m);
+        r.of += 1;
+        if bad.is_some() {
+            r.failed += 1;
+            if r.first_bad.is_none() {
+                r.first_bad = bad;
+            }
+        }
     }
-    bad
+    r
 }
 
 /// Graph G's plan as the fallback (repaired by the rehearsal if need be), or a refusal; `how`
@@ -63,6 +93,8 @@ pub(super) fn graph_g_or_refuse(
         added,
         rounds: repaired,
         bad: rehearsal,
+        failed,
+        of,
     } = repair(min, s, wall, targets, g, &p);
     let searched = if how.is_empty() {
         "greedy repair did not converge".to_owned()
@@ -102,9 +134,12 @@ pub(super) fn graph_g_or_refuse(
                 "min: no plan the {assessor} assessor accepts within {budget} assessments \
                  ({searched}); fell back to graph G{repairs}{} — {}",
                 if min.cfg.max_rehearsals > 0 {
-                    ", whose rehearsal in the twin passed"
+                    format!(
+                        ", whose rehearsal in the twin passed (failed on {failed} of {of} rehearsed \
+                         walls the faces could be)"
+                    )
                 } else {
-                    ""
+                    String::new()
                 },
                 p.explanation
             );
@@ -114,7 +149,8 @@ pub(super) fn graph_g_or_refuse(
             p.explanation = format!(
                 "min: refused — no plan the {assessor} assessor accepts within {budget} \
                  assessments ({searched}), and graph G's plan{} fails its rehearsal in the twin \
-                 (removing box {} moves box(es) {}); the order needs a person",
+                 on {failed} of {of} rehearsed walls the faces could be (first: removing box {} moves \
+                 box(es) {}); the order needs a person",
                 if repaired > 0 {
                     format!(" (after {repaired} round(s) of rehearsal repair)")
                 } else {
@@ -138,8 +174,11 @@ struct Repaired {
     /// Set-asides added to graph G's.
     added: usize,
     rounds: usize,
-    /// The first step that fails, with the boxes it moves; None when every rehearsal passed.
+    /// The first step that fails, with the boxes it moves; None when the rehearsals passed.
     bad: Option<(usize, Vec<u32>)>,
+    /// Rehearsals of the last order that failed, of how many.
+    failed: usize,
+    of: usize,
 }
 
 /// Rehearses graph G's plan `p`; while a step moves boxes that are not set aside, sets those
@@ -168,10 +207,21 @@ fn repair(
     let mut repaired = 0usize;
     // (m, a): pull m just before a (the repair found that pulling a moves m).
     let mut before: Vec<(u32, u32)> = Vec::new();
-    // The first step that fails, with the boxes it moves; None when every rehearsal passed.
+    let (mut failed, mut of) = (0, 0);
+    // The first step that fails, with the boxes it moves; None when the rehearsals passed.
     let bad = if min.cfg.max_rehearsals > 0 {
         loop {
-            let bad = rehearse_all(min, s, wall, &order);
+            let r = rehearse_all(min, s, wall, &order);
+            (failed, of) = (r.failed, r.of);
+            let total = if wall.noise_m > 0.0 {
+                1 + min.cfg.fallback_variants
+            } else {
+                1
+            };
+            if r.pass(min.cfg.fallback_accept, total) {
+                break None;
+            }
+            let bad = r.first_bad;
             let Some((k, moving)) = &bad else {
                 break None;
             };
@@ -243,6 +293,8 @@ fn repair(
         added: set.len() - graph_g_set,
         rounds: repaired,
         bad,
+        failed,
+        of,
     }
 }
 
@@ -303,6 +355,23 @@ mod tests {
             targets: vec![],
             envelope: None,
         })
+    }
+
+    #[test]
+    fn the_fallback_passes_when_at_most_its_share_of_rehearsals_fail() {
+        let r = |failed, of| Rehearsals {
+            failed,
+            of,
+            first_bad: (failed > 0).then(|| (0, vec![1])),
+        };
+        // Half of nine is 4.5: four failures pass, five do not, whether or not the rest were
+        // rehearsed.
+        assert!(r(4, 9).pass(0.5, 9) && !r(5, 9).pass(0.5, 9));
+        assert!(r(4, 5).pass(0.5, 9) && !r(5, 5).pass(0.5, 9));
+        // Share 0: every rehearsal must pass; share 1: any plan passes.
+        assert!(r(0, 9).pass(0.0, 9) && !r(1, 9).pass(0.0, 9) && r(9, 9).pass(1.0, 9));
+        // Seen exactly there is one rehearsal: it must pass below share 1.
+        assert!(!r(1, 1).pass(0.75, 1) && r(0, 1).pass(0.75, 1));
     }
 
     #[test]

@@ -36,9 +36,13 @@ pub struct MinConfig {
     /// plans whose twin only just holds, since the twin sees the wall with perception error.
     pub rehearsal_strictness: f64,
     /// When the assessor accepts no plan and graph G's is the fallback, it is also rehearsed
-    /// on this many variants of the perceived wall (every edge moved again within the noise);
-    /// all must pass, or the order is refused.
+    /// on this many variants of the perceived wall (every edge moved again within the noise:
+    /// walls the same faces could have been seen from).
     pub fallback_variants: usize,
+    /// The fallback is accepted when at most this share of its rehearsals (the wall as seen and
+    /// its variants) fail; else it is repaired, or the order refused. The share estimates how
+    /// likely the plan is to fail in the twin given what the camera saw (0: all must pass).
+    pub fallback_accept: f64,
     /// Rounds of repair of the fallback: when its rehearsal fails because pulling a box moves
     /// boxes that are not set aside, those and what rests on them are set aside first and the
     /// plan is rehearsed again (0: refuse at the first failure).
@@ -57,7 +61,8 @@ impl Default for MinConfig {
             max_subsets: 20_000,
             max_rehearsals: 8,
             rehearsal_strictness: 0.5,
-            fallback_variants: 2,
+            fallback_variants: 8,
+            fallback_accept: 0.5,
             fallback_repairs: 3,
             fallback_strictness: 0.5,
             rehearsal_step_s: 1.0,
