@@ -9,6 +9,7 @@
 
 use std::collections::{BTreeSet, HashMap};
 
+use rayon::prelude::*;
 use stackpick_schemas::{Plan, PlanStep, StepKind};
 use stackpick_twin::SupportGraph;
 use stackpick_twin::perceive::perturb_faces;
@@ -17,6 +18,10 @@ use super::Min;
 use super::search::{Search, rehearse_on};
 use crate::graph_g::GraphG;
 use crate::{Wall, list, rebuilt, top_down};
+
+/// Walls the faces could be rehearsed side by side (the rest of the count waits for them):
+/// the two cores of the target machine.
+const REHEARSALS_AT_ONCE: usize = 2;
 
 /// What the fallback's rehearsals found: how many of them failed, of how many, and the first
 /// failing step of the first that failed (the wall as seen first), with the boxes it moves.
@@ -50,23 +55,34 @@ fn rehearse_all(min: &Min, s: &mut Search<'_>, wall: &Wall, order: &[u32]) -> Re
     }
     let total = 1 + min.cfg.fallback_variants;
     let allowed = min.cfg.fallback_accept * total as f64;
-    for v in 0..min.cfg.fallback_variants {
+    let mut v = 0;
+    while v < min.cfg.fallback_variants {
         // Decided: too many failed already, or too few are left to fail.
         if r.failed as f64 > allowed || (r.failed + total - r.of) as f64 <= allowed {
             break;
         }
-        let variant = Wall {
-            faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + v as u64),
-            ..wall.clone()
-        };
-        let bad = rehearse_on(&rebuilt(&variant), order, &s.physics, wall.noise_m);
-        r.of += 1;
-        if bad.is_some() {
-            r.failed += 1;
-            if r.first_bad.is_none() {
-                r.first_bad = bad;
+        // A fixed number at a time, side by side: the same walls and counts on any machine.
+        let end = (v + REHEARSALS_AT_ONCE).min(min.cfg.fallback_variants);
+        let results: Vec<Option<(usize, Vec<u32>)>> = (v..end)
+            .into_par_iter()
+            .map(|k| {
+                let variant = Wall {
+                    faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + k as u64),
+                    ..wall.clone()
+                };
+                rehearse_on(&rebuilt(&variant), order, &s.physics, wall.noise_m)
+            })
+            .collect();
+        for bad in results {
+            r.of += 1;
+            if bad.is_some() {
+                r.failed += 1;
+                if r.first_bad.is_none() {
+                    r.first_bad = bad;
+                }
             }
         }
+        v = end;
     }
     r
 }
