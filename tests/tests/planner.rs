@@ -391,3 +391,86 @@ fn a_fallback_that_fails_on_every_wall_the_faces_could_be_is_refused() {
     let g = GraphG.plan(&w, &s.targets).unwrap();
     assert!(collapses(&s, &g).is_some(), "{:?}", g.steps);
 }
+
+/// A development Table-1 wall (seed 2) seen with ±1 cm faces, as `plan-bench --seed 2 --noise
+/// 0.01` sees structure `index` (its noise seed; targets the first two, as there).
+fn seen_table1(file: &str, index: u64) -> (Scene, Wall) {
+    let path = stackpick_tests::scene_file(file);
+    let s = stackpick_twin::read_scenes(&path).unwrap().remove(0);
+    let w = Wall {
+        faces: perturb_faces(
+            &complement_faces(&s, &[]),
+            0.01,
+            stackpick_twin::generate::mix_seed(2 ^ 0x91a7, index),
+        ),
+        noise_m: 0.01,
+        ..wall(&s)
+    };
+    (s, w)
+}
+
+/// Box 19 carries box 26 on its left end and box 27 on its right; without 27 their centre of
+/// gravity lies left of the edge of 17, the one box under 19, and 19 tips with 26 until 26
+/// meets box 23, 1.1 cm to its left. The camera sees 23 and 26 within the noise of each other,
+/// so the twin pushes them together and holds 26 up: pulling 27 before 26 passes every
+/// rehearsal there, and brings 19, 23 and 26 down in the true wall (rapier here; MuJoCo too,
+/// `scripts/mujoco_execute.py`). With the sides as seen the rehearsal sees the gap, and the
+/// plan pulls 26 before 27.
+#[test]
+fn a_plan_that_leans_on_neighbours_pushed_together_within_the_noise_is_not_taken_first() {
+    let (s, w) = seen_table1("table1-s2-000048.jsonl", 48);
+    let together = Min {
+        assessor: physics(),
+        cfg: MinConfig {
+            sides_as_seen: false,
+            ..MinConfig::default()
+        },
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(!together.refused, "{}", together.explanation);
+    let order = |p: &Plan| p.steps.iter().map(|st| st.box_id).collect::<Vec<u32>>();
+    let at = |p: &Plan, b: u32| order(p).iter().position(|&x| x == b).unwrap();
+    assert!(
+        at(&together, 27) < at(&together, 26),
+        "{:?}",
+        order(&together)
+    );
+    assert!(collapses(&s, &together).is_some(), "{:?}", order(&together));
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(!m.refused, "{}", m.explanation);
+    assert!(
+        m.explanation.contains("also with side neighbours as seen"),
+        "{}",
+        m.explanation
+    );
+    assert!(at(&m, 26) < at(&m, 27), "{:?}", order(&m));
+    assert_eq!(collapses(&s, &m), None, "{:?}", order(&m));
+}
+
+/// When no plan holds with the sides as seen, the one that holds with them pushed together is
+/// taken, as without the first search: here a direct pick of box 12, which holds in the true
+/// wall.
+#[test]
+fn with_no_plan_that_holds_with_the_sides_as_seen_the_sides_are_taken_as_pushed_together() {
+    let (s, w) = seen_table1("table1-s2-000061.jsonl", 61);
+    let together = Min {
+        assessor: physics(),
+        cfg: MinConfig {
+            sides_as_seen: false,
+            ..MinConfig::default()
+        },
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    let m = min().plan(&w, &s.targets).unwrap();
+    assert!(!m.refused, "{}", m.explanation);
+    assert_eq!(m.steps, together.steps);
+    assert!(
+        m.explanation
+            .contains("searched first with side neighbours as seen: min: refused"),
+        "{}",
+        m.explanation
+    );
+    assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
+}

@@ -105,6 +105,10 @@ pub struct MinArgs {
     /// pass).
     #[arg(long, value_parser = share, default_value_t = MinConfig::default().fallback_accept)]
     pub fallback_accept: f64,
+    /// Take neighbours seen within the noise of each other as pushed together without first
+    /// looking for a plan that also holds with them as seen.
+    #[arg(long)]
+    pub no_sides_as_seen: bool,
 }
 
 /// A number from 0 to 1 (a share).
@@ -137,6 +141,7 @@ impl MinArgs {
             fallback_strictness: self.fallback_strictness,
             fallback_variants: self.fallback_variants,
             fallback_accept: self.fallback_accept,
+            sides_as_seen: !self.no_sides_as_seen,
         }
     }
 }
@@ -488,7 +493,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "sides_as_seen": !a.min.no_sides_as_seen},
     })
 }
 

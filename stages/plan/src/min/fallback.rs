@@ -9,80 +9,33 @@
 
 use std::collections::{BTreeSet, HashMap};
 
-use rayon::prelude::*;
 use stackpick_schemas::{Plan, PlanStep, StepKind};
 use stackpick_twin::SupportGraph;
-use stackpick_twin::perceive::perturb_faces;
 
 use super::Min;
-use super::search::{Search, rehearse_on};
+use super::search::{Rehearsals, Search};
 use crate::graph_g::GraphG;
-use crate::{Wall, list, rebuilt, top_down};
-
-/// Walls the faces could be rehearsed side by side (the rest of the count waits for them):
-/// the two cores of the target machine.
-const REHEARSALS_AT_ONCE: usize = 2;
-
-/// What the fallback's rehearsals found: how many of them failed, of how many, and the first
-/// failing step of the first that failed (the wall as seen first), with the boxes it moves.
-struct Rehearsals {
-    failed: usize,
-    of: usize,
-    first_bad: Option<(usize, Vec<u32>)>,
-}
-
-impl Rehearsals {
-    /// The plan passes: at most `accept` of `total` rehearsals fail, counting those not made
-    /// (the outcome was decided without them) as passed.
-    fn pass(&self, accept: f64, total: usize) -> bool {
-        self.failed as f64 <= accept * total.max(self.of) as f64
-    }
-}
+use crate::{Wall, list, top_down};
 
 /// `order` rehearsed on the wall as seen and on `fallback_variants` walls the same faces could
-/// have been seen from (every edge moved again within the noise; none without noise), until the
-/// outcome under the accepted share is decided either way.
-fn rehearse_all(min: &Min, s: &mut Search<'_>, wall: &Wall, order: &[u32]) -> Rehearsals {
+/// have been seen from, until the outcome under the accepted share is decided either way.
+fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
     s.max_rehearsals = usize::MAX;
     let seen = s.rehearse(order).flatten();
-    let mut r = Rehearsals {
-        failed: usize::from(seen.is_some()),
-        of: 1,
-        first_bad: seen,
-    };
-    if wall.noise_m <= 0.0 {
-        return r;
-    }
+    let mut r = s.with_variants_known(
+        order,
+        seen,
+        min.cfg.fallback_variants,
+        min.cfg.fallback_accept,
+    );
     let total = 1 + min.cfg.fallback_variants;
-    let allowed = min.cfg.fallback_accept * total as f64;
-    let mut v = 0;
-    while v < min.cfg.fallback_variants {
-        // Decided: too many failed already, or too few are left to fail.
-        if r.failed as f64 > allowed || (r.failed + total - r.of) as f64 <= allowed {
-            break;
-        }
-        // A fixed number at a time, side by side: the same walls and counts on any machine.
-        let end = (v + REHEARSALS_AT_ONCE).min(min.cfg.fallback_variants);
-        let results: Vec<Option<(usize, Vec<u32>)>> = (v..end)
-            .into_par_iter()
-            .map(|k| {
-                let variant = Wall {
-                    faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + k as u64),
-                    ..wall.clone()
-                };
-                rehearse_on(&rebuilt(&variant), order, &s.physics, wall.noise_m)
-            })
-            .collect();
-        for bad in results {
-            r.of += 1;
-            if bad.is_some() {
-                r.failed += 1;
-                if r.first_bad.is_none() {
-                    r.first_bad = bad;
-                }
-            }
-        }
-        v = end;
+    if r.pass(min.cfg.fallback_accept, total)
+        && let Some(bad) = s.as_seen(order)
+    {
+        // Must pass: counted as failing every wall.
+        r.failed = total.max(r.of);
+        r.of = r.failed;
+        r.first_bad = Some(bad);
     }
     r
 }
@@ -227,7 +180,7 @@ fn repair(
     // The first step that fails, with the boxes it moves; None when the rehearsals passed.
     let bad = if min.cfg.max_rehearsals > 0 {
         loop {
-            let r = rehearse_all(min, s, wall, &order);
+            let r = rehearse_all(min, s, &order);
             (failed, of) = (r.failed, r.of);
             let total = if wall.noise_m > 0.0 {
                 1 + min.cfg.fallback_variants

@@ -11,11 +11,12 @@ use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
 use stackpick_classify::{Assessment, StabilityAssessor};
-use stackpick_schemas::{Plan, PlanStep, StepKind};
+use stackpick_schemas::{Plan, PlanStep, Scene, StepKind};
+use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::{PhysicsConfig, Support, SupportGraph};
 
 use crate::{PlanError, Planner, Wall, boxes_above, check_targets, rebuilt, top_down, verdict};
-use search::{Check, Search};
+use search::{Check, Known, Search};
 use subsets::for_each_subset;
 
 /// Settings of [`Min`].
@@ -52,6 +53,10 @@ pub struct MinConfig {
     pub fallback_strictness: f64,
     /// Simulated time after each removal in a rehearsal (s); the label's is 2 s.
     pub rehearsal_step_s: f64,
+    /// Seen with noise, a plan is first searched for whose rehearsals also pass on the wall
+    /// with side neighbours as seen (not pushed together where their faces are within the
+    /// noise of each other); when that search refuses the order, it is searched again without.
+    pub sides_as_seen: bool,
 }
 
 impl Default for MinConfig {
@@ -66,6 +71,7 @@ impl Default for MinConfig {
             fallback_repairs: 3,
             fallback_strictness: 0.5,
             rehearsal_step_s: 1.0,
+            sides_as_seen: true,
         }
     }
 }
@@ -333,6 +339,56 @@ impl Planner for Min {
         given: Option<&Assessment>,
     ) -> Result<Plan, PlanError> {
         let targets = check_targets(wall, targets)?;
+        if !self.cfg.sides_as_seen || wall.noise_m <= 0.0 {
+            return Ok(self
+                .search(wall, &targets, given, None, Known::default())?
+                .0);
+        }
+        // Neighbours seen within the noise of each other are pushed together in the twin; a
+        // plan that also holds with them as seen (a gap, where the camera saw one) does not
+        // lean on a contact that may not exist. Only when there is none is a plan that needs
+        // them together taken.
+        let as_seen = rebuild_scene(
+            "plan",
+            &wall.faces,
+            wall.shelf,
+            wall.friction,
+            &RebuildConfig {
+                side_join_m: 0.0,
+                ..RebuildConfig::for_noise(wall.noise_m)
+            },
+        );
+        let (mut p, known) = self.search(wall, &targets, given, Some(as_seen), Known::default())?;
+        if p.refused {
+            // What the first search found out of the wall pushed together is known: the second
+            // decides as if it searched alone, at less cost.
+            let why = p.explanation;
+            p = self.search(wall, &targets, given, None, known)?.0;
+            p.explanation = format!(
+                "{}; searched first with side neighbours as seen: {why}",
+                p.explanation
+            );
+        } else {
+            p.explanation.push_str(
+                "; every rehearsal also with side neighbours as seen (not pushed together)",
+            );
+        }
+        Ok(p)
+    }
+}
+
+impl Min {
+    /// The search of [`Min`] (see there); with `sides_as_seen`, every rehearsal is made there
+    /// too and must pass.
+    fn search(
+        &self,
+        wall: &Wall,
+        targets: &[u32],
+        given: Option<&Assessment>,
+        sides_as_seen: Option<Scene>,
+        known: Known,
+    ) -> Result<(Plan, Known), PlanError> {
+        let targets = targets.to_vec();
         let scene = rebuilt(wall);
         let g = SupportGraph::from_scene(&scene);
         let pool_set = boxes_above(&g, &targets);
@@ -352,6 +408,9 @@ impl Planner for Min {
                 k.sort_unstable();
                 (k, a.clone())
             }),
+            sides_as_seen,
+            on_sides_as_seen: HashMap::new(),
+            known,
         };
         let mut how = Vec::new();
         let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;
@@ -389,9 +448,8 @@ impl Planner for Min {
             None => {}
         }
         let Some(set) = found else {
-            return Ok(fallback::graph_g_or_refuse(
-                self, &mut s, wall, &targets, &g, &how,
-            ));
+            let p = fallback::graph_g_or_refuse(self, &mut s, wall, &targets, &g, &how);
+            return Ok((p, s.known));
         };
         let explanation = format!(
             "min: {} set-aside(s) of the {} box(es) above the target(s); {}; {} assessments, \
@@ -402,6 +460,7 @@ impl Planner for Min {
             s.memo.len(),
             s.rehearsed.len()
         );
-        Ok(self.plan_of(&s, targets.clone(), &set, &why_needed, explanation))
+        let p = self.plan_of(&s, targets.clone(), &set, &why_needed, explanation);
+        Ok((p, s.known))
     }
 }

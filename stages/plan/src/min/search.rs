@@ -10,7 +10,10 @@ use stackpick_twin::{
     PhysicsConfig, Support, SupportGraph, execute_removals_judged, label_removal,
 };
 
-use crate::{PlanError, Wall, assess_without, list, top_down, verdict};
+use rayon::prelude::*;
+use stackpick_twin::perceive::perturb_faces;
+
+use crate::{PlanError, Wall, assess_without, list, rebuilt, top_down, verdict};
 
 /// Outcome of checking one candidate set of set-asides.
 pub(super) enum Check {
@@ -38,6 +41,49 @@ pub(super) struct Search<'a> {
     /// The classify stage's verdict on the wall without exactly the targets (sorted), used in
     /// place of asking the assessor again.
     pub(super) given: Option<(Vec<u32>, Assessment)>,
+    /// The perceived wall with its side neighbours as seen (not pushed together where their
+    /// faces are within the noise of each other): a plan must also pass its rehearsal there
+    /// (None: not asked).
+    pub(super) sides_as_seen: Option<Scene>,
+    pub(super) on_sides_as_seen: HashMap<Vec<u32>, Option<(usize, Vec<u32>)>>,
+    /// What an earlier search of the same order found out that does not depend on the sides
+    /// (answers and rehearsals of the wall pushed together), so a second search costs less; it
+    /// counts against the budgets as if made anew, so it decides the same.
+    pub(super) known: Known,
+}
+
+/// A rehearsal's outcome: the first failing step and the boxes it moves (None: it passed).
+type Outcome = Option<(usize, Vec<u32>)>;
+
+/// Answers and rehearsals kept from one search of an order to the next (see [`Search::known`]);
+/// rehearsals keyed by order and the thresholds they were judged by.
+#[derive(Default)]
+pub(super) struct Known {
+    assessed: HashMap<Vec<u32>, Assessment>,
+    rehearsed: HashMap<(Vec<u32>, u64), Outcome>,
+    on_variants: HashMap<(Vec<u32>, u64), Rehearsals>,
+}
+
+/// Walls the faces could be rehearsed side by side (the rest of the count waits for them):
+/// the two cores of the target machine.
+const REHEARSALS_AT_ONCE: usize = 2;
+
+/// What rehearsals on the walls the faces could be found: how many of them failed, of how
+/// many, and the first failing step of the first that failed (the wall as seen first), with
+/// the boxes it moves.
+#[derive(Debug, Clone)]
+pub(super) struct Rehearsals {
+    pub(super) failed: usize,
+    pub(super) of: usize,
+    pub(super) first_bad: Option<(usize, Vec<u32>)>,
+}
+
+impl Rehearsals {
+    /// The plan passes: at most `accept` of `total` rehearsals fail, counting those not made
+    /// (the outcome was decided without them) as passed.
+    pub(super) fn pass(&self, accept: f64, total: usize) -> bool {
+        self.failed as f64 <= accept * total.max(self.of) as f64
+    }
 }
 
 impl Search<'_> {
@@ -49,10 +95,12 @@ impl Search<'_> {
         if self.memo.len() >= self.budget {
             return Ok(None);
         }
-        let a = match &self.given {
-            Some((k, a)) if *k == key => a.clone(),
+        let a = match (&self.given, self.known.assessed.get(&key)) {
+            (_, Some(a)) => a.clone(),
+            (Some((k, a)), None) if *k == key => a.clone(),
             _ => assess_without(self.assessor, self.wall, removed)?,
         };
+        self.known.assessed.insert(key.clone(), a.clone());
         self.memo.insert(key, a.clone());
         Ok(Some(a))
     }
@@ -118,6 +166,19 @@ impl Search<'_> {
         }
         match self.rehearse(&order) {
             None => Ok(Check::OutOfBudget),
+            Some(None) if self.sides_as_seen.is_some() && self.as_seen(&order).is_some() => {
+                let (k, moving) = self.as_seen(&order).expect("failed");
+                Ok(Check::Invalid {
+                    step: k,
+                    why: format!(
+                        "rehearsed in the twin with side neighbours as seen: removing box {} \
+                         moves box(es) {}",
+                        order[k],
+                        list(&moving)
+                    ),
+                    moving,
+                })
+            }
             Some(None) => Ok(Check::Valid),
             Some(Some((k, moving))) => Ok(Check::Invalid {
                 step: k,
@@ -140,9 +201,106 @@ impl Search<'_> {
         if self.rehearsed.len() >= self.max_rehearsals {
             return None;
         }
-        let bad = rehearse_on(self.scene, order, &self.physics, self.wall.noise_m);
+        let key = (order.to_vec(), self.thresholds());
+        let bad = match self.known.rehearsed.get(&key) {
+            Some(bad) => bad.clone(),
+            None => rehearse_on(self.scene, order, &self.physics, self.wall.noise_m),
+        };
+        self.known.rehearsed.insert(key, bad.clone());
         self.rehearsed.insert(order.to_vec(), bad.clone());
         Some(bad)
+    }
+
+    /// The rehearsals' thresholds, as a key.
+    fn thresholds(&self) -> u64 {
+        self.physics.displacement_threshold_m.to_bits()
+            ^ self
+                .physics
+                .rotation_threshold_deg
+                .to_bits()
+                .rotate_left(32)
+    }
+
+    /// [`Search::with_variants`], kept for a later search of the same order.
+    pub(super) fn with_variants_known(
+        &mut self,
+        order: &[u32],
+        seen: Option<(usize, Vec<u32>)>,
+        variants: usize,
+        accept: f64,
+    ) -> Rehearsals {
+        let key = (order.to_vec(), self.thresholds());
+        if let Some(r) = self.known.on_variants.get(&key) {
+            return r.clone();
+        }
+        let r = self.with_variants(order, seen, variants, accept);
+        self.known.on_variants.insert(key, r.clone());
+        r
+    }
+
+    /// `order` rehearsed on the wall with its side neighbours as seen: the first failing step
+    /// and the boxes it moves (None: passed, or not asked).
+    pub(super) fn as_seen(&mut self, order: &[u32]) -> Option<(usize, Vec<u32>)> {
+        let scene = self.sides_as_seen.as_ref()?;
+        if let Some(r) = self.on_sides_as_seen.get(order) {
+            return r.clone();
+        }
+        let bad = rehearse_on(scene, order, &self.physics, self.wall.noise_m);
+        self.on_sides_as_seen.insert(order.to_vec(), bad.clone());
+        bad
+    }
+
+    /// `order`, whose rehearsal on the wall as seen gave `seen`, rehearsed on up to `variants`
+    /// walls the same faces could have been seen from (every edge moved again within the noise;
+    /// none without noise), until the outcome under the share `accept` is decided either way.
+    pub(super) fn with_variants(
+        &self,
+        order: &[u32],
+        seen: Option<(usize, Vec<u32>)>,
+        variants: usize,
+        accept: f64,
+    ) -> Rehearsals {
+        let wall = self.wall;
+        let mut r = Rehearsals {
+            failed: usize::from(seen.is_some()),
+            of: 1,
+            first_bad: seen,
+        };
+        if wall.noise_m <= 0.0 {
+            return r;
+        }
+        let total = 1 + variants;
+        let allowed = accept * total as f64;
+        let mut v = 0;
+        while v < variants {
+            // Decided: too many failed already, or too few are left to fail.
+            if r.failed as f64 > allowed || (r.failed + total - r.of) as f64 <= allowed {
+                break;
+            }
+            // A fixed number at a time, side by side: the same walls and counts on any machine.
+            let end = (v + REHEARSALS_AT_ONCE).min(variants);
+            let results: Vec<Option<(usize, Vec<u32>)>> = (v..end)
+                .into_par_iter()
+                .map(|k| {
+                    let variant = Wall {
+                        faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + k as u64),
+                        ..wall.clone()
+                    };
+                    rehearse_on(&rebuilt(&variant), order, &self.physics, wall.noise_m)
+                })
+                .collect();
+            for bad in results {
+                r.of += 1;
+                if bad.is_some() {
+                    r.failed += 1;
+                    if r.first_bad.is_none() {
+                        r.first_bad = bad;
+                    }
+                }
+            }
+            v = end;
+        }
+        r
     }
 }
 
