@@ -272,17 +272,7 @@ fn the_wall_seen_standing_makes_a_box_the_model_cannot_hold_matter_only_near_the
 /// true geometry), which the planner never saw.
 #[test]
 fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
-    let path = stackpick_tests::scene_file("skyline-k101-000126.jsonl");
-    let s = stackpick_twin::read_scenes(&path).unwrap().remove(0);
-    let w = Wall {
-        faces: perturb_faces(
-            &complement_faces(&s, &[]),
-            0.01,
-            stackpick_twin::generate::mix_seed(0x91a7, 87),
-        ),
-        noise_m: 0.01,
-        ..wall(&s)
-    };
+    let (s, w) = seen_skyline("skyline-k101-000126.jsonl", 87);
     // The fallback as it was before its rehearsals were counted: all three must pass.
     let strict = MinConfig {
         fallback_variants: 2,
@@ -320,21 +310,26 @@ fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
     assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
 }
 
-/// A development skyline wall (seed 101) seen with ±1 cm faces, as `stackpick plan --noise 0.01`
-/// sees line `index` of the file (its noise seed).
-fn seen_skyline(file: &str, index: u64) -> (Scene, Wall) {
+/// The wall of a scene file seen with ±1 cm faces, as `plan-bench --seed SEED --noise 0.01`
+/// sees structure `index` (its noise seed; `stackpick plan` is seed 0, `index` the line).
+fn seen_with_noise(file: &str, seed: u64, index: u64) -> (Scene, Wall) {
     let path = stackpick_tests::scene_file(file);
     let s = stackpick_twin::read_scenes(&path).unwrap().remove(0);
     let w = Wall {
         faces: perturb_faces(
             &complement_faces(&s, &[]),
             0.01,
-            stackpick_twin::generate::mix_seed(0x91a7, index),
+            stackpick_twin::generate::mix_seed(seed ^ 0x91a7, index),
         ),
         noise_m: 0.01,
         ..wall(&s)
     };
     (s, w)
+}
+
+/// A development skyline wall (seed 101) as `stackpick plan --noise 0.01` sees line `index`.
+fn seen_skyline(file: &str, index: u64) -> (Scene, Wall) {
+    seen_with_noise(file, 0, index)
 }
 
 /// The fallback counts its rehearsals over walls the faces could be: a plan that fails on a few
@@ -392,21 +387,10 @@ fn a_fallback_that_fails_on_every_wall_the_faces_could_be_is_refused() {
     assert!(collapses(&s, &g).is_some(), "{:?}", g.steps);
 }
 
-/// A development Table-1 wall (seed 2) seen with ±1 cm faces, as `plan-bench --seed 2 --noise
-/// 0.01` sees structure `index` (its noise seed; targets the first two, as there).
+/// A development Table-1 wall (seed 2) as `plan-bench --seed 2 --noise 0.01` sees structure
+/// `index` (the file keeps the first two targets, as there).
 fn seen_table1(file: &str, index: u64) -> (Scene, Wall) {
-    let path = stackpick_tests::scene_file(file);
-    let s = stackpick_twin::read_scenes(&path).unwrap().remove(0);
-    let w = Wall {
-        faces: perturb_faces(
-            &complement_faces(&s, &[]),
-            0.01,
-            stackpick_twin::generate::mix_seed(2 ^ 0x91a7, index),
-        ),
-        noise_m: 0.01,
-        ..wall(&s)
-    };
-    (s, w)
+    seen_with_noise(file, 2, index)
 }
 
 /// Box 19 carries box 26 on its left end and box 27 on its right; without 27 their centre of

@@ -22,7 +22,7 @@ use crate::{Wall, list, top_down};
 fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
     s.max_rehearsals = usize::MAX;
     let seen = s.rehearse(order).flatten();
-    let mut r = s.with_variants_known(
+    let mut r = s.with_variants(
         order,
         seen,
         min.cfg.fallback_variants,
@@ -32,9 +32,8 @@ fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
     if r.pass(min.cfg.fallback_accept, total)
         && let Some(bad) = s.as_seen(order)
     {
-        // Must pass: counted as failing every wall.
-        r.failed = total.max(r.of);
-        r.of = r.failed;
+        // Must pass (see `MinConfig::sides_as_seen`).
+        r.as_seen_failed = true;
         r.first_bad = Some(bad);
     }
     r
@@ -64,6 +63,7 @@ pub(super) fn graph_g_or_refuse(
         bad: rehearsal,
         failed,
         of,
+        as_seen_failed,
     } = repair(min, s, wall, targets, g, &p);
     let searched = if how.is_empty() {
         "greedy repair did not converge".to_owned()
@@ -118,12 +118,19 @@ pub(super) fn graph_g_or_refuse(
             p.explanation = format!(
                 "min: refused — no plan the {assessor} assessor accepts within {budget} \
                  assessments ({searched}), and graph G's plan{} fails its rehearsal in the twin \
-                 on {failed} of {of} rehearsed walls the faces could be (first: removing box {} moves \
-                 box(es) {}); the order needs a person",
+                 {} (first: removing box {} moves box(es) {}); the order needs a person",
                 if repaired > 0 {
                     format!(" (after {repaired} round(s) of rehearsal repair)")
                 } else {
                     String::new()
+                },
+                if as_seen_failed {
+                    format!(
+                        "with side neighbours as seen (on the walls the faces could be it failed \
+                         on {failed} of {of})"
+                    )
+                } else {
+                    format!("on {failed} of {of} rehearsed walls the faces could be")
                 },
                 order[k],
                 list(&moving)
@@ -145,9 +152,11 @@ struct Repaired {
     rounds: usize,
     /// The first step that fails, with the boxes it moves; None when the rehearsals passed.
     bad: Option<(usize, Vec<u32>)>,
-    /// Rehearsals of the last order that failed, of how many.
+    /// Rehearsals of the last order that failed, of how many; whether its rehearsal with side
+    /// neighbours as seen failed.
     failed: usize,
     of: usize,
+    as_seen_failed: bool,
 }
 
 /// Rehearses graph G's plan `p`; while a step moves boxes that are not set aside, sets those
@@ -176,12 +185,12 @@ fn repair(
     let mut repaired = 0usize;
     // (m, a): pull m just before a (the repair found that pulling a moves m).
     let mut before: Vec<(u32, u32)> = Vec::new();
-    let (mut failed, mut of) = (0, 0);
+    let (mut failed, mut of, mut as_seen_failed) = (0, 0, false);
     // The first step that fails, with the boxes it moves; None when the rehearsals passed.
     let bad = if min.cfg.max_rehearsals > 0 {
         loop {
             let r = rehearse_all(min, s, &order);
-            (failed, of) = (r.failed, r.of);
+            (failed, of, as_seen_failed) = (r.failed, r.of, r.as_seen_failed);
             let total = if wall.noise_m > 0.0 {
                 1 + min.cfg.fallback_variants
             } else {
@@ -264,6 +273,7 @@ fn repair(
         bad,
         failed,
         of,
+        as_seen_failed,
     }
 }
 
@@ -332,6 +342,7 @@ mod tests {
             failed,
             of,
             first_bad: (failed > 0).then(|| (0, vec![1])),
+            as_seen_failed: false,
         };
         // Half of nine is 4.5: four failures pass, five do not, whether or not the rest were
         // rehearsed.
@@ -339,6 +350,12 @@ mod tests {
         assert!(r(4, 5).pass(0.5, 9) && !r(5, 5).pass(0.5, 9));
         // Share 0: every rehearsal must pass; share 1: any plan passes.
         assert!(r(0, 9).pass(0.0, 9) && !r(1, 9).pass(0.0, 9) && r(9, 9).pass(1.0, 9));
+        // The rehearsal with the sides as seen must pass, whatever the share.
+        let as_seen = Rehearsals {
+            as_seen_failed: true,
+            ..r(0, 9)
+        };
+        assert!(!as_seen.pass(1.0, 9));
         // Seen exactly there is one rehearsal: it must pass below share 1.
         assert!(!r(1, 1).pass(0.75, 1) && r(0, 1).pass(0.75, 1));
     }

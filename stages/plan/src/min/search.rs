@@ -45,7 +45,7 @@ pub(super) struct Search<'a> {
     /// faces are within the noise of each other): a plan must also pass its rehearsal there
     /// (None: not asked).
     pub(super) sides_as_seen: Option<Scene>,
-    pub(super) on_sides_as_seen: HashMap<Vec<u32>, Option<(usize, Vec<u32>)>>,
+    pub(super) on_sides_as_seen: HashMap<Vec<u32>, Outcome>,
     /// What an earlier search of the same order found out that does not depend on the sides
     /// (answers and rehearsals of the wall pushed together), so a second search costs less; it
     /// counts against the budgets as if made anew, so it decides the same.
@@ -55,13 +55,17 @@ pub(super) struct Search<'a> {
 /// A rehearsal's outcome: the first failing step and the boxes it moves (None: it passed).
 type Outcome = Option<(usize, Vec<u32>)>;
 
+/// The rehearsals' thresholds (displacement, rotation) as bits: part of what a kept rehearsal
+/// was judged by.
+type Thresholds = (u64, u64);
+
 /// Answers and rehearsals kept from one search of an order to the next (see [`Search::known`]);
 /// rehearsals keyed by order and the thresholds they were judged by.
 #[derive(Default)]
 pub(super) struct Known {
     assessed: HashMap<Vec<u32>, Assessment>,
-    rehearsed: HashMap<(Vec<u32>, u64), Outcome>,
-    on_variants: HashMap<(Vec<u32>, u64), Rehearsals>,
+    rehearsed: HashMap<(Vec<u32>, Thresholds), Outcome>,
+    on_variants: HashMap<(Vec<u32>, Thresholds), Rehearsals>,
 }
 
 /// Walls the faces could be rehearsed side by side (the rest of the count waits for them):
@@ -70,19 +74,21 @@ const REHEARSALS_AT_ONCE: usize = 2;
 
 /// What rehearsals on the walls the faces could be found: how many of them failed, of how
 /// many, and the first failing step of the first that failed (the wall as seen first), with
-/// the boxes it moves.
+/// the boxes it moves; and whether the rehearsal with side neighbours as seen, which must pass,
+/// failed (its failing step is then `first_bad`).
 #[derive(Debug, Clone)]
 pub(super) struct Rehearsals {
     pub(super) failed: usize,
     pub(super) of: usize,
-    pub(super) first_bad: Option<(usize, Vec<u32>)>,
+    pub(super) first_bad: Outcome,
+    pub(super) as_seen_failed: bool,
 }
 
 impl Rehearsals {
     /// The plan passes: at most `accept` of `total` rehearsals fail, counting those not made
-    /// (the outcome was decided without them) as passed.
+    /// (the outcome was decided without them) as passed, and not the one with the sides as seen.
     pub(super) fn pass(&self, accept: f64, total: usize) -> bool {
-        self.failed as f64 <= accept * total.max(self.of) as f64
+        !self.as_seen_failed && self.failed as f64 <= accept * total.max(self.of) as f64
     }
 }
 
@@ -166,9 +172,9 @@ impl Search<'_> {
         }
         match self.rehearse(&order) {
             None => Ok(Check::OutOfBudget),
-            Some(None) if self.sides_as_seen.is_some() && self.as_seen(&order).is_some() => {
-                let (k, moving) = self.as_seen(&order).expect("failed");
-                Ok(Check::Invalid {
+            Some(None) => match self.as_seen(&order) {
+                None => Ok(Check::Valid),
+                Some((k, moving)) => Ok(Check::Invalid {
                     step: k,
                     why: format!(
                         "rehearsed in the twin with side neighbours as seen: removing box {} \
@@ -177,9 +183,8 @@ impl Search<'_> {
                         list(&moving)
                     ),
                     moving,
-                })
-            }
-            Some(None) => Ok(Check::Valid),
+                }),
+            },
             Some(Some((k, moving))) => Ok(Check::Invalid {
                 step: k,
                 why: format!(
@@ -212,35 +217,16 @@ impl Search<'_> {
     }
 
     /// The rehearsals' thresholds, as a key.
-    fn thresholds(&self) -> u64 {
-        self.physics.displacement_threshold_m.to_bits()
-            ^ self
-                .physics
-                .rotation_threshold_deg
-                .to_bits()
-                .rotate_left(32)
-    }
-
-    /// [`Search::with_variants`], kept for a later search of the same order.
-    pub(super) fn with_variants_known(
-        &mut self,
-        order: &[u32],
-        seen: Option<(usize, Vec<u32>)>,
-        variants: usize,
-        accept: f64,
-    ) -> Rehearsals {
-        let key = (order.to_vec(), self.thresholds());
-        if let Some(r) = self.known.on_variants.get(&key) {
-            return r.clone();
-        }
-        let r = self.with_variants(order, seen, variants, accept);
-        self.known.on_variants.insert(key, r.clone());
-        r
+    fn thresholds(&self) -> Thresholds {
+        (
+            self.physics.displacement_threshold_m.to_bits(),
+            self.physics.rotation_threshold_deg.to_bits(),
+        )
     }
 
     /// `order` rehearsed on the wall with its side neighbours as seen: the first failing step
     /// and the boxes it moves (None: passed, or not asked).
-    pub(super) fn as_seen(&mut self, order: &[u32]) -> Option<(usize, Vec<u32>)> {
+    pub(super) fn as_seen(&mut self, order: &[u32]) -> Outcome {
         let scene = self.sides_as_seen.as_ref()?;
         if let Some(r) = self.on_sides_as_seen.get(order) {
             return r.clone();
@@ -253,18 +239,24 @@ impl Search<'_> {
     /// `order`, whose rehearsal on the wall as seen gave `seen`, rehearsed on up to `variants`
     /// walls the same faces could have been seen from (every edge moved again within the noise;
     /// none without noise), until the outcome under the share `accept` is decided either way.
+    /// Kept for a later search of the same order.
     pub(super) fn with_variants(
-        &self,
+        &mut self,
         order: &[u32],
-        seen: Option<(usize, Vec<u32>)>,
+        seen: Outcome,
         variants: usize,
         accept: f64,
     ) -> Rehearsals {
+        let key = (order.to_vec(), self.thresholds());
+        if let Some(r) = self.known.on_variants.get(&key) {
+            return r.clone();
+        }
         let wall = self.wall;
         let mut r = Rehearsals {
             failed: usize::from(seen.is_some()),
             of: 1,
             first_bad: seen,
+            as_seen_failed: false,
         };
         if wall.noise_m <= 0.0 {
             return r;
@@ -279,7 +271,7 @@ impl Search<'_> {
             }
             // A fixed number at a time, side by side: the same walls and counts on any machine.
             let end = (v + REHEARSALS_AT_ONCE).min(variants);
-            let results: Vec<Option<(usize, Vec<u32>)>> = (v..end)
+            let results: Vec<Outcome> = (v..end)
                 .into_par_iter()
                 .map(|k| {
                     let variant = Wall {
@@ -300,6 +292,7 @@ impl Search<'_> {
             }
             v = end;
         }
+        self.known.on_variants.insert(key, r.clone());
         r
     }
 }
