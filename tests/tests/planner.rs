@@ -277,6 +277,7 @@ fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
     let strict = MinConfig {
         fallback_variants: 2,
         fallback_accept: 0.0,
+        fallback_standing_draws: None,
         ..MinConfig::default()
     };
     let plain = Min {
@@ -344,6 +345,7 @@ fn a_fallback_that_holds_on_most_walls_the_faces_could_be_is_taken() {
         cfg: MinConfig {
             fallback_variants: 2,
             fallback_accept: 0.0,
+            fallback_standing_draws: None,
             ..MinConfig::default()
         },
     }
@@ -385,6 +387,56 @@ fn a_fallback_that_fails_on_every_wall_the_faces_could_be_is_refused() {
     );
     let g = GraphG.plan(&w, &s.targets).unwrap();
     assert!(collapses(&s, &g).is_some(), "{:?}", g.steps);
+}
+
+/// The camera saw the wall standing: of the walls the faces could be, those in which a box the
+/// plan removes or comes near falls with nothing removed are not walls it could have seen
+/// (`fallback_standing_draws`, an option). Here graph G's plan fails on all five walls rehearsed
+/// when every wall drawn counts (the default), most of which do not stand; judged on walls that
+/// stand it passes, and it holds in the true wall (rapier here; MuJoCo too,
+/// `scripts/mujoco_execute.py`). Requiring more standing walls than can be drawn refuses the
+/// order, saying why.
+#[test]
+fn the_fallback_can_be_judged_on_walls_the_faces_could_be_that_stand() {
+    let (s, w) = seen_skyline("skyline-k101-000081.jsonl", 53);
+    let every_wall = min().plan(&w, &s.targets).unwrap();
+    assert!(every_wall.refused, "{}", every_wall.explanation);
+    let draws = 24;
+    let standing = MinConfig {
+        fallback_standing_draws: Some(draws),
+        ..MinConfig::default()
+    };
+    let m = Min {
+        assessor: physics(),
+        cfg: standing,
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(m.fallback && !m.refused, "{}", m.explanation);
+    assert!(
+        m.explanation
+            .contains("do not stand with nothing removed where the plan works left out"),
+        "{}",
+        m.explanation
+    );
+    assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
+    let unjudged = Min {
+        assessor: physics(),
+        cfg: MinConfig {
+            fallback_min_standing: draws + 2,
+            ..standing
+        },
+    }
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(
+        unjudged.refused
+            && unjudged
+                .explanation
+                .contains("cannot be judged in the twin"),
+        "{}",
+        unjudged.explanation
+    );
 }
 
 /// A development Table-1 wall (seed 2) as `plan-bench --seed 2 --noise 0.01` sees structure

@@ -105,6 +105,15 @@ pub struct MinArgs {
     /// pass).
     #[arg(long, value_parser = share, default_value_t = MinConfig::default().fallback_accept)]
     pub fallback_accept: f64,
+    /// Walls the faces could be that do not stand with nothing removed where the fallback works
+    /// are left out of its rehearsals and others drawn in their place, this many at most (a wall
+    /// not found counts as failed); 0 (the default): every wall drawn counts. 24 was measured.
+    #[arg(long, default_value_t = MinConfig::default().fallback_standing_draws.unwrap_or(0))]
+    pub fallback_draws: usize,
+    /// With `--fallback-draws`, at least this many walls the faces could be must stand for the
+    /// fallback to be judged (else the order is refused).
+    #[arg(long, default_value_t = MinConfig::default().fallback_min_standing)]
+    pub fallback_min_standing: usize,
     /// Take neighbours seen within the noise of each other as pushed together without first
     /// looking for a plan that also holds with them as seen.
     #[arg(long)]
@@ -141,6 +150,8 @@ impl MinArgs {
             fallback_strictness: self.fallback_strictness,
             fallback_variants: self.fallback_variants,
             fallback_accept: self.fallback_accept,
+            fallback_standing_draws: (self.fallback_draws > 0).then_some(self.fallback_draws),
+            fallback_min_standing: self.fallback_min_standing,
             sides_as_seen: !self.no_sides_as_seen,
         }
     }
@@ -493,7 +504,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "sides_as_seen": !a.min.no_sides_as_seen},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen},
     })
 }
 

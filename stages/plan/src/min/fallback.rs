@@ -1,6 +1,10 @@
 //! When the assessor accepts no plan: graph G's, if its rehearsal in the twin fails on at most
 //! `fallback_accept` of the walls the faces could be (the wall as seen and `fallback_variants`
-//! others, each edge moved again within the noise: samples of what the camera saw). When a rehearsal fails because pulling a box moves others beside it
+//! others, each edge moved again within the noise: samples of what the camera saw). The camera
+//! saw the wall standing, so a wall drawn in which a box the plan removes or comes near falls
+//! with nothing removed is left out and another drawn (`fallback_standing_draws` at most; with
+//! fewer than `fallback_min_standing` standing the plan cannot be judged and the order is
+//! refused). When a rehearsal fails because pulling a box moves others beside it
 //! (a neighbour pushed against it, a box it counterweights), those boxes and whatever rests on
 //! them are set aside first and the plan is rehearsed again, up to `fallback_repairs` times —
 //! clearing the neighbourhood, as a person would; when every box it moves is pulled later in
@@ -13,7 +17,7 @@ use stackpick_schemas::{Plan, PlanStep, StepKind};
 use stackpick_twin::SupportGraph;
 
 use super::Min;
-use super::search::{Rehearsals, Search};
+use super::search::{Rehearsal, Rehearsals, Search};
 use crate::graph_g::GraphG;
 use crate::{Wall, list, top_down};
 
@@ -21,15 +25,18 @@ use crate::{Wall, list, top_down};
 /// have been seen from, until the outcome under the accepted share is decided either way.
 fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
     s.max_rehearsals = usize::MAX;
-    let seen = s.rehearse(order).flatten();
+    let seen = Rehearsal {
+        bad: s.rehearse(order).flatten(),
+        stands: s.seen_stands(order),
+    };
     let mut r = s.with_variants(
         order,
         seen,
         min.cfg.fallback_variants,
         min.cfg.fallback_accept,
+        min.cfg.fallback_standing_draws,
     );
-    let total = 1 + min.cfg.fallback_variants;
-    if r.pass(min.cfg.fallback_accept, total)
+    if r.pass(min.cfg.fallback_accept, min.min_standing(s.wall))
         && let Some(bad) = s.as_seen(order)
     {
         // Must pass (see `MinConfig::sides_as_seen`).
@@ -63,8 +70,17 @@ pub(super) fn graph_g_or_refuse(
         bad: rehearsal,
         failed,
         of,
+        left_out,
+        too_few,
         as_seen_failed,
     } = repair(min, s, wall, targets, g, &p);
+    let r_left_out = left_out;
+    let after_repair = if repaired > 0 {
+        format!(" (after {repaired} round(s) of rehearsal repair)")
+    } else {
+        String::new()
+    };
+    let left_out = left_out_note(left_out);
     let searched = if how.is_empty() {
         "greedy repair did not converge".to_owned()
     } else {
@@ -75,6 +91,19 @@ pub(super) fn graph_g_or_refuse(
     let assessor = min.assessor.name();
     let budget = min.cfg.max_assessments;
     match rehearsal {
+        None if too_few => {
+            p.refused = true;
+            p.explanation = format!(
+                "min: refused — no plan the {assessor} assessor accepts within {budget} \
+                 assessments ({searched}), and graph G's plan{} cannot be judged in the twin: of \
+                 the walls the faces could be only {of} stand with nothing removed where the plan \
+                 works ({} needed; {} drawn); the order needs a person",
+                after_repair,
+                min.min_standing(wall),
+                of + r_left_out,
+            );
+            p.steps.clear();
+        }
         None => {
             if repaired > 0 {
                 p.steps = order
@@ -105,7 +134,7 @@ pub(super) fn graph_g_or_refuse(
                 if min.cfg.max_rehearsals > 0 {
                     format!(
                         ", whose rehearsal in the twin passed (failed on {failed} of {of} rehearsed \
-                         walls the faces could be)"
+                         walls the faces could be{left_out})"
                     )
                 } else {
                     String::new()
@@ -119,18 +148,20 @@ pub(super) fn graph_g_or_refuse(
                 "min: refused — no plan the {assessor} assessor accepts within {budget} \
                  assessments ({searched}), and graph G's plan{} fails its rehearsal in the twin \
                  {} (first: removing box {} moves box(es) {}); the order needs a person",
-                if repaired > 0 {
-                    format!(" (after {repaired} round(s) of rehearsal repair)")
-                } else {
-                    String::new()
-                },
+                after_repair,
                 if as_seen_failed {
                     format!(
                         "with side neighbours as seen (on the walls the faces could be it failed \
-                         on {failed} of {of})"
+                         on {failed} of {of}{left_out})"
+                    )
+                } else if of < min.min_standing(wall) {
+                    format!(
+                        "on {failed} of {of} rehearsed walls the faces could be{left_out}, too \
+                         few standing to judge it ({} needed)",
+                        min.min_standing(wall)
                     )
                 } else {
-                    format!("on {failed} of {of} rehearsed walls the faces could be")
+                    format!("on {failed} of {of} rehearsed walls the faces could be{left_out}")
                 },
                 order[k],
                 list(&moving)
@@ -140,6 +171,14 @@ pub(super) fn graph_g_or_refuse(
     }
     debug_assert!(p.refused || p.steps.iter().any(|s| s.kind == StepKind::Pick));
     p
+}
+
+/// What the explanation says of the walls drawn that did not stand (nothing when none).
+fn left_out_note(n: usize) -> String {
+    if n == 0 {
+        return String::new();
+    }
+    format!("; {n} drawn that do not stand with nothing removed where the plan works left out")
 }
 
 /// Graph G's plan after the rehearsal's repair rounds.
@@ -156,6 +195,9 @@ struct Repaired {
     /// neighbours as seen failed.
     failed: usize,
     of: usize,
+    left_out: usize,
+    /// No rehearsal failed, but fewer walls than needed stood with nothing removed.
+    too_few: bool,
     as_seen_failed: bool,
 }
 
@@ -185,22 +227,20 @@ fn repair(
     let mut repaired = 0usize;
     // (m, a): pull m just before a (the repair found that pulling a moves m).
     let mut before: Vec<(u32, u32)> = Vec::new();
-    let (mut failed, mut of, mut as_seen_failed) = (0, 0, false);
+    let (mut failed, mut of, mut left_out, mut as_seen_failed) = (0, 0, 0, false);
+    let mut too_few = false;
     // The first step that fails, with the boxes it moves; None when the rehearsals passed.
     let bad = if min.cfg.max_rehearsals > 0 {
         loop {
             let r = rehearse_all(min, s, &order);
-            (failed, of, as_seen_failed) = (r.failed, r.of, r.as_seen_failed);
-            let total = if wall.noise_m > 0.0 {
-                1 + min.cfg.fallback_variants
-            } else {
-                1
-            };
-            if r.pass(min.cfg.fallback_accept, total) {
+            (failed, of, left_out, as_seen_failed) = (r.failed, r.of, r.left_out, r.as_seen_failed);
+            if r.pass(min.cfg.fallback_accept, min.min_standing(wall)) {
                 break None;
             }
             let bad = r.first_bad;
             let Some((k, moving)) = &bad else {
+                // None failed, yet too few of the walls drawn stood to judge it.
+                too_few = true;
                 break None;
             };
             if repaired >= min.cfg.fallback_repairs {
@@ -273,6 +313,8 @@ fn repair(
         bad,
         failed,
         of,
+        left_out,
+        too_few,
         as_seen_failed,
     }
 }
@@ -341,21 +383,26 @@ mod tests {
         let r = |failed, of| Rehearsals {
             failed,
             of,
+            left_out: 0,
             first_bad: (failed > 0).then(|| (0, vec![1])),
             as_seen_failed: false,
         };
-        // Half of nine is 4.5: four failures pass, five do not, whether or not the rest were
-        // rehearsed.
-        assert!(r(4, 9).pass(0.5, 9) && !r(5, 9).pass(0.5, 9));
-        assert!(r(4, 5).pass(0.5, 9) && !r(5, 5).pass(0.5, 9));
+        // Half of nine is 4.5: four failures pass, five do not.
+        assert!(r(4, 9).pass(0.5, 1) && !r(5, 9).pass(0.5, 1));
+        // Decided early: none of five failed (the other four could not change it) passes; four
+        // of five failed does not (the rest were not drawn: walls that did not stand).
+        assert!(r(0, 5).pass(0.5, 1) && !r(4, 5).pass(0.5, 1));
         // Share 0: every rehearsal must pass; share 1: any plan passes.
-        assert!(r(0, 9).pass(0.0, 9) && !r(1, 9).pass(0.0, 9) && r(9, 9).pass(1.0, 9));
+        assert!(r(0, 9).pass(0.0, 1) && !r(1, 9).pass(0.0, 1) && r(9, 9).pass(1.0, 1));
+        // Too few walls stood to judge: fewer rehearsals than needed fail the plan, and none at
+        // all never passes.
+        assert!(!r(0, 2).pass(0.5, 3) && r(0, 3).pass(0.5, 3) && !r(0, 0).pass(1.0, 0));
         // The rehearsal with the sides as seen must pass, whatever the share.
         let as_seen = Rehearsals {
             as_seen_failed: true,
             ..r(0, 9)
         };
-        assert!(!as_seen.pass(1.0, 9));
+        assert!(!as_seen.pass(1.0, 1));
         // Seen exactly there is one rehearsal: it must pass below share 1.
         assert!(!r(1, 1).pass(0.75, 1) && r(0, 1).pass(0.75, 1));
     }

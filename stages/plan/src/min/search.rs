@@ -6,9 +6,8 @@ use std::collections::{BTreeSet, HashMap};
 use stackpick_classify::observed::{near_removal, touch_tol, traced_to_removal};
 use stackpick_classify::{Assessment, StabilityAssessor};
 use stackpick_schemas::Scene;
-use stackpick_twin::{
-    PhysicsConfig, Support, SupportGraph, execute_removals_judged, label_removal,
-};
+use stackpick_twin::physics::Motion;
+use stackpick_twin::{PhysicsConfig, Support, SupportGraph, Twin, execute_removals_judged};
 
 use rayon::prelude::*;
 use stackpick_twin::perceive::perturb_faces;
@@ -36,7 +35,7 @@ pub(super) struct Search<'a> {
     pub(super) budget: usize,
     pub(super) scene: &'a Scene,
     pub(super) physics: PhysicsConfig,
-    pub(super) rehearsed: HashMap<Vec<u32>, Option<(usize, Vec<u32>)>>,
+    pub(super) rehearsed: HashMap<Vec<u32>, Rehearsal>,
     pub(super) max_rehearsals: usize,
     /// The classify stage's verdict on the wall without exactly the targets (sorted), used in
     /// place of asking the assessor again.
@@ -53,7 +52,17 @@ pub(super) struct Search<'a> {
 }
 
 /// A rehearsal's outcome: the first failing step and the boxes it moves (None: it passed).
-type Outcome = Option<(usize, Vec<u32>)>;
+pub(super) type Outcome = Option<(usize, Vec<u32>)>;
+
+/// One rehearsal: its outcome, and whether the wall rehearsed stands with nothing removed where
+/// the plan works (no box the plan removes or comes near moves beyond the label's thresholds,
+/// 1 cm / 2°, while the wall settles or as long as the plan takes after): a wall the camera could
+/// have seen standing.
+#[derive(Debug, Clone)]
+pub(super) struct Rehearsal {
+    pub(super) bad: Outcome,
+    pub(super) stands: bool,
+}
 
 /// The rehearsals' thresholds (displacement, rotation) as bits: part of what a kept rehearsal
 /// was judged by.
@@ -64,7 +73,7 @@ type Thresholds = (u64, u64);
 #[derive(Default)]
 pub(super) struct Known {
     assessed: HashMap<Vec<u32>, Assessment>,
-    rehearsed: HashMap<(Vec<u32>, Thresholds), Outcome>,
+    rehearsed: HashMap<(Vec<u32>, Thresholds), Rehearsal>,
     on_variants: HashMap<(Vec<u32>, Thresholds), Rehearsals>,
 }
 
@@ -80,15 +89,20 @@ const REHEARSALS_AT_ONCE: usize = 2;
 pub(super) struct Rehearsals {
     pub(super) failed: usize,
     pub(super) of: usize,
+    /// Walls drawn that did not stand with nothing removed where the plan works, left out.
+    pub(super) left_out: usize,
     pub(super) first_bad: Outcome,
     pub(super) as_seen_failed: bool,
 }
 
 impl Rehearsals {
-    /// The plan passes: at most `accept` of `total` rehearsals fail, counting those not made
-    /// (the outcome was decided without them) as passed, and not the one with the sides as seen.
-    pub(super) fn pass(&self, accept: f64, total: usize) -> bool {
-        !self.as_seen_failed && self.failed as f64 <= accept * total.max(self.of) as f64
+    /// The plan passes: at most `accept` of the rehearsals made fail (the outcome is decided
+    /// early only when the rest could not change it), at least `min_of` were made (walls drawn
+    /// that do not stand left out), and the one with the sides as seen did not fail.
+    pub(super) fn pass(&self, accept: f64, min_of: usize) -> bool {
+        !self.as_seen_failed
+            && self.of >= min_of.max(1)
+            && self.failed as f64 <= accept * self.of as f64
     }
 }
 
@@ -201,19 +215,25 @@ impl Search<'_> {
     /// lets creep) a box, with those boxes; None when out of rehearsals.
     pub(super) fn rehearse(&mut self, order: &[u32]) -> Option<Option<(usize, Vec<u32>)>> {
         if let Some(r) = self.rehearsed.get(order) {
-            return Some(r.clone());
+            return Some(r.bad.clone());
         }
         if self.rehearsed.len() >= self.max_rehearsals {
             return None;
         }
         let key = (order.to_vec(), self.thresholds());
-        let bad = match self.known.rehearsed.get(&key) {
-            Some(bad) => bad.clone(),
-            None => rehearse_on(self.scene, order, &self.physics, self.wall.noise_m),
+        let r = match self.known.rehearsed.get(&key) {
+            Some(r) => r.clone(),
+            None => rehearse_standing(self.scene, order, &self.physics, self.wall.noise_m, true),
         };
-        self.known.rehearsed.insert(key, bad.clone());
-        self.rehearsed.insert(order.to_vec(), bad.clone());
-        Some(bad)
+        self.known.rehearsed.insert(key, r.clone());
+        self.rehearsed.insert(order.to_vec(), r.clone());
+        Some(r.bad)
+    }
+
+    /// Whether the wall as seen stood where `order` works, in its rehearsal (false: not
+    /// rehearsed).
+    pub(super) fn seen_stands(&self, order: &[u32]) -> bool {
+        self.rehearsed.get(order).is_some_and(|r| r.stands)
     }
 
     /// The rehearsals' thresholds, as a key.
@@ -236,57 +256,80 @@ impl Search<'_> {
         bad
     }
 
-    /// `order`, whose rehearsal on the wall as seen gave `seen`, rehearsed on up to `variants`
-    /// walls the same faces could have been seen from (every edge moved again within the noise;
-    /// none without noise), until the outcome under the share `accept` is decided either way.
-    /// Kept for a later search of the same order.
+    /// `order`, whose rehearsal on the wall as seen gave `seen`, rehearsed on `variants` walls
+    /// the same faces could have been seen from (every edge moved again within the noise; none
+    /// without noise), until the outcome under the share `accept` is decided either way. With
+    /// `draws` (at least `variants`), walls that do not stand with nothing removed where the
+    /// plan works — the wall as seen too — are left out (the camera saw the wall standing) and
+    /// more are drawn, `draws` at most; without, every wall drawn counts. Kept for a later
+    /// search of the same order.
     pub(super) fn with_variants(
         &mut self,
         order: &[u32],
-        seen: Outcome,
+        seen: Rehearsal,
         variants: usize,
         accept: f64,
+        draws: Option<usize>,
     ) -> Rehearsals {
         let key = (order.to_vec(), self.thresholds());
         if let Some(r) = self.known.on_variants.get(&key) {
             return r.clone();
         }
         let wall = self.wall;
+        // Seen exactly, the wall seen is the wall: it counts whatever the twin makes of it.
+        let standing = draws.is_some() && wall.noise_m > 0.0;
+        let seen_counts = !standing || seen.stands;
         let mut r = Rehearsals {
-            failed: usize::from(seen.is_some()),
-            of: 1,
-            first_bad: seen,
+            failed: usize::from(seen_counts && seen.bad.is_some()),
+            of: usize::from(seen_counts),
+            left_out: usize::from(!seen_counts),
+            first_bad: if seen_counts { seen.bad } else { None },
             as_seen_failed: false,
         };
         if wall.noise_m <= 0.0 {
             return r;
         }
         let total = 1 + variants;
+        let draws = draws.unwrap_or(variants).max(variants);
         let allowed = accept * total as f64;
         let mut v = 0;
-        while v < variants {
+        while v < draws && r.of < total {
             // Decided: too many failed already, or too few are left to fail.
             if r.failed as f64 > allowed || (r.failed + total - r.of) as f64 <= allowed {
                 break;
             }
             // A fixed number at a time, side by side: the same walls and counts on any machine.
-            let end = (v + REHEARSALS_AT_ONCE).min(variants);
-            let results: Vec<Outcome> = (v..end)
+            let end = (v + REHEARSALS_AT_ONCE).min(draws);
+            let results: Vec<Rehearsal> = (v..end)
                 .into_par_iter()
                 .map(|k| {
                     let variant = Wall {
                         faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + k as u64),
                         ..wall.clone()
                     };
-                    rehearse_on(&rebuilt(&variant), order, &self.physics, wall.noise_m)
+                    // A wall that does not stand is left out: not executed.
+                    rehearse_standing(
+                        &rebuilt(&variant),
+                        order,
+                        &self.physics,
+                        wall.noise_m,
+                        !standing,
+                    )
                 })
                 .collect();
-            for bad in results {
+            for one in results {
+                if r.of >= total {
+                    break;
+                }
+                if standing && !one.stands {
+                    r.left_out += 1;
+                    continue;
+                }
                 r.of += 1;
-                if bad.is_some() {
+                if one.bad.is_some() {
                     r.failed += 1;
                     if r.first_bad.is_none() {
-                        r.first_bad = bad;
+                        r.first_bad = one.bad;
                     }
                 }
             }
@@ -308,37 +351,89 @@ pub(super) fn rehearse_on(
     order: &[u32],
     physics: &PhysicsConfig,
     noise_m: f64,
-) -> Option<(usize, Vec<u32>)> {
+) -> Outcome {
+    rehearse_standing(scene, order, physics, noise_m, true).bad
+}
+
+/// [`rehearse_on`], and whether the wall stands with nothing removed where the plan works (see
+/// [`Rehearsal`]); a wall that does not stand is executed only if `execute_fallen` (else its
+/// outcome is "failed at the first step", moving the boxes that fell).
+pub(super) fn rehearse_standing(
+    scene: &Scene,
+    order: &[u32],
+    physics: &PhysicsConfig,
+    noise_m: f64,
+    execute_fallen: bool,
+) -> Rehearsal {
     let tol = touch_tol(noise_m);
     // Boxes the twin moves with nothing removed, over as long as the plan takes, that the plan
     // neither removes nor comes near: held in place, so their fall does not start a collapse the camera
     // would not see.
     let all: BTreeSet<u32> = order.iter().copied().collect();
     let near = near_removal(scene, &all, tol);
-    let null = label_removal(
-        scene,
-        &[],
-        &PhysicsConfig {
-            simulate_s: physics.simulate_s * order.len() as f64,
-            ..*physics
-        },
-    );
-    let pinned: Vec<u32> = null
-        .moved
+    // The wall with nothing removed, settled and then left as long as the plan takes (what
+    // `label_removal` of nothing does, with the motions kept).
+    let null_cfg = PhysicsConfig {
+        simulate_s: physics.simulate_s * order.len() as f64,
+        ..*physics
+    };
+    let mut twin = Twin::new(scene, &null_cfg);
+    let spawn = twin.poses();
+    twin.simulate(null_cfg.settle_s);
+    let in_settle = twin.motions_since(&spawn);
+    let settled = twin.poses();
+    twin.simulate(null_cfg.simulate_s);
+    let after = twin.motions_since(&settled);
+    let beyond = |m: &Motion, d: f64, r: f64| m.displacement_m > d || m.rotation_deg > r;
+    let pinned: Vec<u32> = after
         .iter()
-        .copied()
+        .filter(|m| {
+            beyond(
+                m,
+                physics.displacement_threshold_m,
+                physics.rotation_threshold_deg,
+            )
+        })
+        .map(|m| m.id)
         .filter(|b| !near.contains(b) && !all.contains(b))
         .collect();
+    // Standing: no box the plan removes or comes near moves beyond the label's thresholds while
+    // settling or after (a box the rebuilt wall sets down a few millimetres, or that creeps, is
+    // the rebuild's or the model's error, not a wall the camera could not have seen).
+    let label = PhysicsConfig::execution();
+    let mut fallen: Vec<u32> = in_settle
+        .iter()
+        .chain(&after)
+        .filter(|m| {
+            (near.contains(&m.id) || all.contains(&m.id))
+                && beyond(
+                    m,
+                    label.displacement_threshold_m,
+                    label.rotation_threshold_deg,
+                )
+        })
+        .map(|m| m.id)
+        .collect();
+    fallen.sort_unstable();
+    fallen.dedup();
+    let stands = fallen.is_empty();
+    if !stands && !execute_fallen {
+        return Rehearsal {
+            bad: Some((0, fallen)),
+            stands,
+        };
+    }
     let counts = |removed: &[u32], moved: Vec<u32>| {
         let removed: BTreeSet<u32> = removed.iter().copied().collect();
         traced_to_removal(scene, &removed, &moved, tol)
     };
     let e = execute_removals_judged(scene, order, physics, &pinned, &counts);
-    e.collapsed_at.or(e.drifted_at).map(|k| {
+    let bad = e.collapsed_at.or(e.drifted_at).map(|k| {
         let s = &e.steps[k];
         let mut v: Vec<u32> = s.moved.iter().chain(&s.drifted).copied().collect();
         v.sort_unstable();
         v.dedup();
         (k, v)
-    })
+    });
+    Rehearsal { bad, stands }
 }
