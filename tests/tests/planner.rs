@@ -391,51 +391,49 @@ fn a_fallback_that_fails_on_every_wall_the_faces_could_be_is_refused() {
 
 /// The camera saw the wall standing: of the walls the faces could be, those in which a box the
 /// plan removes or comes near falls with nothing removed are not walls it could have seen
-/// (`fallback_standing_draws`, an option). Here graph G's plan fails on all five walls rehearsed
-/// when every wall drawn counts (the default), most of which do not stand; judged on walls that
-/// stand it passes, and it holds in the true wall (rapier here; MuJoCo too,
-/// `scripts/mujoco_execute.py`). Requiring more standing walls than can be drawn refuses the
-/// order, saying why.
+/// (`fallback_standing_draws`). Here graph G's plan fails on all five walls rehearsed when every
+/// wall drawn counts, most of which do not stand; it passes on every one of those that stand,
+/// and it holds in the true wall (rapier here; MuJoCo too, `scripts/mujoco_execute.py`).
+/// Requiring more standing walls than can be drawn leaves the count's refusal.
 #[test]
-fn the_fallback_can_be_judged_on_walls_the_faces_could_be_that_stand() {
+fn the_fallback_is_also_judged_on_walls_the_faces_could_be_that_stand() {
     let (s, w) = seen_skyline("skyline-k101-000081.jsonl", 53);
-    let every_wall = min().plan(&w, &s.targets).unwrap();
-    assert!(every_wall.refused, "{}", every_wall.explanation);
-    let draws = 24;
-    let standing = MinConfig {
-        fallback_standing_draws: Some(draws),
-        ..MinConfig::default()
+    let plan_with = |cfg: MinConfig| {
+        Min {
+            assessor: physics(),
+            cfg,
+        }
+        .plan(&w, &s.targets)
+        .unwrap()
     };
-    let m = Min {
-        assessor: physics(),
-        cfg: standing,
-    }
-    .plan(&w, &s.targets)
-    .unwrap();
+    let every_wall = plan_with(MinConfig {
+        fallback_standing_draws: None,
+        ..MinConfig::default()
+    });
+    assert!(every_wall.refused, "{}", every_wall.explanation);
+    let m = min().plan(&w, &s.targets).unwrap();
     assert!(m.fallback && !m.refused, "{}", m.explanation);
     assert!(
-        m.explanation
-            .contains("do not stand with nothing removed where the plan works left out"),
+        m.explanation.contains("failed on 0 of")
+            && m.explanation
+                .contains("judged on those that stand with nothing removed where the plan works"),
         "{}",
         m.explanation
     );
     assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
-    let unjudged = Min {
-        assessor: physics(),
-        cfg: MinConfig {
-            fallback_min_standing: draws + 2,
-            ..standing
-        },
-    }
-    .plan(&w, &s.targets)
-    .unwrap();
+    let draws = MinConfig::default().fallback_standing_draws.unwrap();
+    let too_few = plan_with(MinConfig {
+        fallback_min_standing: draws + 2,
+        ..MinConfig::default()
+    });
+    // The count's refusal, saying what the walls that stand found.
     assert!(
-        unjudged.refused
-            && unjudged
+        too_few.refused
+            && too_few
                 .explanation
-                .contains("cannot be judged in the twin"),
+                .contains(&format!("every one must pass, at least {}", draws + 2)),
         "{}",
-        unjudged.explanation
+        too_few.explanation
     );
 }
 

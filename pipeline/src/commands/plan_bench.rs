@@ -105,13 +105,13 @@ pub struct MinArgs {
     /// pass).
     #[arg(long, value_parser = share, default_value_t = MinConfig::default().fallback_accept)]
     pub fallback_accept: f64,
-    /// Walls the faces could be that do not stand with nothing removed where the fallback works
-    /// are left out of its rehearsals and others drawn in their place, this many at most (a wall
-    /// not found counts as failed); 0 (the default): every wall drawn counts. 24 was measured.
+    /// A fallback refused by the count over every wall drawn also passes when it passes on every
+    /// wall the faces could be that stands with nothing removed where it works, drawing this many
+    /// at most; 0: off.
     #[arg(long, default_value_t = MinConfig::default().fallback_standing_draws.unwrap_or(0))]
     pub fallback_draws: usize,
-    /// With `--fallback-draws`, at least this many walls the faces could be must stand for the
-    /// fallback to be judged (else the order is refused).
+    /// With `--fallback-draws`, at least this many walls the faces could be must stand (and
+    /// pass).
     #[arg(long, default_value_t = MinConfig::default().fallback_min_standing)]
     pub fallback_min_standing: usize,
     /// Take neighbours seen within the noise of each other as pushed together without first

@@ -1,10 +1,11 @@
 //! When the assessor accepts no plan: graph G's, if its rehearsal in the twin fails on at most
 //! `fallback_accept` of the walls the faces could be (the wall as seen and `fallback_variants`
-//! others, each edge moved again within the noise: samples of what the camera saw). The camera
-//! saw the wall standing, so a wall drawn in which a box the plan removes or comes near falls
-//! with nothing removed is left out and another drawn (`fallback_standing_draws` at most; with
-//! fewer than `fallback_min_standing` standing the plan cannot be judged and the order is
-//! refused). When a rehearsal fails because pulling a box moves others beside it
+//! others, each edge moved again within the noise: samples of what the camera saw). With
+//! `fallback_standing_draws` (an option), a plan that fails that count also passes when it passes
+//! on every one of the walls drawn that stand (at least `fallback_min_standing`, up to as many as
+//! the count has): the camera saw the wall standing, so a wall in which a box the plan removes or
+//! comes near falls with nothing removed is not one it could have seen, and is left out. When a
+//! rehearsal fails because pulling a box moves others beside it
 //! (a neighbour pushed against it, a box it counterweights), those boxes and whatever rests on
 //! them are set aside first and the plan is rehearsed again, up to `fallback_repairs` times —
 //! clearing the neighbourhood, as a person would; when every box it moves is pulled later in
@@ -25,18 +26,29 @@ use crate::{Wall, list, top_down};
 /// have been seen from, until the outcome under the accepted share is decided either way.
 fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
     s.max_rehearsals = usize::MAX;
+    let accept = min.cfg.fallback_accept;
     let seen = Rehearsal {
         bad: s.rehearse(order).flatten(),
         stands: s.seen_stands(order),
     };
-    let mut r = s.with_variants(
-        order,
-        seen,
-        min.cfg.fallback_variants,
-        min.cfg.fallback_accept,
-        min.cfg.fallback_standing_draws,
-    );
-    if r.pass(min.cfg.fallback_accept, min.min_standing(s.wall))
+    let mut r = s.with_variants(order, seen.clone(), min.cfg.fallback_variants, accept, None);
+    if !r.pass(accept, 1)
+        && let Some(draws) = min.cfg.fallback_standing_draws
+        && s.wall.noise_m > 0.0
+    {
+        // Judged on the walls that stand instead, every one of them must pass.
+        let standing = s.with_variants(order, seen, min.cfg.fallback_variants, 0.0, Some(draws));
+        if standing.pass(0.0, min.cfg.fallback_min_standing) {
+            r = standing;
+        } else {
+            r.standing_note = format!(
+                "; on those that stand with nothing removed where the plan works (every one must \
+                 pass, at least {}) it failed on {} of {}, {} drawn that do not stand left out",
+                min.cfg.fallback_min_standing, standing.failed, standing.of, standing.left_out
+            );
+        }
+    }
+    if r.pass(accept, 1)
         && let Some(bad) = s.as_seen(order)
     {
         // Must pass (see `MinConfig::sides_as_seen`).
@@ -71,10 +83,9 @@ pub(super) fn graph_g_or_refuse(
         failed,
         of,
         left_out,
-        too_few,
+        standing_note,
         as_seen_failed,
     } = repair(min, s, wall, targets, g, &p);
-    let r_left_out = left_out;
     let after_repair = if repaired > 0 {
         format!(" (after {repaired} round(s) of rehearsal repair)")
     } else {
@@ -91,19 +102,6 @@ pub(super) fn graph_g_or_refuse(
     let assessor = min.assessor.name();
     let budget = min.cfg.max_assessments;
     match rehearsal {
-        None if too_few => {
-            p.refused = true;
-            p.explanation = format!(
-                "min: refused — no plan the {assessor} assessor accepts within {budget} \
-                 assessments ({searched}), and graph G's plan{} cannot be judged in the twin: of \
-                 the walls the faces could be only {of} stand with nothing removed where the plan \
-                 works ({} needed; {} drawn); the order needs a person",
-                after_repair,
-                min.min_standing(wall),
-                of + r_left_out,
-            );
-            p.steps.clear();
-        }
         None => {
             if repaired > 0 {
                 p.steps = order
@@ -154,14 +152,11 @@ pub(super) fn graph_g_or_refuse(
                         "with side neighbours as seen (on the walls the faces could be it failed \
                          on {failed} of {of}{left_out})"
                     )
-                } else if of < min.min_standing(wall) {
-                    format!(
-                        "on {failed} of {of} rehearsed walls the faces could be{left_out}, too \
-                         few standing to judge it ({} needed)",
-                        min.min_standing(wall)
-                    )
                 } else {
-                    format!("on {failed} of {of} rehearsed walls the faces could be{left_out}")
+                    format!(
+                        "on {failed} of {of} rehearsed walls the faces could be{left_out}\
+                         {standing_note}"
+                    )
                 },
                 order[k],
                 list(&moving)
@@ -178,7 +173,10 @@ fn left_out_note(n: usize) -> String {
     if n == 0 {
         return String::new();
     }
-    format!("; {n} drawn that do not stand with nothing removed where the plan works left out")
+    format!(
+        "; judged on those that stand with nothing removed where the plan works, every one \
+         passing: {n} drawn that do not stand left out"
+    )
 }
 
 /// Graph G's plan after the rehearsal's repair rounds.
@@ -196,8 +194,8 @@ struct Repaired {
     failed: usize,
     of: usize,
     left_out: usize,
-    /// No rehearsal failed, but fewer walls than needed stood with nothing removed.
-    too_few: bool,
+    /// What the walls that stand found, where they were rehearsed and did not pass the plan.
+    standing_note: String,
     as_seen_failed: bool,
 }
 
@@ -228,19 +226,18 @@ fn repair(
     // (m, a): pull m just before a (the repair found that pulling a moves m).
     let mut before: Vec<(u32, u32)> = Vec::new();
     let (mut failed, mut of, mut left_out, mut as_seen_failed) = (0, 0, 0, false);
-    let mut too_few = false;
+    let mut standing_note = String::new();
     // The first step that fails, with the boxes it moves; None when the rehearsals passed.
     let bad = if min.cfg.max_rehearsals > 0 {
         loop {
             let r = rehearse_all(min, s, &order);
             (failed, of, left_out, as_seen_failed) = (r.failed, r.of, r.left_out, r.as_seen_failed);
-            if r.pass(min.cfg.fallback_accept, min.min_standing(wall)) {
+            standing_note.clone_from(&r.standing_note);
+            if r.pass(min.cfg.fallback_accept, 1) {
                 break None;
             }
             let bad = r.first_bad;
             let Some((k, moving)) = &bad else {
-                // None failed, yet too few of the walls drawn stood to judge it.
-                too_few = true;
                 break None;
             };
             if repaired >= min.cfg.fallback_repairs {
@@ -314,7 +311,7 @@ fn repair(
         failed,
         of,
         left_out,
-        too_few,
+        standing_note,
         as_seen_failed,
     }
 }
@@ -384,6 +381,7 @@ mod tests {
             failed,
             of,
             left_out: 0,
+            standing_note: String::new(),
             first_bad: (failed > 0).then(|| (0, vec![1])),
             as_seen_failed: false,
         };

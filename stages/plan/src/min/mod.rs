@@ -44,15 +44,13 @@ pub struct MinConfig {
     /// its variants) fail; else it is repaired, or the order refused. The share estimates how
     /// likely the plan is to fail in the twin given what the camera saw (0: all must pass).
     pub fallback_accept: f64,
-    /// Walls the faces could be that do not stand with nothing removed where the plan works
-    /// (the camera saw the wall standing; the wall as seen included) are left out of the
-    /// fallback's rehearsals and others drawn in their place, this many variants drawn at most
-    /// (a wall not found counts as failed); None (the default): every wall drawn counts. Off by
-    /// default: on Table-1 reporting seed 3 it let three fallbacks through that collapse (see
-    /// the README, "Only walls that stand count").
+    /// A fallback whose rehearsals fail more than `fallback_accept` of the walls drawn also
+    /// passes when it passes on every wall drawn that stands with nothing removed where the plan
+    /// works (the camera saw the wall standing; the wall as seen included), up to
+    /// `1 + fallback_variants` of them, drawing this many variants at most (24 by default; see
+    /// the README, "Only walls that stand count"); None: only the count over every wall drawn.
     pub fallback_standing_draws: Option<usize>,
-    /// With `fallback_standing_draws`, at least this many of the walls the faces could be must
-    /// stand for the fallback's rehearsals to judge it (else the order is refused).
+    /// With `fallback_standing_draws`, at least this many walls must stand (and pass).
     pub fallback_min_standing: usize,
     /// Rounds of repair of the fallback: when its rehearsal fails because pulling a box moves
     /// boxes that are not set aside, those and what rests on them are set aside first and the
@@ -78,7 +76,7 @@ impl Default for MinConfig {
             rehearsal_strictness: 0.5,
             fallback_variants: 8,
             fallback_accept: 0.5,
-            fallback_standing_draws: None,
+            fallback_standing_draws: Some(24),
             fallback_min_standing: 3,
             fallback_repairs: 3,
             fallback_strictness: 0.5,
@@ -265,16 +263,6 @@ fn enumerate_smaller(
 }
 
 impl Min {
-    /// The fewest walls the faces could be that must stand for the fallback's rehearsals to
-    /// judge it: 1 (the wall as seen) unless walls that do not stand are left out.
-    fn min_standing(&self, wall: &Wall) -> usize {
-        if self.cfg.fallback_standing_draws.is_some() && wall.noise_m > 0.0 {
-            self.cfg.fallback_min_standing
-        } else {
-            1
-        }
-    }
-
     /// The rehearsal's physics: the execution settings, the label's thresholds scaled by the
     /// strictness, `rehearsal_step_s` after each removal.
     fn rehearsal_physics(&self, strictness: f64) -> PhysicsConfig {

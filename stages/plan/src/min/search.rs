@@ -74,7 +74,7 @@ type Thresholds = (u64, u64);
 pub(super) struct Known {
     assessed: HashMap<Vec<u32>, Assessment>,
     rehearsed: HashMap<(Vec<u32>, Thresholds), Rehearsal>,
-    on_variants: HashMap<(Vec<u32>, Thresholds), Rehearsals>,
+    on_variants: HashMap<(Vec<u32>, Thresholds, bool), Rehearsals>,
 }
 
 /// Walls the faces could be rehearsed side by side (the rest of the count waits for them):
@@ -93,6 +93,9 @@ pub(super) struct Rehearsals {
     pub(super) left_out: usize,
     pub(super) first_bad: Outcome,
     pub(super) as_seen_failed: bool,
+    /// Where the count failed and the walls that stand were rehearsed too without passing:
+    /// what they found, for the explanation (else empty).
+    pub(super) standing_note: String,
 }
 
 impl Rehearsals {
@@ -271,13 +274,13 @@ impl Search<'_> {
         accept: f64,
         draws: Option<usize>,
     ) -> Rehearsals {
-        let key = (order.to_vec(), self.thresholds());
-        if let Some(r) = self.known.on_variants.get(&key) {
-            return r.clone();
-        }
         let wall = self.wall;
         // Seen exactly, the wall seen is the wall: it counts whatever the twin makes of it.
         let standing = draws.is_some() && wall.noise_m > 0.0;
+        let key = (order.to_vec(), self.thresholds(), standing);
+        if let Some(r) = self.known.on_variants.get(&key) {
+            return r.clone();
+        }
         let seen_counts = !standing || seen.stands;
         let mut r = Rehearsals {
             failed: usize::from(seen_counts && seen.bad.is_some()),
@@ -285,6 +288,7 @@ impl Search<'_> {
             left_out: usize::from(!seen_counts),
             first_bad: if seen_counts { seen.bad } else { None },
             as_seen_failed: false,
+            standing_note: String::new(),
         };
         if wall.noise_m <= 0.0 {
             return r;
