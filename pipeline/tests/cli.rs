@@ -647,6 +647,27 @@ fn plan_explains_each_step_and_names_a_bad_target() {
         "{err}"
     );
     assert!(!out.exists());
+    // Standing walls drawn from fewer walls than the count rehearses, or more standing walls
+    // required than are judged: refused, naming the flag, rather than changed quietly.
+    for (flag, value, says) in [
+        ("--fallback-draws", "3", "below --fallback-variants 8"),
+        ("--fallback-min-standing", "10", "from 1 to 9"),
+        ("--fallback-min-standing", "0", "from 1 to 9"),
+    ] {
+        let o = run(&[
+            "plan",
+            "--scenes",
+            p(&handmade()),
+            flag,
+            value,
+            "--out",
+            p(&out),
+        ]);
+        assert!(!o.status.success(), "{flag} {value}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(flag) && err.contains(says), "{err}");
+        assert!(!out.exists());
+    }
 }
 
 /// `bench agree` against a reference that answers as geometry does (each hand-built scene's

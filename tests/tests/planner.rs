@@ -37,9 +37,14 @@ fn wall(s: &Scene) -> Wall {
 }
 
 fn min() -> Min {
+    min_with(MinConfig::default())
+}
+
+/// min with the ensemble of the physics assessors and `cfg`.
+fn min_with(cfg: MinConfig) -> Min {
     Min {
         assessor: physics(),
-        cfg: MinConfig::default(),
+        cfg,
     }
 }
 
@@ -280,22 +285,14 @@ fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
         fallback_standing_draws: None,
         ..MinConfig::default()
     };
-    let plain = Min {
-        assessor: physics(),
-        cfg: MinConfig {
-            fallback_repairs: 0,
-            ..strict
-        },
-    }
+    let plain = min_with(MinConfig {
+        fallback_repairs: 0,
+        ..strict
+    })
     .plan(&w, &s.targets)
     .unwrap();
     assert!(plain.refused, "{}", plain.explanation);
-    let m = Min {
-        assessor: physics(),
-        cfg: strict,
-    }
-    .plan(&w, &s.targets)
-    .unwrap();
+    let m = min_with(strict).plan(&w, &s.targets).unwrap();
     assert!(m.fallback && !m.refused, "{}", m.explanation);
     let g = GraphG.plan(&w, &s.targets).unwrap();
     let (ours, theirs) = (set_asides(&m), set_asides(&g));
@@ -340,15 +337,12 @@ fn seen_skyline(file: &str, index: u64) -> (Scene, Wall) {
 #[test]
 fn a_fallback_that_holds_on_most_walls_the_faces_could_be_is_taken() {
     let (s, w) = seen_skyline("skyline-k101-000136.jsonl", 96);
-    let strict = Min {
-        assessor: physics(),
-        cfg: MinConfig {
-            fallback_variants: 2,
-            fallback_accept: 0.0,
-            fallback_standing_draws: None,
-            ..MinConfig::default()
-        },
-    }
+    let strict = min_with(MinConfig {
+        fallback_variants: 2,
+        fallback_accept: 0.0,
+        fallback_standing_draws: None,
+        ..MinConfig::default()
+    })
     .plan(&w, &s.targets)
     .unwrap();
     assert!(strict.refused, "{}", strict.explanation);
@@ -398,14 +392,7 @@ fn a_fallback_that_fails_on_every_wall_the_faces_could_be_is_refused() {
 #[test]
 fn the_fallback_is_also_judged_on_walls_the_faces_could_be_that_stand() {
     let (s, w) = seen_skyline("skyline-k101-000081.jsonl", 53);
-    let plan_with = |cfg: MinConfig| {
-        Min {
-            assessor: physics(),
-            cfg,
-        }
-        .plan(&w, &s.targets)
-        .unwrap()
-    };
+    let plan_with = |cfg: MinConfig| min_with(cfg).plan(&w, &s.targets).unwrap();
     let every_wall = plan_with(MinConfig {
         fallback_standing_draws: None,
         ..MinConfig::default()
@@ -453,13 +440,10 @@ fn seen_table1(file: &str, index: u64) -> (Scene, Wall) {
 #[test]
 fn a_plan_that_leans_on_neighbours_pushed_together_within_the_noise_is_not_taken_first() {
     let (s, w) = seen_table1("table1-s2-000048.jsonl", 48);
-    let together = Min {
-        assessor: physics(),
-        cfg: MinConfig {
-            sides_as_seen: false,
-            ..MinConfig::default()
-        },
-    }
+    let together = min_with(MinConfig {
+        sides_as_seen: false,
+        ..MinConfig::default()
+    })
     .plan(&w, &s.targets)
     .unwrap();
     assert!(!together.refused, "{}", together.explanation);
@@ -488,13 +472,10 @@ fn a_plan_that_leans_on_neighbours_pushed_together_within_the_noise_is_not_taken
 #[test]
 fn with_no_plan_that_holds_with_the_sides_as_seen_the_sides_are_taken_as_pushed_together() {
     let (s, w) = seen_table1("table1-s2-000061.jsonl", 61);
-    let together = Min {
-        assessor: physics(),
-        cfg: MinConfig {
-            sides_as_seen: false,
-            ..MinConfig::default()
-        },
-    }
+    let together = min_with(MinConfig {
+        sides_as_seen: false,
+        ..MinConfig::default()
+    })
     .plan(&w, &s.targets)
     .unwrap();
     let m = min().plan(&w, &s.targets).unwrap();

@@ -47,7 +47,7 @@ pub fn run(a: Args) -> Result<()> {
     );
     let scenes = load_scenes(&a.scenes)?;
     let assessor = Arc::from(a.opts.build(&a.assessor)?);
-    let Some(planner) = stackpick_plan::planner(&a.planner, assessor, a.min.config()) else {
+    let Some(planner) = stackpick_plan::planner(&a.planner, assessor, a.min.config()?) else {
         bail!(
             "unknown planner {:?}; choose one of {:?}",
             a.planner,

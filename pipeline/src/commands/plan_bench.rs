@@ -107,11 +107,11 @@ pub struct MinArgs {
     pub fallback_accept: f64,
     /// A fallback refused by the count over every wall drawn also passes when it passes on every
     /// wall the faces could be that stands with nothing removed where it works, drawing this many
-    /// at most; 0: off.
+    /// at most (at least --fallback-variants); 0: off.
     #[arg(long, default_value_t = MinConfig::default().fallback_standing_draws.unwrap_or(0))]
     pub fallback_draws: usize,
     /// With `--fallback-draws`, at least this many walls the faces could be must stand (and
-    /// pass).
+    /// pass): from 1 to 1 + --fallback-variants.
     #[arg(long, default_value_t = MinConfig::default().fallback_min_standing)]
     pub fallback_min_standing: usize,
     /// Take neighbours seen within the noise of each other as pushed together without first
@@ -139,8 +139,26 @@ fn positive(v: &str) -> Result<f64, String> {
 }
 
 impl MinArgs {
-    pub fn config(&self) -> MinConfig {
-        MinConfig {
+    /// The settings, or an error naming the flag whose value cannot be used with the others.
+    pub fn config(&self) -> anyhow::Result<MinConfig> {
+        if self.fallback_draws > 0 {
+            anyhow::ensure!(
+                self.fallback_draws >= self.fallback_variants,
+                "--fallback-draws {} is below --fallback-variants {}: the walls that stand are \
+                 drawn from at least as many as the count rehearses (0 turns it off)",
+                self.fallback_draws,
+                self.fallback_variants
+            );
+            anyhow::ensure!(
+                (1..=1 + self.fallback_variants).contains(&self.fallback_min_standing),
+                "--fallback-min-standing {} must be from 1 to {} (the wall as seen and \
+                 --fallback-variants {}): more standing walls than are judged can never be found",
+                self.fallback_min_standing,
+                1 + self.fallback_variants,
+                self.fallback_variants
+            );
+        }
+        Ok(MinConfig {
             max_assessments: self.max_assessments,
             max_subsets: self.max_subsets,
             max_rehearsals: self.max_rehearsals,
@@ -153,7 +171,7 @@ impl MinArgs {
             fallback_standing_draws: (self.fallback_draws > 0).then_some(self.fallback_draws),
             fallback_min_standing: self.fallback_min_standing,
             sides_as_seen: !self.no_sides_as_seen,
-        }
+        })
     }
 }
 
@@ -248,7 +266,7 @@ pub fn run(a: Args) -> Result<()> {
     let assessor: Arc<dyn stackpick_classify::StabilityAssessor> =
         Arc::from(a.opts.build(&a.assessor)?);
     crate::cnn::refuse_training_seed(&a.assessor, &a.opts, a.seed)?;
-    let planners = planners(assessor, a.min.config());
+    let planners = planners(assessor, a.min.config()?);
     let mut scenes = generate(a.seed, 0, a.structures, &a.cases.cases, !a.json);
     for s in &mut scenes {
         s.targets.truncate(a.max_targets);

@@ -1,7 +1,7 @@
 //! When the assessor accepts no plan: graph G's, if its rehearsal in the twin fails on at most
 //! `fallback_accept` of the walls the faces could be (the wall as seen and `fallback_variants`
 //! others, each edge moved again within the noise: samples of what the camera saw). With
-//! `fallback_standing_draws` (an option), a plan that fails that count also passes when it passes
+//! `fallback_standing_draws` (on by default), a plan that fails that count also passes when it passes
 //! on every one of the walls drawn that stand (at least `fallback_min_standing`, up to as many as
 //! the count has): the camera saw the wall standing, so a wall in which a box the plan removes or
 //! comes near falls with nothing removed is not one it could have seen, and is left out. When a

@@ -47,10 +47,12 @@ pub struct MinConfig {
     /// A fallback whose rehearsals fail more than `fallback_accept` of the walls drawn also
     /// passes when it passes on every wall drawn that stands with nothing removed where the plan
     /// works (the camera saw the wall standing; the wall as seen included), up to
-    /// `1 + fallback_variants` of them, drawing this many variants at most (24 by default; see
-    /// the README, "Only walls that stand count"); None: only the count over every wall drawn.
+    /// `1 + fallback_variants` of them, drawing this many variants at most (at least
+    /// `fallback_variants` are drawn; 24 by default; see the README, "Only walls that stand
+    /// count"); None: only the count over every wall drawn.
     pub fallback_standing_draws: Option<usize>,
-    /// With `fallback_standing_draws`, at least this many walls must stand (and pass).
+    /// With `fallback_standing_draws`, at least this many walls must stand (and pass); more
+    /// than `1 + fallback_variants` never passes.
     pub fallback_min_standing: usize,
     /// Rounds of repair of the fallback: when its rehearsal fails because pulling a box moves
     /// boxes that are not set aside, those and what rests on them are set aside first and the

@@ -294,6 +294,8 @@ impl Search<'_> {
             return r;
         }
         let total = 1 + variants;
+        // Fewer draws than the count's variants would judge standing walls on fewer walls than
+        // the count itself (`MinArgs::config` refuses such settings on the command line).
         let draws = draws.unwrap_or(variants).max(variants);
         let allowed = accept * total as f64;
         let mut v = 0;
