@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 from multiprocessing import Pool
 
 import mujoco
@@ -39,7 +38,21 @@ from mujoco_label import (  # noqa: E402
     poses,
     read_scenes,
     steps,
+    write_lines,
 )
+
+
+def remove(model, data, left, box):
+    """Box `box` stops colliding and leaves `left`; 2 s simulated: the motion of the rest
+    from before the step (largest displacement, largest rotation, boxes beyond the thresholds)."""
+    before = poses(model, data, [i for i in left if i != box])
+    g = model.geom(f"g{box}").id
+    model.geom_contype[g] = 0
+    model.geom_conaffinity[g] = 0
+    left.remove(box)
+    for _ in range(steps(SIMULATE_S)):
+        mujoco.mj_step(model, data)
+    return judge(motions(before, poses(model, data, left)))
 
 
 def execute(job):
@@ -55,14 +68,7 @@ def execute(job):
     collapsed_at = None
     for k, step in enumerate(plan["steps"]):
         box = step["box"]
-        before = poses(model, data, [i for i in left if i != box])
-        g = model.geom(f"g{box}").id
-        model.geom_contype[g] = 0
-        model.geom_conaffinity[g] = 0
-        left.remove(box)
-        for _ in range(steps(SIMULATE_S)):
-            mujoco.mj_step(model, data)
-        md, mr, moved = judge(motions(before, poses(model, data, left)))
+        md, mr, moved = remove(model, data, left, box)
         out_steps.append(
             {"kind": step["kind"], "box": box, "moved": moved, "max_displacement_m": md, "max_rotation_deg": mr}
         )
@@ -116,12 +122,7 @@ def main():
         jobs.append((scenes[sid], plan))
     with Pool(a.workers) as pool:
         results = list(pool.imap(execute, jobs, chunksize=1))
-    out_dir = os.path.dirname(os.path.abspath(a.out))
-    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        for r in results:
-            f.write(json.dumps(r) + "\n")
-    os.replace(tmp, a.out)
+    write_lines(a.out, results)
     collapsed = [r["id"] for r in results if r["collapsed_at"] is not None]
     set_asides = sum(1 for r in results for s in r["steps"] if s["kind"] == "set_aside")
     orders = len(jobs) + len(refused)

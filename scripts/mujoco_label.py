@@ -152,7 +152,9 @@ def steps(seconds):
     return int(round(seconds / DT))
 
 
-def label(scene):
+def settled(scene):
+    """The scene spawned and settled SETTLE_S: (model, data, ids, spawn poses, settled poses,
+    poses after SIMULATE_S more with nothing removed, from a copy of the settled state)."""
     model = mujoco.MjModel.from_xml_string(mjcf(scene))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -160,14 +162,19 @@ def label(scene):
     spawn = poses(model, data, ids)
     for _ in range(steps(SETTLE_S)):
         mujoco.mj_step(model, data)
-    settled = poses(model, data, ids)
-    sd, sr, moved_in_settle = judge(motions(spawn, settled))
-    # Nothing removed, from the settled state.
+    at_rest = poses(model, data, ids)
     still = mujoco.MjData(model)
     mujoco.mj_copyData(still, model, data)
     for _ in range(steps(SIMULATE_S)):
         mujoco.mj_step(model, still)
-    td, tr, _ = judge(motions(settled, poses(model, still, ids)))
+    return model, data, ids, spawn, at_rest, poses(model, still, ids)
+
+
+def label(scene):
+    model, data, ids, spawn, at_rest, still = settled(scene)
+    sd, sr, moved_in_settle = judge(motions(spawn, at_rest))
+    # Nothing removed, from the settled state.
+    td, tr, _ = judge(motions(at_rest, still))
     # Targets removed: their geoms no longer collide with anything.
     targets = scene.get("targets", [])
     for t in targets:
@@ -178,7 +185,7 @@ def label(scene):
         mujoco.mj_step(model, data)
     rest = [i for i in ids if i not in targets]
     now = poses(model, data, rest)
-    md, mr, moved = judge(motions({i: settled[i] for i in rest}, now))
+    md, mr, moved = judge(motions({i: at_rest[i] for i in rest}, now))
     base_stable = not moved_in_settle
     return {
         "id": scene["id"],
@@ -197,6 +204,16 @@ def label(scene):
     }
 
 
+def write_lines(path, rows):
+    """One JSON line per row, written whole or not at all (a temporary file renamed)."""
+    out_dir = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", required=True)
@@ -210,12 +227,7 @@ def main():
             labels.append(lab)
             print(f"\rmujoco: {k}/{len(scenes)}", end="", file=sys.stderr)
         print(file=sys.stderr)
-    out_dir = os.path.dirname(os.path.abspath(a.out))
-    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        for lab in labels:
-            f.write(json.dumps(lab) + "\n")
-    os.replace(tmp, a.out)
+    write_lines(a.out, labels)
     stable = sum(1 for lab in labels if lab["stable"])
     print(json.dumps({"count": len(labels), "stable": stable, "out": a.out}))
 

@@ -489,3 +489,26 @@ fn with_no_plan_that_holds_with_the_sides_as_seen_the_sides_are_taken_as_pushed_
     );
     assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
 }
+
+/// Table-1 development seed 5, structure 9, as `plan-bench --seed 5 --noise 0.01` sees it: the
+/// search's plan sets aside box 12 alone before picking target 4 — the assessors accept every
+/// wall on the way and its rehearsal on the wall as seen passes — and pulling 12 brings down box
+/// 18 in the true wall. Required to pass on the walls the faces could be too
+/// (`search_on_variants`), that plan fails there, and the plan found instead holds in the true
+/// wall.
+#[test]
+fn a_search_plan_can_be_required_to_pass_on_the_walls_the_faces_could_be() {
+    let (s, w) = seen_with_noise("table1-s5-000009.jsonl", 5, 9);
+    let plain = min().plan(&w, &s.targets).unwrap();
+    assert!(!plain.fallback && !plain.refused, "{}", plain.explanation);
+    assert!(collapses(&s, &plain).is_some(), "{:?}", plain.steps);
+    let careful = min_with(MinConfig {
+        search_on_variants: true,
+        ..MinConfig::default()
+    })
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(!careful.refused, "{}", careful.explanation);
+    assert_eq!(collapses(&s, &careful), None, "{:?}", careful.steps);
+    assert_ne!(set_asides(&careful), set_asides(&plain));
+}

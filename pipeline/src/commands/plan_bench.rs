@@ -118,6 +118,11 @@ pub struct MinArgs {
     /// looking for a plan that also holds with them as seen.
     #[arg(long)]
     pub no_sides_as_seen: bool,
+    /// A plan the search finds must also pass on the walls the faces could be, by the
+    /// fallback's rule (--fallback-variants, --fallback-accept, --fallback-draws,
+    /// --fallback-min-standing).
+    #[arg(long)]
+    pub search_on_variants: bool,
 }
 
 /// A number from 0 to 1 (a share).
@@ -171,6 +176,7 @@ impl MinArgs {
             fallback_standing_draws: (self.fallback_draws > 0).then_some(self.fallback_draws),
             fallback_min_standing: self.fallback_min_standing,
             sides_as_seen: !self.no_sides_as_seen,
+            search_on_variants: self.search_on_variants,
         })
     }
 }
@@ -522,7 +528,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants},
     })
 }
 

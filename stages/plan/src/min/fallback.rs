@@ -31,23 +31,7 @@ fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
         bad: s.rehearse(order).flatten(),
         stands: s.seen_stands(order),
     };
-    let mut r = s.with_variants(order, seen.clone(), min.cfg.fallback_variants, accept, None);
-    if !r.pass(accept, 1)
-        && let Some(draws) = min.cfg.fallback_standing_draws
-        && s.wall.noise_m > 0.0
-    {
-        // Judged on the walls that stand instead, every one of them must pass.
-        let standing = s.with_variants(order, seen, min.cfg.fallback_variants, 0.0, Some(draws));
-        if standing.pass(0.0, min.cfg.fallback_min_standing) {
-            r = standing;
-        } else {
-            r.standing_note = format!(
-                "; on those that stand with nothing removed where the plan works (every one must \
-                 pass, at least {}) it failed on {} of {}, {} drawn that do not stand left out",
-                min.cfg.fallback_min_standing, standing.failed, standing.of, standing.left_out
-            );
-        }
-    }
+    let mut r = s.judged_on_variants(order, seen, min.variant_rule());
     if r.pass(accept, 1)
         && let Some(bad) = s.as_seen(order)
     {
@@ -233,6 +217,16 @@ fn repair(
             let r = rehearse_all(min, s, &order);
             (failed, of, left_out, as_seen_failed) = (r.failed, r.of, r.left_out, r.as_seen_failed);
             standing_note.clone_from(&r.standing_note);
+            tracing::debug!(
+                ?order,
+                round = repaired,
+                failed,
+                of,
+                left_out,
+                first_bad = ?r.first_bad,
+                standing = %r.standing_note,
+                "fallback rehearsed"
+            );
             if r.pass(min.cfg.fallback_accept, 1) {
                 break None;
             }

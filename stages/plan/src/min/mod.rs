@@ -16,7 +16,7 @@ use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::{PhysicsConfig, Support, SupportGraph};
 
 use crate::{PlanError, Planner, Wall, boxes_above, check_targets, rebuilt, top_down, verdict};
-use search::{Check, Known, Search};
+use search::{Check, Known, Search, VariantRule};
 use subsets::for_each_subset;
 
 /// Settings of [`Min`].
@@ -67,6 +67,12 @@ pub struct MinConfig {
     /// with side neighbours as seen (not pushed together where their faces are within the
     /// noise of each other); when that search refuses the order, it is searched again without.
     pub sides_as_seen: bool,
+    /// Seen with noise, a plan the search finds (the assessor accepts every wall on the way and
+    /// its rehearsal on the wall as seen passes) must also pass on the walls the faces could
+    /// be, by the fallback's rule (`fallback_variants`, `fallback_accept`,
+    /// `fallback_standing_draws`, `fallback_min_standing`); one that does not is invalid, and
+    /// the search goes on (greedy repair sets aside what its failing rehearsal moved).
+    pub search_on_variants: bool,
 }
 
 impl Default for MinConfig {
@@ -84,6 +90,7 @@ impl Default for MinConfig {
             fallback_strictness: 0.5,
             rehearsal_step_s: 1.0,
             sides_as_seen: true,
+            search_on_variants: false,
         }
     }
 }
@@ -265,6 +272,16 @@ fn enumerate_smaller(
 }
 
 impl Min {
+    /// How a plan is judged on the walls the faces could be (the fallback's settings).
+    fn variant_rule(&self) -> VariantRule {
+        VariantRule {
+            variants: self.cfg.fallback_variants,
+            accept: self.cfg.fallback_accept,
+            draws: self.cfg.fallback_standing_draws,
+            min_standing: self.cfg.fallback_min_standing,
+        }
+    }
+
     /// The rehearsal's physics: the execution settings, the label's thresholds scaled by the
     /// strictness, `rehearsal_step_s` after each removal.
     fn rehearsal_physics(&self, strictness: f64) -> PhysicsConfig {
@@ -423,6 +440,7 @@ impl Min {
             sides_as_seen,
             on_sides_as_seen: HashMap::new(),
             known,
+            on_variants: self.cfg.search_on_variants.then(|| self.variant_rule()),
         };
         let mut how = Vec::new();
         let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;

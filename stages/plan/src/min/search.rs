@@ -49,6 +49,20 @@ pub(super) struct Search<'a> {
     /// (answers and rehearsals of the wall pushed together), so a second search costs less; it
     /// counts against the budgets as if made anew, so it decides the same.
     pub(super) known: Known,
+    /// With it, a plan whose rehearsal passes on the wall as seen must also pass on the walls
+    /// the faces could be, by this rule (the fallback's; see `MinConfig::search_on_variants`).
+    pub(super) on_variants: Option<VariantRule>,
+}
+
+/// How a plan is judged on the walls the faces could be: the count (at most `accept` of the
+/// wall as seen and `variants` others fail), else, with `draws`, every one that stands with
+/// nothing removed where the plan works passing (at least `min_standing` of them).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct VariantRule {
+    pub(super) variants: usize,
+    pub(super) accept: f64,
+    pub(super) draws: Option<usize>,
+    pub(super) min_standing: usize,
 }
 
 /// A rehearsal's outcome: the first failing step and the boxes it moves (None: it passed).
@@ -190,7 +204,7 @@ impl Search<'_> {
         match self.rehearse(&order) {
             None => Ok(Check::OutOfBudget),
             Some(None) => match self.as_seen(&order) {
-                None => Ok(Check::Valid),
+                None => Ok(self.check_on_variants(&order)),
                 Some((k, moving)) => Ok(Check::Invalid {
                     step: k,
                     why: format!(
@@ -212,6 +226,65 @@ impl Search<'_> {
                 moving,
             }),
         }
+    }
+
+    /// With [`Search::on_variants`], `order` (whose rehearsals on the wall as seen passed)
+    /// judged on the walls the faces could be; valid without it.
+    fn check_on_variants(&mut self, order: &[u32]) -> Check {
+        let Some(rule) = self.on_variants else {
+            return Check::Valid;
+        };
+        if self.wall.noise_m <= 0.0 {
+            return Check::Valid;
+        }
+        let seen = Rehearsal {
+            bad: None,
+            stands: self.seen_stands(order),
+        };
+        let r = self.judged_on_variants(order, seen, rule);
+        if r.pass(rule.accept, 1) {
+            return Check::Valid;
+        }
+        let (step, moving) = r.first_bad.unwrap_or((0, Vec::new()));
+        Check::Invalid {
+            step,
+            why: format!(
+                "rehearsed in the twin on the walls the faces could be: failed on {} of {}{}",
+                r.failed, r.of, r.standing_note
+            ),
+            moving,
+        }
+    }
+
+    /// `order`, whose rehearsal on the wall as seen gave `seen`, judged by `rule` on the walls
+    /// the faces could be (see [`VariantRule`]): the count's rehearsals, or the standing walls'
+    /// where they pass and the count does not (what they found kept in `standing_note` when
+    /// they do not pass either).
+    pub(super) fn judged_on_variants(
+        &mut self,
+        order: &[u32],
+        seen: Rehearsal,
+        rule: VariantRule,
+    ) -> Rehearsals {
+        let mut r = self.with_variants(order, seen.clone(), rule.variants, rule.accept, None);
+        if !r.pass(rule.accept, 1)
+            && let Some(draws) = rule.draws
+            && self.wall.noise_m > 0.0
+        {
+            // Judged on the walls that stand instead, every one of them must pass.
+            let standing = self.with_variants(order, seen, rule.variants, 0.0, Some(draws));
+            if standing.pass(0.0, rule.min_standing) {
+                r = standing;
+            } else {
+                r.standing_note = format!(
+                    "; on those that stand with nothing removed where the plan works (every one \
+                     must pass, at least {}) it failed on {} of {}, {} drawn that do not stand \
+                     left out",
+                    rule.min_standing, standing.failed, standing.of, standing.left_out
+                );
+            }
+        }
+        r
     }
 
     /// The plan executed in the twin of the perceived wall: the first step that moves (or
@@ -323,7 +396,14 @@ impl Search<'_> {
                     )
                 })
                 .collect();
-            for one in results {
+            for (k, one) in (v..end).zip(results) {
+                tracing::debug!(
+                    ?order,
+                    variant = k,
+                    stands = one.stands,
+                    bad = ?one.bad,
+                    "rehearsed on a wall the faces could be"
+                );
                 if r.of >= total {
                     break;
                 }
@@ -423,6 +503,13 @@ pub(super) fn rehearse_standing(
     fallen.sort_unstable();
     fallen.dedup();
     let stands = fallen.is_empty();
+    if !stands {
+        tracing::trace!(
+            ?order,
+            ?fallen,
+            "moves with nothing removed where the plan works"
+        );
+    }
     if !stands && !execute_fallen {
         return Rehearsal {
             bad: Some((0, fallen)),

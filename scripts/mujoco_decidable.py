@@ -1,0 +1,210 @@
+#!/usr/bin/env python3
+"""Can an order be decided from faces seen within the noise? Asked of MuJoCo, per order.
+
+A development tool beside the cross-labeller and `mujoco_execute.py` (whose scene model,
+settings and thresholds it shares). Needs `pip install mujoco==4.0.1`.
+
+For every order picked from --plans (by default the refused ones, and those listed by
+`--collapsed R.jsonl`, the output of `mujoco_execute.py`), the true wall is varied
+--variants times: the left and right edges of every box near graph G's plan (its boxes, those
+touching them and those touching these: `--vary near`, the default; `--vary all`: every box)
+move inwards by up to --noise (drawn uniformly, seeded by --seed and the scene id; the heights
+and every box's bottom stay, so nothing floats and nothing overlaps; boxes far from the plan
+keep their true faces, so their own fine balances do not hide what the plan does). Each
+variant is within the noise of the true wall on every edge, so the faces of the true wall,
+seen exactly, are a possible sight of either. A
+variant MuJoCo holds still with nothing removed (settle 0.5 s and 2 s more, every box
+within 5 mm and 1 deg: the cross-labeller's rule) could be the wall the camera saw. On each
+such variant, graph G's plan (--graph-g: every box resting on the target, directly or
+through others, set aside top-down, then the target: the most a planner sets aside) is
+executed as `mujoco_execute.py` does (2 s after each removal; a box still on the shelf
+beyond 1 cm / 2 deg is a collapse).
+
+An order is **undecidable at this noise** when graph G's plan holds on the true wall and
+collapses on a standing variant: the same sight fits a wall where it holds and a wall where
+it does not, so a planner that sees within the noise either refuses it or risks a collapse.
+This is a lower bound of sorts: other variants (heights, shifts, widening into gaps) are not
+drawn, so an order called decidable here may not be.
+
+Output: one JSON line per order on --out; a summary JSON on stdout:
+`{"orders","undecidable","holds_on_every_variant","no_standing_variant",
+"graph_g_fails_on_truth","variants","noise_m","vary","undecidable_ids"}` (the four counts add up to
+the orders).
+
+usage: mujoco_decidable.py --scenes S.jsonl --plans P.jsonl --graph-g G.jsonl
+                           [--collapsed R.jsonl] [--all] [--noise 0.01] [--variants 16]
+                           [--seed 1] [--vary near|all] --out D.jsonl [--workers 2]
+"""
+
+import argparse
+import copy
+import json
+import os
+import random
+import sys
+import zlib
+from multiprocessing import Pool
+
+import mujoco
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from mujoco_execute import read_plans, remove  # noqa: E402
+from mujoco_label import (  # noqa: E402
+    STILL_DEG,
+    STILL_M,
+    die,
+    motions,
+    read_scenes,
+    settled,
+    write_lines,
+)
+
+
+TOUCH_M = 0.005
+
+
+def touching(a, b):
+    """Faces within TOUCH_M along one axis, overlapping along the other."""
+    gx = max(a["x"], b["x"]) - min(a["x"] + a["w"], b["x"] + b["w"])
+    gy = max(a["y"], b["y"]) - min(a["y"] + a["h"], b["y"] + b["h"])
+    return (gx <= TOUCH_M and gy < 0) or (gy <= TOUCH_M and gx < 0)
+
+
+def near_plan(scene, plan):
+    """The plan's boxes and every box touching one of them, and every box touching those."""
+    by_id = {b["id"]: b for b in scene["boxes"]}
+    near = {st["box"] for st in plan["steps"]}
+    for _ in range(2):
+        near |= {b["id"] for b in scene["boxes"] if any(touching(b, by_id[n]) for n in near)}
+    return near
+
+
+def variant(scene, noise, rng, only=None):
+    v = copy.deepcopy(scene)
+    for b in v["boxes"]:
+        if only is not None and b["id"] not in only:
+            continue
+        left = rng.uniform(0.0, noise)
+        right = rng.uniform(0.0, noise)
+        # Keep at least 1 cm of every box.
+        take = min(left + right, max(b["w"] - 0.01, 0.0))
+        if left + right > 0:
+            left, right = left * take / (left + right), right * take / (left + right)
+        b["x"] += left
+        b["w"] -= left + right
+        b.pop("mass", None)
+    return v
+
+
+def run(scene, plan):
+    """(stands, collapsed_at): MuJoCo's still rule with nothing removed, then the plan."""
+    model, data, ids, spawn, at_rest, still = settled(scene)
+    ms = list(motions(spawn, at_rest).values()) + list(motions(at_rest, still).values())
+    if any(d >= STILL_M or r >= STILL_DEG for d, r in ms):
+        return False, None
+    left = list(ids)
+    for k, step in enumerate(plan["steps"]):
+        if remove(model, data, left, step["box"])[2]:
+            return True, k
+    return True, None
+
+
+def examine(job):
+    scene, plan, noise, count, seed, vary = job
+    truth_stands, truth_at = run(scene, plan)
+    rng = random.Random(seed * 1_000_003 + zlib.crc32(scene["id"].encode()))
+    only = near_plan(scene, plan) if vary == "near" else None
+    standing, collapsed = 0, 0
+    for _ in range(count):
+        stands, at = run(variant(scene, noise, rng, only), plan)
+        if stands:
+            standing += 1
+            collapsed += at is not None
+    holds = truth_stands and truth_at is None
+    return {
+        "id": scene["id"],
+        "graph_g_holds_on_truth": holds,
+        "variants": count,
+        "standing": standing,
+        "collapsed_on": collapsed,
+        "undecidable": holds and collapsed > 0,
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", required=True)
+    ap.add_argument("--plans", required=True, help="the planner's plans (its refusals are examined)")
+    ap.add_argument("--graph-g", required=True, help="graph G's plans of the true walls")
+    ap.add_argument("--collapsed", help="mujoco_execute.py output: its collapses are examined too")
+    ap.add_argument("--all", action="store_true", help="examine every order of --plans")
+    ap.add_argument("--noise", type=float, default=0.01)
+    ap.add_argument("--variants", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--vary",
+        choices=("near", "all"),
+        default="near",
+        help="vary only the plan's boxes and those touching them, two rings deep (near), or every box",
+    )
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    a = ap.parse_args()
+    if not (0.0 < a.noise <= 0.1):
+        die(f"--noise must be within (0, 0.1] m, got {a.noise}")
+    if a.variants < 1:
+        die(f"--variants must be at least 1, got {a.variants}")
+    scenes = {s["id"]: s for s in read_scenes(a.scenes)}
+    graph_g = dict(read_plans(a.graph_g))
+    picked = []
+    for sid, plan in read_plans(a.plans):
+        if a.all or plan.get("refused") or not plan["steps"]:
+            picked.append(sid)
+    if a.collapsed:
+        with open(a.collapsed) as f:
+            for n, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    r = json.loads(line)
+                    if r["collapsed_at"] is not None and r["id"] not in picked:
+                        picked.append(r["id"])
+                except (json.JSONDecodeError, KeyError) as e:
+                    die(f"{a.collapsed}:{n}: not a mujoco_execute.py line ({e!r})")
+    jobs = []
+    for sid in picked:
+        if sid not in scenes:
+            die(f"{a.plans}: order {sid}, which is not in {a.scenes}")
+        if sid not in graph_g:
+            die(f"{a.graph_g}: no plan for scene {sid}")
+        jobs.append((scenes[sid], graph_g[sid], a.noise, a.variants, a.seed, a.vary))
+    with Pool(a.workers) as pool:
+        results = []
+        for k, r in enumerate(pool.imap(examine, jobs, chunksize=1), 1):
+            results.append(r)
+            print(f"\rdecidable: {k}/{len(jobs)}", end="", file=sys.stderr)
+        print(file=sys.stderr)
+    write_lines(a.out, results)
+    und = [r["id"] for r in results if r["undecidable"]]
+    print(
+        json.dumps(
+            {
+                "orders": len(results),
+                "undecidable": len(und),
+                "holds_on_every_variant": sum(
+                    1 for r in results if r["graph_g_holds_on_truth"] and r["standing"] > 0 and not r["undecidable"]
+                ),
+                "no_standing_variant": sum(1 for r in results if r["graph_g_holds_on_truth"] and r["standing"] == 0),
+                "graph_g_fails_on_truth": sum(1 for r in results if not r["graph_g_holds_on_truth"]),
+                "variants": a.variants,
+                "noise_m": a.noise,
+                "vary": a.vary,
+                "undecidable_ids": und,
+                "engine": f"mujoco {mujoco.__version__}",
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
