@@ -748,3 +748,64 @@ fn bench_agree_compares_with_a_reference_and_names_a_bad_line() {
         "{err}"
     );
 }
+
+/// `plan --seen-out` writes the walls the planner's twin rebuilt from the faces it was given:
+/// one scene per line of the input, the same ids, targets and boxes, every box one assumed depth
+/// and within the noise (edges) and the rebuild's snapping of the truth, and a scene file the
+/// labeller reads. Seen exactly, the faces are the truth's.
+#[test]
+fn plan_writes_the_walls_its_twin_believed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let truth = stackpick_twin::read_scenes(&handmade()).unwrap();
+    for noise in ["0", "0.01"] {
+        let seen = tmp.path().join(format!("seen-{noise}.jsonl"));
+        ok(&[
+            "plan",
+            "--scenes",
+            p(&handmade()),
+            "--planner",
+            "graph-g",
+            "--noise",
+            noise,
+            "--seen-out",
+            p(&seen),
+            "--out",
+            p(&tmp.path().join("plans.jsonl")),
+        ]);
+        let believed = stackpick_twin::read_scenes(&seen).unwrap();
+        assert_eq!(believed.len(), truth.len());
+        let n: f64 = noise.parse().unwrap();
+        for (b, t) in believed.iter().zip(&truth) {
+            assert_eq!((&b.id, &b.targets, b.case), (&t.id, &t.targets, t.case));
+            assert_eq!(b.boxes.len(), t.boxes.len(), "{}", t.id);
+            for (bb, tb) in b.boxes.iter().zip(&t.boxes) {
+                assert_eq!(bb.id, tb.id);
+                let depth = stackpick_twin::perceive::ASSUMED_DEPTH_M.min(t.shelf.depth);
+                assert!((bb.d - depth).abs() < 1e-9, "{}: box {}", t.id, tb.id);
+                // Side edges within the noise, pushed together within twice it; bottoms snapped
+                // onto what the box rests on (within the noise of two edges).
+                for (got, want) in [(bb.x, tb.x), (bb.x + bb.w, tb.x + tb.w)] {
+                    assert!(
+                        (got - want).abs() <= 2.0 * n + 1e-9,
+                        "{}: box {}",
+                        t.id,
+                        tb.id
+                    );
+                }
+                assert!(
+                    (bb.y - tb.y).abs() <= 3.0 * n + 1e-9,
+                    "{}: box {}",
+                    t.id,
+                    tb.id
+                );
+            }
+        }
+        ok(&[
+            "label",
+            "--scenes",
+            p(&seen),
+            "--out",
+            p(&tmp.path().join("l.jsonl")),
+        ]);
+    }
+}

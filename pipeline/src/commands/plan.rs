@@ -37,6 +37,12 @@ pub struct Args {
     /// Output file (JSON Lines); stdout if absent.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write, as a scene file, every wall as the planner's twin rebuilt it from the faces
+    /// it was given (the same id and targets; one assumed depth, supports snapped, neighbours
+    /// seen within the noise pushed together): what it believed, for execution elsewhere
+    /// (e.g. `scripts/mujoco_execute.py`).
+    #[arg(long)]
+    pub seen_out: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -56,7 +62,18 @@ pub fn run(a: Args) -> Result<()> {
     };
     let cfg = PhysicsConfig::execution();
     let mut lines = Vec::with_capacity(scenes.len());
+    let mut seen = Vec::new();
     for (i, s) in scenes.iter().enumerate() {
+        if a.seen_out.is_some() {
+            let wall = wall_for(s, 0, i as u64, a.noise);
+            let believed = stackpick_schemas::Scene {
+                id: s.id.clone(),
+                targets: s.targets.clone(),
+                case: s.case,
+                ..stackpick_plan::rebuilt(&wall)
+            };
+            seen.push(serde_json::to_string(&believed)?);
+        }
         if s.targets.is_empty() {
             lines.push(json!({"id": s.id, "plan": null, "skipped": "the scene names no targets"}));
             continue;
@@ -81,6 +98,9 @@ pub fn run(a: Args) -> Result<()> {
             });
         }
         lines.push(line);
+    }
+    if let Some(path) = &a.seen_out {
+        write_lines_atomic(path, seen)?;
     }
     match &a.out {
         Some(path) => write_lines_atomic(path, lines.iter().map(|l| l.to_string()))?,
