@@ -27,12 +27,14 @@ This is a lower bound of sorts: other variants (heights, shifts, widening into g
 drawn, so an order called decidable here may not be.
 
 Output: one JSON line per order on --out; a summary JSON on stdout:
-`{"orders","undecidable","holds_on_every_variant","no_standing_variant",
-"graph_g_fails_on_truth","variants","noise_m","vary","undecidable_ids"}` (the four counts add up to
-the orders).
+`{"orders","undecidable","holds_on_every_variant","no_standing_variant","fails_on_truth",
+"own_plans","variants","noise_m","vary","undecidable_ids"}` (the four counts before `own_plans`
+add up to the orders). With `--own`, the planner's own plan is executed where it made one
+(graph G's where it refused), and "undecidable" means of that plan: taken on a sight that also
+fits a wall where it collapses.
 
 usage: mujoco_decidable.py --scenes S.jsonl --plans P.jsonl --graph-g G.jsonl
-                           [--collapsed R.jsonl] [--all] [--noise 0.01] [--variants 16]
+                           [--collapsed R.jsonl] [--all] [--own] [--noise 0.01] [--variants 16]
                            [--seed 1] [--vary near|all] --out D.jsonl [--workers 2]
 """
 
@@ -110,7 +112,7 @@ def run(scene, plan):
 
 
 def examine(job):
-    scene, plan, noise, count, seed, vary = job
+    scene, plan, source, noise, count, seed, vary = job
     truth_stands, truth_at = run(scene, plan)
     rng = random.Random(seed * 1_000_003 + zlib.crc32(scene["id"].encode()))
     only = near_plan(scene, plan) if vary == "near" else None
@@ -123,7 +125,8 @@ def examine(job):
     holds = truth_stands and truth_at is None
     return {
         "id": scene["id"],
-        "graph_g_holds_on_truth": holds,
+        "plan": source,
+        "holds_on_truth": holds,
         "variants": count,
         "standing": standing,
         "collapsed_on": collapsed,
@@ -138,6 +141,11 @@ def main():
     ap.add_argument("--graph-g", required=True, help="graph G's plans of the true walls")
     ap.add_argument("--collapsed", help="mujoco_execute.py output: its collapses are examined too")
     ap.add_argument("--all", action="store_true", help="examine every order of --plans")
+    ap.add_argument(
+        "--own",
+        action="store_true",
+        help="execute the planner's own plan where it made one (graph G's where it refused)",
+    )
     ap.add_argument("--noise", type=float, default=0.01)
     ap.add_argument("--variants", type=int, default=16)
     ap.add_argument("--seed", type=int, default=1)
@@ -157,9 +165,12 @@ def main():
     scenes = {s["id"]: s for s in read_scenes(a.scenes)}
     graph_g = dict(read_plans(a.graph_g))
     picked = []
+    own = {}
     for sid, plan in read_plans(a.plans):
         if a.all or plan.get("refused") or not plan["steps"]:
             picked.append(sid)
+        if a.own and not plan.get("refused") and plan["steps"]:
+            own[sid] = plan
     if a.collapsed:
         with open(a.collapsed) as f:
             for n, line in enumerate(f, 1):
@@ -177,7 +188,8 @@ def main():
             die(f"{a.plans}: order {sid}, which is not in {a.scenes}")
         if sid not in graph_g:
             die(f"{a.graph_g}: no plan for scene {sid}")
-        jobs.append((scenes[sid], graph_g[sid], a.noise, a.variants, a.seed, a.vary))
+        plan, source = (own[sid], "own") if sid in own else (graph_g[sid], "graph-g")
+        jobs.append((scenes[sid], plan, source, a.noise, a.variants, a.seed, a.vary))
     with Pool(a.workers) as pool:
         results = []
         for k, r in enumerate(pool.imap(examine, jobs, chunksize=1), 1):
@@ -192,10 +204,11 @@ def main():
                 "orders": len(results),
                 "undecidable": len(und),
                 "holds_on_every_variant": sum(
-                    1 for r in results if r["graph_g_holds_on_truth"] and r["standing"] > 0 and not r["undecidable"]
+                    1 for r in results if r["holds_on_truth"] and r["standing"] > 0 and not r["undecidable"]
                 ),
-                "no_standing_variant": sum(1 for r in results if r["graph_g_holds_on_truth"] and r["standing"] == 0),
-                "graph_g_fails_on_truth": sum(1 for r in results if not r["graph_g_holds_on_truth"]),
+                "no_standing_variant": sum(1 for r in results if r["holds_on_truth"] and r["standing"] == 0),
+                "fails_on_truth": sum(1 for r in results if not r["holds_on_truth"]),
+                "own_plans": sum(1 for r in results if r["plan"] == "own"),
                 "variants": a.variants,
                 "noise_m": a.noise,
                 "vary": a.vary,
