@@ -508,7 +508,19 @@ fn a_search_plan_can_be_required_to_pass_on_the_walls_the_faces_could_be() {
     })
     .plan(&w, &s.targets)
     .unwrap();
-    assert!(!careful.refused, "{}", careful.explanation);
+    assert!(
+        !careful.refused
+            && careful
+                .explanation
+                .contains("passing on the walls the faces could be too"),
+        "{}",
+        careful.explanation
+    );
+    assert!(
+        !plain
+            .explanation
+            .contains("passing on the walls the faces could be")
+    );
     assert_eq!(collapses(&s, &careful), None, "{:?}", careful.steps);
     assert_ne!(set_asides(&careful), set_asides(&plain));
 }

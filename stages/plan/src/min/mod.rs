@@ -481,9 +481,14 @@ impl Min {
             let p = fallback::graph_g_or_refuse(self, &mut s, wall, &targets, &g, &how);
             return Ok((p, s.known));
         };
+        let on_variants = if s.on_variants.is_some() && wall.noise_m > 0.0 && s.max_rehearsals > 0 {
+            ", each passing on the walls the faces could be too (the fallback's rule)"
+        } else {
+            ""
+        };
         let explanation = format!(
             "min: {} set-aside(s) of the {} box(es) above the target(s); {}; {} assessments, \
-             {} rehearsal(s) in the twin",
+             {} rehearsal(s) in the twin{on_variants}",
             set.len(),
             pool.len(),
             how.join(", "),
