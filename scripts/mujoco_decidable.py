@@ -28,8 +28,9 @@ drawn, so an order called decidable here may not be.
 
 Output: one JSON line per order on --out; a summary JSON on stdout:
 `{"orders","undecidable","holds_on_every_variant","no_standing_variant","fails_on_truth",
-"own_plans","variants","noise_m","vary","undecidable_ids"}` (the four counts before `own_plans`
-add up to the orders). With `--own`, the planner's own plan is executed where it made one
+"truth_not_held","own_plans","variants","noise_m","vary","undecidable_ids"}` (the five counts
+before `own_plans` add up to the orders; `truth_not_held`: the true wall itself does not stand
+still in MuJoCo, so nothing is judged). With `--own`, the planner's own plan is executed where it made one
 (graph G's where it refused), and "undecidable" means of that plan: taken on a sight that also
 fits a wall where it collapses.
 
@@ -126,6 +127,7 @@ def examine(job):
     return {
         "id": scene["id"],
         "plan": source,
+        "truth_stands": truth_stands,
         "holds_on_truth": holds,
         "variants": count,
         "standing": standing,
@@ -207,7 +209,8 @@ def main():
                     1 for r in results if r["holds_on_truth"] and r["standing"] > 0 and not r["undecidable"]
                 ),
                 "no_standing_variant": sum(1 for r in results if r["holds_on_truth"] and r["standing"] == 0),
-                "fails_on_truth": sum(1 for r in results if not r["holds_on_truth"]),
+                "fails_on_truth": sum(1 for r in results if r["truth_stands"] and not r["holds_on_truth"]),
+                "truth_not_held": sum(1 for r in results if not r["truth_stands"]),
                 "own_plans": sum(1 for r in results if r["plan"] == "own"),
                 "variants": a.variants,
                 "noise_m": a.noise,
