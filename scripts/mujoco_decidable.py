@@ -46,7 +46,6 @@ import os
 import random
 import sys
 import zlib
-from multiprocessing import Pool
 
 import mujoco
 
@@ -56,6 +55,7 @@ from mujoco_label import (  # noqa: E402
     STILL_DEG,
     STILL_M,
     die,
+    map_in_pool,
     motions,
     read_scenes,
     settled,
@@ -192,12 +192,7 @@ def main():
             die(f"{a.graph_g}: no plan for scene {sid}")
         plan, source = (own[sid], "own") if sid in own else (graph_g[sid], "graph-g")
         jobs.append((scenes[sid], plan, source, a.noise, a.variants, a.seed, a.vary))
-    with Pool(a.workers) as pool:
-        results = []
-        for k, r in enumerate(pool.imap(examine, jobs, chunksize=1), 1):
-            results.append(r)
-            print(f"\rdecidable: {k}/{len(jobs)}", end="", file=sys.stderr)
-        print(file=sys.stderr)
+    results = map_in_pool(examine, jobs, a.workers, "decidable")
     write_lines(a.out, results)
     und = [r["id"] for r in results if r["undecidable"]]
     print(

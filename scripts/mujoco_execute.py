@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import sys
-from multiprocessing import Pool
 
 import mujoco
 
@@ -33,6 +32,7 @@ from mujoco_label import (  # noqa: E402
     die,
     holds_still,
     judge,
+    map_in_pool,
     mjcf,
     motions,
     poses,
@@ -120,8 +120,7 @@ def main():
             refused.append(sid)
             continue
         jobs.append((scenes[sid], plan))
-    with Pool(a.workers) as pool:
-        results = list(pool.imap(execute, jobs, chunksize=1))
+    results = map_in_pool(execute, jobs, a.workers, "mujoco")
     write_lines(a.out, results)
     collapsed = [r["id"] for r in results if r["collapsed_at"] is not None]
     set_asides = sum(1 for r in results for s in r["steps"] if s["kind"] == "set_aside")

@@ -204,6 +204,17 @@ def label(scene):
     }
 
 
+def map_in_pool(fn, jobs, workers, what):
+    """fn over jobs in `workers` processes, in order, with a count on stderr."""
+    out = []
+    with Pool(workers) as pool:
+        for k, r in enumerate(pool.imap(fn, jobs, chunksize=1), 1):
+            out.append(r)
+            print(f"\r{what}: {k}/{len(jobs)}", end="", file=sys.stderr)
+        print(file=sys.stderr)
+    return out
+
+
 def write_lines(path, rows):
     """One JSON line per row, written whole or not at all (a temporary file renamed)."""
     out_dir = os.path.dirname(os.path.abspath(path))
@@ -221,12 +232,7 @@ def main():
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     a = ap.parse_args()
     scenes = read_scenes(a.scenes)
-    with Pool(a.workers) as pool:
-        labels = []
-        for k, lab in enumerate(pool.imap(label, scenes, chunksize=1), 1):
-            labels.append(lab)
-            print(f"\rmujoco: {k}/{len(scenes)}", end="", file=sys.stderr)
-        print(file=sys.stderr)
+    labels = map_in_pool(label, scenes, a.workers, "mujoco")
     write_lines(a.out, labels)
     stable = sum(1 for lab in labels if lab["stable"])
     print(json.dumps({"count": len(labels), "stable": stable, "out": a.out}))

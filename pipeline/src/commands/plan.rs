@@ -64,8 +64,8 @@ pub fn run(a: Args) -> Result<()> {
     let mut lines = Vec::with_capacity(scenes.len());
     let mut seen = Vec::new();
     for (i, s) in scenes.iter().enumerate() {
+        let wall = wall_for(s, 0, i as u64, a.noise);
         if a.seen_out.is_some() {
-            let wall = wall_for(s, 0, i as u64, a.noise);
             let believed = stackpick_schemas::Scene {
                 id: s.id.clone(),
                 targets: s.targets.clone(),
@@ -78,7 +78,6 @@ pub fn run(a: Args) -> Result<()> {
             lines.push(json!({"id": s.id, "plan": null, "skipped": "the scene names no targets"}));
             continue;
         }
-        let wall = wall_for(s, 0, i as u64, a.noise);
         let plan = planner.plan(&wall, &s.targets).with_context(|| {
             format!(
                 "{}: line {}, scene {:?}, field \"targets\"",
