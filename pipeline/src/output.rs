@@ -15,8 +15,24 @@ fn parent_of(path: &Path) -> PathBuf {
     }
 }
 
-/// Writes `lines` (each without its newline) to `path` atomically.
+/// Writes `lines` (each without its newline) to `path` atomically. A path that exists and is
+/// not a regular file (`/dev/null`, a named pipe, a terminal) is written to as it is: renaming
+/// a file over it would replace the device.
 pub fn write_lines_atomic(path: &Path, lines: impl IntoIterator<Item = String>) -> Result<()> {
+    if fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir()) {
+        let f = fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let mut w = BufWriter::new(f);
+        for l in lines {
+            w.write_all(l.as_bytes())?;
+            w.write_all(b"\n")?;
+        }
+        return w
+            .flush()
+            .with_context(|| format!("writing {}", path.display()));
+    }
     let dir = parent_of(path);
     fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let tmp = tempfile::NamedTempFile::new_in(&dir)
@@ -130,4 +146,36 @@ pub fn fnv1a(s: &str) -> u64 {
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Written to a named pipe (as to `/dev/null`), the lines go through it and the pipe stays a
+    /// pipe: no file is renamed over it.
+    #[cfg(unix)]
+    #[test]
+    fn a_path_that_is_not_a_file_is_written_to_not_replaced() {
+        use std::os::unix::fs::FileTypeExt;
+        let tmp = tempfile::tempdir().unwrap();
+        let fifo = tmp.path().join("pipe");
+        let made = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .expect("mkfifo runs");
+        assert!(made.success());
+        let reader = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || fs::read_to_string(fifo).unwrap())
+        };
+        write_lines_atomic(&fifo, ["a".to_owned(), "b".to_owned()]).unwrap();
+        assert_eq!(reader.join().unwrap(), "a\nb\n");
+        assert!(fs::metadata(&fifo).unwrap().file_type().is_fifo());
+        // A regular file is still replaced whole.
+        let file = tmp.path().join("f.jsonl");
+        fs::write(&file, "old\nlonger old\n").unwrap();
+        write_lines_atomic(&file, ["new".to_owned()]).unwrap();
+        assert_eq!(fs::read_to_string(&file).unwrap(), "new\n");
+    }
 }

@@ -809,3 +809,92 @@ fn plan_writes_the_walls_its_twin_believed() {
         ]);
     }
 }
+
+/// `plan --sight-out` writes the faces the planner was given (the truth's, each edge moved by at
+/// most the noise: what `--noise` means), and `--seen-variants N` the N walls its rehearsals
+/// are drawn on after each wall as seen (`<id>~v<k>`, every box of the scene, each wall
+/// different). Drawn within the sight, those walls keep far more edges within the noise of it
+/// than faces drawn again around it and rebuilt, which move joined edges by up to twice it.
+#[test]
+fn plan_writes_the_sight_and_the_walls_its_rehearsals_are_drawn_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let truth = stackpick_twin::read_scenes(&handmade()).unwrap();
+    let n = 0.01;
+    let mut off = Vec::new();
+    for draw in ["redraw", "sight"] {
+        let (seen, sight) = (
+            tmp.path().join("seen.jsonl"),
+            tmp.path().join("sight.jsonl"),
+        );
+        ok(&[
+            "plan",
+            "--scenes",
+            p(&handmade()),
+            "--planner",
+            "graph-g",
+            "--noise",
+            "0.01",
+            "--seen-out",
+            p(&seen),
+            "--seen-variants",
+            "3",
+            "--variant-draw",
+            draw,
+            "--sight-out",
+            p(&sight),
+            "--out",
+            p(&tmp.path().join("plans.jsonl")),
+        ]);
+        let walls = stackpick_twin::read_scenes(&seen).unwrap();
+        assert_eq!(walls.len(), 4 * truth.len());
+        let sights: Vec<serde_json::Value> = fs::read_to_string(&sight)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(sights.len(), truth.len());
+        let mut beyond = 0;
+        for (k, (t, s)) in truth.iter().zip(&sights).enumerate() {
+            assert_eq!(s["id"], t.id.as_str());
+            assert_eq!(s["noise_m"], n);
+            let faces: Vec<stackpick_schemas::FaceRect> =
+                serde_json::from_value(s["faces"].clone()).unwrap();
+            let edges = |x: f64, y: f64, w: f64, h: f64| [x, x + w, y, y + h];
+            for b in &t.boxes {
+                let f = faces.iter().find(|f| f.id == b.id).unwrap();
+                for (u, v) in edges(f.x, f.y, f.w, f.h)
+                    .iter()
+                    .zip(edges(b.x, b.y, b.w, b.h))
+                {
+                    assert!((u - v).abs() <= n + 1e-9, "{}: box {}", t.id, b.id);
+                }
+            }
+            let group = &walls[4 * k..4 * k + 4];
+            assert_eq!(group[0].id, t.id);
+            for (j, w) in group[1..].iter().enumerate() {
+                assert_eq!(w.id, format!("{}~v{j}", t.id));
+                assert_eq!(w.targets, t.targets);
+                let mut ids: Vec<u32> = w.boxes.iter().map(|b| b.id).collect();
+                let mut want: Vec<u32> = t.boxes.iter().map(|b| b.id).collect();
+                ids.sort_unstable();
+                want.sort_unstable();
+                assert_eq!(ids, want, "{}", w.id);
+                for b in &w.boxes {
+                    let f = faces.iter().find(|f| f.id == b.id).unwrap();
+                    for (u, v) in edges(f.x, f.y, f.w, f.h)
+                        .iter()
+                        .zip(edges(b.x, b.y, b.w, b.h))
+                    {
+                        beyond += usize::from((u - v).abs() > n + 1e-9);
+                    }
+                }
+            }
+            assert_ne!(group[1].boxes, group[2].boxes, "{}: drawn apart", t.id);
+        }
+        off.push(beyond);
+    }
+    assert!(
+        off[1] < off[0],
+        "edges beyond the noise of the sight: {off:?}"
+    );
+}

@@ -273,8 +273,9 @@ fn the_wall_seen_standing_makes_a_box_the_model_cannot_hold_matter_only_near_the
 /// every edge, as `stackpick plan --noise 0.01` sees it: no plan the assessors accept, and
 /// graph G's plan fails its rehearsal because pulling a box moves boxes the support graph of
 /// the wall seen does not put above the target. The fallback's repair sets those aside first;
-/// without the repair the order is refused. The repaired plan holds in the true wall (rapier,
-/// true geometry), which the planner never saw.
+/// without the repair (and without clearing wider, which takes the order as well) the order is
+/// refused. The repaired plan holds in the true wall (rapier, true geometry), which the planner
+/// never saw.
 #[test]
 fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
     let (s, w) = seen_skyline("skyline-k101-000126.jsonl", 87);
@@ -287,11 +288,31 @@ fn the_fallback_sets_aside_first_what_its_rehearsal_sees_moving() {
     };
     let plain = min_with(MinConfig {
         fallback_repairs: 0,
+        fallback_wider: false,
         ..strict
     })
     .plan(&w, &s.targets)
     .unwrap();
     assert!(plain.refused, "{}", plain.explanation);
+    // Without the repair, clearing wider (what stands beside the plan and what rests on it)
+    // takes the order too; it holds in the true wall.
+    let wide = min_with(MinConfig {
+        fallback_repairs: 0,
+        ..strict
+    })
+    .plan(&w, &s.targets)
+    .unwrap();
+    assert!(wide.fallback && !wide.refused, "{}", wide.explanation);
+    assert!(
+        wide.explanation.contains("cleared wider"),
+        "{}",
+        wide.explanation
+    );
+    assert_eq!(collapses(&s, &wide), None, "{:?}", wide.steps);
+    let strict = MinConfig {
+        fallback_wider: false,
+        ..strict
+    };
     let m = min_with(strict).plan(&w, &s.targets).unwrap();
     assert!(m.fallback && !m.refused, "{}", m.explanation);
     let g = GraphG.plan(&w, &s.targets).unwrap();

@@ -6,6 +6,8 @@
 //! tolerance below them — so the physics twin and the statics check can run on it.
 //! [`perturb_faces`] simulates segmentation error for evaluation.
 
+use std::collections::HashMap;
+
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use stackpick_schemas::{BoxSpec, FaceRect, SCENE_FORMAT_V1, Scene, Shelf};
@@ -76,6 +78,16 @@ pub enum Levelling {
 }
 
 impl RebuildConfig {
+    /// These settings for faces already joined as they would join them
+    /// ([`vary_within_sight`]'s): no levelling, no pushing together; set down and clipped.
+    pub fn as_drawn(&self) -> Self {
+        Self {
+            levelling: Levelling::None,
+            side_join_m: 0.0,
+            ..*self
+        }
+    }
+
     /// Settings for faces whose edges are off by up to `noise_m`.
     pub fn for_noise(noise_m: f64) -> Self {
         Self {
@@ -216,17 +228,69 @@ pub fn level_contacts(faces: &[FaceRect], tol: f64, min_overlap: f64) -> Vec<Fac
     if tol <= 0.0 || faces.is_empty() {
         return faces.to_vec();
     }
+    let classes = contact_classes(faces, tol, min_overlap);
+    let level = classes.means(faces.iter().flat_map(|f| [f.y, f.y + f.h]));
+    let mut out = faces.to_vec();
+    for (i, f) in out.iter_mut().enumerate() {
+        let (b, t) = (level[2 * i], level[2 * i + 1]);
+        if t - b > 0.01 {
+            f.y = b;
+            f.h = t - b;
+        }
+    }
+    out
+}
+
+/// Classes of joined edges (union-find over edge indices), as the levelling functions form
+/// them; a class holding `fixed` is at 0 (the floor).
+struct Classes {
+    root: Vec<usize>,
+    fixed: Option<usize>,
+}
+
+impl Classes {
+    /// Each edge's class's mean of `values` (one per edge, in edge order; the fixed class 0).
+    fn means(&self, values: impl IntoIterator<Item = f64>) -> Vec<f64> {
+        let n = self.root.len();
+        let (mut sum, mut count) = (vec![0.0; n], vec![0usize; n]);
+        for (e, v) in values.into_iter().enumerate() {
+            sum[self.root[e]] += v;
+            count[self.root[e]] += 1;
+        }
+        (0..n)
+            .map(|e| {
+                let r = self.root[e];
+                if Some(r) == self.fixed.map(|f| self.root[f]) {
+                    0.0
+                } else {
+                    sum[r] / count[r].max(1) as f64
+                }
+            })
+            .collect()
+    }
+
+    /// How many edges share `e`'s class (the fixed edge not counted).
+    fn size(&self, e: usize) -> usize {
+        let r = self.root[e];
+        (0..self.root.len())
+            .filter(|&k| self.root[k] == r && Some(k) != self.fixed)
+            .count()
+    }
+}
+
+fn find(p: &mut [usize], mut a: usize) -> usize {
+    while p[a] != a {
+        p[a] = p[p[a]];
+        a = p[a];
+    }
+    a
+}
+
+/// [`level_contacts`]' classes: edge 2i is the bottom of face i, 2i + 1 its top, 2n the floor.
+fn contact_classes(faces: &[FaceRect], tol: f64, min_overlap: f64) -> Classes {
     let n = faces.len();
-    // Edge 2i: bottom of face i; 2i + 1: its top; 2n: the floor.
     let floor = 2 * n;
     let mut parent: Vec<usize> = (0..=floor).collect();
-    fn find(p: &mut [usize], mut a: usize) -> usize {
-        while p[a] != a {
-            p[a] = p[p[a]];
-            a = p[a];
-        }
-        a
-    }
     let union = |p: &mut Vec<usize>, a: usize, b: usize| {
         let (ra, rb) = (find(p, a), find(p, b));
         if ra != rb {
@@ -260,33 +324,11 @@ pub fn level_contacts(faces: &[FaceRect], tol: f64, min_overlap: f64) -> Vec<Fac
             union(&mut parent, 2 * i, floor);
         }
     }
-    let mut sum = vec![0.0; floor + 1];
-    let mut count = vec![0usize; floor + 1];
-    for (i, f) in faces.iter().enumerate() {
-        for (e, v) in [(2 * i, f.y), (2 * i + 1, f.y + f.h)] {
-            let r = find(&mut parent, e);
-            sum[r] += v;
-            count[r] += 1;
-        }
+    let root = (0..=floor).map(|e| find(&mut parent, e)).collect();
+    Classes {
+        root,
+        fixed: Some(floor),
     }
-    let floor_root = find(&mut parent, floor);
-    let level = |p: &mut Vec<usize>, e: usize| {
-        let r = find(p, e);
-        if r == floor_root {
-            0.0
-        } else {
-            sum[r] / count[r] as f64
-        }
-    };
-    let mut out = faces.to_vec();
-    for (i, f) in out.iter_mut().enumerate() {
-        let (b, t) = (level(&mut parent, 2 * i), level(&mut parent, 2 * i + 1));
-        if t - b > 0.01 {
-            f.y = b;
-            f.h = t - b;
-        }
-    }
-    out
 }
 
 /// Side neighbours are made to touch: the right edge of a face and the left edge of a face to
@@ -298,16 +340,26 @@ pub fn level_sides(faces: &[FaceRect], tol: f64) -> Vec<FaceRect> {
     if tol <= 0.0 || faces.is_empty() {
         return faces.to_vec();
     }
-    let n = faces.len();
-    // Edge 2i: left of face i; 2i + 1: its right.
-    let mut parent: Vec<usize> = (0..2 * n).collect();
-    fn find(p: &mut [usize], mut a: usize) -> usize {
-        while p[a] != a {
-            p[a] = p[p[a]];
-            a = p[a];
+    let classes = side_classes(faces, tol);
+    let level = classes.means(faces.iter().flat_map(|f| [f.x, f.x + f.w]));
+    let mut out = faces.to_vec();
+    for (i, f) in out.iter_mut().enumerate() {
+        if classes.size(2 * i) == 1 && classes.size(2 * i + 1) == 1 {
+            continue; // joined to nothing
         }
-        a
+        let (x0, x1) = (level[2 * i], level[2 * i + 1]);
+        if x1 - x0 > 0.01 {
+            f.x = x0;
+            f.w = x1 - x0;
+        }
     }
+    out
+}
+
+/// [`level_sides`]' classes: edge 2i is the left of face i, 2i + 1 its right.
+fn side_classes(faces: &[FaceRect], tol: f64) -> Classes {
+    let n = faces.len();
+    let mut parent: Vec<usize> = (0..2 * n).collect();
     for (i, a) in faces.iter().enumerate() {
         for (j, b) in faces.iter().enumerate() {
             if i == j {
@@ -324,28 +376,99 @@ pub fn level_sides(faces: &[FaceRect], tol: f64) -> Vec<FaceRect> {
             }
         }
     }
-    let mut sum = vec![0.0; 2 * n];
-    let mut count = vec![0usize; 2 * n];
-    for (i, f) in faces.iter().enumerate() {
-        for (e, v) in [(2 * i, f.x), (2 * i + 1, f.x + f.w)] {
-            let r = find(&mut parent, e);
-            sum[r] += v;
-            count[r] += 1;
-        }
+    let root = (0..2 * n).map(|e| find(&mut parent, e)).collect();
+    Classes { root, fixed: None }
+}
+
+/// Faces of a wall the camera could have seen as `faces` (each edge off by at most `noise_m`),
+/// drawn for the twin to rehearse on, seeded. The edges [`rebuild_scene`] joins with `cfg`
+/// (a box's bottom and the tops it rests on; side neighbours pushed together) move together,
+/// one draw per joined class, uniform within what keeps every edge of the class within
+/// `noise_m` of where it was seen; other edges move by up to ± `noise_m`; the floor stays.
+/// So the wall drawn keeps the contacts the rebuild gives the faces and, unlike faces drawn
+/// again around the faces seen ([`perturb_faces`] then a rebuild, which averages two draws'
+/// errors at every contact and sets boxes down on each other's, up to twice the noise off),
+/// lies within the noise of the sight on every edge that it can. Rebuild the result with
+/// [`RebuildConfig::as_drawn`] (the joining is done). A face left under 1 cm keeps its edges.
+pub fn vary_within_sight(
+    faces: &[FaceRect],
+    noise_m: f64,
+    cfg: &RebuildConfig,
+    seed: u64,
+) -> Vec<FaceRect> {
+    if noise_m <= 0.0 || faces.is_empty() {
+        return faces.to_vec();
     }
-    let mut out = faces.to_vec();
-    for (i, f) in out.iter_mut().enumerate() {
-        let (l, r) = (find(&mut parent, 2 * i), find(&mut parent, 2 * i + 1));
-        if count[l] == 1 && count[r] == 1 {
-            continue; // joined to nothing
+    let mut rng = Pcg64Mcg::seed_from_u64(mix_seed(seed, 0x5197));
+    let n = faces.len();
+    let singles = |edges: usize| Classes {
+        root: (0..edges).collect(),
+        fixed: None,
+    };
+    let vertical = match cfg.levelling {
+        Levelling::Contacts if cfg.snap_m > 0.0 => {
+            contact_classes(faces, cfg.snap_m, cfg.min_support_m)
         }
-        let (x0, x1) = (sum[l] / count[l] as f64, sum[r] / count[r] as f64);
-        if x1 - x0 > 0.01 {
-            f.x = x0;
-            f.w = x1 - x0;
+        _ => singles(2 * n),
+    };
+    let sides = if cfg.side_join_m > 0.0 {
+        side_classes(faces, cfg.side_join_m)
+    } else {
+        singles(2 * n)
+    };
+    let mut draw = |classes: &Classes, seen: &[f64]| -> Vec<f64> {
+        let level = classes.means(seen.iter().copied());
+        let fixed = classes.fixed.map(|f| classes.root[f]);
+        // Per class: the shift that keeps each of its edges within the noise of its sight.
+        let mut range: HashMap<usize, (f64, f64)> = HashMap::new();
+        for (e, &v) in seen.iter().enumerate() {
+            let r = range
+                .entry(classes.root[e])
+                .or_insert((f64::NEG_INFINITY, f64::INFINITY));
+            r.0 = r.0.max(v - noise_m - level[e]);
+            r.1 = r.1.min(v + noise_m - level[e]);
         }
-    }
-    out
+        let mut shift: HashMap<usize, f64> = HashMap::new();
+        (0..seen.len())
+            .map(|e| {
+                let r = classes.root[e];
+                if Some(r) == fixed {
+                    return 0.0;
+                }
+                let d = *shift.entry(r).or_insert_with(|| {
+                    let (lo, hi) = range[&r];
+                    if lo < hi {
+                        rng.random_range(lo..=hi)
+                    } else {
+                        0.5 * (lo + hi)
+                    }
+                });
+                level[e] + d
+            })
+            .collect()
+    };
+    let ys: Vec<f64> = faces.iter().flat_map(|f| [f.y, f.y + f.h]).collect();
+    let xs: Vec<f64> = faces.iter().flat_map(|f| [f.x, f.x + f.w]).collect();
+    let ys = draw(&vertical, &ys);
+    let xs = draw(&sides, &xs);
+    faces
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let mut g = *f;
+            let (y0, y1) = (ys[2 * i].max(0.0), ys[2 * i + 1]);
+            if y1 - y0 > 0.01 {
+                g.y = y0;
+                g.h = y1 - y0;
+            }
+            let (x0, x1) = (xs[2 * i], xs[2 * i + 1]);
+            if x1 - x0 > 0.01 {
+                g.x = x0;
+                g.w = x1 - x0;
+            }
+            g
+        })
+        .collect()
 }
 
 /// Horizontal edges (bottoms and tops) that lie within `tol` of each other are taken to be one
@@ -567,5 +690,122 @@ mod tests {
         assert!((a[0].x - 0.1).abs() <= 0.01 && (a[0].x + a[0].w - 0.5).abs() <= 0.01);
         assert!((a[0].y).abs() <= 0.01 && (a[0].y + a[0].h - 0.3).abs() <= 0.01);
         assert_eq!(perturb_faces(&faces, 0.0, 3), faces.to_vec());
+    }
+
+    /// Walls drawn within the sight: on a wall whose every contact the rebuild joins is a true
+    /// contact (two columns of three pushed together, a box bridging them, a lone box 10 cm
+    /// away, all clear of the shelf's sides), the truth itself shows that each joined class can
+    /// move so that all its edges stay within the noise of the sight; so every edge drawn must,
+    /// and every contact the rebuilt sight has must be kept. Faces drawn again around the sight
+    /// and rebuilt (the old way) end more than the noise off.
+    #[test]
+    fn walls_drawn_within_the_sight_stay_within_it_and_keep_its_contacts() {
+        let n = 0.01;
+        let mut truth = Vec::new();
+        for (c, x) in [0.30, 0.70].into_iter().enumerate() {
+            for r in 0..3 {
+                truth.push(f(10 * c as u32 + r, x, 0.25 * r as f64, 0.40, 0.25));
+            }
+        }
+        truth.push(f(30, 0.40, 0.75, 0.60, 0.20));
+        truth.push(f(40, 1.20, 0.0, 0.30, 0.35));
+        let cfg = RebuildConfig::for_noise(n);
+        let within = |a: &[f64; 4], b: &FaceRect, what: &str| {
+            let e = [b.x, b.x + b.w, b.y, b.y + b.h];
+            for (k, (u, v)) in a.iter().zip(e).enumerate() {
+                assert!(
+                    (u - v).abs() <= n + 1e-9,
+                    "{what}: edge {k}: {u} vs sight {v}"
+                );
+            }
+        };
+        let supports = |s: &Scene| -> Vec<(u32, Vec<crate::support::Support>)> {
+            let g = crate::SupportGraph::from_scene(s);
+            let mut v: Vec<(u32, Vec<crate::support::Support>)> = s
+                .boxes
+                .iter()
+                .map(|b| {
+                    let on = g.supports_of(b.id).into_iter();
+                    // Supports as the rebuild counts them: wider than `min_support_m` (a
+                    // narrower overlap at two columns' meeting is a corner, not a support).
+                    let on = on.filter(|c| c.1.length() > cfg.min_support_m);
+                    let mut on: Vec<_> = on.map(|c| c.0).collect();
+                    on.sort_by_key(|s| format!("{s:?}"));
+                    (b.id, on)
+                })
+                .collect();
+            v.sort_by_key(|p| p.0);
+            v
+        };
+        let mut old_off = 0.0f64;
+        for seed in 0..40 {
+            let sight = perturb_faces(&truth, n, seed);
+            let seen = rebuild_scene("t", &sight, SHELF, 0.5, &cfg);
+            let d0 = vary_within_sight(&sight, n, &cfg, 0);
+            assert_eq!(d0, vary_within_sight(&sight, n, &cfg, 0), "seeded");
+            assert_ne!(d0, vary_within_sight(&sight, n, &cfg, 1));
+            for k in 0..4 {
+                let drawn = vary_within_sight(&sight, n, &cfg, k);
+                let v = rebuild_scene("t", &drawn, SHELF, 0.5, &cfg.as_drawn());
+                validate(&v).unwrap();
+                assert_eq!(v.boxes.len(), truth.len());
+                for (d, s) in drawn.iter().zip(&sight) {
+                    let what = format!("seed {seed} k {k} box {}", d.id);
+                    within(&[d.x, d.x + d.w, d.y, d.y + d.h], s, &what);
+                }
+                // The rebuild sets nothing down (the joined edges meet) and narrows a box only
+                // off a neighbour's corner it overlaps, where two contacts at different
+                // levels meet (a clearance from its edge): every other edge stays drawn.
+                for b in &v.boxes {
+                    let d = drawn.iter().find(|d| d.id == b.id).unwrap();
+                    assert!(
+                        (b.y - d.y).abs() < 1e-12 && (b.h - d.h).abs() < 1e-12,
+                        "seed {seed} k {k} box {}: {:?} drawn {:?}",
+                        b.id,
+                        (b.y, b.h),
+                        (d.y, d.h)
+                    );
+                    let at_corner = |e: f64| {
+                        v.boxes.iter().any(|o| {
+                            o.id != b.id
+                                && [o.x, o.x + o.w]
+                                    .iter()
+                                    .any(|oe| ((e - oe).abs() - cfg.clearance_m).abs() < 1e-9)
+                        })
+                    };
+                    for (got, want) in [(b.x, d.x), (b.x + b.w, d.x + d.w)] {
+                        assert!(
+                            (got - want).abs() < 1e-12 || at_corner(got),
+                            "seed {seed} k {k} box {}: {got} drawn {want}",
+                            b.id
+                        );
+                    }
+                }
+                assert_eq!(
+                    supports(&v),
+                    supports(&seen),
+                    "seed {seed} k {k}: contacts kept"
+                );
+                // The old draw, for contrast.
+                let old = rebuild_scene("t", &perturb_faces(&sight, n, k), SHELF, 0.5, &cfg);
+                for b in &old.boxes {
+                    let s = sight.iter().find(|s| s.id == b.id).unwrap();
+                    for (u, v) in [
+                        (b.x, s.x),
+                        (b.x + b.w, s.x + s.w),
+                        (b.y, s.y),
+                        (b.y + b.h, s.y + s.h),
+                    ] {
+                        old_off = old_off.max((u - v).abs());
+                    }
+                }
+            }
+        }
+        assert!(old_off > 1.5 * n, "the failure this prevents: {old_off}");
+        assert_eq!(
+            vary_within_sight(&truth, 0.0, &cfg, 3),
+            truth,
+            "seen exactly"
+        );
     }
 }

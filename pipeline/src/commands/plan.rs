@@ -43,6 +43,15 @@ pub struct Args {
     /// (e.g. `scripts/mujoco_execute.py`).
     #[arg(long)]
     pub seen_out: Option<PathBuf>,
+    /// With `--seen-out`, also write after each wall the first N walls the same faces could
+    /// have been seen from, as the min planner's rehearsals draw and rebuild them
+    /// (`--variant-draw`; ids `<id>~v<k>`, k from 0): the walls its fallback is judged on.
+    #[arg(long, default_value_t = 0, requires = "seen_out")]
+    pub seen_variants: usize,
+    /// Also write the faces every wall was seen as, before the twin rebuilt them (one line a
+    /// scene: `{"id","noise_m","faces":[{"id","x","y","w","h"}]}`): the sight itself.
+    #[arg(long)]
+    pub sight_out: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -53,7 +62,8 @@ pub fn run(a: Args) -> Result<()> {
     );
     let scenes = load_scenes(&a.scenes)?;
     let assessor = Arc::from(a.opts.build(&a.assessor)?);
-    let Some(planner) = stackpick_plan::planner(&a.planner, assessor, a.min.config()?) else {
+    let min_cfg = a.min.config()?;
+    let Some(planner) = stackpick_plan::planner(&a.planner, assessor, min_cfg) else {
         bail!(
             "unknown planner {:?}; choose one of {:?}",
             a.planner,
@@ -63,16 +73,30 @@ pub fn run(a: Args) -> Result<()> {
     let cfg = PhysicsConfig::execution();
     let mut lines = Vec::with_capacity(scenes.len());
     let mut seen = Vec::new();
+    let mut sights = Vec::new();
     for (i, s) in scenes.iter().enumerate() {
         let wall = wall_for(s, 0, i as u64, a.noise);
         if a.seen_out.is_some() {
-            let believed = stackpick_schemas::Scene {
-                id: s.id.clone(),
+            let believed = |id: String, w: &stackpick_plan::Wall| stackpick_schemas::Scene {
+                id,
                 targets: s.targets.clone(),
                 case: s.case,
-                ..stackpick_plan::rebuilt(&wall)
+                ..stackpick_plan::rebuilt(w)
             };
-            seen.push(serde_json::to_string(&believed)?);
+            seen.push(serde_json::to_string(&believed(s.id.clone(), &wall))?);
+            for k in 0..a.seen_variants {
+                let id = format!("{}~v{k}", s.id);
+                let could_be = stackpick_schemas::Scene {
+                    id,
+                    targets: s.targets.clone(),
+                    case: s.case,
+                    ..wall.could_be_scene(k, min_cfg.variant_draw)
+                };
+                seen.push(serde_json::to_string(&could_be)?);
+            }
+        }
+        if a.sight_out.is_some() {
+            sights.push(json!({"id": s.id, "noise_m": a.noise, "faces": wall.faces}).to_string());
         }
         if s.targets.is_empty() {
             lines.push(json!({"id": s.id, "plan": null, "skipped": "the scene names no targets"}));
@@ -100,6 +124,9 @@ pub fn run(a: Args) -> Result<()> {
     }
     if let Some(path) = &a.seen_out {
         write_lines_atomic(path, seen)?;
+    }
+    if let Some(path) = &a.sight_out {
+        write_lines_atomic(path, sights)?;
     }
     match &a.out {
         Some(path) => write_lines_atomic(path, lines.iter().map(|l| l.to_string()))?,

@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde_json::json;
-use stackpick_plan::{MinConfig, Planner, Wall, forced_set_asides, planners};
+use stackpick_plan::{MinConfig, Planner, VariantDraw, Wall, forced_set_asides, planners};
 use stackpick_schemas::{Plan, Scene, StepKind};
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::perceive::perturb_faces;
@@ -94,6 +94,11 @@ pub struct MinArgs {
     /// fallback's first failed rehearsal).
     #[arg(long, default_value_t = MinConfig::default().fallback_repairs)]
     pub fallback_repairs: usize,
+    /// Do not try the fallback cleared wider (by default, when its rehearsal fails on some walls
+    /// the faces could be, it is also rehearsed with every box beside one it removes and what
+    /// rests on those set aside too, and taken so when that fails on fewer).
+    #[arg(long)]
+    pub no_fallback_wider: bool,
     /// The fallback's rehearsal thresholds as a fraction of the label's.
     #[arg(long, value_parser = positive, default_value_t = MinConfig::default().fallback_strictness)]
     pub fallback_strictness: f64,
@@ -123,6 +128,36 @@ pub struct MinArgs {
     /// --fallback-min-standing).
     #[arg(long)]
     pub search_on_variants: bool,
+    /// How the walls the faces could be are drawn: `redraw` (every edge seen moved again within
+    /// the noise, then rebuilt) or `sight` (the rebuild's joined edges moved together, every
+    /// edge within the noise of the sight).
+    #[arg(long, value_enum, default_value_t = DrawArg::from(MinConfig::default().variant_draw))]
+    pub variant_draw: DrawArg,
+}
+
+/// `--variant-draw`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DrawArg {
+    Redraw,
+    Sight,
+}
+
+impl From<VariantDraw> for DrawArg {
+    fn from(d: VariantDraw) -> Self {
+        match d {
+            VariantDraw::Redraw => DrawArg::Redraw,
+            VariantDraw::WithinSight => DrawArg::Sight,
+        }
+    }
+}
+
+impl From<DrawArg> for VariantDraw {
+    fn from(d: DrawArg) -> Self {
+        match d {
+            DrawArg::Redraw => VariantDraw::Redraw,
+            DrawArg::Sight => VariantDraw::WithinSight,
+        }
+    }
 }
 
 /// A number from 0 to 1 (a share).
@@ -170,6 +205,7 @@ impl MinArgs {
             rehearsal_strictness: self.rehearsal_strictness,
             rehearsal_step_s: self.rehearsal_step_s,
             fallback_repairs: self.fallback_repairs,
+            fallback_wider: !self.no_fallback_wider,
             fallback_strictness: self.fallback_strictness,
             fallback_variants: self.fallback_variants,
             fallback_accept: self.fallback_accept,
@@ -177,6 +213,7 @@ impl MinArgs {
             fallback_min_standing: self.fallback_min_standing,
             sides_as_seen: !self.no_sides_as_seen,
             search_on_variants: self.search_on_variants,
+            variant_draw: self.variant_draw.into(),
         })
     }
 }
@@ -528,7 +565,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_wider": !a.min.no_fallback_wider, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants, "variant_draw": format!("{:?}", a.min.variant_draw).to_lowercase()},
     })
 }
 

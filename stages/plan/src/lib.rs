@@ -28,7 +28,7 @@ use std::sync::Arc;
 use stackpick_classify::{AssessError, Assessment, Complement, StabilityAssessor};
 use stackpick_complement::{Face, RenderConfig, render_complement};
 use stackpick_schemas::{FaceRect, Plan, Scene, Shelf};
-use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
+use stackpick_twin::perceive::{RebuildConfig, perturb_faces, rebuild_scene, vary_within_sight};
 use stackpick_twin::{Support, SupportGraph};
 
 pub use graph_g::GraphG;
@@ -44,6 +44,45 @@ pub struct Wall {
     pub friction: f64,
     /// Largest error expected on each face edge (m): 0 for exact geometry.
     pub noise_m: f64,
+}
+
+/// How the min planner draws the walls the faces could be, on which its fallback (and, with
+/// `search_on_variants`, its search) rehearses a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum VariantDraw {
+    /// Every edge of every face seen moved again by up to ± the noise, then rebuilt like the
+    /// faces seen: contacts are joined at the mean of two draws and boxes set down on each
+    /// other, so edges end up to twice the noise (and a stack's tops more) off the sight.
+    #[default]
+    Redraw,
+    /// `twin::perceive::vary_within_sight`: the edges the rebuild joins move together, each
+    /// edge within the noise of where it was seen: walls the camera could have seen as it did.
+    WithinSight,
+}
+
+impl Wall {
+    /// The `k`-th wall the same faces could have been seen from, drawn the old way
+    /// ([`VariantDraw::Redraw`]: every edge of every face moved again by up to ± `noise_m`,
+    /// seeded by `k`), before its rebuild: itself when seen exactly.
+    pub fn could_be(&self, k: usize) -> Wall {
+        Wall {
+            faces: perturb_faces(&self.faces, self.noise_m, 0xfa11 + k as u64),
+            ..self.clone()
+        }
+    }
+
+    /// The `k`-th wall the same faces could have been seen from, rebuilt as the twin
+    /// rehearses on it (drawn by `draw`, seeded by `k`).
+    pub fn could_be_scene(&self, k: usize, draw: VariantDraw) -> Scene {
+        match draw {
+            VariantDraw::Redraw => rebuilt(&self.could_be(k)),
+            VariantDraw::WithinSight => {
+                let cfg = RebuildConfig::for_noise(self.noise_m);
+                let faces = vary_within_sight(&self.faces, self.noise_m, &cfg, 0xfa11 + k as u64);
+                rebuild_scene("plan", &faces, self.shelf, self.friction, &cfg.as_drawn())
+            }
+        }
+    }
 }
 
 /// Errors of the planners.

@@ -17,6 +17,8 @@ use std::collections::{BTreeSet, HashMap};
 use stackpick_schemas::{Plan, PlanStep, StepKind};
 use stackpick_twin::SupportGraph;
 
+use stackpick_classify::observed::touch_tol;
+
 use super::Min;
 use super::search::{Rehearsal, Rehearsals, Search};
 use crate::graph_g::GraphG;
@@ -58,6 +60,13 @@ pub(super) fn graph_g_or_refuse(
         s.physics = min.rehearsal_physics(min.cfg.fallback_strictness);
         s.rehearsed.clear();
     }
+    let rep = repair(min, s, wall, targets, g, &p);
+    let graph_g_set = p
+        .steps
+        .iter()
+        .filter(|st| st.kind == StepKind::SetAside)
+        .count();
+    let (rep, wider_note, widened) = widened(min, s, wall, targets, g, rep, graph_g_set);
     let Repaired {
         order,
         mut reasons,
@@ -69,7 +78,7 @@ pub(super) fn graph_g_or_refuse(
         left_out,
         standing_note,
         as_seen_failed,
-    } = repair(min, s, wall, targets, g, &p);
+    } = rep;
     let after_repair = if repaired > 0 {
         format!(" (after {repaired} round(s) of rehearsal repair)")
     } else {
@@ -87,7 +96,7 @@ pub(super) fn graph_g_or_refuse(
     let budget = min.cfg.max_assessments;
     match rehearsal {
         None => {
-            if repaired > 0 {
+            if repaired > 0 || widened {
                 p.steps = order
                     .iter()
                     .map(|&id| PlanStep {
@@ -102,7 +111,9 @@ pub(super) fn graph_g_or_refuse(
                     .collect();
             }
             p.fallback = true;
-            let repairs = if repaired > 0 {
+            let repairs = if widened {
+                format!(", with {added} more set-aside(s) in all")
+            } else if repaired > 0 {
                 format!(
                     ", with {} more set-aside(s) found by {repaired} round(s) of rehearsal repair",
                     added
@@ -112,7 +123,7 @@ pub(super) fn graph_g_or_refuse(
             };
             p.explanation = format!(
                 "min: no plan the {assessor} assessor accepts within {budget} assessments \
-                 ({searched}); fell back to graph G{repairs}{} — {}",
+                 ({searched}); fell back to graph G{repairs}{}{wider_note} — {}",
                 if min.cfg.max_rehearsals > 0 {
                     format!(
                         ", whose rehearsal in the twin passed (failed on {failed} of {of} rehearsed \
@@ -150,6 +161,156 @@ pub(super) fn graph_g_or_refuse(
     }
     debug_assert!(p.refused || p.steps.iter().any(|s| s.kind == StepKind::Pick));
     p
+}
+
+/// `order` (a plan's removals) cleared wider on `scene` (the wall as seen): with every box beside
+/// one it removes (faces within `tol` sideways, sharing height) whose bottom is no lower than
+/// the lowest target's less a centimetre, and everything resting on those, top-down, up to the
+/// last target. Also each box added with the box beside the plan it came with. None when
+/// nothing is beside.
+fn cleared_wider(
+    scene: &stackpick_schemas::Scene,
+    wall: &Wall,
+    targets: &[u32],
+    g: &SupportGraph,
+    order: &[u32],
+    tol: f64,
+) -> Option<(Vec<u32>, Vec<(u32, u32)>)> {
+    let by_id: HashMap<u32, &stackpick_schemas::BoxSpec> =
+        scene.boxes.iter().map(|b| (b.id, b)).collect();
+    let low = targets
+        .iter()
+        .filter_map(|t| by_id.get(t))
+        .map(|b| b.y)
+        .fold(f64::INFINITY, f64::min);
+    let mut take: BTreeSet<u32> = order.iter().copied().collect();
+    let beside: Vec<u32> = scene
+        .boxes
+        .iter()
+        .filter(|b| !take.contains(&b.id) && b.y >= low - 0.01)
+        .filter(|b| {
+            take.iter().filter_map(|t| by_id.get(t)).any(|t| {
+                let gx = b.x.max(t.x) - (b.x + b.w).min(t.x + t.w);
+                let gy = b.y.max(t.y) - (b.y + b.h).min(t.y + t.h);
+                gx <= tol && gy < 0.0
+            })
+        })
+        .map(|b| b.id)
+        .collect();
+    if beside.is_empty() {
+        return None;
+    }
+    let mut added = Vec::new();
+    for &b in &beside {
+        for a in std::iter::once(b).chain(g.above(b)) {
+            if !targets.contains(&a) && take.insert(a) {
+                added.push((a, b));
+            }
+        }
+    }
+    let order = top_down(wall, take.iter().copied());
+    // Nothing is taken after the last target (a box lower than every target is left).
+    let last = order.iter().rposition(|b| targets.contains(b))?;
+    Some((order[..=last].to_vec(), added))
+}
+
+/// With `fallback_wider`, `rep` replaced by its [`wider`] clearing where that does better; the
+/// explanation's note and whether it was.
+fn widened(
+    min: &Min,
+    s: &mut Search<'_>,
+    wall: &Wall,
+    targets: &[u32],
+    g: &SupportGraph,
+    rep: Repaired,
+    graph_g_set: usize,
+) -> (Repaired, String, bool) {
+    if !(min.cfg.fallback_wider
+        && min.cfg.max_rehearsals > 0
+        && wall.noise_m > 0.0
+        && (rep.bad.is_some() || rep.failed > 0))
+    {
+        return (rep, String::new(), false);
+    }
+    let Some((w, r, reasons)) = wider(min, s, wall, targets, g, &rep) else {
+        return (rep, String::new(), false);
+    };
+    let note = format!(
+        "; cleared wider (every box beside one the plan removes, no lower than the lowest \
+         target, and what rests on those: {} more set-aside(s)), as graph G's plan{} failed on \
+         {} of {} rehearsed walls the faces could be and this on {} of {}",
+        w.len() - rep.order.len(),
+        if rep.rounds > 0 { " (repaired)" } else { "" },
+        rep.failed,
+        rep.of,
+        r.failed,
+        r.of
+    );
+    let rep = Repaired {
+        added: w.iter().filter(|b| !targets.contains(b)).count() - graph_g_set,
+        order: w,
+        reasons,
+        rounds: rep.rounds,
+        bad: None,
+        failed: r.failed,
+        of: r.of,
+        left_out: r.left_out,
+        standing_note: r.standing_note,
+        as_seen_failed: false,
+    };
+    (rep, note, true)
+}
+
+/// Graph G's (repaired) plan `rep` cleared wider, as a person clears around a box that does not
+/// come out cleanly: every box beside one the plan removes (faces within the touch tolerance
+/// sideways on the wall as seen, sharing height), no lower than the lowest target less a
+/// centimetre, and everything resting on those, set aside top-down before the targets. Taken
+/// when its rehearsal passes by the fallback's rule and fails on a smaller share of the walls
+/// the faces could be than `rep` (which may have passed): the order, its rehearsals, each
+/// step's reason. None when there is nothing more to clear or it does not do better.
+fn wider(
+    min: &Min,
+    s: &mut Search<'_>,
+    wall: &Wall,
+    targets: &[u32],
+    g: &SupportGraph,
+    rep: &Repaired,
+) -> Option<(Vec<u32>, Rehearsals, HashMap<u32, String>)> {
+    let (order, added) = cleared_wider(
+        s.scene,
+        wall,
+        targets,
+        g,
+        &rep.order,
+        touch_tol(wall.noise_m),
+    )?;
+    let mut reasons = rep.reasons.clone();
+    for (a, b) in added {
+        reasons.insert(
+            a,
+            format!(
+                "set aside to clear around the plan: graph G's plan failed on {} of {} \
+                 rehearsed walls the faces could be (box {b} stands beside it{})",
+                rep.failed,
+                rep.of,
+                if a == b {
+                    String::new()
+                } else {
+                    "; this one rests on it".to_owned()
+                }
+            ),
+        );
+    }
+    let r = rehearse_all(min, s, &order);
+    tracing::debug!(
+        ?order,
+        failed = r.failed,
+        of = r.of,
+        "fallback cleared wider rehearsed"
+    );
+    let share = |f: usize, o: usize| if o == 0 { 1.0 } else { f as f64 / o as f64 };
+    let better = rep.bad.is_some() || share(r.failed, r.of) < share(rep.failed, rep.of);
+    (r.pass(min.cfg.fallback_accept, 1) && better).then_some((order, r, reasons))
 }
 
 /// What the explanation says of the walls drawn that did not stand (nothing when none).
@@ -367,6 +528,49 @@ mod tests {
             targets: vec![],
             envelope: None,
         })
+    }
+
+    /// Cleared wider: box 9 stands beside target 1 (their faces touch, sharing 10 cm of height)
+    /// and box 10 rests on 9, so both are added; box 2 is beside the target too but its bottom
+    /// is 20 cm below the target's (what the target stands above is not cleared), box 5 is
+    /// 10 cm away, box 0 carries the target. Top-down: 10, 4 (graph G's, on the target), 9, 1.
+    #[test]
+    fn clearing_wider_takes_what_stands_beside_the_plan_and_what_rests_on_it() {
+        let scene = Scene {
+            format: SCENE_FORMAT_V1.to_owned(),
+            id: "wider".to_owned(),
+            case: 0,
+            shelf: Shelf {
+                width: 2.0,
+                height: 2.0,
+                depth: 0.6,
+                side_walls: false,
+            },
+            friction: 0.5,
+            boxes: vec![
+                b(0, 0.5, 0.0, 0.3, 0.2),
+                b(1, 0.5, 0.2, 0.3, 0.4),
+                b(2, 0.2, 0.0, 0.3, 0.5),
+                b(4, 0.55, 0.6, 0.2, 0.2),
+                b(5, 0.9, 0.0, 0.2, 0.5),
+                b(9, 0.3, 0.5, 0.2, 0.2),
+                b(10, 0.3, 0.7, 0.15, 0.2),
+            ],
+            targets: vec![1],
+            envelope: None,
+        };
+        let wall = Wall {
+            faces: stackpick_twin::scene::complement_faces(&scene, &[]),
+            shelf: scene.shelf,
+            friction: scene.friction,
+            noise_m: 0.0,
+        };
+        let g = SupportGraph::from_scene(&scene);
+        let (order, added) = cleared_wider(&scene, &wall, &[1], &g, &[4, 1], 0.005).unwrap();
+        assert_eq!(order, vec![10, 4, 9, 1]);
+        assert_eq!(added, vec![(9, 9), (10, 9)]);
+        // Nothing beside: nothing to clear.
+        assert!(cleared_wider(&scene, &wall, &[5], &g, &[5], 0.005).is_none());
     }
 
     #[test]

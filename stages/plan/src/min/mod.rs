@@ -15,7 +15,9 @@ use stackpick_schemas::{Plan, PlanStep, Scene, StepKind};
 use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::{PhysicsConfig, Support, SupportGraph};
 
-use crate::{PlanError, Planner, Wall, boxes_above, check_targets, rebuilt, top_down, verdict};
+use crate::{
+    PlanError, Planner, VariantDraw, Wall, boxes_above, check_targets, rebuilt, top_down, verdict,
+};
 use search::{Check, Known, Search, VariantRule};
 use subsets::for_each_subset;
 
@@ -58,6 +60,11 @@ pub struct MinConfig {
     /// boxes that are not set aside, those and what rests on them are set aside first and the
     /// plan is rehearsed again (0: refuse at the first failure).
     pub fallback_repairs: usize,
+    /// Seen with noise, when graph G's (repaired) plan fails its rehearsal on some of the walls
+    /// the faces could be (refused or not), it is also rehearsed cleared wider — every box beside
+    /// one it removes (no lower than the targets) and what rests on those, set aside too — and
+    /// that plan is taken when it passes and fails on a smaller share of the walls.
+    pub fallback_wider: bool,
     /// The fallback's rehearsal thresholds as a fraction of the label's (its rehearsal must
     /// pass on the wall seen and on its variants, which already stand for perception error).
     pub fallback_strictness: f64,
@@ -73,6 +80,8 @@ pub struct MinConfig {
     /// `fallback_standing_draws`, `fallback_min_standing`); one that does not is invalid, and
     /// the search goes on (greedy repair sets aside what its failing rehearsal moved).
     pub search_on_variants: bool,
+    /// How the walls the faces could be are drawn (see [`VariantDraw`]).
+    pub variant_draw: VariantDraw,
 }
 
 impl Default for MinConfig {
@@ -87,10 +96,12 @@ impl Default for MinConfig {
             fallback_standing_draws: Some(24),
             fallback_min_standing: 3,
             fallback_repairs: 3,
+            fallback_wider: true,
             fallback_strictness: 0.5,
             rehearsal_step_s: 1.0,
             sides_as_seen: true,
             search_on_variants: false,
+            variant_draw: VariantDraw::Redraw,
         }
     }
 }
@@ -441,6 +452,7 @@ impl Min {
             on_sides_as_seen: HashMap::new(),
             known,
             on_variants: self.cfg.search_on_variants.then(|| self.variant_rule()),
+            variant_draw: self.cfg.variant_draw,
         };
         let mut how = Vec::new();
         let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;

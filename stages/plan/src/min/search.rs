@@ -10,9 +10,8 @@ use stackpick_twin::physics::Motion;
 use stackpick_twin::{PhysicsConfig, Support, SupportGraph, Twin, execute_removals_judged};
 
 use rayon::prelude::*;
-use stackpick_twin::perceive::perturb_faces;
 
-use crate::{PlanError, Wall, assess_without, list, rebuilt, top_down, verdict};
+use crate::{PlanError, VariantDraw, Wall, assess_without, list, top_down, verdict};
 
 /// Outcome of checking one candidate set of set-asides.
 pub(super) enum Check {
@@ -52,6 +51,8 @@ pub(super) struct Search<'a> {
     /// With it, a plan whose rehearsal passes on the wall as seen must also pass on the walls
     /// the faces could be, by this rule (the fallback's; see `MinConfig::search_on_variants`).
     pub(super) on_variants: Option<VariantRule>,
+    /// How the walls the faces could be are drawn.
+    pub(super) variant_draw: VariantDraw,
 }
 
 /// How a plan is judged on the walls the faces could be: the count (at most `accept` of the
@@ -382,13 +383,9 @@ impl Search<'_> {
             let results: Vec<Rehearsal> = (v..end)
                 .into_par_iter()
                 .map(|k| {
-                    let variant = Wall {
-                        faces: perturb_faces(&wall.faces, wall.noise_m, 0xfa11 + k as u64),
-                        ..wall.clone()
-                    };
                     // A wall that does not stand is left out: not executed.
                     rehearse_standing(
-                        &rebuilt(&variant),
+                        &wall.could_be_scene(k, self.variant_draw),
                         order,
                         &self.physics,
                         wall.noise_m,
