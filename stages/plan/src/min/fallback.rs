@@ -163,6 +163,9 @@ pub(super) fn graph_g_or_refuse(
     p
 }
 
+/// A plan's removals cleared wider, and each box added with the box beside the plan it came with.
+type Cleared = (Vec<u32>, Vec<(u32, u32)>);
+
 /// `order` (a plan's removals) cleared wider on `scene` (the wall as seen): with every box beside
 /// one it removes (faces within `tol` sideways, sharing height) whose bottom is no lower than
 /// the lowest target's less a centimetre, and everything resting on those, top-down, up to the
@@ -175,7 +178,7 @@ fn cleared_wider(
     g: &SupportGraph,
     order: &[u32],
     tol: f64,
-) -> Option<(Vec<u32>, Vec<(u32, u32)>)> {
+) -> Option<Cleared> {
     let by_id: HashMap<u32, &stackpick_schemas::BoxSpec> =
         scene.boxes.iter().map(|b| (b.id, b)).collect();
     let low = targets
@@ -227,7 +230,6 @@ fn widened(
 ) -> (Repaired, String, bool) {
     if !(min.cfg.fallback_wider
         && min.cfg.max_rehearsals > 0
-        && wall.noise_m > 0.0
         && (rep.bad.is_some() || rep.failed > 0))
     {
         return (rep, String::new(), false);

@@ -60,8 +60,9 @@ pub struct MinConfig {
     /// boxes that are not set aside, those and what rests on them are set aside first and the
     /// plan is rehearsed again (0: refuse at the first failure).
     pub fallback_repairs: usize,
-    /// Seen with noise, when graph G's (repaired) plan fails its rehearsal on some of the walls
-    /// the faces could be (refused or not), it is also rehearsed cleared wider — every box beside
+    /// When graph G's (repaired) plan fails its rehearsal on the wall seen exactly, or seen with
+    /// noise on some of the walls the faces could be (refused or not), it is also rehearsed
+    /// cleared wider — every box beside
     /// one it removes (no lower than the targets) and what rests on those, set aside too — and
     /// that plan is taken when it passes and fails on a smaller share of the walls.
     pub fallback_wider: bool,
