@@ -11,7 +11,7 @@ use stackpick_twin::{PhysicsConfig, execute_removals};
 use super::eval::AssessorOpts;
 use super::load_scenes;
 use super::plan_bench::{MinArgs, removal_order, wall_for};
-use crate::output::write_lines_atomic;
+use crate::output::{progress, write_lines_atomic};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -74,7 +74,9 @@ pub fn run(a: Args) -> Result<()> {
     let mut lines = Vec::with_capacity(scenes.len());
     let mut seen = Vec::new();
     let mut sights = Vec::new();
+    let pb = progress(scenes.len() as u64, "plan");
     for (i, s) in scenes.iter().enumerate() {
+        pb.inc(1);
         let wall = wall_for(s, 0, i as u64, a.noise);
         if a.seen_out.is_some() {
             let believed = |id: String, w: &stackpick_plan::Wall| stackpick_schemas::Scene {
@@ -122,6 +124,7 @@ pub fn run(a: Args) -> Result<()> {
         }
         lines.push(line);
     }
+    pb.finish_and_clear();
     if let Some(path) = &a.seen_out {
         write_lines_atomic(path, seen)?;
     }
