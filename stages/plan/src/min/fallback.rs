@@ -167,10 +167,10 @@ pub(super) fn graph_g_or_refuse(
 type Cleared = (Vec<u32>, Vec<(u32, u32)>);
 
 /// `order` (a plan's removals) cleared wider on `scene` (the wall as seen): with every box beside
-/// one it removes (faces within `tol` sideways, sharing height) whose bottom is no lower than
-/// the lowest target's less a centimetre, and everything resting on those, top-down, up to the
-/// last target. Also each box added with the box beside the plan it came with. None when
-/// nothing is beside.
+/// one it removes (faces within `tol` sideways, sharing height) and everything resting on those,
+/// top-down, up to the last target — so a neighbour standing lower than every target stays
+/// (it would come after the picks), while what rests on it goes. Also each box added with the
+/// box beside the plan it came with. None when nothing is beside.
 fn cleared_wider(
     scene: &stackpick_schemas::Scene,
     wall: &Wall,
@@ -181,16 +181,11 @@ fn cleared_wider(
 ) -> Option<Cleared> {
     let by_id: HashMap<u32, &stackpick_schemas::BoxSpec> =
         scene.boxes.iter().map(|b| (b.id, b)).collect();
-    let low = targets
-        .iter()
-        .filter_map(|t| by_id.get(t))
-        .map(|b| b.y)
-        .fold(f64::INFINITY, f64::min);
     let mut take: BTreeSet<u32> = order.iter().copied().collect();
     let beside: Vec<u32> = scene
         .boxes
         .iter()
-        .filter(|b| !take.contains(&b.id) && b.y >= low - 0.01)
+        .filter(|b| !take.contains(&b.id))
         .filter(|b| {
             take.iter().filter_map(|t| by_id.get(t)).any(|t| {
                 let gx = b.x.max(t.x) - (b.x + b.w).min(t.x + t.w);
@@ -214,7 +209,9 @@ fn cleared_wider(
     let order = top_down(wall, take.iter().copied());
     // Nothing is taken after the last target (a box lower than every target is left).
     let last = order.iter().rposition(|b| targets.contains(b))?;
-    Some((order[..=last].to_vec(), added))
+    let order = order[..=last].to_vec();
+    added.retain(|(a, _)| order.contains(a));
+    Some((order, added))
 }
 
 /// With `fallback_wider`, `rep` replaced by its [`wider`] clearing where that does better; the
@@ -238,8 +235,8 @@ fn widened(
         return (rep, String::new(), false);
     };
     let note = format!(
-        "; cleared wider (every box beside one the plan removes, no lower than the lowest \
-         target, and what rests on those: {} more set-aside(s)), as graph G's plan{} failed on \
+        "; cleared wider (every box beside one the plan removes and what rests on those, up \
+         to the last target: {} more set-aside(s)), as graph G's plan{} failed on \
          {} of {} rehearsed walls the faces could be and this on {} of {}",
         w.len() - rep.order.len(),
         if rep.rounds > 0 { " (repaired)" } else { "" },
@@ -265,8 +262,8 @@ fn widened(
 
 /// Graph G's (repaired) plan `rep` cleared wider, as a person clears around a box that does not
 /// come out cleanly: every box beside one the plan removes (faces within the touch tolerance
-/// sideways on the wall as seen, sharing height), no lower than the lowest target less a
-/// centimetre, and everything resting on those, set aside top-down before the targets. Taken
+/// sideways on the wall as seen, sharing height) and everything resting on those, set aside
+/// top-down before the targets ([`cleared_wider`]). Taken
 /// when its rehearsal passes by the fallback's rule and fails on a smaller share of the walls
 /// the faces could be than `rep` (which may have passed): the order, its rehearsals, each
 /// step's reason. None when there is nothing more to clear or it does not do better.
@@ -532,10 +529,10 @@ mod tests {
         })
     }
 
-    /// Cleared wider: box 9 stands beside target 1 (their faces touch, sharing 10 cm of height)
-    /// and box 10 rests on 9, so both are added; box 2 is beside the target too but its bottom
-    /// is 20 cm below the target's (what the target stands above is not cleared), box 5 is
-    /// 10 cm away, box 0 carries the target. Top-down: 10, 4 (graph G's, on the target), 9, 1.
+    /// Cleared wider: box 2 stands beside target 1 (their faces touch, sharing 30 cm of height)
+    /// but lower (its bottom 20 cm below the target's): it would come after the pick and stays;
+    /// box 9 (beside the target too, and on box 2) and box 10 (on 9) go. Box 5 is 10 cm away,
+    /// box 0 carries the target. Top-down: 10, 4 (graph G's, on the target), 9, 1.
     #[test]
     fn clearing_wider_takes_what_stands_beside_the_plan_and_what_rests_on_it() {
         let scene = Scene {
@@ -570,7 +567,7 @@ mod tests {
         let g = SupportGraph::from_scene(&scene);
         let (order, added) = cleared_wider(&scene, &wall, &[1], &g, &[4, 1], 0.005).unwrap();
         assert_eq!(order, vec![10, 4, 9, 1]);
-        assert_eq!(added, vec![(9, 9), (10, 9)]);
+        assert_eq!(added, vec![(9, 2), (10, 2)]);
         // Nothing beside: nothing to clear.
         assert!(cleared_wider(&scene, &wall, &[5], &g, &[5], 0.005).is_none());
     }
