@@ -305,6 +305,10 @@ def main():
         plan, source = (own[sid], "own") if sid in own else (graph_g[sid], "graph-g")
         if a.vary == "twin" and (sid not in walls or sid not in sights):
             die(f"{a.walls} / {a.sight}: no drawn walls or sight for scene {sid}")
+        for w in walls.get(sid, []):
+            missing = [b["id"] for b in w["boxes"] if b["id"] not in sights[sid]]
+            if missing:
+                die(f"{a.walls}: wall {w['id']}: boxes {missing} are not in {a.sight}'s line for {sid}")
         jobs.append(
             (scenes[sid], plan, source, a.noise, a.variants, a.seed, a.vary, walls.get(sid), sights.get(sid), a.wider)
         )

@@ -79,22 +79,21 @@ pub fn run(a: Args) -> Result<()> {
         pb.inc(1);
         let wall = wall_for(s, 0, i as u64, a.noise);
         if a.seen_out.is_some() {
-            let believed = |id: String, w: &stackpick_plan::Wall| stackpick_schemas::Scene {
+            // A rebuilt wall under the scene's id (or a variant's) with its targets and case.
+            let named = |id: String, rebuilt: stackpick_schemas::Scene| stackpick_schemas::Scene {
                 id,
                 targets: s.targets.clone(),
                 case: s.case,
-                ..stackpick_plan::rebuilt(w)
+                ..rebuilt
             };
-            seen.push(serde_json::to_string(&believed(s.id.clone(), &wall))?);
+            let believed = named(s.id.clone(), stackpick_plan::rebuilt(&wall));
+            seen.push(serde_json::to_string(&believed)?);
             for k in 0..a.seen_variants {
-                let id = format!("{}~v{k}", s.id);
-                let could_be = stackpick_schemas::Scene {
-                    id,
-                    targets: s.targets.clone(),
-                    case: s.case,
-                    ..wall.could_be_scene(k, min_cfg.variant_draw)
-                };
-                seen.push(serde_json::to_string(&could_be)?);
+                let drawn = wall.could_be_scene(k, min_cfg.variant_draw);
+                seen.push(serde_json::to_string(&named(
+                    format!("{}~v{k}", s.id),
+                    drawn,
+                ))?);
             }
         }
         if a.sight_out.is_some() {

@@ -60,13 +60,18 @@ pub enum VariantDraw {
     WithinSight,
 }
 
+/// The seed of the `k`-th wall the faces could be, for either draw.
+fn could_be_seed(k: usize) -> u64 {
+    0xfa11 + k as u64
+}
+
 impl Wall {
     /// The `k`-th wall the same faces could have been seen from, drawn the old way
     /// ([`VariantDraw::Redraw`]: every edge of every face moved again by up to ± `noise_m`,
     /// seeded by `k`), before its rebuild: itself when seen exactly.
     pub fn could_be(&self, k: usize) -> Wall {
         Wall {
-            faces: perturb_faces(&self.faces, self.noise_m, 0xfa11 + k as u64),
+            faces: perturb_faces(&self.faces, self.noise_m, could_be_seed(k)),
             ..self.clone()
         }
     }
@@ -78,7 +83,7 @@ impl Wall {
             VariantDraw::Redraw => rebuilt(&self.could_be(k)),
             VariantDraw::WithinSight => {
                 let cfg = RebuildConfig::for_noise(self.noise_m);
-                let faces = vary_within_sight(&self.faces, self.noise_m, &cfg, 0xfa11 + k as u64);
+                let faces = vary_within_sight(&self.faces, self.noise_m, &cfg, could_be_seed(k));
                 rebuild_scene("plan", &faces, self.shelf, self.friction, &cfg.as_drawn())
             }
         }

@@ -505,11 +505,11 @@ mod tests {
         }
     }
 
-    /// Pillar 0 carries box 1 (high); box 2 stands on the floor beside it, box 3 on box 2.
-    fn graph() -> SupportGraph {
-        SupportGraph::from_scene(&Scene {
+    /// A 2 × 2 m shelf holding `boxes`, targets `targets`.
+    fn scene(id: &str, boxes: Vec<BoxSpec>, targets: Vec<u32>) -> Scene {
+        Scene {
             format: SCENE_FORMAT_V1.to_owned(),
-            id: "reorder".to_owned(),
+            id: id.to_owned(),
             case: 0,
             shelf: Shelf {
                 width: 2.0,
@@ -518,15 +518,21 @@ mod tests {
                 side_walls: false,
             },
             friction: 0.5,
-            boxes: vec![
-                b(0, 0.0, 0.0, 0.3, 0.6),
-                b(1, 0.0, 0.6, 0.3, 0.3),
-                b(2, 0.5, 0.0, 0.3, 0.3),
-                b(3, 0.5, 0.3, 0.3, 0.2),
-            ],
-            targets: vec![],
+            boxes,
+            targets,
             envelope: None,
-        })
+        }
+    }
+
+    /// Pillar 0 carries box 1 (high); box 2 stands on the floor beside it, box 3 on box 2.
+    fn graph() -> SupportGraph {
+        let boxes = vec![
+            b(0, 0.0, 0.0, 0.3, 0.6),
+            b(1, 0.0, 0.6, 0.3, 0.3),
+            b(2, 0.5, 0.0, 0.3, 0.3),
+            b(3, 0.5, 0.3, 0.3, 0.2),
+        ];
+        SupportGraph::from_scene(&scene("reorder", boxes, vec![]))
     }
 
     /// Cleared wider: box 2 stands beside target 1 (their faces touch, sharing 30 cm of height)
@@ -535,29 +541,16 @@ mod tests {
     /// box 0 carries the target. Top-down: 10, 4 (graph G's, on the target), 9, 1.
     #[test]
     fn clearing_wider_takes_what_stands_beside_the_plan_and_what_rests_on_it() {
-        let scene = Scene {
-            format: SCENE_FORMAT_V1.to_owned(),
-            id: "wider".to_owned(),
-            case: 0,
-            shelf: Shelf {
-                width: 2.0,
-                height: 2.0,
-                depth: 0.6,
-                side_walls: false,
-            },
-            friction: 0.5,
-            boxes: vec![
-                b(0, 0.5, 0.0, 0.3, 0.2),
-                b(1, 0.5, 0.2, 0.3, 0.4),
-                b(2, 0.2, 0.0, 0.3, 0.5),
-                b(4, 0.55, 0.6, 0.2, 0.2),
-                b(5, 0.9, 0.0, 0.2, 0.5),
-                b(9, 0.3, 0.5, 0.2, 0.2),
-                b(10, 0.3, 0.7, 0.15, 0.2),
-            ],
-            targets: vec![1],
-            envelope: None,
-        };
+        let boxes = vec![
+            b(0, 0.5, 0.0, 0.3, 0.2),
+            b(1, 0.5, 0.2, 0.3, 0.4),
+            b(2, 0.2, 0.0, 0.3, 0.5),
+            b(4, 0.55, 0.6, 0.2, 0.2),
+            b(5, 0.9, 0.0, 0.2, 0.5),
+            b(9, 0.3, 0.5, 0.2, 0.2),
+            b(10, 0.3, 0.7, 0.15, 0.2),
+        ];
+        let scene = scene("wider", boxes, vec![1]);
         let wall = Wall {
             faces: stackpick_twin::scene::complement_faces(&scene, &[]),
             shelf: scene.shelf,

@@ -62,9 +62,9 @@ pub struct MinConfig {
     pub fallback_repairs: usize,
     /// When graph G's (repaired) plan fails its rehearsal on the wall seen exactly, or seen with
     /// noise on some of the walls the faces could be (refused or not), it is also rehearsed
-    /// cleared wider — every box beside
-    /// one it removes and what rests on those, set aside too, up to the last target — and
-    /// that plan is taken when it passes and fails on a smaller share of the walls.
+    /// cleared wider — every box beside one it removes and what rests on those set aside too,
+    /// up to the last target — and that plan is taken when it passes and fails on a smaller
+    /// share of the walls.
     pub fallback_wider: bool,
     /// The fallback's rehearsal thresholds as a fraction of the label's (its rehearsal must
     /// pass on the wall seen and on its variants, which already stand for perception error).
