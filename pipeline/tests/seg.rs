@@ -44,6 +44,53 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// A face line's rectangle `(x0, y0, x1, y1)` on the shelf plane.
+fn rect(f: &serde_json::Value) -> (f64, f64, f64, f64) {
+    let g = |k: &str| f[k].as_f64().unwrap();
+    (g("x"), g("y"), g("x") + g("w"), g("y") + g("h"))
+}
+
+fn iou(a: (f64, f64, f64, f64), b: (f64, f64, f64, f64)) -> f64 {
+    let w = (a.2.min(b.2) - a.0.max(b.0)).max(0.0);
+    let h = (a.3.min(b.3) - a.1.max(b.1)).max(0.0);
+    let i = w * h;
+    i / ((a.2 - a.0) * (a.3 - a.1) + (b.2 - b.0) * (b.3 - b.1) - i)
+}
+
+/// The true faces of a `seg-dataset` line that the frame shows whole.
+fn visible_truths(line: &serde_json::Value) -> Vec<(f64, f64, f64, f64)> {
+    let cam = &line["camera"];
+    let (w, h) = (
+        cam["width"].as_f64().unwrap(),
+        cam["height"].as_f64().unwrap(),
+    );
+    line["faces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| {
+            let px: Vec<f64> = f["px"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            px[0] > 0.0 && px[1] > 0.0 && px[2] < w && px[3] < h
+        })
+        .map(rect)
+        .collect()
+}
+
+/// `[camera]` keys of a `seg-dataset` line's camera.
+fn camera_keys(cam: &serde_json::Value) -> String {
+    format!(
+        "[camera]\nwidth = {}\nheight = {}\nf_px = {}\npos = {}\nyaw = {}\npitch = {}\n",
+        cam["width"], cam["height"], cam["f_px"], cam["pos"], cam["yaw"], cam["pitch"]
+    )
+}
+
+const SHELF_KEYS: &str = "[shelf]\nwidth = 2.6\nheight = 2.2\ndepth = 0.6\nside_walls = true\n";
+
 /// The same seed writes the same bytes; the labels are the front faces where the camera
 /// puts them (within 2 px, from the recorded camera through a second projection), the masks
 /// hold exactly the labelled pixels, and the looks vary from frame to frame.
@@ -226,15 +273,8 @@ fn segment_turns_a_folder_of_frames_into_faces_on_the_shelf() {
     img.save(frames.join("a.jpg")).unwrap();
     fs::write(frames.join("notes.txt"), "not a frame").unwrap();
     let camera = tmp.path().join("camera.toml");
-    let cam_text = format!(
-        "[camera]\nwidth = {}\nheight = {}\nf_px = {}\npos = {}\nyaw = {}\npitch = {}\n",
-        cam["width"], cam["height"], cam["f_px"], cam["pos"], cam["yaw"], cam["pitch"]
-    );
-    fs::write(
-        &camera,
-        format!("{cam_text}[shelf]\nwidth = 2.6\nheight = 2.2\ndepth = 0.6\nside_walls = true\n"),
-    )
-    .unwrap();
+    let cam_text = camera_keys(cam);
+    fs::write(&camera, format!("{cam_text}{SHELF_KEYS}")).unwrap();
     let out = tmp.path().join("faces.jsonl");
     let args = |cam: &Path, out: &Path| {
         vec![
@@ -261,35 +301,7 @@ fn segment_turns_a_folder_of_frames_into_faces_on_the_shelf() {
     // this frame when it was committed): under 40 % means the folder path feeds the model
     // wrongly (camera, scale, decoding), not that the model is weak.
     let found = lines[1]["faces"].as_array().unwrap();
-    let rect = |f: &serde_json::Value| {
-        let g = |k: &str| f[k].as_f64().unwrap();
-        (g("x"), g("y"), g("x") + g("w"), g("y") + g("h"))
-    };
-    let iou = |a: (f64, f64, f64, f64), b: (f64, f64, f64, f64)| {
-        let w = (a.2.min(b.2) - a.0.max(b.0)).max(0.0);
-        let h = (a.3.min(b.3) - a.1.max(b.1)).max(0.0);
-        let i = w * h;
-        i / ((a.2 - a.0) * (a.3 - a.1) + (b.2 - b.0) * (b.3 - b.1) - i)
-    };
-    let (w, h) = (
-        cam["width"].as_f64().unwrap(),
-        cam["height"].as_f64().unwrap(),
-    );
-    let truths: Vec<_> = line["faces"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|f| {
-            let px: Vec<f64> = f["px"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            px[0] > 0.0 && px[1] > 0.0 && px[2] < w && px[3] < h
-        })
-        .map(rect)
-        .collect();
+    let truths = visible_truths(&line);
     assert!(truths.len() >= 10, "{line}");
     let hit = truths
         .iter()
@@ -305,6 +317,85 @@ fn segment_turns_a_folder_of_frames_into_faces_on_the_shelf() {
         assert!(s > 0.0 && s <= 1.0, "{f}");
     }
     refusals(tmp.path(), &frames, &camera, &cam_text, &args);
+}
+
+/// `segment --segmenter model-fine`: the model's faces, then the small ones its full-resolution
+/// pass adds. A frame of a skyline wall (seed 4243, frame 3: 20 of its 35 whole faces under
+/// 12 cm on a side) whose small faces the first pass misses: the pass must add faces, and some
+/// of them must lie on true faces (IoU ≥ 0.5, on the shelf plane) — a tile placed wrongly in
+/// the frame (by its width or height, a metre or more on the shelf) would put every face it adds
+/// away from its box. (On this frame 2 of the 8 added faces match, the others lie on no whole
+/// front face; on the held-out frames of the README about two in three of those added do.)
+#[test]
+fn the_full_resolution_pass_adds_small_faces_on_true_faces() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let d = data.display().to_string();
+    ok(&["seg-dataset", "--out", &d, "--count", "4", "--seed", "4243"]);
+    let text = fs::read_to_string(data.join("frames.jsonl")).unwrap();
+    let line: serde_json::Value = serde_json::from_str(text.lines().nth(3).unwrap()).unwrap();
+    let frames = tmp.path().join("frames");
+    fs::create_dir_all(&frames).unwrap();
+    fs::copy(data.join("images/000003.png"), frames.join("f.png")).unwrap();
+    let camera = tmp.path().join("camera.toml");
+    fs::write(
+        &camera,
+        format!("{}{SHELF_KEYS}", camera_keys(&line["camera"])),
+    )
+    .unwrap();
+    let run = |segmenter: &str| -> Vec<serde_json::Value> {
+        let out = tmp.path().join(format!("{segmenter}.jsonl"));
+        let (f, c, o) = (
+            frames.display().to_string(),
+            camera.display().to_string(),
+            out.display().to_string(),
+        );
+        ok(&[
+            "segment",
+            "--frames",
+            &f,
+            "--camera",
+            &c,
+            "--out",
+            &o,
+            "--segmenter",
+            segmenter,
+        ]);
+        let l: serde_json::Value =
+            serde_json::from_str(fs::read_to_string(&out).unwrap().lines().next().unwrap())
+                .unwrap();
+        l["faces"].as_array().unwrap().clone()
+    };
+    let (found, fine) = (run("model"), run("model-fine"));
+    assert_eq!(
+        &fine[..found.len()],
+        &found[..],
+        "the first pass's faces come first, unchanged"
+    );
+    let added = &fine[found.len()..];
+    let truths = visible_truths(&line);
+    let small_missed = truths
+        .iter()
+        .filter(|t| (t.2 - t.0).min(t.3 - t.1) < 0.12)
+        .filter(|t| !found.iter().any(|f| iou(**t, rect(f)) >= 0.5))
+        .count();
+    assert!(
+        small_missed > 0,
+        "the frame has no small face the first pass misses"
+    );
+    assert!(
+        !added.is_empty(),
+        "{small_missed} small faces missed, none added"
+    );
+    let on_truth = added
+        .iter()
+        .filter(|f| truths.iter().any(|t| iou(*t, rect(f)) >= 0.5))
+        .count();
+    assert!(
+        on_truth >= 2,
+        "{on_truth} of {} added faces on a true face: {added:?}",
+        added.len()
+    );
 }
 
 /// `segment`'s refusals: each names its file or field, and leaves no output.

@@ -134,7 +134,7 @@ pub fn run(a: Args) -> Result<()> {
             },
             c.camera.width,
             c.camera.height,
-            if c.stages.segmenter == "model" {
+            if c.stages.segmenter.starts_with("model") {
                 "model (the learned one: pixels only; the rack points at id targets by pixel)"
             } else {
                 c.stages.segmenter.as_str()

@@ -21,7 +21,8 @@ pub struct Args {
     pub count: u64,
     #[arg(long)]
     pub seed: u64,
-    /// The segmenter: `model` (the learned one) or `sim-truth` (the instance-id oracle).
+    /// The segmenter: `model` (the learned one), `model-fine` (with its full-resolution pass
+    /// for small faces), `yolo` (with --segmenter-model) or `sim-truth` (the instance-id oracle).
     #[arg(long, default_value = "model")]
     pub segmenter: String,
     /// The learned segmenter's ONNX file (its card beside it).
@@ -249,7 +250,7 @@ pub fn run(a: Args) -> Result<()> {
                       "none": s50.iter().map(|s| s.misses.none).sum::<usize>()},
         "width": a.width, "height": a.height, "look": a.look,
         "decode": match &segmenter {
-            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill}),
+            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "fine": m.fine}),
             _ => json!(null),
         },
     });

@@ -28,7 +28,9 @@ pub struct Args {
     /// The camera and the shelf (`[camera]`, `[shelf]`).
     #[arg(long)]
     pub camera: PathBuf,
-    /// `model` (the learned segmenter) or `sim-truth` (needs instance ids: not for folders).
+    /// `model` (the learned segmenter), `model-fine` (with its full-resolution pass for small
+    /// faces), `yolo` (with --segmenter-model) or `sim-truth` (needs instance ids: not for
+    /// folders).
     #[arg(long, default_value = "model")]
     pub segmenter: String,
     /// The learned segmenter's ONNX file (its card beside it).

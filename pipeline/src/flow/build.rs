@@ -67,12 +67,15 @@ impl Setup {
 pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Segmenter> {
     match name {
         "sim-truth" => Ok(Segmenter::SimTruth),
-        "model" => {
+        "model" | "model-fine" => {
             let path = model_path.map_or_else(
                 stackpick_segment::model::default_model_path,
                 std::path::Path::to_path_buf,
             );
-            let m = stackpick_segment::model::LearnedSegmenter::load(&path, 2)?;
+            let mut m = stackpick_segment::model::LearnedSegmenter::load(&path, 2)?;
+            if name == "model-fine" && m.fine.is_none() {
+                m.fine = Some(stackpick_segment::model::FinePass::default());
+            }
             Ok(Segmenter::Model(Arc::new(m)))
         }
         "yolo" => {
@@ -85,7 +88,7 @@ pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Seg
             Ok(Segmenter::Yolo(Arc::new(m)))
         }
         other => bail!(
-            "unknown segmenter {other:?} (`model`, `yolo` with --segmenter-model, or `sim-truth`, the test oracle)"
+            "unknown segmenter {other:?} (`model`, `model-fine` (the model with its full-resolution pass for small faces), `yolo` with --segmenter-model, or `sim-truth`, the test oracle)"
         ),
     }
 }

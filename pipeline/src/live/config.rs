@@ -13,7 +13,7 @@
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
-//! segmenter = "model"          # the learned one (default); "yolo" (your export); "sim-truth" (test oracle)
+//! segmenter = "model"          # the learned one (default); "model-fine" (with its full-resolution pass for small faces); "yolo" (your export); "sim-truth" (test oracle)
 //! # segmenter_model = "my.onnx" # model's ONNX (default: the committed one); yolo's export
 //! assessor = "ensemble"        # cnn, statics, twin, ensemble
 //! members = ["statics", "cnn", "twin"]
@@ -473,9 +473,9 @@ impl RunConfig {
     fn check_segmenter(&self) -> Result<()> {
         let (seg, source) = (self.stages.segmenter.as_str(), self.rack.source.as_str());
         match (seg, source) {
-            ("sim-truth" | "model" | "yolo", _) => {}
+            ("sim-truth" | "model" | "model-fine" | "yolo", _) => {}
             (other, _) => bail!(
-                "[stages] segmenter: {other:?} is not one of model, yolo, sim-truth (the test oracle)"
+                "[stages] segmenter: {other:?} is not one of model, model-fine, yolo, sim-truth (the test oracle)"
             ),
         }
         if seg == "yolo" && self.stages.segmenter_model.is_none() {

@@ -87,6 +87,7 @@ impl Segmenter {
     pub fn name(&self) -> &'static str {
         match self {
             Segmenter::SimTruth => "sim-truth",
+            Segmenter::Model(m) if m.fine.is_some() => "model-fine",
             Segmenter::Model(_) => "model",
             Segmenter::Yolo(_) => "yolo",
         }

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
 
+use crate::maps::NET_STRIDE;
 use crate::maps::{groups_of_maps, rect_of_group, split_groups};
 use crate::net::{NetShape, classes_of_logits, input_of};
 use crate::refine::{RefineConfig, refine_face};
@@ -99,6 +100,33 @@ pub struct ScoredFace {
     pub px: [f64; 4],
 }
 
+/// A second pass of the network over the frame at full resolution (not shrunk), tile by tile of
+/// the card's input size, for the faces too small for the shrunk frame's cells: a face under
+/// 10 cm on a side is 2–3 cells of 8 frame pixels there, 4–6 of 4 here. The network was trained
+/// on shrunk frames, where such a face's pixels look as a face twice its size does: the sizes
+/// it learned. Only faces smaller than `max_side_m` on a side, wholly inside their tile, scored
+/// at least `min_score` and overlapping no face of the first pass (nor another of this one) are
+/// added; their edges are refined as the first pass's are. Four times the network's work at
+/// 1280 × 720.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FinePass {
+    pub max_side_m: f64,
+    pub min_cells: usize,
+    pub min_score: f64,
+}
+
+impl Default for FinePass {
+    /// Chosen on development seed 9101 (30 frames of each look, README "The full-resolution
+    /// pass").
+    fn default() -> Self {
+        Self {
+            max_side_m: 0.12,
+            min_cells: 12,
+            min_score: 0.8,
+        }
+    }
+}
+
 /// The learned segmenter.
 pub struct LearnedSegmenter {
     session: Mutex<Session>,
@@ -112,6 +140,8 @@ pub struct LearnedSegmenter {
     /// Groups filling less of their cell box are cut into rectangles
     /// ([`crate::maps::split_groups`]; the card's `decode.min_fill`, or 0: none).
     pub min_fill: f64,
+    /// The full-resolution pass for small faces (None: off; the card's `decode.fine`).
+    pub fine: Option<FinePass>,
 }
 
 impl LearnedSegmenter {
@@ -161,6 +191,13 @@ impl LearnedSegmenter {
                 .and_then(|v| v.as_f64())
                 .map_or(0.0, |v| v as f32),
             min_fill: decode("min_fill").and_then(|v| v.as_f64()).unwrap_or(0.0),
+            fine: match decode("fine") {
+                None | Some(serde_json::Value::Null) => None,
+                Some(v) => Some(
+                    serde_json::from_value(v)
+                        .map_err(|e| err(format!("card field decode.fine: {e}")))?,
+                ),
+            },
             card,
         })
     }
@@ -194,8 +231,134 @@ impl LearnedSegmenter {
         Ok((y.to_vec(), (mw, mh)))
     }
 
-    /// The faces in `img` seen through `cam`.
+    /// The logits of the network run on `tile` as it is (not shrunk; the card's input size).
+    fn logits_fine(&self, tile: &RgbImage) -> Result<(Vec<f32>, (u32, u32)), ModelError> {
+        let s = NetShape {
+            scale: 1,
+            ..self.card.shape
+        };
+        let x =
+            input_of(tile, &s).map_err(|e| ModelError(format!("{}: {e}", self.path.display())))?;
+        let arr = Array4::from_shape_vec((1, 3, s.height as usize, s.width as usize), x)
+            .map_err(|e| ModelError(e.to_string()))?;
+        let ort_err = |e: ort::Error| ModelError(format!("{}: {e}", self.path.display()));
+        let mut session = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        let input = TensorRef::from_array_view(arr.view()).map_err(ort_err)?;
+        let outputs = session.run(ort::inputs![input]).map_err(ort_err)?;
+        let (_, y) = outputs[0].try_extract_tensor::<f32>().map_err(ort_err)?;
+        Ok((y.to_vec(), s.map()))
+    }
+
+    /// The faces in `img` seen through `cam`: from the frame shrunk as the card says, and with
+    /// [`LearnedSegmenter::fine`] the small faces the full-resolution pass adds.
     pub fn faces(&self, img: &RgbImage, cam: &Camera) -> Result<Vec<ScoredFace>, ModelError> {
+        let mut out = self.faces_coarse(img, cam)?;
+        if let Some(fine) = self.fine {
+            for mut f in self.faces_fine(img, cam, &fine, &out)? {
+                f.face.id = out.len() as u32;
+                out.push(f);
+            }
+        }
+        Ok(out)
+    }
+
+    /// The small faces the network finds in the frame at full resolution ([`FinePass`]), tile
+    /// by tile, that no face of `coarse` overlaps.
+    fn faces_fine(
+        &self,
+        img: &RgbImage,
+        cam: &Camera,
+        fine: &FinePass,
+        coarse: &[ScoredFace],
+    ) -> Result<Vec<ScoredFace>, ModelError> {
+        let (tw, th) = (self.card.shape.width, self.card.shape.height);
+        let (w, h) = (img.width(), img.height());
+        let starts = |n: u32, t: u32| -> Vec<u32> {
+            if n <= t {
+                vec![0]
+            } else {
+                let k = n.div_ceil(t);
+                // Cell-aligned, so a tile's cells are the frame's.
+                (0..k)
+                    .map(|i| (n - t) * i / (k - 1) / NET_STRIDE * NET_STRIDE)
+                    .collect()
+            }
+        };
+        let refine = RefineConfig::for_stride(NET_STRIDE);
+        let mut out: Vec<ScoredFace> = Vec::new();
+        for &v0 in &starts(h, th) {
+            for &u0 in &starts(w, tw) {
+                let tile = image::imageops::crop_imm(img, u0, v0, tw.min(w - u0), th.min(h - v0))
+                    .to_image();
+                let (logits, (mw, mh)) = self.logits_fine(&tile)?;
+                let classes = classes_of_logits(&logits, (mw, mh), self.seam_bias);
+                let n = (mw * mh) as usize;
+                let (tmw, tmh) = (tile.width() / NET_STRIDE, tile.height() / NET_STRIDE);
+                for g in groups_of_maps(&classes, (mw, mh), fine.min_cells) {
+                    // Wholly inside the tile (a tile's edge inside the frame cuts faces).
+                    if (g.c0 == 0 && u0 > 0)
+                        || (g.r0 == 0 && v0 > 0)
+                        || (g.c1 + 1 >= tmw && u0 + tw < w)
+                        || (g.r1 + 1 >= tmh && v0 + th < h)
+                    {
+                        continue;
+                    }
+                    let shifted = crate::maps::Group {
+                        c0: g.c0 + u0 / NET_STRIDE,
+                        c1: g.c1 + u0 / NET_STRIDE,
+                        r0: g.r0 + v0 / NET_STRIDE,
+                        r1: g.r1 + v0 / NET_STRIDE,
+                        cells: vec![],
+                    };
+                    let Some(seed) = rect_of_group(&shifted, NET_STRIDE, cam) else {
+                        continue;
+                    };
+                    if seed.w.min(seed.h) >= fine.max_side_m {
+                        continue;
+                    }
+                    let score = g
+                        .cells
+                        .iter()
+                        .map(|&k| {
+                            let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
+                            let m = b.max(i).max(s);
+                            let e = |x: f32| f64::from((x - m).exp());
+                            e(i) / (e(b) + e(i) + e(s))
+                        })
+                        .sum::<f64>()
+                        / g.cells.len() as f64;
+                    if score < fine.min_score {
+                        continue;
+                    }
+                    let (face, _) = refine_face(img, cam, &seed, &refine);
+                    let overlaps = |a: &FaceRect, b: &FaceRect| {
+                        (a.x + a.w).min(b.x + b.w) > a.x.max(b.x)
+                            && (a.y + a.h).min(b.y + b.h) > a.y.max(b.y)
+                    };
+                    if coarse.iter().any(|c| overlaps(&c.face, &face))
+                        || out.iter().any(|c| overlaps(&c.face, &face))
+                    {
+                        continue;
+                    }
+                    let corner = |x: f64, y: f64| cam.project([x, y, 0.0]);
+                    let px = match (
+                        corner(face.x, face.y + face.h),
+                        corner(face.x + face.w, face.y),
+                    ) {
+                        (Some((a0, b0)), Some((a1, b1))) => {
+                            [a0.min(a1), b0.min(b1), a0.max(a1), b0.max(b1)]
+                        }
+                        _ => continue,
+                    };
+                    out.push(ScoredFace { face, score, px });
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The faces in `img` seen through `cam`, from the frame shrunk as the card says.
+    fn faces_coarse(&self, img: &RgbImage, cam: &Camera) -> Result<Vec<ScoredFace>, ModelError> {
         let (logits, (mw, mh)) = self.logits(img)?;
         let classes = classes_of_logits(&logits, (mw, mh), self.seam_bias);
         let n = (mw * mh) as usize;
