@@ -23,6 +23,19 @@ pub enum PerceptionKind {
     Noise,
     /// The learned segmenter on a rendered frame of the wall.
     Model,
+    /// The learned segmenter with its full-resolution pass for small faces (`model-fine`).
+    ModelFine,
+}
+
+impl PerceptionKind {
+    /// The name `--perception` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            PerceptionKind::Noise => "noise",
+            PerceptionKind::Model => "model",
+            PerceptionKind::ModelFine => "model-fine",
+        }
+    }
 }
 
 /// Ids given to phantom faces start here (no generated wall has this many boxes).
@@ -63,8 +76,8 @@ impl Perception {
     pub fn new(kind: PerceptionKind, noise: f64, model: Option<&std::path::Path>) -> Result<Self> {
         Ok(match kind {
             PerceptionKind::Noise => Perception::Noise(noise),
-            PerceptionKind::Model => Perception::Model {
-                segmenter: crate::flow::build::segmenter("model", model)?,
+            PerceptionKind::Model | PerceptionKind::ModelFine => Perception::Model {
+                segmenter: crate::flow::build::segmenter(kind.name(), model)?,
                 width: 1280,
                 height: 720,
             },

@@ -35,7 +35,8 @@ pub struct Args {
     pub noise: f64,
     /// Where the faces come from: `noise` (the true faces ± `--noise`) or `model` (the learned
     /// segmenter on a rendered frame of the wall; `--noise` is then the error the faces are
-    /// declared to carry, not added).
+    /// declared to carry, not added) or `model-fine` (the same with its full-resolution pass
+    /// for small faces).
     #[arg(long, value_enum, default_value = "noise")]
     pub perception: PerceptionKind,
     /// The learned segmenter's ONNX file, for `--perception model`.
@@ -327,7 +328,7 @@ pub fn run(a: Args) -> Result<()> {
         "per_case": per_case.iter().map(|(c, k)| (c.to_string(), k.json())).collect::<serde_json::Map<_, _>>(),
         "latency_ms_p50": percentile(&lat, 0.5), "latency_ms_p99": percentile(&lat, 0.99),
         "threads": rayon::current_num_threads(),
-        "perception": format!("{:?}", a.perception).to_lowercase(),
+        "perception": a.perception.name(),
         "refused": refused, "refused_rate": refused as f64 / set.len() as f64,
         "boxes_missed": missed, "phantom_faces": phantoms,
     });

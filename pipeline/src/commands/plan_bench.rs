@@ -36,8 +36,9 @@ pub struct Args {
     pub noise: f64,
     /// Where the faces come from: `noise` (the true faces ± `--noise`) or `model` (the learned
     /// segmenter on a rendered frame of the wall; `--noise` is then the error the planners are
-    /// told the faces carry, not added). A structure whose target the model does not find is
-    /// refused by perception and counted apart.
+    /// told the faces carry, not added), or `model-fine` (the same with its full-resolution pass
+    /// for small faces). A structure whose target the model does not find is refused by
+    /// perception and counted apart.
     #[arg(long, value_enum, default_value = "noise")]
     pub perception: crate::perception::PerceptionKind,
     /// The learned segmenter's ONNX file, for `--perception model`.
@@ -325,7 +326,7 @@ pub fn run(a: Args) -> Result<()> {
         methods.insert(name.clone(), method_figures(&a, &rows, m));
     }
     let mut out = summary(&a, &rows, &names, methods);
-    out["perception"] = json!(format!("{:?}", a.perception).to_lowercase());
+    out["perception"] = json!(a.perception.name());
     out["targets_not_seen"] = json!(unseen);
     out["structures_planned"] = json!(rows.len());
     out["walls_without_a_standing_truth"] =

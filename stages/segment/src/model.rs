@@ -204,7 +204,11 @@ impl LearnedSegmenter {
 
     /// The network's logits for `img` ([3, mh, mw] planes) and the map's size.
     pub fn logits(&self, img: &RgbImage) -> Result<(Vec<f32>, (u32, u32)), ModelError> {
-        let s = self.card.shape;
+        self.logits_as(img, self.card.shape)
+    }
+
+    /// The network's logits for `img` fed as `s` (the card's input size; another scale).
+    fn logits_as(&self, img: &RgbImage, s: NetShape) -> Result<(Vec<f32>, (u32, u32)), ModelError> {
         let x =
             input_of(img, &s).map_err(|e| ModelError(format!("{}: {e}", self.path.display())))?;
         let arr = Array4::from_shape_vec((1, 3, s.height as usize, s.width as usize), x)
@@ -231,24 +235,6 @@ impl LearnedSegmenter {
         Ok((y.to_vec(), (mw, mh)))
     }
 
-    /// The logits of the network run on `tile` as it is (not shrunk; the card's input size).
-    fn logits_fine(&self, tile: &RgbImage) -> Result<(Vec<f32>, (u32, u32)), ModelError> {
-        let s = NetShape {
-            scale: 1,
-            ..self.card.shape
-        };
-        let x =
-            input_of(tile, &s).map_err(|e| ModelError(format!("{}: {e}", self.path.display())))?;
-        let arr = Array4::from_shape_vec((1, 3, s.height as usize, s.width as usize), x)
-            .map_err(|e| ModelError(e.to_string()))?;
-        let ort_err = |e: ort::Error| ModelError(format!("{}: {e}", self.path.display()));
-        let mut session = self.session.lock().unwrap_or_else(|e| e.into_inner());
-        let input = TensorRef::from_array_view(arr.view()).map_err(ort_err)?;
-        let outputs = session.run(ort::inputs![input]).map_err(ort_err)?;
-        let (_, y) = outputs[0].try_extract_tensor::<f32>().map_err(ort_err)?;
-        Ok((y.to_vec(), s.map()))
-    }
-
     /// The faces in `img` seen through `cam`: from the frame shrunk as the card says, and with
     /// [`LearnedSegmenter::fine`] the small faces the full-resolution pass adds.
     pub fn faces(&self, img: &RgbImage, cam: &Camera) -> Result<Vec<ScoredFace>, ModelError> {
@@ -273,24 +259,17 @@ impl LearnedSegmenter {
     ) -> Result<Vec<ScoredFace>, ModelError> {
         let (tw, th) = (self.card.shape.width, self.card.shape.height);
         let (w, h) = (img.width(), img.height());
-        let starts = |n: u32, t: u32| -> Vec<u32> {
-            if n <= t {
-                vec![0]
-            } else {
-                let k = n.div_ceil(t);
-                // Cell-aligned, so a tile's cells are the frame's.
-                (0..k)
-                    .map(|i| (n - t) * i / (k - 1) / NET_STRIDE * NET_STRIDE)
-                    .collect()
-            }
-        };
         let refine = RefineConfig::for_stride(NET_STRIDE);
         let mut out: Vec<ScoredFace> = Vec::new();
-        for &v0 in &starts(h, th) {
-            for &u0 in &starts(w, tw) {
+        for &v0 in &tile_starts(h, th) {
+            for &u0 in &tile_starts(w, tw) {
                 let tile = image::imageops::crop_imm(img, u0, v0, tw.min(w - u0), th.min(h - v0))
                     .to_image();
-                let (logits, (mw, mh)) = self.logits_fine(&tile)?;
+                let full = NetShape {
+                    scale: 1,
+                    ..self.card.shape
+                };
+                let (logits, (mw, mh)) = self.logits_as(&tile, full)?;
                 let classes = classes_of_logits(&logits, (mw, mh), self.seam_bias);
                 let n = (mw * mh) as usize;
                 let (tmw, tmh) = (tile.width() / NET_STRIDE, tile.height() / NET_STRIDE);
@@ -316,17 +295,7 @@ impl LearnedSegmenter {
                     if seed.w.min(seed.h) >= fine.max_side_m {
                         continue;
                     }
-                    let score = g
-                        .cells
-                        .iter()
-                        .map(|&k| {
-                            let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
-                            let m = b.max(i).max(s);
-                            let e = |x: f32| f64::from((x - m).exp());
-                            e(i) / (e(b) + e(i) + e(s))
-                        })
-                        .sum::<f64>()
-                        / g.cells.len() as f64;
+                    let score = mean_interior(&logits, n, &g.cells);
                     if score < fine.min_score {
                         continue;
                     }
@@ -340,15 +309,8 @@ impl LearnedSegmenter {
                     {
                         continue;
                     }
-                    let corner = |x: f64, y: f64| cam.project([x, y, 0.0]);
-                    let px = match (
-                        corner(face.x, face.y + face.h),
-                        corner(face.x + face.w, face.y),
-                    ) {
-                        (Some((a0, b0)), Some((a1, b1))) => {
-                            [a0.min(a1), b0.min(b1), a0.max(a1), b0.max(b1)]
-                        }
-                        _ => continue,
+                    let Some(px) = px_box(&face, cam) else {
+                        continue;
                     };
                     out.push(ScoredFace { face, score, px });
                 }
@@ -376,32 +338,82 @@ impl LearnedSegmenter {
             let Some(seed) = rect_of_group(&g, stride, cam) else {
                 continue;
             };
-            // Mean P(interior) over the group's cells.
-            let score = g
-                .cells
-                .iter()
-                .map(|&k| {
-                    let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
-                    let m = b.max(i).max(s);
-                    let e = |x: f32| f64::from((x - m).exp());
-                    e(i) / (e(b) + e(i) + e(s))
-                })
-                .sum::<f64>()
-                / g.cells.len() as f64;
+            let score = mean_interior(&logits, n, &g.cells);
             let (mut face, _) = refine_face(img, cam, &seed, &self.refine);
             face.id = out.len() as u32;
-            let corner = |x: f64, y: f64| cam.project([x, y, 0.0]);
-            let px = match (
-                corner(face.x, face.y + face.h),
-                corner(face.x + face.w, face.y),
-            ) {
-                (Some((u0, v0)), Some((u1, v1))) => {
-                    [u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)]
-                }
-                _ => continue,
+            let Some(px) = px_box(&face, cam) else {
+                continue;
             };
             out.push(ScoredFace { face, score, px });
         }
         Ok(out)
+    }
+}
+
+/// Where tiles of `t` pixels start along a side of `n` (as few as cover it, spread evenly,
+/// each start a whole number of cells so a tile's cells are the frame's).
+fn tile_starts(n: u32, t: u32) -> Vec<u32> {
+    if n <= t {
+        return vec![0];
+    }
+    let k = n.div_ceil(t);
+    let mut starts: Vec<u32> = (0..k)
+        .map(|i| (n - t) * i / (k - 1) / NET_STRIDE * NET_STRIDE)
+        .collect();
+    // A side within a cell of the tile's rounds its second start down to the first.
+    starts.dedup();
+    starts
+}
+
+/// Mean P(interior) over `cells` of logits planes of `n` cells each.
+fn mean_interior(logits: &[f32], n: usize, cells: &[usize]) -> f64 {
+    cells
+        .iter()
+        .map(|&k| {
+            let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
+            let m = b.max(i).max(s);
+            let e = |x: f32| f64::from((x - m).exp());
+            e(i) / (e(b) + e(i) + e(s))
+        })
+        .sum::<f64>()
+        / cells.len() as f64
+}
+
+/// Pixel box `[u0, v0, u1, v1]` of a face on the shelf plane (None: behind the camera).
+fn px_box(face: &FaceRect, cam: &Camera) -> Option<[f64; 4]> {
+    let (u0, v0) = cam.project([face.x, face.y + face.h, 0.0])?;
+    let (u1, v1) = cam.project([face.x + face.w, face.y, 0.0])?;
+    Some([u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Tiles cover the side to within a cell, start on cell boundaries, and overlap only as
+    /// much as covering it needs: 1280 = 2 × 640 exactly; 720 needs two 368-px tiles, the second
+    /// from 352 (= 720 − 368, a multiple of 4); a side the tile spans, or spans but for less
+    /// than a cell, is one tile.
+    #[test]
+    fn tiles_cover_the_frame_on_cell_boundaries() {
+        assert_eq!(tile_starts(1280, 640), vec![0, 640]);
+        assert_eq!(tile_starts(720, 368), vec![0, 352]);
+        assert_eq!(tile_starts(368, 368), vec![0]);
+        assert_eq!(tile_starts(100, 368), vec![0]);
+        assert_eq!(tile_starts(642, 640), vec![0]);
+        assert_eq!(tile_starts(644, 640), vec![0, 4]);
+        for n in [641u32, 1000, 1281, 1920, 2001] {
+            let s = tile_starts(n, 640);
+            assert!(s.len() as u32 <= n.div_ceil(640), "{n}: {s:?}");
+            assert!(s.iter().all(|v| v % NET_STRIDE == 0), "{n}: {s:?}");
+            assert!(
+                s.windows(2).all(|w| w[1] > w[0] && w[1] <= w[0] + 640),
+                "{n}: {s:?}"
+            );
+            assert!(
+                n - (s.last().unwrap() + 640).min(n) < NET_STRIDE,
+                "{n}: {s:?}"
+            );
+        }
     }
 }

@@ -64,6 +64,20 @@ impl Check {
                 self.prediction.clear, self.prediction.fallen
             ));
         }
+        let moved: Vec<u32> = self
+            .prediction
+            .moved
+            .iter()
+            .copied()
+            .filter(|b| !self.prediction.clear.contains(b))
+            .collect();
+        if !moved.is_empty() {
+            why.push(format!(
+                "its world moved {moved:?} beyond the tolerance ({:.1} cm) or turned them more \
+                 than 2°, under the clear thresholds",
+                self.tolerance.edge_m * 100.0
+            ));
+        }
         Some(why.join("; "))
     }
 }
@@ -398,5 +412,62 @@ fn plant_of<'a>(ctx: &'a mut Ctx<'_>) -> Result<&'a mut dyn PlantLink, StageErro
     match ctx.plant.as_deref_mut() {
         Some(p) => Ok(p),
         None => Err(StageError::new("the twin stage was given no plant")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Compared, Prediction, Tolerance};
+
+    fn check(moved: Vec<u32>, clear: Vec<u32>, compared: Compared) -> Check {
+        Check {
+            step: 0,
+            kind: StepKind::Pick,
+            box_id: 1,
+            at: None,
+            prediction: Prediction {
+                face: Some(1),
+                faces: vec![],
+                moved,
+                clear,
+                fallen: vec![],
+            },
+            compared,
+            tolerance: Tolerance {
+                edge_m: 0.008,
+                single_edge_m: 0.59,
+            },
+            frame_before: 0,
+            frame_after: 1,
+            camera_frame: 0,
+            pull_m_s: 0.4,
+            observed: vec![],
+            check_ms: 0.0,
+        }
+    }
+
+    /// Every alarm says why: a check that fails only because the twin's world moved a box
+    /// (under the clear thresholds, the wall seen as predicted) names that box — it once gave
+    /// an empty reason; a clean check gives none.
+    #[test]
+    fn every_alarm_says_why() {
+        let clean = check(vec![], vec![], Compared::default());
+        assert!(clean.ok() && clean.alarm().is_none());
+        let moved = check(vec![7], vec![], Compared::default());
+        let why = moved.alarm().unwrap();
+        assert!(why.contains("moved [7]") && why.contains("0.8 cm"), "{why}");
+        let both = check(
+            vec![7, 9],
+            vec![9],
+            Compared {
+                missing: vec![4],
+                ..Compared::default()
+            },
+        );
+        let why = both.alarm().unwrap();
+        assert!(why.contains("missing [4]"), "{why}");
+        assert!(why.contains("collapsed [9]"), "{why}");
+        assert!(why.contains("moved [7]"), "{why}");
     }
 }
