@@ -188,6 +188,46 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
 }
 
+/// `[twin] pixel_check = true`: every `pick_checked` of the run says the pixel check it was
+/// made with (the committed settings), and `replay --check` redoes each check with it on the
+/// recorded frames — no difference. Without it (the default) the events carry no such field,
+/// as the recordings made before it.
+#[test]
+fn the_pixel_check_is_recorded_and_replayed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "[twin]\npixel_check = true\n[[orders]]\nid = 1\ntargets = [13]\n",
+    );
+    ok(&["run", "--config", cfg.to_str().unwrap()]);
+    let rec = tmp.path().join("run.mcap");
+    let events = ok(&["state", rec.to_str().unwrap(), "--events"]);
+    let checks: Vec<serde_json::Value> = String::from_utf8(events.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|e| e["body"]["type"] == "pick_checked")
+        .collect();
+    assert!(!checks.is_empty(), "the twin checked no step");
+    for c in &checks {
+        assert_eq!(
+            c["body"]["pixel_check"],
+            serde_json::json!({"delta": 8, "at_most": 0.5}),
+            "{c}"
+        );
+    }
+    let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
+    assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
+    // Off: no field.
+    let off = tmp.path().join("off");
+    fs::create_dir_all(&off).unwrap();
+    let cfg = config(&off, "[[orders]]\nid = 1\ntargets = [13]\n");
+    ok(&["run", "--config", cfg.to_str().unwrap()]);
+    let events = ok(&["state", off.join("run.mcap").to_str().unwrap(), "--events"]);
+    let text = String::from_utf8(events.stdout).unwrap();
+    assert!(text.contains("pick_checked") && !text.contains("pixel_check"));
+}
+
 #[test]
 fn cut_off_and_corrupt_recordings_are_reported_clearly() {
     let tmp = tempfile::tempdir().unwrap();

@@ -187,6 +187,17 @@ pub struct StepResult {
     pub moved: Vec<u32>,
 }
 
+/// The live twin's pixel check: a face whose pixels did not change between the frames before
+/// and after a step (one pose) is not counted moved, missing or new.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PixelCheck {
+    /// Brightness difference (0–255, any channel) a pixel must exceed to have changed.
+    pub delta: u8,
+    /// Most changed rows of a face's pixel box (changed pixels over its shorter side) for
+    /// its pixels to count as unchanged.
+    pub at_most: f64,
+}
+
 /// What happened.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
@@ -345,6 +356,9 @@ pub enum Body {
         observed: Vec<FaceRect>,
         /// From the frame after the step to this verdict (segmenting it and comparing), ms.
         check_ms: f64,
+        /// The pixel check the comparison was made with (absent: none).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pixel_check: Option<PixelCheck>,
     },
     /// The twin stops the order: after step `step` (`before: false`) the wall is not what it
     /// predicted, or before it (`before: true`) the wall is not the one the plan was made on.

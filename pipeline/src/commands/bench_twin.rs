@@ -42,6 +42,10 @@ pub struct TwinArgs {
     /// stops the order).
     #[arg(long)]
     pub no_veto: bool,
+    /// The twin's pixel check (`[twin] pixel_check`): a face whose pixels did not change
+    /// between the frames before and after a step is not moved, missing or new.
+    #[arg(long)]
+    pub pixel_check: bool,
     /// The segmenter the decisions and the twin see with.
     #[arg(long, default_value = "model")]
     pub segmenter: String,
@@ -177,6 +181,7 @@ struct Setting {
     decisions: DecisionSettings,
     pull: Option<Pull>,
     veto: bool,
+    pixel_check: bool,
 }
 
 /// One order on `scene`'s wall: the decisions on a fresh frame, the plan executed through
@@ -200,7 +205,9 @@ fn run_order(
         pull: s.pull,
     };
     let edge = edge_error(&seg, s.decisions.noise_m)?;
-    let mut watch = Watch::new(s.camera, rack_seed, seg, world, edge, check).with_veto(s.veto);
+    let mut watch = Watch::new(s.camera, rack_seed, seg, world, edge, check)
+        .with_veto(s.veto)
+        .with_pixel_check(s.pixel_check.then_some(stackpick_watch::PIXEL_CHECK));
     let mut capture = Capture {
         pictures: Pictures::Sim {
             camera: s.camera,
@@ -333,6 +340,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         decisions,
         pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
         veto: !a.no_veto,
+        pixel_check: a.pixel_check,
     };
     let pb = crate::output::progress(a.orders * if a.no_check { 1 } else { 2 }, "orders");
     let t = Instant::now();
@@ -452,7 +460,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "picked_with_check": with.iter().filter(|r| r.picked).count(),
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
             "seed": a.seed, "segmenter": a.segmenter, "variation": a.variation,
-            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "seconds": secs,
+            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": a.pixel_check, "seconds": secs,
         })
     }
 }

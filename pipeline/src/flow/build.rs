@@ -253,7 +253,13 @@ pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::W
         edge,
         s.cfg.twin.check,
     )
-    .with_veto(s.cfg.twin.veto))
+    .with_veto(s.cfg.twin.veto)
+    .with_pixel_check(
+        s.cfg
+            .twin
+            .pixel_check
+            .then_some(stackpick_watch::PIXEL_CHECK),
+    ))
 }
 
 /// The frame source of a run.

@@ -29,6 +29,7 @@
 //! check = true                 # false: steps go to the rack unchecked (measuring only)
 //! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
 //! veto = true                  # refuse a step the twin's world says moves or drops boxes
+//! pixel_check = false          # a face whose pixels did not change in a step is not moved, missing or new
 //! [record]
 //! path = "out/run.mcap"
 //! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
@@ -144,6 +145,10 @@ pub struct TwinConfig {
     /// Refuse a step the twin's world says moves or drops boxes, before it is carried out.
     #[serde(default = "yes")]
     pub veto: bool,
+    /// A face whose pixels did not change between the frames before and after a step is not
+    /// moved, missing or new (`stackpick_watch::PIXEL_CHECK`); off by default.
+    #[serde(default)]
+    pub pixel_check: bool,
 }
 
 fn yes() -> bool {
@@ -159,6 +164,7 @@ impl Default for TwinConfig {
             check: true,
             replans: one_replan(),
             veto: true,
+            pixel_check: false,
         }
     }
 }

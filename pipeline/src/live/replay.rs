@@ -365,6 +365,7 @@ fn twin_checks(
             frame_after,
             pull_m_s,
             check_ms,
+            pixel_check,
             ..
         } = &e.body
         else {
@@ -419,7 +420,22 @@ fn twin_checks(
                 fallen: vec![],
             },
         };
-        let compared = stackpick_watch::compare_step(&before, &prediction, &observed, &tol);
+        let mut compared = stackpick_watch::compare_step(&before, &prediction, &observed, &tol);
+        if let Some(p) = pixel_check {
+            let image = |frame: &u64| {
+                rec.frames.get(frame).with_context(|| {
+                    format!("order {id}: the twin's frame {frame} is not in the recording")
+                })
+            };
+            stackpick_watch::unchanged_pixels_left_out(
+                &mut compared,
+                &prediction.faces,
+                &observed,
+                &cam,
+                (image(frame_before)?, image(frame_after)?),
+                *p,
+            );
+        }
         let Body::PickChecked { camera_frame, .. } = &e.body else {
             unreachable!()
         };
@@ -437,6 +453,7 @@ fn twin_checks(
             pull_m_s: *pull_m_s,
             observed,
             check_ms: *check_ms,
+            pixel_check: *pixel_check,
         };
         let now = stackpick_watch::stage::checked_event(&check);
         compare(report, id, "twin", Some(&e.body), Some(now));

@@ -12,6 +12,7 @@ pub mod stage;
 use std::collections::{BTreeSet, HashMap};
 
 use stackpick_classify::observed::{near_removal, touch_tol, traced_to_removal};
+pub use stackpick_schemas::events::PixelCheck;
 use stackpick_schemas::{FaceRect, Shelf};
 use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::physics::BoxPose;
@@ -175,6 +176,96 @@ pub fn compare_step(
         .face
         .and_then(|id| before.iter().find(|f| f.id == id));
     compare_after(&prediction.faces, observed, tol, vacated)
+}
+
+/// How much of a face's pixel box `px` (`[u0, v0, u1, v1]`, shrunk by a pixel on each side)
+/// changed between two frames of the same size: the pixels whose brightness differs by more
+/// than `delta` (0–255, in any of the three channels), over the box's shorter side in pixels —
+/// a rigid face that slides by `d` pixels uncovers about `d − 1` such rows or columns of it,
+/// so 1 cm (2.5 px at the rack's distance) gives at least 1.5 whatever the face's size. 0 for
+/// a box with no pixel inside the frame.
+pub fn changed_rows(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    px: [f64; 4],
+    delta: u8,
+) -> f64 {
+    let (w, h) = (
+        before.width().min(after.width()),
+        before.height().min(after.height()),
+    );
+    let u0 = (px[0] + 1.0).max(0.0).floor() as u32;
+    let v0 = (px[1] + 1.0).max(0.0).floor() as u32;
+    let u1 = ((px[2] - 1.0).ceil().max(0.0) as u32).min(w);
+    let v1 = ((px[3] - 1.0).ceil().max(0.0) as u32).min(h);
+    if u1 <= u0 || v1 <= v0 {
+        return 0.0;
+    }
+    let mut changed = 0usize;
+    for v in v0..v1 {
+        for u in u0..u1 {
+            let (a, b) = (before.get_pixel(u, v).0, after.get_pixel(u, v).0);
+            changed += usize::from((0..3).any(|c| a[c].abs_diff(b[c]) > delta));
+        }
+    }
+    changed as f64 / f64::from((u1 - u0).min(v1 - v0))
+}
+
+/// Leaves out of `c` the faces whose pixels did not change between the frame before the step
+/// and the frame after it, taken from the same pose: a box seen as moved, missing or new where
+/// the camera shows the same pixels as before did not move — the segmenter found its face
+/// differently. `changed` says how much of a face changed ([`changed_rows`]); up to
+/// `at_most` is no change.
+pub fn unchanged_left_out(
+    c: &mut Compared,
+    expected: &[FaceRect],
+    seen: &[FaceRect],
+    changed: impl Fn(&FaceRect) -> f64,
+    at_most: f64,
+) {
+    let still = |faces: &[FaceRect], id: u32| {
+        faces
+            .iter()
+            .find(|f| f.id == id)
+            .is_some_and(|f| changed(f) <= at_most)
+    };
+    c.moved.retain(|&id| !still(expected, id));
+    c.missing.retain(|&id| !still(expected, id));
+    c.unexpected.retain(|&id| !still(seen, id));
+}
+
+/// The pixel check's settings, chosen on development seed 31 (`bench twin --pixel-check`,
+/// README "The pixel check"): a pixel changed beyond 8 grey levels; a face unchanged up to
+/// half a row of its shorter side (a 1 cm slide uncovers 1.5 rows or more).
+pub const PIXEL_CHECK: PixelCheck = PixelCheck {
+    delta: 8,
+    at_most: 0.5,
+};
+
+/// [`unchanged_left_out`] for faces on the shelf plane seen through `cam` in the frames
+/// `before` and `after` (one pose).
+pub fn unchanged_pixels_left_out(
+    c: &mut Compared,
+    expected: &[FaceRect],
+    seen: &[FaceRect],
+    cam: &stackpick_capture::Camera,
+    (before, after): (&image::RgbImage, &image::RgbImage),
+    p: PixelCheck,
+) {
+    let changed = |f: &FaceRect| {
+        let corner = |x: f64, y: f64| cam.project([x, y, 0.0]);
+        match (corner(f.x, f.y + f.h), corner(f.x + f.w, f.y)) {
+            (Some((u0, v0)), Some((u1, v1))) => changed_rows(
+                before,
+                after,
+                [u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)],
+                p.delta,
+            ),
+            // Behind the camera: not known to be unchanged.
+            _ => f64::INFINITY,
+        }
+    };
+    unchanged_left_out(c, expected, seen, changed, p.at_most);
 }
 
 /// Share of a face inside another above which it is taken for a piece of it.
@@ -454,6 +545,68 @@ mod tests {
 
     fn f(id: u32, x: f64, y: f64, w: f64, h: f64) -> FaceRect {
         FaceRect { id, x, y, w, h }
+    }
+
+    /// Two frames of one pose: a grey wall with a 40 × 40 px box that slides 3 px to the right
+    /// in the second. Its pixel box sees the slide (its trailing edge uncovers 3 columns of the
+    /// wall, 2 of them inside the box shrunk by a pixel: 2 rows of its shorter side; a textured
+    /// face would change inside too), a box elsewhere sees nothing; one pixel of noise
+    /// under `delta` is no change. So a face seen moved where nothing changed is left out of the
+    /// check, and one whose pixels changed stays, as do missing and new faces alike.
+    #[test]
+    fn unchanged_pixels_are_not_motion() {
+        let mut a = image::RgbImage::from_pixel(200, 100, image::Rgb([90, 90, 90]));
+        let mut b = a.clone();
+        for v in 30..70 {
+            for u in 20..60 {
+                a.put_pixel(u, v, image::Rgb([200, 150, 60]));
+            }
+            for u in 23..63 {
+                b.put_pixel(u, v, image::Rgb([200, 150, 60]));
+            }
+        }
+        b.put_pixel(150, 50, image::Rgb([93, 90, 90]));
+        let slid = changed_rows(&a, &b, [20.0, 30.0, 60.0, 70.0], 8);
+        assert!((slid - 2.0).abs() < 1e-9, "{slid}");
+        assert_eq!(changed_rows(&a, &b, [120.0, 20.0, 190.0, 80.0], 8), 0.0);
+        assert_eq!(
+            changed_rows(&a, &b, [120.0, 20.0, 190.0, 80.0], 2),
+            1.0 / 58.0
+        );
+        assert_eq!(changed_rows(&a, &b, [300.0, 0.0, 400.0, 50.0], 8), 0.0);
+        // Faces 1 (the box that slid) and 2 (still) seen moved, 3 (still) missing, 4 new where
+        // the box slid to.
+        let mut c = Compared {
+            moved: vec![1, 2],
+            missing: vec![3],
+            unexpected: vec![4],
+            max_deviation_m: 0.03,
+        };
+        let expected = [
+            f(1, 0.0, 0.0, 1.0, 1.0),
+            f(2, 5.0, 0.0, 1.0, 1.0),
+            f(3, 6.0, 0.0, 1.0, 1.0),
+        ];
+        let seen = [f(4, 0.0, 0.0, 1.0, 1.0)];
+        // Pixel boxes stand in by their x: 0 the box that slid, else still.
+        let px = |r: &FaceRect| {
+            if r.x == 0.0 {
+                [20.0, 30.0, 60.0, 70.0]
+            } else {
+                [120.0, 20.0, 190.0, 80.0]
+            }
+        };
+        unchanged_left_out(
+            &mut c,
+            &expected,
+            &seen,
+            |r| changed_rows(&a, &b, px(r), 8),
+            0.5,
+        );
+        assert_eq!(
+            (c.moved, c.missing, c.unexpected),
+            (vec![1], vec![], vec![4])
+        );
     }
 
     /// Matching and deviations from geometry: a face 2 cm to the right (two edges off) is

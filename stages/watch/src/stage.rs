@@ -15,7 +15,8 @@ use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
 
 use crate::{
-    Compared, EdgeError, Prediction, Tolerance, WorldModel, compare, compare_step, predict,
+    Compared, EdgeError, PixelCheck, Prediction, Tolerance, WorldModel, compare, compare_step,
+    predict,
 };
 
 /// The twin's check of one step.
@@ -36,6 +37,8 @@ pub struct Check {
     pub pull_m_s: f64,
     pub observed: Vec<FaceRect>,
     pub check_ms: f64,
+    /// The pixel check the comparison was made with.
+    pub pixel_check: Option<PixelCheck>,
 }
 
 impl Check {
@@ -105,6 +108,8 @@ struct Mirror {
     faces: Vec<FaceRect>,
     frame: u64,
     tol: Tolerance,
+    /// The frame's pixels, with `pixel_check`.
+    image: Option<image::RgbImage>,
 }
 
 /// The twin stage.
@@ -120,6 +125,9 @@ pub struct Watch {
     pub check: bool,
     /// Refuse a step the twin's world says moves or drops boxes, before it is carried out.
     pub veto: bool,
+    /// A face whose pixels did not change between the frames before and after a step (the
+    /// same pose) is not moved, missing or new ([`crate::unchanged_left_out`]); None: off.
+    pub pixel_check: Option<PixelCheck>,
     mirror: Option<Mirror>,
 }
 
@@ -145,8 +153,15 @@ impl Watch {
             edge,
             check,
             veto: true,
+            pixel_check: None,
             mirror: None,
         }
+    }
+
+    /// As built, with a face whose pixels did not change left out of the check's differences.
+    pub fn with_pixel_check(mut self, p: Option<PixelCheck>) -> Self {
+        self.pixel_check = p;
+        self
     }
 
     /// As built, refusing (`true`) or carrying out (`false`) a step its world says moves or
@@ -213,6 +228,7 @@ impl Watch {
             return Ok(None);
         };
         let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
+        let image = self.pixel_check.map(|_| cap.frame.image.clone());
         out.frames.push(cap);
         if let Some(m) = &self.mirror {
             let c = compare(&m.faces, &faces, &tol);
@@ -227,6 +243,7 @@ impl Watch {
             faces: faces.clone(),
             frame: look.frame,
             tol,
+            image,
         });
         if !stale.clean() {
             let why = format!(
@@ -322,7 +339,24 @@ impl Stage for Watch {
         };
         let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
         let t = Instant::now();
-        let compared = compare_step(&before, &prediction, &observed, &tol);
+        let mut compared = compare_step(&before, &prediction, &observed, &tol);
+        let pixel_check = self.pixel_check;
+        if let (Some(p), Some(before_img)) = (
+            pixel_check,
+            self.mirror
+                .as_ref()
+                .filter(|m| m.key == key)
+                .and_then(|m| m.image.as_ref()),
+        ) {
+            crate::unchanged_pixels_left_out(
+                &mut compared,
+                &prediction.faces,
+                &observed,
+                &cap.frame.camera,
+                (before_img, &cap.frame.image),
+                p,
+            );
+        }
         let check = Check {
             step: req.step,
             kind: command.kind,
@@ -337,7 +371,9 @@ impl Stage for Watch {
             pull_m_s: self.world.pull.map_or(0.0, |p| p.speed_m_s),
             observed: observed.clone(),
             check_ms: seg_ms + t.elapsed().as_secs_f64() * 1e3,
+            pixel_check,
         };
+        let image = self.pixel_check.map(|_| cap.frame.image.clone());
         out.frames.push(cap);
         out.reply.alarm = check.alarm();
         out.check = Some(check);
@@ -346,6 +382,7 @@ impl Stage for Watch {
             faces: observed,
             frame: done.frame,
             tol,
+            image,
         });
         Ok(out)
     }
@@ -405,6 +442,7 @@ pub fn checked_event(k: &Check) -> Body {
         predicted: k.prediction.faces.clone(),
         observed: k.observed.clone(),
         check_ms: k.check_ms,
+        pixel_check: k.pixel_check,
     }
 }
 
@@ -444,6 +482,7 @@ mod tests {
             pull_m_s: 0.4,
             observed: vec![],
             check_ms: 0.0,
+            pixel_check: None,
         }
     }
 
