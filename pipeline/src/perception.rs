@@ -28,13 +28,11 @@ pub enum PerceptionKind {
 }
 
 impl PerceptionKind {
-    /// The name `--perception` takes.
-    pub fn name(self) -> &'static str {
-        match self {
-            PerceptionKind::Noise => "noise",
-            PerceptionKind::Model => "model",
-            PerceptionKind::ModelFine => "model-fine",
-        }
+    /// The name `--perception` takes (clap's, so the two cannot differ).
+    pub fn name(self) -> String {
+        use clap::ValueEnum;
+        self.to_possible_value()
+            .map_or_else(String::new, |v| v.get_name().to_owned())
     }
 }
 
@@ -77,7 +75,7 @@ impl Perception {
         Ok(match kind {
             PerceptionKind::Noise => Perception::Noise(noise),
             PerceptionKind::Model | PerceptionKind::ModelFine => Perception::Model {
-                segmenter: crate::flow::build::segmenter(kind.name(), model)?,
+                segmenter: crate::flow::build::segmenter(&kind.name(), model)?,
                 width: 1280,
                 height: 720,
             },

@@ -191,7 +191,8 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
 /// `[twin] pixel_check = true`: every `pick_checked` of the run says the pixel check it was
 /// made with (the committed settings), and `replay --check` redoes each check with it on the
 /// recorded frames — no difference. Without it (the default) the events carry no such field,
-/// as the recordings made before it.
+/// as the recordings made before it. (Whether the check leaves anything out on this wall is
+/// not asserted; what it leaves out is `stackpick-watch`'s unit test, on drawn frames.)
 #[test]
 fn the_pixel_check_is_recorded_and_replayed() {
     let tmp = tempfile::tempdir().unwrap();

@@ -90,6 +90,14 @@ impl Camera {
         })
     }
 
+    /// Pixel box `[u0, v0, u1, v1]` of a face on the shelf front plane (its top-left and
+    /// bottom-right corners projected), or None when either is behind the camera.
+    pub fn px_box(&self, face: &stackpick_schemas::FaceRect) -> Option<[f64; 4]> {
+        let (u0, v0) = self.project([face.x, face.y + face.h, 0.0])?;
+        let (u1, v1) = self.project([face.x + face.w, face.y, 0.0])?;
+        Some([u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)])
+    }
+
     /// Where the ray through pixel (u, v) meets the shelf front plane z = 0 (shelf x, y).
     pub fn unproject_front(&self, u: f64, v: f64) -> Option<(f64, f64)> {
         let d = self.rot_inv([

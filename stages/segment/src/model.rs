@@ -260,15 +260,16 @@ impl LearnedSegmenter {
         let (tw, th) = (self.card.shape.width, self.card.shape.height);
         let (w, h) = (img.width(), img.height());
         let refine = RefineConfig::for_stride(NET_STRIDE);
+        // The card's input size, fed the frame as it is.
+        let full = NetShape {
+            scale: 1,
+            ..self.card.shape
+        };
         let mut out: Vec<ScoredFace> = Vec::new();
         for &v0 in &tile_starts(h, th) {
             for &u0 in &tile_starts(w, tw) {
                 let tile = image::imageops::crop_imm(img, u0, v0, tw.min(w - u0), th.min(h - v0))
                     .to_image();
-                let full = NetShape {
-                    scale: 1,
-                    ..self.card.shape
-                };
                 let (logits, (mw, mh)) = self.logits_as(&tile, full)?;
                 let classes = classes_of_logits(&logits, (mw, mh), self.seam_bias);
                 let n = (mw * mh) as usize;
@@ -300,16 +301,11 @@ impl LearnedSegmenter {
                         continue;
                     }
                     let (face, _) = refine_face(img, cam, &seed, &refine);
-                    let overlaps = |a: &FaceRect, b: &FaceRect| {
-                        (a.x + a.w).min(b.x + b.w) > a.x.max(b.x)
-                            && (a.y + a.h).min(b.y + b.h) > a.y.max(b.y)
-                    };
-                    if coarse.iter().any(|c| overlaps(&c.face, &face))
-                        || out.iter().any(|c| overlaps(&c.face, &face))
-                    {
+                    let overlaps = |c: &ScoredFace| crate::score::iou(&c.face, &face) > 0.0;
+                    if coarse.iter().any(overlaps) || out.iter().any(overlaps) {
                         continue;
                     }
-                    let Some(px) = px_box(&face, cam) else {
+                    let Some(px) = cam.px_box(&face) else {
                         continue;
                     };
                     out.push(ScoredFace { face, score, px });
@@ -341,7 +337,7 @@ impl LearnedSegmenter {
             let score = mean_interior(&logits, n, &g.cells);
             let (mut face, _) = refine_face(img, cam, &seed, &self.refine);
             face.id = out.len() as u32;
-            let Some(px) = px_box(&face, cam) else {
+            let Some(px) = cam.px_box(&face) else {
                 continue;
             };
             out.push(ScoredFace { face, score, px });
@@ -377,13 +373,6 @@ fn mean_interior(logits: &[f32], n: usize, cells: &[usize]) -> f64 {
         })
         .sum::<f64>()
         / cells.len() as f64
-}
-
-/// Pixel box `[u0, v0, u1, v1]` of a face on the shelf plane (None: behind the camera).
-fn px_box(face: &FaceRect, cam: &Camera) -> Option<[f64; 4]> {
-    let (u0, v0) = cam.project([face.x, face.y + face.h, 0.0])?;
-    let (u1, v1) = cam.project([face.x + face.w, face.y, 0.0])?;
-    Some([u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)])
 }
 
 #[cfg(test)]

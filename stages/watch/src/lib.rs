@@ -253,17 +253,9 @@ pub fn unchanged_pixels_left_out(
     p: PixelCheck,
 ) {
     let changed = |f: &FaceRect| {
-        let corner = |x: f64, y: f64| cam.project([x, y, 0.0]);
-        match (corner(f.x, f.y + f.h), corner(f.x + f.w, f.y)) {
-            (Some((u0, v0)), Some((u1, v1))) => changed_rows(
-                before,
-                after,
-                [u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)],
-                p.delta,
-            ),
-            // Behind the camera: not known to be unchanged.
-            _ => f64::INFINITY,
-        }
+        // Behind the camera: not known to be unchanged.
+        cam.px_box(f)
+            .map_or(f64::INFINITY, |px| changed_rows(before, after, px, p.delta))
     };
     unchanged_left_out(c, expected, seen, changed, p.at_most);
 }

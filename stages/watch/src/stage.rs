@@ -126,7 +126,8 @@ pub struct Watch {
     /// Refuse a step the twin's world says moves or drops boxes, before it is carried out.
     pub veto: bool,
     /// A face whose pixels did not change between the frames before and after a step (the
-    /// same pose) is not moved, missing or new ([`crate::unchanged_left_out`]); None: off.
+    /// same pose) is not moved, missing or new ([`crate::unchanged_pixels_left_out`]); None:
+    /// off.
     pub pixel_check: Option<PixelCheck>,
     mirror: Option<Mirror>,
 }
