@@ -213,7 +213,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
     for c in &checks {
         assert_eq!(
             c["body"]["pixel_check"],
-            serde_json::json!({"delta": 8, "at_most": 0.5}),
+            serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true}),
             "{c}"
         );
     }

@@ -196,6 +196,11 @@ pub struct PixelCheck {
     /// Most changed rows of a face's pixel box (changed pixels over its shorter side) for
     /// its pixels to count as unchanged.
     pub at_most: f64,
+    /// The pixels where the pulled box was (its face's pixel box in the frame before the
+    /// step, grown by a pixel) are not counted: they change by design. False in recordings
+    /// made before this field.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub vacated_left_out: bool,
 }
 
 /// What happened.

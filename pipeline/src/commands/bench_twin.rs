@@ -59,6 +59,15 @@ pub struct TwinArgs {
     /// surprise, the rack's moved boxes, the twin's reason).
     #[arg(long)]
     pub alarms: Option<std::path::PathBuf>,
+    /// Run only this order (1-based, as `--alarms` numbers them) of the seed's walls: the same
+    /// wall and rack as in the whole run.
+    #[arg(long)]
+    pub only: Option<u64>,
+    /// Write, for every step the twin checked in the checked run, its frames (PNG) and a JSON
+    /// line with the check and the rack's boxes before and after (`steps.jsonl`), into this
+    /// folder (made if missing) — for looking at an alarm.
+    #[arg(long)]
+    pub dump: Option<std::path::PathBuf>,
     /// Print a machine-readable result on stdout.
     #[arg(long)]
     pub json: bool,
@@ -96,6 +105,9 @@ struct Local<'a> {
     order: u64,
     attempt: u32,
     steps: &'a mut Vec<StepStat>,
+    dump: Option<&'a std::path::Path>,
+    /// The first failure to write `--dump` (the run then fails with it).
+    dump_err: &'a mut Option<String>,
 }
 
 struct Direct<'a> {
@@ -138,6 +150,18 @@ impl RobotLink for Local<'_> {
             plant: Some(&mut direct),
         };
         let c = self.watch.process(&mut ctx, &request)?;
+        if let Some(dir) = self.dump
+            && let Err(e) = dump_step(
+                dir,
+                self.order,
+                self.attempt,
+                &c,
+                &before,
+                &self.plant_boxes(),
+            )
+        {
+            self.dump_err.get_or_insert(format!("--dump: {e:#}"));
+        }
         let refused = c.refused.is_some();
         if c.reply.status == AckStatus::Done || refused {
             self.steps.push(StepStat {
@@ -174,6 +198,46 @@ impl RobotLink for Local<'_> {
     }
 }
 
+/// One step of `--dump`: the twin's frames of it as PNG, and a line of `steps.jsonl`.
+fn dump_step(
+    dir: &std::path::Path,
+    order: u64,
+    attempt: u32,
+    c: &stackpick_watch::stage::Checked,
+    before: &[stackpick_schemas::events::BoxState],
+    after: &[stackpick_schemas::events::BoxState],
+) -> Result<()> {
+    let mut frames = Vec::new();
+    for cap in &c.frames {
+        let name = format!("{order:04}-{attempt}-{:02}-{}.png", c.step, cap.frame.seq);
+        let path = dir.join(&name);
+        cap.frame
+            .image
+            .save(&path)
+            .with_context(|| format!("writing {}", path.display()))?;
+        let k = cap.frame.camera;
+        frames.push(json!({
+            "file": name,
+            "camera": {"width": k.width, "height": k.height, "f_px": k.f_px, "pos": k.pos,
+                       "yaw": k.yaw, "pitch": k.pitch},
+        }));
+    }
+    let line = json!({
+        "order": order, "attempt": attempt, "step": c.step, "frames": frames,
+        "refused": c.refused, "alarm": c.reply.alarm, "rack_moved": c.reply.moved,
+        "check": c.check, "rack_before": before, "rack_after": after,
+    });
+    let path = dir.join("steps.jsonl");
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    use std::io::Write;
+    writeln!(f, "{line}").with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
 #[derive(Clone)]
 struct Setting {
     camera: CameraConfig,
@@ -182,6 +246,7 @@ struct Setting {
     pull: Option<Pull>,
     veto: bool,
     pixel_check: bool,
+    dump: Option<std::path::PathBuf>,
 }
 
 /// One order on `scene`'s wall: the decisions on a fresh frame, the plan executed through
@@ -216,6 +281,7 @@ fn run_order(
         },
     };
     let mut run = OrderRun::default();
+    let mut dump_err: Option<String> = None;
     let mut order = Order {
         id: k + 1,
         targets: scene.targets.clone(),
@@ -227,6 +293,9 @@ fn run_order(
         .map(SimRack::box_ids)
         .unwrap_or_default();
     for attempt in 1..=2u32 {
+        if let Some(e) = dump_err.take() {
+            anyhow::bail!(e);
+        }
         plant.begin(order.id, attempt);
         let frame = plant.take_frame();
         let shot = plant.shot(&order, frame);
@@ -262,6 +331,8 @@ fn run_order(
             order: order.id,
             attempt,
             steps: &mut run.steps,
+            dump: s.dump.as_deref().filter(|_| check),
+            dump_err: &mut dump_err,
         };
         let mut ctx = Ctx {
             order: order.id,
@@ -280,6 +351,9 @@ fn run_order(
         if out.is_ok() || !alarmed || !check {
             break;
         }
+    }
+    if let Some(e) = dump_err {
+        anyhow::bail!(e);
     }
     let after: Vec<u32> = plant
         .rack
@@ -315,11 +389,32 @@ pub fn run(a: TwinArgs) -> Result<()> {
         "none" => Variation::None,
         other => anyhow::bail!("--variation {other:?}: choose warehouse or none"),
     };
+    if let Some(o) = a.only {
+        anyhow::ensure!(
+            (1..=a.orders).contains(&o),
+            "--only {o}: the run has orders 1 to {}",
+            a.orders
+        );
+    }
+    if let Some(dir) = &a.dump {
+        std::fs::create_dir_all(dir).with_context(|| format!("--dump {}", dir.display()))?;
+        let lines = dir.join("steps.jsonl");
+        anyhow::ensure!(
+            !lines.exists(),
+            "--dump {}: {} is there already (from another run); choose an empty folder",
+            dir.display(),
+            lines.display()
+        );
+    }
     let cfg = PhysicsConfig::default();
-    let scenes: Vec<Scene> = (0..a.orders)
-        .map(|k| generate_scene(a.seed, k, &[1, 2, 3, 4], &cfg))
+    let ks: Vec<u64> = (0..a.orders)
+        .filter(|k| a.only.is_none_or(|o| o == k + 1))
         .collect();
-    let shelf: Shelf = scenes[0].shelf;
+    let scenes: Vec<(u64, Scene)> = ks
+        .iter()
+        .map(|&k| (k, generate_scene(a.seed, k, &[1, 2, 3, 4], &cfg)))
+        .collect();
+    let shelf: Shelf = scenes[0].1.shelf;
     let decisions = DecisionSettings {
         segmenter: a.segmenter.clone(),
         segmenter_model: None,
@@ -328,7 +423,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         planner: "min".into(),
         noise_m: 0.005,
         shelf,
-        friction: scenes[0].friction,
+        friction: scenes[0].1.friction,
     };
     segmenter(&a.segmenter, None).context("--segmenter")?;
     let setting = Setting {
@@ -341,15 +436,17 @@ pub fn run(a: TwinArgs) -> Result<()> {
         pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
         veto: !a.no_veto,
         pixel_check: a.pixel_check,
+        dump: a.dump.clone(),
     };
-    let pb = crate::output::progress(a.orders * if a.no_check { 1 } else { 2 }, "orders");
+    let n = scenes.len() as u64;
+    let pb = crate::output::progress(n * if a.no_check { 1 } else { 2 }, "orders");
     let t = Instant::now();
     let runs: Vec<(OrderRun, Option<OrderRun>)> = scenes
         .par_iter()
-        .enumerate()
         .map_init(
             || setting.decisions.decisions().expect("the decision stages"),
             |d, (k, scene)| -> Result<(OrderRun, Option<OrderRun>)> {
+                let k = *k;
                 let mut s = setting.decisions.clone();
                 s.shelf = scene.shelf;
                 s.friction = scene.friction;
@@ -361,12 +458,12 @@ pub fn run(a: TwinArgs) -> Result<()> {
                 d.plan.friction = scene.friction;
                 d.classify.shelf = scene.shelf;
                 d.classify.friction = scene.friction;
-                let without = run_order(k as u64, scene, a.seed, &one, d, false)?;
+                let without = run_order(k, scene, a.seed, &one, d, false)?;
                 pb.inc(1);
                 let with = if a.no_check {
                     None
                 } else {
-                    let r = run_order(k as u64, scene, a.seed, &one, d, true)?;
+                    let r = run_order(k, scene, a.seed, &one, d, true)?;
                     pb.inc(1);
                     Some(r)
                 };
@@ -377,7 +474,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
     pb.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
     if let Some(path) = &a.alarms {
-        write_alarms(path, &runs)?;
+        write_alarms(path, &ks, &runs)?;
     }
     let out = figures(&a, &runs, secs);
     if a.json {
@@ -389,9 +486,13 @@ pub fn run(a: TwinArgs) -> Result<()> {
 }
 
 /// Every alarm and every surprise of the checked run, a JSON line each.
-fn write_alarms(path: &std::path::Path, runs: &[(OrderRun, Option<OrderRun>)]) -> Result<()> {
+fn write_alarms(
+    path: &std::path::Path,
+    ks: &[u64],
+    runs: &[(OrderRun, Option<OrderRun>)],
+) -> Result<()> {
     let mut lines = Vec::new();
-    for (k, r) in runs.iter().enumerate() {
+    for (k, r) in ks.iter().zip(runs) {
         for (i, st) in r.1.iter().flat_map(|w| w.steps.iter()).enumerate() {
             if st.alarm || st.surprise {
                 let seen: Vec<serde_json::Value> = st
@@ -418,11 +519,11 @@ fn write_alarms(path: &std::path::Path, runs: &[(OrderRun, Option<OrderRun>)]) -
 
 /// The benchmark's figures.
 fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> serde_json::Value {
-    let n = a.orders as f64;
+    let n = runs.len() as f64;
     let harm_without: usize = runs.iter().map(|r| r.0.harmed).sum();
     if a.no_check {
         json!({
-            "orders": a.orders, "seed": a.seed, "segmenter": a.segmenter,
+            "orders": runs.len(), "only": a.only, "seed": a.seed, "segmenter": a.segmenter,
             "variation": a.variation, "pull_m_s": a.pull_m_s,
             "fallen_per_1000_without_check": harm_without as f64 * 1000.0 / n,
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
@@ -443,7 +544,8 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
         // Steps without the check, for the surprises a run without it met.
         let steps_without: Vec<&StepStat> = runs.iter().flat_map(|r| r.0.steps.iter()).collect();
         json!({
-            "orders": a.orders,
+            "orders": runs.len(),
+            "only": a.only,
             "steps": steps.len(),
             "surprises": surprises,
             "caught": caught,

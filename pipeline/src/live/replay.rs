@@ -434,6 +434,7 @@ fn twin_checks(
                 &cam,
                 (image(frame_before)?, image(frame_after)?),
                 *p,
+                stackpick_watch::vacated(&before, &prediction),
             );
         }
         let Body::PickChecked { camera_frame, .. } = &e.body else {

@@ -172,10 +172,19 @@ pub fn compare_step(
     observed: &[FaceRect],
     tol: &Tolerance,
 ) -> Compared {
-    let vacated = prediction
+    compare_after(
+        &prediction.faces,
+        observed,
+        tol,
+        vacated(before, prediction),
+    )
+}
+
+/// The face of the wall seen before a step whose place the step vacates (the pulled box's).
+pub fn vacated<'a>(before: &'a [FaceRect], prediction: &Prediction) -> Option<&'a FaceRect> {
+    prediction
         .face
-        .and_then(|id| before.iter().find(|f| f.id == id));
-    compare_after(&prediction.faces, observed, tol, vacated)
+        .and_then(|id| before.iter().find(|f| f.id == id))
 }
 
 /// How much of a face's pixel box `px` (`[u0, v0, u1, v1]`, shrunk by a pixel on each side)
@@ -190,6 +199,17 @@ pub fn changed_rows(
     px: [f64; 4],
     delta: u8,
 ) -> f64 {
+    changed_rows_outside(before, after, px, delta, None)
+}
+
+/// [`changed_rows`], not counting the pixels inside `skip` (a pixel box `[u0, v0, u1, v1]`).
+pub fn changed_rows_outside(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    px: [f64; 4],
+    delta: u8,
+    skip: Option<[f64; 4]>,
+) -> f64 {
     let (w, h) = (
         before.width().min(after.width()),
         before.height().min(after.height()),
@@ -202,8 +222,17 @@ pub fn changed_rows(
         return 0.0;
     }
     let mut changed = 0usize;
+    let skipped = |u: u32, v: u32| {
+        skip.is_some_and(|s| {
+            let (u, v) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
+            (s[0]..s[2]).contains(&u) && (s[1]..s[3]).contains(&v)
+        })
+    };
     for v in v0..v1 {
         for u in u0..u1 {
+            if skipped(u, v) {
+                continue;
+            }
             let (a, b) = (before.get_pixel(u, v).0, after.get_pixel(u, v).0);
             changed += usize::from((0..3).any(|c| a[c].abs_diff(b[c]) > delta));
         }
@@ -240,10 +269,12 @@ pub fn unchanged_left_out(
 pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     delta: 8,
     at_most: 0.5,
+    vacated_left_out: true,
 };
 
 /// [`unchanged_left_out`] for faces on the shelf plane seen through `cam` in the frames
-/// `before` and `after` (one pose).
+/// `before` and `after` (one pose); with `p.vacated_left_out`, the pixels of `vacated` (the
+/// pulled box's face before the step), grown by a pixel, are not counted.
 pub fn unchanged_pixels_left_out(
     c: &mut Compared,
     expected: &[FaceRect],
@@ -251,11 +282,17 @@ pub fn unchanged_pixels_left_out(
     cam: &stackpick_capture::Camera,
     (before, after): (&image::RgbImage, &image::RgbImage),
     p: PixelCheck,
+    vacated: Option<&FaceRect>,
 ) {
+    let skip = vacated
+        .filter(|_| p.vacated_left_out)
+        .and_then(|v| cam.px_box(v))
+        .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0]);
     let changed = |f: &FaceRect| {
         // Behind the camera: not known to be unchanged.
-        cam.px_box(f)
-            .map_or(f64::INFINITY, |px| changed_rows(before, after, px, p.delta))
+        cam.px_box(f).map_or(f64::INFINITY, |px| {
+            changed_rows_outside(before, after, px, p.delta, skip)
+        })
     };
     unchanged_left_out(c, expected, seen, changed, p.at_most);
 }
@@ -599,6 +636,46 @@ mod tests {
             (c.moved, c.missing, c.unexpected),
             (vec![1], vec![], vec![4])
         );
+    }
+
+    /// The pulled box's pixels are left out of a face's count, and nothing else: frame `a`
+    /// has the pulled box (u 20–60) and a still neighbour (u 60–100), frame `b` only the
+    /// neighbour, and a second neighbour above slid 3 px. A face seen over both boxes (a
+    /// merge) changed by the whole pulled box, 40 rows; outside the pulled box's pixel box
+    /// grown by a pixel, by none. The slid neighbour changed by 2 rows either way.
+    #[test]
+    fn the_pulled_boxs_pixels_are_not_counted() {
+        // A pixel check recorded before the setting existed counted them.
+        let old: PixelCheck = serde_json::from_str(r#"{"delta": 8, "at_most": 0.5}"#).unwrap();
+        assert!(!old.vacated_left_out);
+        let grey = image::Rgb([90, 90, 90]);
+        let mut a = image::RgbImage::from_pixel(200, 120, grey);
+        for v in 30..70 {
+            for u in 20..100 {
+                a.put_pixel(u, v, image::Rgb([200, 150, 60]));
+            }
+        }
+        let mut b = a.clone();
+        for v in 30..70 {
+            for u in 20..60 {
+                b.put_pixel(u, v, grey);
+            }
+        }
+        for v in 75..115 {
+            for u in 20..60 {
+                a.put_pixel(u, v, image::Rgb([60, 150, 200]));
+            }
+            for u in 23..63 {
+                b.put_pixel(u, v, image::Rgb([60, 150, 200]));
+            }
+        }
+        let merged = [20.0, 30.0, 100.0, 70.0];
+        let pulled = [19.0, 29.0, 61.0, 71.0];
+        assert!((changed_rows(&a, &b, merged, 8) - 38.0 * 39.0 / 38.0).abs() < 1e-9);
+        assert_eq!(changed_rows_outside(&a, &b, merged, 8, Some(pulled)), 0.0);
+        let slid = [20.0, 75.0, 60.0, 115.0];
+        assert!((changed_rows(&a, &b, slid, 8) - 2.0).abs() < 1e-9);
+        assert!((changed_rows_outside(&a, &b, slid, 8, Some(pulled)) - 2.0).abs() < 1e-9);
     }
 
     /// Matching and deviations from geometry: a face 2 cm to the right (two edges off) is

@@ -42,10 +42,17 @@ pub struct Check {
 }
 
 impl Check {
-    /// Nothing the twin did not expect, and nothing it expected to move.
+    /// Nothing the twin did not expect, and no collapse it expected.
+    ///
+    /// A motion its world makes under the clear thresholds (`prediction.moved` less `clear`)
+    /// is not an alarm on its own: the twin expects the wall as seen there (its world of a wall
+    /// rebuilt from faces gets such motions wrong), so whether the box moved is the camera's
+    /// to say, and a box seen off its place is already in `compared`. (It once was: on
+    /// development seed 31 and reporting seed 41 it raised one false alarm each and caught
+    /// nothing the comparison missed.)
     pub fn ok(&self) -> bool {
         self.compared.clean()
-            && self.prediction.moved.is_empty()
+            && self.prediction.clear.is_empty()
             && self.prediction.fallen.is_empty()
     }
 
@@ -356,6 +363,7 @@ impl Stage for Watch {
                 &cap.frame.camera,
                 (before_img, &cap.frame.image),
                 p,
+                crate::vacated(&before, &prediction),
             );
         }
         let check = Check {
@@ -487,16 +495,33 @@ mod tests {
         }
     }
 
-    /// Every alarm says why: a check that fails only because the twin's world moved a box
-    /// (under the clear thresholds, the wall seen as predicted) names that box — it once gave
-    /// an empty reason; a clean check gives none.
+    /// Every alarm says why (a check once failed with an empty reason); a clean check gives
+    /// none, and neither does one whose only difference is a motion the twin's world made
+    /// under the clear thresholds while the wall was seen as it was.
     #[test]
     fn every_alarm_says_why() {
         let clean = check(vec![], vec![], Compared::default());
         assert!(clean.ok() && clean.alarm().is_none());
         let moved = check(vec![7], vec![], Compared::default());
-        let why = moved.alarm().unwrap();
-        assert!(why.contains("moved [7]") && why.contains("0.8 cm"), "{why}");
+        assert!(moved.ok() && moved.alarm().is_none());
+        let seen = check(
+            vec![7],
+            vec![],
+            Compared {
+                moved: vec![7],
+                max_deviation_m: 0.02,
+                ..Compared::default()
+            },
+        );
+        let why = seen.alarm().unwrap();
+        assert!(why.contains("moved [7] (up to 2.0 cm)"), "{why}");
+        assert!(
+            why.contains("its world moved [7]") && why.contains("0.8 cm"),
+            "{why}"
+        );
+        let collapsed = check(vec![9], vec![9], Compared::default());
+        let why = collapsed.alarm().unwrap();
+        assert!(why.contains("collapsed [9]"), "{why}");
         let both = check(
             vec![7, 9],
             vec![9],
