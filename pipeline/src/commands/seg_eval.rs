@@ -44,6 +44,10 @@ pub struct Args {
     /// rectangles (decode setting; default: the card's).
     #[arg(long)]
     pub min_fill: Option<f64>,
+    /// The learned segmenter's cut at seams inside faces (decode setting; default: the
+    /// card's): `off`, or `MIN_DIFF,MIN_PART_M,MIN_STRAIGHT,MIN_SCORE` (see `segment::seams`).
+    #[arg(long)]
+    pub seams: Option<String>,
     /// Write these figures into the learned model's card (`metrics`, with the command), for
     /// `--segmenter model` on held-out seeds.
     #[arg(long)]
@@ -134,14 +138,52 @@ fn on_cut(face: &FaceRect, cut: &[FaceRect]) -> bool {
 fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
     let mut segmenter = crate::flow::build::segmenter(&a.segmenter, a.segmenter_model.as_deref())?;
     if let stackpick_segment::Segmenter::Model(m) = &mut segmenter
-        && (a.seam_bias.is_some() || a.min_cells.is_some() || a.min_fill.is_some())
+        && (a.seam_bias.is_some()
+            || a.min_cells.is_some()
+            || a.min_fill.is_some()
+            || a.seams.is_some())
     {
         let m = std::sync::Arc::get_mut(m).context("the segmenter is shared")?;
         m.seam_bias = a.seam_bias.unwrap_or(m.seam_bias);
         m.min_cells = a.min_cells.unwrap_or(m.min_cells);
         m.min_fill = a.min_fill.unwrap_or(m.min_fill);
+        if let Some(spec) = &a.seams {
+            m.seams = seams_of(spec)?;
+        }
     }
     Ok(segmenter)
+}
+
+/// `--seams`: `off`, or `MIN_DIFF,MIN_PART_M,MIN_STRAIGHT,MIN_SCORE`.
+fn seams_of(spec: &str) -> Result<Option<stackpick_segment::seams::SeamSplit>> {
+    if spec == "off" {
+        return Ok(None);
+    }
+    let v: Vec<f64> = spec
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--seams {spec:?}: expected off or four numbers"))?;
+    let [min_diff, min_part_m, min_straight, min_score] = v[..] else {
+        anyhow::bail!(
+            "--seams {spec:?}: expected off or four numbers, got {}",
+            v.len()
+        );
+    };
+    anyhow::ensure!(
+        min_diff > 0.0
+            && min_part_m > 0.0
+            && (0.0..=1.0).contains(&min_straight)
+            && (0.0..=1.0).contains(&min_score),
+        "--seams {spec:?}: MIN_DIFF and MIN_PART_M must be positive, MIN_STRAIGHT and \
+         MIN_SCORE in 0..=1"
+    );
+    Ok(Some(stackpick_segment::seams::SeamSplit {
+        min_diff,
+        min_part_m,
+        min_straight,
+        min_score,
+    }))
 }
 
 /// Adds each truth to its size bin (by its smaller side): (faces, found).
@@ -250,7 +292,7 @@ pub fn run(a: Args) -> Result<()> {
                       "none": s50.iter().map(|s| s.misses.none).sum::<usize>()},
         "width": a.width, "height": a.height, "look": a.look,
         "decode": match &segmenter {
-            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "fine": m.fine}),
+            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "fine": m.fine, "seams": m.seams}),
             _ => json!(null),
         },
     });

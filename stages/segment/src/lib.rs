@@ -16,6 +16,7 @@ pub mod model;
 pub mod net;
 pub mod refine;
 pub mod score;
+pub mod seams;
 pub mod stage;
 pub mod yolo;
 

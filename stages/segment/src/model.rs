@@ -22,6 +22,7 @@ use crate::maps::NET_STRIDE;
 use crate::maps::{groups_of_maps, rect_of_group, split_groups};
 use crate::net::{NetShape, classes_of_logits, input_of};
 use crate::refine::{RefineConfig, refine_face};
+use crate::seams::{SeamSplit, split_face};
 
 /// The format string of a segmenter's card.
 pub const CARD_FORMAT: &str = "stackpick.seg/1";
@@ -142,6 +143,9 @@ pub struct LearnedSegmenter {
     pub min_fill: f64,
     /// The full-resolution pass for small faces (None: off; the card's `decode.fine`).
     pub fine: Option<FinePass>,
+    /// Faces cut at the seams the image shows inside them ([`crate::seams`]; None: off; the
+    /// card's `decode.seams`).
+    pub seams: Option<SeamSplit>,
 }
 
 impl LearnedSegmenter {
@@ -196,6 +200,13 @@ impl LearnedSegmenter {
                 Some(v) => Some(
                     serde_json::from_value(v)
                         .map_err(|e| err(format!("card field decode.fine: {e}")))?,
+                ),
+            },
+            seams: match decode("seams") {
+                None | Some(serde_json::Value::Null) => None,
+                Some(v) => Some(
+                    serde_json::from_value(v)
+                        .map_err(|e| err(format!("card field decode.seams: {e}")))?,
                 ),
             },
             card,
@@ -335,12 +346,31 @@ impl LearnedSegmenter {
                 continue;
             };
             let score = mean_interior(&logits, n, &g.cells);
-            let (mut face, _) = refine_face(img, cam, &seed, &self.refine);
-            face.id = out.len() as u32;
-            let Some(px) = cam.px_box(&face) else {
-                continue;
+            let (face, _) = refine_face(img, cam, &seed, &self.refine);
+            let mut parts: Vec<(FaceRect, f64)> = match &self.seams {
+                Some(s) => split_face(img, cam, &face, s, &self.refine)
+                    .into_iter()
+                    .map(|f| {
+                        let sc = cam
+                            .px_box(&f)
+                            .map_or(0.0, |px| mean_interior_in(&logits, (mw, mh), stride, px));
+                        (f, sc)
+                    })
+                    .collect(),
+                None => vec![(face, score)],
             };
-            out.push(ScoredFace { face, score, px });
+            if parts.len() > 1 {
+                let best = parts.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+                let min = self.seams.map_or(0.0, |s| s.min_score).min(best);
+                parts.retain(|p| p.1 >= min);
+            }
+            for (mut face, score) in parts {
+                face.id = out.len() as u32;
+                let Some(px) = cam.px_box(&face) else {
+                    continue;
+                };
+                out.push(ScoredFace { face, score, px });
+            }
         }
         Ok(out)
     }
@@ -359,6 +389,27 @@ fn tile_starts(n: u32, t: u32) -> Vec<u32> {
     // A side within a cell of the tile's rounds its second start down to the first.
     starts.dedup();
     starts
+}
+
+/// Mean P(interior) over the cells of a map of `map` cells of `stride` frame pixels whose
+/// centres lie inside the pixel box `px` (the cell under its centre when none does).
+fn mean_interior_in(logits: &[f32], map: (u32, u32), stride: u32, px: [f64; 4]) -> f64 {
+    let (mw, mh) = map;
+    let s = f64::from(stride);
+    let range = |a: f64, b: f64, n: u32| {
+        let lo = ((a / s - 0.5).ceil().max(0.0) as u32).min(n);
+        let hi = (((b / s - 0.5).floor() + 1.0).max(0.0) as u32).min(n);
+        lo..hi
+    };
+    let mut cells: Vec<usize> = range(px[1], px[3], mh)
+        .flat_map(|r| range(px[0], px[2], mw).map(move |c| (r * mw + c) as usize))
+        .collect();
+    if cells.is_empty() {
+        let c = (((px[0] + px[2]) / 2.0 / s).floor().max(0.0) as u32).min(mw.saturating_sub(1));
+        let r = (((px[1] + px[3]) / 2.0 / s).floor().max(0.0) as u32).min(mh.saturating_sub(1));
+        cells.push((r * mw + c) as usize);
+    }
+    mean_interior(logits, (mw * mh) as usize, &cells)
 }
 
 /// Mean P(interior) over `cells` of logits planes of `n` cells each.
