@@ -196,9 +196,10 @@ pub struct PixelCheck {
     /// Most changed rows of a face's pixel box (changed pixels over its shorter side) for
     /// its pixels to count as unchanged.
     pub at_most: f64,
-    /// The pixels where the pulled box was (its face's pixel box in the frame before the
-    /// step, grown by a pixel) are not counted: they change by design. False in recordings
-    /// made before this field.
+    /// The pixels of the box pulled out are not counted: they change by design (the pixel
+    /// box of its face before the step extruded to the shelf's depth — its front, and the top
+    /// and side faces the camera sees —, grown by a pixel). False in recordings made before
+    /// this field.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub vacated_left_out: bool,
 }

@@ -435,6 +435,7 @@ fn twin_checks(
                 (image(frame_before)?, image(frame_after)?),
                 *p,
                 stackpick_watch::vacated(&before, &prediction),
+                world.shelf.depth,
             );
         }
         let Body::PickChecked { camera_frame, .. } = &e.body else {

@@ -272,9 +272,32 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     vacated_left_out: true,
 };
 
+/// Pixel box `[u0, v0, u1, v1]` of a box behind `face` reaching `depth_m` into the shelf:
+/// its front face and what the camera sees of its top and sides (the eight corners
+/// projected), or None when a corner is behind the camera.
+pub fn box_px(cam: &stackpick_capture::Camera, face: &FaceRect, depth_m: f64) -> Option<[f64; 4]> {
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for x in [face.x, face.x + face.w] {
+        for y in [face.y, face.y + face.h] {
+            for z in [0.0, depth_m] {
+                let (u, v) = cam.project([x, y, z])?;
+                b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+            }
+        }
+    }
+    Some(b)
+}
+
 /// [`unchanged_left_out`] for faces on the shelf plane seen through `cam` in the frames
-/// `before` and `after` (one pose); with `p.vacated_left_out`, the pixels of `vacated` (the
-/// pulled box's face before the step), grown by a pixel, are not counted.
+/// `before` and `after` (one pose); with `p.vacated_left_out`, the pixels of the box pulled
+/// out (behind `vacated`, its face before the step, as deep as the shelf: [`box_px`]), grown
+/// by a pixel, are not counted — its top and side faces go with it too.
+#[allow(clippy::too_many_arguments)]
 pub fn unchanged_pixels_left_out(
     c: &mut Compared,
     expected: &[FaceRect],
@@ -283,10 +306,11 @@ pub fn unchanged_pixels_left_out(
     (before, after): (&image::RgbImage, &image::RgbImage),
     p: PixelCheck,
     vacated: Option<&FaceRect>,
+    depth_m: f64,
 ) {
     let skip = vacated
         .filter(|_| p.vacated_left_out)
-        .and_then(|v| cam.px_box(v))
+        .and_then(|v| box_px(cam, v, depth_m))
         .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0]);
     let changed = |f: &FaceRect| {
         // Behind the camera: not known to be unchanged.
@@ -648,6 +672,20 @@ mod tests {
         // A pixel check recorded before the setting existed counted them.
         let old: PixelCheck = serde_json::from_str(r#"{"delta": 8, "at_most": 0.5}"#).unwrap();
         assert!(!old.vacated_left_out);
+        // The box behind a face reaching into the shelf: from a camera above and left of it,
+        // its top face shows above its front (the back edges project nearer the image centre)
+        // and its left side beside it; nothing shows below or right of the front face.
+        let cam = stackpick_capture::Camera::facing(3.0, 2.2, 1280, 720);
+        let low_right = f(0, 2.0, 0.2, 0.4, 0.3);
+        let (front, whole) = (
+            cam.px_box(&low_right).unwrap(),
+            box_px(&cam, &low_right, 0.6).unwrap(),
+        );
+        assert!(
+            whole[1] < front[1] - 5.0 && whole[0] < front[0] - 5.0,
+            "{whole:?} {front:?}"
+        );
+        assert!((whole[2] - front[2]).abs() < 1e-9 && (whole[3] - front[3]).abs() < 1e-9);
         let grey = image::Rgb([90, 90, 90]);
         let mut a = image::RgbImage::from_pixel(200, 120, grey);
         for v in 30..70 {

@@ -364,6 +364,7 @@ impl Stage for Watch {
                 (before_img, &cap.frame.image),
                 p,
                 crate::vacated(&before, &prediction),
+                self.world.shelf.depth,
             );
         }
         let check = Check {
