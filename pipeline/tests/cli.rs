@@ -898,3 +898,91 @@ fn plan_writes_the_sight_and_the_walls_its_rehearsals_are_drawn_on() {
         "edges beyond the noise of the sight: {off:?}"
     );
 }
+
+/// `bench twin --only N --dump DIR` runs order N alone — the same wall as in the whole run, so
+/// the same steps and alarms as that order's lines of the whole run's `--alarms` — and writes
+/// each checked step's frames and a line for it; bad options are refused naming them, and a
+/// folder holding another run's dump is not written to.
+#[test]
+fn bench_twin_runs_one_order_and_dumps_its_checks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (all, one, dir) = (
+        tmp.path().join("all.jsonl"),
+        tmp.path().join("one.jsonl"),
+        tmp.path().join("dump"),
+    );
+    let base = [
+        "bench",
+        "twin",
+        "--orders",
+        "2",
+        "--seed",
+        "31",
+        "--segmenter",
+        "sim-truth",
+    ];
+    let whole = json_of(&ok(&[&base[..], &["--alarms", p(&all), "--json"]].concat()));
+    assert_eq!(whole["orders"], 2);
+    let only = json_of(&ok(&[
+        &base[..],
+        &[
+            "--only",
+            "1",
+            "--alarms",
+            p(&one),
+            "--dump",
+            p(&dir),
+            "--json",
+        ],
+    ]
+    .concat()));
+    assert_eq!(
+        (only["orders"].clone(), only["only"].clone()),
+        (1.into(), 1.into())
+    );
+    let lines = |f: &Path| -> Vec<serde_json::Value> {
+        fs::read_to_string(f)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    // Order 1 of seed 31 alarms (boxes the rack dragged): the same lines alone as in the run.
+    let of_one: Vec<_> = lines(&all)
+        .into_iter()
+        .filter(|l| l["order"] == 1)
+        .collect();
+    assert!(!of_one.is_empty());
+    assert_eq!(lines(&one), of_one);
+    // Every step the twin checked has a line, its frames beside it.
+    let steps = lines(&dir.join("steps.jsonl"));
+    let checked = steps.iter().filter(|s| !s["check"].is_null()).count();
+    assert!(checked > 0, "{steps:?}");
+    assert!(steps.iter().all(|s| s["order"] == 1));
+    for s in &steps {
+        for f in s["frames"].as_array().unwrap() {
+            assert!(dir.join(f["file"].as_str().unwrap()).is_file(), "{f}");
+            assert!(f["camera"]["f_px"].as_f64().unwrap() > 0.0);
+        }
+    }
+    // Bad options.
+    let before = fs::read(dir.join("steps.jsonl")).unwrap();
+    for (args, says) in [
+        (vec!["--only", "0"], "--only 0: the run has orders 1 to 2"),
+        (vec!["--only", "3"], "--only 3: the run has orders 1 to 2"),
+        (vec!["--only", "1", "--dump", p(&dir)], "is there already"),
+    ] {
+        let o = run(&[&base[..], &args[..]].concat());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(says), "{args:?}: {err}");
+    }
+    assert_eq!(fs::read(dir.join("steps.jsonl")).unwrap(), before);
+    let o = run(&[
+        "seg-eval", "--count", "1", "--seed", "9101", "--seams", "24,0.06",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("expected off or four numbers"),
+        "{err}"
+    );
+}
