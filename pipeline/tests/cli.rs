@@ -970,7 +970,10 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
     for (args, says) in [
         (vec!["--only", "0"], "--only 0: the run has orders 1 to 2"),
         (vec!["--only", "3"], "--only 3: the run has orders 1 to 2"),
-        (vec!["--only", "1", "--dump", p(&dir)], "is there already"),
+        (
+            vec!["--only", "1", "--dump", p(&dir)],
+            "the folder exists and is not empty",
+        ),
     ] {
         let o = run(&[&base[..], &args[..]].concat());
         let err = String::from_utf8_lossy(&o.stderr);

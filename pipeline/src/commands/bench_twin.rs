@@ -64,8 +64,9 @@ pub struct TwinArgs {
     #[arg(long)]
     pub only: Option<u64>,
     /// Write, for every step the twin checked in the checked run, its frames (PNG) and a JSON
-    /// line with the check and the rack's boxes before and after (`steps.jsonl`), into this
-    /// folder (made if missing) — for looking at an alarm.
+    /// line with the check and the rack's boxes before and after (`steps.jsonl`, in order
+    /// and step order), into this folder (refused if it exists and is not empty; filled aside
+    /// and moved into place when the run ends) — for looking at an alarm.
     #[arg(long)]
     pub dump: Option<std::path::PathBuf>,
     /// Print a machine-readable result on stdout.
@@ -96,6 +97,8 @@ struct OrderRun {
     /// Boxes that moved beyond the thresholds or left the shelf, over the order.
     harmed: usize,
     picked: bool,
+    /// `--dump`'s lines (the checked run's).
+    dumped: Vec<String>,
 }
 
 /// The robot as execute reaches it: the twin, then the plant, in this thread.
@@ -106,7 +109,8 @@ struct Local<'a> {
     attempt: u32,
     steps: &'a mut Vec<StepStat>,
     dump: Option<&'a std::path::Path>,
-    /// The first failure to write `--dump` (the run then fails with it).
+    /// `--dump`'s lines of this order, and its first failure (the run then fails with it).
+    dumped: &'a mut Vec<String>,
     dump_err: &'a mut Option<String>,
 }
 
@@ -150,17 +154,12 @@ impl RobotLink for Local<'_> {
             plant: Some(&mut direct),
         };
         let c = self.watch.process(&mut ctx, &request)?;
-        if let Some(dir) = self.dump
-            && let Err(e) = dump_step(
-                dir,
-                self.order,
-                self.attempt,
-                &c,
-                &before,
-                &self.plant_boxes(),
-            )
-        {
-            self.dump_err.get_or_insert(format!("--dump: {e:#}"));
+        if let Some(dir) = self.dump.filter(|_| self.dump_err.is_none()) {
+            let after = self.plant_boxes();
+            match dump_step(dir, self.order, self.attempt, &c, &before, &after) {
+                Ok(line) => self.dumped.push(line),
+                Err(e) => *self.dump_err = Some(format!("--dump: {e:#}")),
+            }
         }
         let refused = c.refused.is_some();
         if c.reply.status == AckStatus::Done || refused {
@@ -198,7 +197,8 @@ impl RobotLink for Local<'_> {
     }
 }
 
-/// One step of `--dump`: the twin's frames of it as PNG, and a line of `steps.jsonl`.
+/// One step of `--dump`: the twin's frames of it as PNG in `dir`, and its line of
+/// `steps.jsonl`.
 fn dump_step(
     dir: &std::path::Path,
     order: u64,
@@ -206,7 +206,7 @@ fn dump_step(
     c: &stackpick_watch::stage::Checked,
     before: &[stackpick_schemas::events::BoxState],
     after: &[stackpick_schemas::events::BoxState],
-) -> Result<()> {
+) -> Result<String> {
     let mut frames = Vec::new();
     for cap in &c.frames {
         let name = format!("{order:04}-{attempt}-{:02}-{}.png", c.step, cap.frame.seq);
@@ -222,20 +222,12 @@ fn dump_step(
                        "yaw": k.yaw, "pitch": k.pitch},
         }));
     }
-    let line = json!({
+    Ok(json!({
         "order": order, "attempt": attempt, "step": c.step, "frames": frames,
         "refused": c.refused, "alarm": c.reply.alarm, "rack_moved": c.reply.moved,
         "check": c.check, "rack_before": before, "rack_after": after,
-    });
-    let path = dir.join("steps.jsonl");
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .with_context(|| format!("opening {}", path.display()))?;
-    use std::io::Write;
-    writeln!(f, "{line}").with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    })
+    .to_string())
 }
 
 #[derive(Clone)]
@@ -332,6 +324,7 @@ fn run_order(
             attempt,
             steps: &mut run.steps,
             dump: s.dump.as_deref().filter(|_| check),
+            dumped: &mut run.dumped,
             dump_err: &mut dump_err,
         };
         let mut ctx = Ctx {
@@ -396,16 +389,17 @@ pub fn run(a: TwinArgs) -> Result<()> {
             a.orders
         );
     }
-    if let Some(dir) = &a.dump {
-        std::fs::create_dir_all(dir).with_context(|| format!("--dump {}", dir.display()))?;
-        let lines = dir.join("steps.jsonl");
-        anyhow::ensure!(
-            !lines.exists(),
-            "--dump {}: {} is there already (from another run); choose an empty folder",
-            dir.display(),
-            lines.display()
-        );
-    }
+    let staged = match &a.dump {
+        Some(dir) => {
+            anyhow::ensure!(
+                std::fs::read_dir(dir).map_or(true, |mut d| d.next().is_none()),
+                "--dump {}: the folder exists and is not empty; choose another",
+                dir.display()
+            );
+            Some(crate::output::StagedDir::new(dir, false).context("--dump")?)
+        }
+        None => None,
+    };
     let cfg = PhysicsConfig::default();
     let ks: Vec<u64> = (0..a.orders)
         .filter(|k| a.only.is_none_or(|o| o == k + 1))
@@ -436,7 +430,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
         veto: !a.no_veto,
         pixel_check: a.pixel_check,
-        dump: a.dump.clone(),
+        dump: staged.as_ref().map(|d| d.path().to_path_buf()),
     };
     let n = scenes.len() as u64;
     let pb = crate::output::progress(n * if a.no_check { 1 } else { 2 }, "orders");
@@ -475,6 +469,14 @@ pub fn run(a: TwinArgs) -> Result<()> {
     let secs = t.elapsed().as_secs_f64();
     if let Some(path) = &a.alarms {
         write_alarms(path, &ks, &runs)?;
+    }
+    if let Some(d) = staged {
+        let lines = runs
+            .iter()
+            .filter_map(|r| r.1.as_ref())
+            .flat_map(|r| r.dumped.clone());
+        crate::output::write_lines_atomic(&d.path().join("steps.jsonl"), lines)?;
+        d.commit().context("--dump")?;
     }
     let out = figures(&a, &runs, secs);
     if a.json {

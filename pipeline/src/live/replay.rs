@@ -434,8 +434,7 @@ fn twin_checks(
                 &cam,
                 (image(frame_before)?, image(frame_after)?),
                 *p,
-                stackpick_watch::vacated(&before, &prediction),
-                world.shelf.depth,
+                stackpick_watch::vacated(&before, &prediction).map(|v| (v, world.shelf.depth)),
             );
         }
         let Body::PickChecked { camera_frame, .. } = &e.body else {

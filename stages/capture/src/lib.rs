@@ -98,6 +98,31 @@ impl Camera {
         Some([u0.min(u1), v0.min(v1), u0.max(u1), v0.max(v1)])
     }
 
+    /// Pixel box `[u0, v0, u1, v1]` of a box behind `face` reaching `depth_m` into the shelf:
+    /// its front face and what the camera sees of its top and sides (the eight corners
+    /// projected), or None when a corner is behind the camera. At depth 0, [`Camera::px_box`].
+    pub fn px_box_to_depth(
+        &self,
+        face: &stackpick_schemas::FaceRect,
+        depth_m: f64,
+    ) -> Option<[f64; 4]> {
+        let mut b = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for x in [face.x, face.x + face.w] {
+            for y in [face.y, face.y + face.h] {
+                for z in [0.0, depth_m] {
+                    let (u, v) = self.project([x, y, z])?;
+                    b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+                }
+            }
+        }
+        Some(b)
+    }
+
     /// Where the ray through pixel (u, v) meets the shelf front plane z = 0 (shelf x, y).
     pub fn unproject_front(&self, u: f64, v: f64) -> Option<(f64, f64)> {
         let d = self.rot_inv([

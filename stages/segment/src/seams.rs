@@ -153,64 +153,48 @@ fn find_cut(img: &RgbImage, px: [f64; 4], face: &FaceRect, s: &SeamSplit) -> Opt
         let m = (b - a) / 10;
         (a + m)..(b - m)
     };
-    let (mu, mv) = (middle(u0, u1), middle(v0, v1));
-    let mut cuts = Vec::new();
-    // Across: one median colour per row.
-    let rows: Vec<[f64; 3]> = (v0..v1)
-        .map(|v| {
-            let line: Vec<[f64; 3]> = mu.clone().map(|u| colour(img, u, v)).collect();
-            median3(&line)
-        })
-        .collect();
-    let per_m_v = f64::from(v1 - v0) / face.h.max(1e-9);
-    let straight_rows = |k: usize| {
-        let (va, vb) = (v0 + k as u32 - 2, v0 + k as u32 + 1);
-        let n = mu.len().max(1) as f64;
-        mu.clone()
-            .filter(|&u| diff3(colour(img, u, va), colour(img, u, vb)) >= s.min_diff / 2.0)
-            .count() as f64
-            / n
-    };
-    if let Some((k, step)) = best_cut(
-        &rows,
-        (s.min_part_m * per_m_v).ceil() as usize,
-        s,
-        straight_rows,
-    ) {
-        cuts.push(Cut::Rows {
-            at: f64::from(v0) + k as f64,
-            step,
-        });
-    }
-    // Along: one median colour per column.
-    let cols: Vec<[f64; 3]> = (u0..u1)
-        .map(|u| {
-            let line: Vec<[f64; 3]> = mv.clone().map(|v| colour(img, u, v)).collect();
-            median3(&line)
-        })
-        .collect();
-    let per_m_u = f64::from(u1 - u0) / face.w.max(1e-9);
-    let straight_cols = |k: usize| {
-        let (ua, ub) = (u0 + k as u32 - 2, u0 + k as u32 + 1);
-        let n = mv.len().max(1) as f64;
-        mv.clone()
-            .filter(|&v| diff3(colour(img, ua, v), colour(img, ub, v)) >= s.min_diff / 2.0)
-            .count() as f64
-            / n
-    };
-    if let Some((k, step)) = best_cut(
-        &cols,
-        (s.min_part_m * per_m_u).ceil() as usize,
-        s,
-        straight_cols,
-    ) {
-        cuts.push(Cut::Cols {
-            at: f64::from(u0) + k as f64,
-            step,
-        });
-    }
-    cuts.into_iter()
+    // Across (between boxes one above the other): a median colour per row; along (side by
+    // side): per column.
+    let rows = cut_along(v0..v1, middle(u0, u1), |v, u| colour(img, u, v), face.h, s)
+        .map(|(at, step)| Cut::Rows { at, step });
+    let cols = cut_along(u0..u1, middle(v0, v1), |u, v| colour(img, u, v), face.w, s)
+        .map(|(at, step)| Cut::Cols { at, step });
+    rows.into_iter()
+        .chain(cols)
         .max_by(|a, b| a.step().total_cmp(&b.step()))
+}
+
+/// The best cut between the `lines` of a face (frame rows or columns), each seen over the
+/// positions `across` (`at(line, position)` a pixel's colour), the face `size_m` long along the
+/// lines' normal: the frame line where the cut falls and the profile's step there.
+fn cut_along(
+    lines: std::ops::Range<u32>,
+    across: std::ops::Range<u32>,
+    at: impl Fn(u32, u32) -> [f64; 3],
+    size_m: f64,
+    s: &SeamSplit,
+) -> Option<(f64, f64)> {
+    let profile: Vec<[f64; 3]> = lines
+        .clone()
+        .map(|l| median3(&across.clone().map(|p| at(l, p)).collect::<Vec<_>>()))
+        .collect();
+    let per_m = f64::from(lines.end - lines.start) / size_m.max(1e-9);
+    let straight = |k: usize| {
+        let (a, b) = (lines.start + k as u32 - 2, lines.start + k as u32 + 1);
+        let n = across.len().max(1) as f64;
+        across
+            .clone()
+            .filter(|&p| diff3(at(a, p), at(b, p)) >= s.min_diff / 2.0)
+            .count() as f64
+            / n
+    };
+    best_cut(
+        &profile,
+        (s.min_part_m * per_m).ceil() as usize,
+        s,
+        straight,
+    )
+    .map(|(k, step)| (f64::from(lines.start) + k as f64, step))
 }
 
 /// The two faces `face` is cut into at `cut`, on the shelf plane through `cam`.

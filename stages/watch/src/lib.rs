@@ -272,32 +272,11 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     vacated_left_out: true,
 };
 
-/// Pixel box `[u0, v0, u1, v1]` of a box behind `face` reaching `depth_m` into the shelf:
-/// its front face and what the camera sees of its top and sides (the eight corners
-/// projected), or None when a corner is behind the camera.
-pub fn box_px(cam: &stackpick_capture::Camera, face: &FaceRect, depth_m: f64) -> Option<[f64; 4]> {
-    let mut b = [
-        f64::INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::NEG_INFINITY,
-    ];
-    for x in [face.x, face.x + face.w] {
-        for y in [face.y, face.y + face.h] {
-            for z in [0.0, depth_m] {
-                let (u, v) = cam.project([x, y, z])?;
-                b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
-            }
-        }
-    }
-    Some(b)
-}
-
 /// [`unchanged_left_out`] for faces on the shelf plane seen through `cam` in the frames
 /// `before` and `after` (one pose); with `p.vacated_left_out`, the pixels of the box pulled
-/// out (behind `vacated`, its face before the step, as deep as the shelf: [`box_px`]), grown
-/// by a pixel, are not counted — its top and side faces go with it too.
-#[allow(clippy::too_many_arguments)]
+/// out are not counted: `vacated` is its face before the step and how deep it may reach (the
+/// shelf's depth; [`stackpick_capture::Camera::px_box_to_depth`]), the box grown by a pixel —
+/// its top and side faces go with it too.
 pub fn unchanged_pixels_left_out(
     c: &mut Compared,
     expected: &[FaceRect],
@@ -305,12 +284,11 @@ pub fn unchanged_pixels_left_out(
     cam: &stackpick_capture::Camera,
     (before, after): (&image::RgbImage, &image::RgbImage),
     p: PixelCheck,
-    vacated: Option<&FaceRect>,
-    depth_m: f64,
+    vacated: Option<(&FaceRect, f64)>,
 ) {
     let skip = vacated
         .filter(|_| p.vacated_left_out)
-        .and_then(|v| box_px(cam, v, depth_m))
+        .and_then(|(v, depth_m)| cam.px_box_to_depth(v, depth_m))
         .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0]);
     let changed = |f: &FaceRect| {
         // Behind the camera: not known to be unchanged.
@@ -664,9 +642,11 @@ mod tests {
 
     /// The pulled box's pixels are left out of a face's count, and nothing else: frame `a`
     /// has the pulled box (u 20–60) and a still neighbour (u 60–100), frame `b` only the
-    /// neighbour, and a second neighbour above slid 3 px. A face seen over both boxes (a
-    /// merge) changed by the whole pulled box, 40 rows; outside the pulled box's pixel box
-    /// grown by a pixel, by none. The slid neighbour changed by 2 rows either way.
+    /// neighbour, and a second neighbour below slid 3 px. A face seen over both boxes (a
+    /// merge) changed by the pulled box's 39 columns inside its own box shrunk by a pixel (39
+    /// rows of its 38-pixel side); outside the pulled box's pixel box grown by a pixel, by
+    /// none. The slid neighbour changed by 2 rows either way. And the pixel box of the whole
+    /// pulled box, from geometry; a record made before the setting reads it off.
     #[test]
     fn the_pulled_boxs_pixels_are_not_counted() {
         // A pixel check recorded before the setting existed counted them.
@@ -679,13 +659,14 @@ mod tests {
         let low_right = f(0, 2.0, 0.2, 0.4, 0.3);
         let (front, whole) = (
             cam.px_box(&low_right).unwrap(),
-            box_px(&cam, &low_right, 0.6).unwrap(),
+            cam.px_box_to_depth(&low_right, 0.6).unwrap(),
         );
         assert!(
             whole[1] < front[1] - 5.0 && whole[0] < front[0] - 5.0,
             "{whole:?} {front:?}"
         );
         assert!((whole[2] - front[2]).abs() < 1e-9 && (whole[3] - front[3]).abs() < 1e-9);
+        assert_eq!(cam.px_box_to_depth(&low_right, 0.0), Some(front));
         let grey = image::Rgb([90, 90, 90]);
         let mut a = image::RgbImage::from_pixel(200, 120, grey);
         for v in 30..70 {

@@ -47,9 +47,9 @@ impl Check {
     /// A motion its world makes under the clear thresholds (`prediction.moved` less `clear`)
     /// is not an alarm on its own: the twin expects the wall as seen there (its world of a wall
     /// rebuilt from faces gets such motions wrong), so whether the box moved is the camera's
-    /// to say, and a box seen off its place is already in `compared`. (It once was: on
-    /// development seed 31 and reporting seed 41 it raised one false alarm each and caught
-    /// nothing the comparison missed.)
+    /// to say, and a box seen off its place is already in `compared`. (Until session 17 it
+    /// was an alarm: on development seed 31 it raised one false alarm and caught nothing the
+    /// comparison missed.)
     pub fn ok(&self) -> bool {
         self.compared.clean()
             && self.prediction.clear.is_empty()
@@ -363,8 +363,7 @@ impl Stage for Watch {
                 &cap.frame.camera,
                 (before_img, &cap.frame.image),
                 p,
-                crate::vacated(&before, &prediction),
-                self.world.shelf.depth,
+                crate::vacated(&before, &prediction).map(|v| (v, self.world.shelf.depth)),
             );
         }
         let check = Check {
