@@ -974,6 +974,10 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
             vec!["--only", "1", "--dump", p(&dir)],
             "the folder exists and is not empty",
         ),
+        (
+            vec!["--only", "1", "--camera-noise", "31"],
+            "--camera-noise 31: give a standard deviation from 0 to 30",
+        ),
     ] {
         let o = run(&[&base[..], &args[..]].concat());
         let err = String::from_utf8_lossy(&o.stderr);

@@ -188,11 +188,14 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
 }
 
-/// `[twin] pixel_check = true`: every `pick_checked` of the run says the pixel check it was
-/// made with (the committed settings), and `replay --check` redoes each check with it on the
-/// recorded frames — no difference. Without it (the default) the events carry no such field,
-/// as the recordings made before it. (Whether the check leaves anything out on this wall is
-/// not asserted; what it leaves out is `stackpick-watch`'s unit test, on drawn frames.)
+/// `[twin] pixel_check = true`, with a camera whose frames carry sensor noise (`[camera]
+/// noise = 3`): the run's camera says its noise, every `pick_checked` says the pixel check it
+/// was made with (the committed settings), and `replay --check` redoes each check with it on
+/// the recorded frames — no difference (the threshold read off the noisy frames, the regions
+/// no face explains, as recorded). Without it (the default) the events carry no such field,
+/// as the recordings made before it. A noise out of range is refused, naming the key.
+/// (Whether the check leaves anything out on this wall is not asserted; what it leaves out
+/// is `stackpick-watch`'s unit tests, on drawn frames.)
 #[test]
 fn the_pixel_check_is_recorded_and_replayed() {
     let tmp = tempfile::tempdir().unwrap();
@@ -200,20 +203,30 @@ fn the_pixel_check_is_recorded_and_replayed() {
         tmp.path(),
         "[twin]\npixel_check = true\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
+    let text = fs::read_to_string(&cfg).unwrap();
+    fs::write(
+        &cfg,
+        text.replace("height = 720\n", "height = 720\nnoise = 3.0\n"),
+    )
+    .unwrap();
     ok(&["run", "--config", cfg.to_str().unwrap()]);
     let rec = tmp.path().join("run.mcap");
-    let events = ok(&["state", rec.to_str().unwrap(), "--events"]);
-    let checks: Vec<serde_json::Value> = String::from_utf8(events.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+    let events = events_of(&rec);
+    let started = events
+        .iter()
+        .find(|e| e["body"]["type"] == "run_started")
+        .expect("a run_started event");
+    assert_eq!(started["body"]["camera"]["noise"], 3.0, "{started}");
+    let checks: Vec<&serde_json::Value> = events
+        .iter()
         .filter(|e| e["body"]["type"] == "pick_checked")
         .collect();
     assert!(!checks.is_empty(), "the twin checked no step");
     for c in &checks {
         assert_eq!(
             c["body"]["pixel_check"],
-            serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true}),
+            serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
+                "unexplained": {"erode_px": 2, "min_px": 25}}),
             "{c}"
         );
     }
@@ -227,6 +240,17 @@ fn the_pixel_check_is_recorded_and_replayed() {
     let events = ok(&["state", off.join("run.mcap").to_str().unwrap(), "--events"]);
     let text = String::from_utf8(events.stdout).unwrap();
     assert!(text.contains("pick_checked") && !text.contains("pixel_check"));
+    let noisy = fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("height = 720\n", "height = 720\nnoise = 99.0\n");
+    fs::write(&cfg, noisy).unwrap();
+    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("[camera] noise") && err.contains("99"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -141,6 +141,14 @@ pub struct CameraSetup {
     pub jitter_rad: f64,
     /// Seed of the pose jitter and the box textures.
     pub seed: u64,
+    /// Sensor noise (standard deviation, 0–255 units), drawn afresh for each frame (0: none,
+    /// as in recordings made before this field).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub noise: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn one() -> u32 {
@@ -199,9 +207,35 @@ pub struct PixelCheck {
     /// The pixels of the box pulled out are not counted: they change by design (the pixel
     /// box of its face before the step extruded to the shelf's depth — its front, and the top
     /// and side faces the camera sees —, grown by a pixel). False in recordings made before
-    /// this field.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    /// this field. (Read with a default, always written: the twin's checks cross the wire in
+    /// postcard, which cannot skip a field.)
+    #[serde(default)]
     pub vacated_left_out: bool,
+    /// Pixels that changed where the twin expected no change and no face explains it — a box
+    /// the segmenter never found that moved or fell — raise an alarm (absent: not looked for,
+    /// as in recordings made before this field).
+    #[serde(default)]
+    pub unexplained: Option<Unexplained>,
+}
+
+/// How the pixel check looks for change no face explains: the pixels that changed between
+/// the frames before and after a step (beyond the pixel check's `delta`), less those of the
+/// box pulled out and of the commanded face, each kept only where its whole square of
+/// `2 × erode_px + 1` pixels changed (an edge whose pixels flip as a neighbour creeps, a face
+/// that slides by less than the square, is thinner), grouped into regions that touch.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Unexplained {
+    pub erode_px: u32,
+    /// Least area of a region (pixels left after the erosion) that is an alarm.
+    pub min_px: u32,
+}
+
+/// A region of a frame that changed where no change was expected: its pixel box
+/// `[u0, v0, u1, v1]` (u1, v1 past the end) and its area (pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct ChangedRegion {
+    pub px: [u32; 4],
+    pub area: u32,
 }
 
 /// What happened.
@@ -347,6 +381,10 @@ pub enum Body {
         moved: Vec<u32>,
         missing: Vec<u32>,
         unexpected: Vec<u32>,
+        /// Regions of the frame that changed where no face explains it (the pixel check's
+        /// `unexplained`; absent: none, or not looked for).
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        unexplained: Vec<ChangedRegion>,
         predicted_moved: Vec<u32>,
         predicted_collapse: Vec<u32>,
         /// The frames the twin saw the wall in before and after the step, both from the pose

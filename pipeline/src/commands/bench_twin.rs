@@ -46,6 +46,10 @@ pub struct TwinArgs {
     /// between the frames before and after a step is not moved, missing or new.
     #[arg(long)]
     pub pixel_check: bool,
+    /// The simulated camera's sensor noise (standard deviation, 0–255 units, each frame its
+    /// own; `[camera] noise`).
+    #[arg(long, default_value_t = 0.0)]
+    pub camera_noise: f64,
     /// The segmenter the decisions and the twin see with.
     #[arg(long, default_value = "model")]
     pub segmenter: String,
@@ -377,6 +381,12 @@ fn pct(sorted: &[f64], p: f64) -> Option<f64> {
 pub fn run(a: TwinArgs) -> Result<()> {
     anyhow::ensure!(a.orders > 0, "--orders must be at least 1");
     anyhow::ensure!(a.pull_m_s >= 0.0, "--pull-m-s must not be negative");
+    let most = crate::live::config::MAX_NOISE;
+    anyhow::ensure!(
+        a.camera_noise.is_finite() && (0.0..=most).contains(&a.camera_noise),
+        "--camera-noise {}: give a standard deviation from 0 to {most} (0–255 units)",
+        a.camera_noise
+    );
     let variation = match a.variation.as_str() {
         "warehouse" => Variation::Warehouse,
         "none" => Variation::None,
@@ -421,7 +431,10 @@ pub fn run(a: TwinArgs) -> Result<()> {
     };
     segmenter(&a.segmenter, None).context("--segmenter")?;
     let setting = Setting {
-        camera: CameraConfig::default(),
+        camera: CameraConfig {
+            noise: a.camera_noise,
+            ..CameraConfig::default()
+        },
         settings: RackSettings {
             variation,
             pull_m_s: a.pull_m_s,
@@ -526,7 +539,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
     if a.no_check {
         json!({
             "orders": runs.len(), "only": a.only, "seed": a.seed, "segmenter": a.segmenter,
-            "variation": a.variation, "pull_m_s": a.pull_m_s,
+            "variation": a.variation, "pull_m_s": a.pull_m_s, "camera_noise": a.camera_noise,
             "fallen_per_1000_without_check": harm_without as f64 * 1000.0 / n,
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
             "seconds": secs,
@@ -564,7 +577,8 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "picked_with_check": with.iter().filter(|r| r.picked).count(),
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
             "seed": a.seed, "segmenter": a.segmenter, "variation": a.variation,
-            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": a.pixel_check, "seconds": secs,
+            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": a.pixel_check,
+            "camera_noise": a.camera_noise, "seconds": secs,
         })
     }
 }

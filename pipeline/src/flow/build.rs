@@ -54,6 +54,7 @@ impl Setup {
             height: c.height,
             jitter_m: c.jitter_m,
             jitter_rad: c.jitter_rad,
+            noise: c.noise,
         }
     }
 

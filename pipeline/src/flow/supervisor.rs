@@ -82,6 +82,7 @@ pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
             jitter_m: c.camera.jitter_m,
             jitter_rad: c.camera.jitter_rad,
             seed: c.rack.camera_seed,
+            noise: c.camera.noise,
         }),
     }
 }

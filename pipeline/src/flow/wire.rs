@@ -651,6 +651,7 @@ mod tests {
                 moved: vec![3],
                 missing: vec![],
                 unexpected: vec![9],
+                unexplained: vec![],
             }),
             frames: vec![c.clone(), c.clone()],
         };
@@ -661,6 +662,62 @@ mod tests {
         assert_eq!(back.frames.len(), 2);
         assert_eq!(back.frames[1].frame.image, c.frame.image);
         assert_eq!(back.frames[1].frame.instance_ids, c.frame.instance_ids);
+        // A check crosses whole, whatever its optional parts hold (postcard cannot skip a
+        // field, so none may be left out when empty or off).
+        for (pixel_check, unexplained) in [
+            (None, vec![]),
+            (
+                Some(stackpick_watch::PixelCheck {
+                    delta: 8,
+                    at_most: 0.5,
+                    vacated_left_out: false,
+                    unexplained: None,
+                }),
+                vec![],
+            ),
+            (
+                Some(stackpick_watch::PIXEL_CHECK),
+                vec![stackpick_watch::ChangedRegion {
+                    px: [1, 2, 30, 40],
+                    area: 99,
+                }],
+            ),
+        ] {
+            let check = stackpick_watch::stage::Check {
+                step: 2,
+                kind: StepKind::Pick,
+                box_id: 9,
+                at: Some(faces(1)[0]),
+                prediction: stackpick_watch::Prediction {
+                    face: Some(0),
+                    faces: faces(3),
+                    moved: vec![],
+                    clear: vec![],
+                    fallen: vec![],
+                },
+                compared: Compared {
+                    unexplained,
+                    ..Compared::default()
+                },
+                tolerance: stackpick_watch::Tolerance {
+                    edge_m: 0.008,
+                    single_edge_m: 0.59,
+                },
+                frame_before: 7,
+                frame_after: 8,
+                camera_frame: 5,
+                pull_m_s: 0.4,
+                observed: faces(2),
+                check_ms: 31.0,
+                pixel_check,
+            };
+            let with = Checked {
+                check: Some(check.clone()),
+                rack_changed: None,
+                ..checked.clone()
+            };
+            assert_eq!(round(&with).check, Some(check));
+        }
     }
 
     /// A message whose bytes do not add up is refused, naming the topic and the field.

@@ -271,6 +271,10 @@ pub struct CameraSection {
     pub jitter_m: f64,
     #[serde(default = "default_jitter_rad")]
     pub jitter_rad: f64,
+    /// The simulated camera's sensor noise (standard deviation, 0–255 units), drawn afresh
+    /// for each frame (0: none, the default).
+    #[serde(default)]
+    pub noise: f64,
     /// A calibrated camera for frames from a folder (`[rack] source = "dir"`): focal length
     /// in pixels (square pixels, principal point at the image centre) …
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -324,6 +328,12 @@ impl CameraSection {
         {
             bail!("[camera] pos: {p:?} must be finite with z < 0 (in the aisle, facing the shelf)");
         }
+        if !(self.noise.is_finite() && (0.0..=MAX_NOISE).contains(&self.noise)) {
+            bail!(
+                "[camera] noise: {} must be a standard deviation from 0 to {MAX_NOISE} (0–255 units)",
+                self.noise
+            );
+        }
         for (k, v) in [("yaw", self.yaw), ("pitch", self.pitch)] {
             if let Some(v) = v
                 && !(v.is_finite() && v.abs() < 0.5)
@@ -334,6 +344,9 @@ impl CameraSection {
         Ok(())
     }
 }
+
+/// Most sensor noise the simulated camera takes (standard deviation, 0–255 units).
+pub const MAX_NOISE: f64 = 30.0;
 
 fn default_jitter_m() -> f64 {
     0.01
@@ -349,6 +362,7 @@ impl Default for CameraSection {
             height: 720,
             jitter_m: default_jitter_m(),
             jitter_rad: default_jitter_rad(),
+            noise: 0.0,
             f_px: None,
             pos: None,
             yaw: None,

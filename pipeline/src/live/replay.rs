@@ -420,7 +420,8 @@ fn twin_checks(
                 fallen: vec![],
             },
         };
-        let mut compared = stackpick_watch::compare_step(&before, &prediction, &observed, &tol);
+        let mut compared =
+            stackpick_watch::compare_step(&before, &prediction, &observed, &tol, at.as_ref());
         if let Some(p) = pixel_check {
             let image = |frame: &u64| {
                 rec.frames.get(frame).with_context(|| {
@@ -434,7 +435,11 @@ fn twin_checks(
                 &cam,
                 (image(frame_before)?, image(frame_after)?),
                 *p,
-                stackpick_watch::vacated(&before, &prediction).map(|v| (v, world.shelf.depth)),
+                stackpick_watch::Taken {
+                    vacated: stackpick_watch::vacated(&before, &prediction),
+                    at: at.as_ref(),
+                    depth_m: world.shelf.depth,
+                },
             );
         }
         let Body::PickChecked { camera_frame, .. } = &e.body else {

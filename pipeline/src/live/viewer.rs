@@ -29,6 +29,8 @@ use crate::flow::state::RunState;
 
 /// The faces are a child of the frame, so the viewer's default view of the frame shows them.
 const FACES: &str = "camera/frame/faces";
+/// The twin's regions of change no face explains (the pixel check's).
+const UNEXPLAINED: &str = "camera/frame/unexplained";
 
 const GREY: [u8; 3] = [150, 160, 170];
 const RED: [u8; 3] = [230, 40, 40];
@@ -278,7 +280,8 @@ impl Viewer {
 
     /// The twin's check of a step: the wall it predicted as ghost boxes (thin slabs on the
     /// front plane, translucent cyan) and the wall the frame after the step showed (green, or
-    /// red for the faces off their prediction and all of them when the check failed).
+    /// red for the faces off their prediction and all of them when the check failed); on the
+    /// camera's frame, the regions that changed where no face explains it (red).
     fn ghosts(&mut self, check: &Body) -> Result<()> {
         let Body::PickChecked {
             ok,
@@ -286,6 +289,7 @@ impl Viewer {
             observed,
             moved,
             frame_after,
+            unexplained,
             ..
         } = check
         else {
@@ -293,6 +297,20 @@ impl Viewer {
         };
         let ok = *ok;
         self.rec.set_time_sequence("frame", *frame_after as i64);
+        // Where the frame after the step changed and no face explains it: red on the frame.
+        let regions = Boxes2D::from_mins_and_sizes(
+            unexplained.iter().map(|r| (r.px[0] as f32, r.px[1] as f32)),
+            unexplained
+                .iter()
+                .map(|r| ((r.px[2] - r.px[0]) as f32, (r.px[3] - r.px[1]) as f32)),
+        )
+        .with_colors([color(RED)])
+        .with_labels(
+            unexplained
+                .iter()
+                .map(|r| format!("changed, {} px", r.area)),
+        );
+        self.log(UNEXPLAINED, &regions)?;
         let slab = |faces: &[FaceRect], z: f32| {
             let mins: Vec<(f32, f32, f32)> =
                 faces.iter().map(|f| (f.x as f32, f.y as f32, z)).collect();
@@ -579,10 +597,11 @@ fn twin_summary(o: u64, body: &Body) -> Option<String> {
             moved,
             missing,
             unexpected,
+            unexplained,
             check_ms,
             ..
         } => format!(
-            "order {o}: twin checked step {} (box {box_id}): {} — deviation {:.1} cm (tolerance {:.1}), moved {moved:?}, missing {missing:?}, unexpected {unexpected:?}, {check_ms:.0} ms",
+            "order {o}: twin checked step {} (box {box_id}): {} — deviation {:.1} cm (tolerance {:.1}), moved {moved:?}, missing {missing:?}, unexpected {unexpected:?}{}, {check_ms:.0} ms",
             step + 1,
             if *ok {
                 "as predicted"
@@ -590,7 +609,15 @@ fn twin_summary(o: u64, body: &Body) -> Option<String> {
                 "NOT as predicted"
             },
             max_deviation_m * 100.0,
-            tolerance_m * 100.0
+            tolerance_m * 100.0,
+            if unexplained.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    ", changed where no face explains it: {} region(s)",
+                    unexplained.len()
+                )
+            }
         ),
         Body::TwinAlarm {
             step,

@@ -182,6 +182,8 @@ pub struct CameraConfig {
     pub jitter_m: f64,
     /// Largest random turn / tilt per frame (radians).
     pub jitter_rad: f64,
+    /// Sensor noise (standard deviation, 0–255 units), drawn afresh for each frame (0: none).
+    pub noise: f64,
 }
 
 impl Default for CameraConfig {
@@ -191,6 +193,7 @@ impl Default for CameraConfig {
             height: 720,
             jitter_m: 0.01,
             jitter_rad: 0.004,
+            noise: 0.0,
         }
     }
 }
@@ -522,7 +525,8 @@ impl SimRack {
         self.frames += 1;
         let camera = self.camera_for(seq);
         let boxes = self.current_boxes();
-        let (image, ids) = render(&self.scene.shelf, &boxes, &camera, self.seed);
+        let (mut image, ids) = render(&self.scene.shelf, &boxes, &camera, self.seed);
+        sensor_noise(&mut image, self.camera.noise, self.seed, seq);
         Frame {
             seq,
             image,
@@ -603,6 +607,20 @@ struct Quad {
     /// Tape across the face (fraction of its width), for front and top faces of boxes.
     tape: bool,
     depth: f64,
+}
+
+/// Adds sensor noise of standard deviation `sigma` (0–255 units; a sum of two uniforms, as
+/// the aisle frames' noise) to every channel of `img`, drawn from `seed` and the frame's
+/// number `seq` (each frame its own). Nothing for `sigma` 0.
+pub fn sensor_noise(img: &mut RgbImage, sigma: f64, seed: u64, seq: u64) {
+    if sigma <= 0.0 {
+        return;
+    }
+    let mut r = Pcg64Mcg::seed_from_u64(mix_seed(seed ^ 0x5e_2503, seq));
+    for c in img.pixels_mut().flat_map(|p| p.0.iter_mut()) {
+        let n = sigma * 2.449 * (r.random::<f64>() + r.random::<f64>() - 1.0);
+        *c = (f64::from(*c) + n).round().clamp(0.0, 255.0) as u8;
+    }
 }
 
 /// Renders the picture and the instance ids: shelf (back wall, floor, uprights), then every

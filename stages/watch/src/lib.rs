@@ -12,7 +12,7 @@ pub mod stage;
 use std::collections::{BTreeSet, HashMap};
 
 use stackpick_classify::observed::{near_removal, touch_tol, traced_to_removal};
-pub use stackpick_schemas::events::PixelCheck;
+pub use stackpick_schemas::events::{ChangedRegion, PixelCheck, Unexplained};
 use stackpick_schemas::{FaceRect, Shelf};
 use stackpick_twin::perceive::{RebuildConfig, rebuild_scene};
 use stackpick_twin::physics::BoxPose;
@@ -72,12 +72,20 @@ pub struct Compared {
     pub missing: Vec<u32>,
     /// Seen faces not expected (the seen side's ids).
     pub unexpected: Vec<u32>,
+    /// Regions of the frame after that changed where no face explains it
+    /// ([`unexplained_changes`]). Always written: a `Check` crosses the wire in postcard,
+    /// which cannot skip a field.
+    #[serde(default)]
+    pub unexplained: Vec<ChangedRegion>,
 }
 
 impl Compared {
     /// Nothing differs beyond the tolerance.
     pub fn clean(&self) -> bool {
-        self.moved.is_empty() && self.missing.is_empty() && self.unexpected.is_empty()
+        self.moved.is_empty()
+            && self.missing.is_empty()
+            && self.unexpected.is_empty()
+            && self.unexplained.is_empty()
     }
 
     /// One line for a log or an alarm.
@@ -95,6 +103,15 @@ impl Compared {
         }
         if !self.unexpected.is_empty() {
             parts.push(format!("unexpected {:?}", self.unexpected));
+        }
+        if let Some(r) = self.unexplained.iter().max_by_key(|r| r.area) {
+            parts.push(format!(
+                "pixels changed where no face explains it in {} region(s), the largest {} px \
+                 at {:?}",
+                self.unexplained.len(),
+                r.area,
+                r.px
+            ));
         }
         if parts.is_empty() {
             "as expected".into()
@@ -165,19 +182,42 @@ pub fn compare_after(
 }
 
 /// The check of a step: the wall predicted from `before` against the wall seen after (the
-/// pulled face's place vacated).
+/// pulled face's place vacated), less the faces that went with the commanded box `at`
+/// ([`commanded_pieces_left_out`]).
 pub fn compare_step(
     before: &[FaceRect],
     prediction: &Prediction,
     observed: &[FaceRect],
     tol: &Tolerance,
+    at: Option<&FaceRect>,
 ) -> Compared {
-    compare_after(
+    let mut c = compare_after(
         &prediction.faces,
         observed,
         tol,
         vacated(before, prediction),
-    )
+    );
+    if let Some(at) = at {
+        commanded_pieces_left_out(&mut c, &prediction.faces, at);
+    }
+    c
+}
+
+/// Leaves out of `missing` the faces that lie inside the commanded face `at` (by
+/// [`PIECE_SHARE`] of their area): the plan saw the box the gripper takes as `at`, in a
+/// frame of the same pose, and the gripper takes the whole box there; a later frame that shows
+/// it in pieces gives the twin one piece to pull ([`face_at`]: the one at `at`'s centre) and
+/// the others to expect where they were, and they leave with it. A face of a box of its own
+/// lies inside `at` only when the plan's segmenter drew one face over two boxes; with faces
+/// that are the boxes' (the oracle's), no other face lies inside the pulled one, so nothing
+/// is left out.
+pub fn commanded_pieces_left_out(c: &mut Compared, expected: &[FaceRect], at: &FaceRect) {
+    c.missing.retain(|id| {
+        expected
+            .iter()
+            .find(|f| f.id == *id)
+            .is_none_or(|f| inside_share(f, at) < PIECE_SHARE)
+    });
 }
 
 /// The face of the wall seen before a step whose place the step vacates (the pulled box's).
@@ -263,6 +303,138 @@ pub fn unchanged_left_out(
     c.unexpected.retain(|&id| !still(seen, id));
 }
 
+/// The least brightness difference that is a change between two frames of one pose: `delta`,
+/// raised to 4 standard deviations of the frames' difference where the camera's noise needs
+/// more, and to at most 4 × `delta`. The noise is read off the pair itself — the median of
+/// the per-channel differences of every 5th pixel, the median of |N(0, σ)| being 0.674 σ —
+/// so half the frame may have changed for real before it is misread (a step changes the
+/// pulled box and what it moved; a noiseless pair reads 0 and keeps `delta`); a channel of
+/// pure noise then passes it about once in 15 000.
+pub fn noise_delta(before: &image::RgbImage, after: &image::RgbImage, delta: u8) -> u8 {
+    let mut d: Vec<u8> = before
+        .pixels()
+        .zip(after.pixels())
+        .step_by(5)
+        .flat_map(|(a, b)| (0..3).map(move |c| a.0[c].abs_diff(b.0[c])))
+        .collect();
+    if d.is_empty() {
+        return delta;
+    }
+    let q = d.len() / 2;
+    let (_, median, _) = d.select_nth_unstable(q);
+    let sigma = f64::from(*median) / 0.674;
+    let most = f64::from(delta) * 4.0;
+    delta.max((4.0 * sigma).ceil().min(most).min(255.0) as u8)
+}
+
+/// Regions of `after` that changed from `before` where no change is expected: the pixels
+/// differing by more than `delta` (0–255, in any channel), less those inside the pixel boxes
+/// `skip` (`[u0, v0, u1, v1]`), each kept only where the whole square of `2 × erode_px + 1`
+/// pixels around it changed, grouped where they touch (four neighbours); those of `min_px`
+/// pixels or more, largest first, each with its pixel box grown back by `erode_px`. A box
+/// that slides by `d` pixels changes bands `d` pixels wide along its edges, which the
+/// erosion leaves out below `2 × erode_px + 1`; one that leaves its place changes its whole
+/// face.
+pub fn unexplained_changes(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    delta: u8,
+    skip: &[[f64; 4]],
+    u: Unexplained,
+) -> Vec<ChangedRegion> {
+    let (w, h) = (
+        before.width().min(after.width()) as usize,
+        before.height().min(after.height()) as usize,
+    );
+    let r = u.erode_px as usize;
+    let side = 2 * r + 1;
+    if w < side || h < side {
+        return vec![];
+    }
+    let skipped = |x: usize, y: usize| {
+        let (x, y) = (x as f64 + 0.5, y as f64 + 0.5);
+        skip.iter()
+            .any(|s| (s[0]..s[2]).contains(&x) && (s[1]..s[3]).contains(&y))
+    };
+    // Summed-area table of the changed pixels: the square around a pixel in four reads.
+    let stride = w + 1;
+    let mut sums = vec![0u32; stride * (h + 1)];
+    for y in 0..h {
+        let mut row = 0u32;
+        for x in 0..w {
+            let (a, b) = (
+                before.get_pixel(x as u32, y as u32).0,
+                after.get_pixel(x as u32, y as u32).0,
+            );
+            let changed = (0..3).any(|c| a[c].abs_diff(b[c]) > delta) && !skipped(x, y);
+            row += u32::from(changed);
+            sums[(y + 1) * stride + x + 1] = sums[y * stride + x + 1] + row;
+        }
+    }
+    let full = (side * side) as u32;
+    let mut kept = vec![false; w * h];
+    for y in r..h - r {
+        for x in r..w - r {
+            let (x0, y0, x1, y1) = (x - r, y - r, x + r + 1, y + r + 1);
+            let n = sums[y1 * stride + x1] + sums[y0 * stride + x0]
+                - sums[y0 * stride + x1]
+                - sums[y1 * stride + x0];
+            kept[y * w + x] = n == full;
+        }
+    }
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if !kept[start] {
+            continue;
+        }
+        kept[start] = false;
+        stack.push(start);
+        let (mut area, mut bx) = (0u32, [usize::MAX, usize::MAX, 0, 0]);
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            area += 1;
+            bx = [
+                bx[0].min(x),
+                bx[1].min(y),
+                bx[2].max(x + 1),
+                bx[3].max(y + 1),
+            ];
+            let mut visit = |j: usize| {
+                if kept[j] {
+                    kept[j] = false;
+                    stack.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        if area >= u.min_px {
+            out.push(ChangedRegion {
+                px: [
+                    bx[0].saturating_sub(r) as u32,
+                    bx[1].saturating_sub(r) as u32,
+                    (bx[2] + r).min(w) as u32,
+                    (bx[3] + r).min(h) as u32,
+                ],
+                area,
+            });
+        }
+    }
+    out.sort_by(|a, b| b.area.cmp(&a.area).then(a.px.cmp(&b.px)));
+    out
+}
+
 /// The pixel check's settings, chosen on development seed 31 (`bench twin --pixel-check`,
 /// README "The pixel check"): a pixel changed beyond 8 grey levels; a face unchanged up to
 /// half a row of its shorter side (a 1 cm slide uncovers 1.5 rows or more).
@@ -270,13 +442,36 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     delta: 8,
     at_most: 0.5,
     vacated_left_out: true,
+    unexplained: Some(UNEXPLAINED),
 };
 
+/// Change no face explains: kept where a 5 × 5 square changed (a slide under 2 cm, 5 px at
+/// the rack's distance, is thinner; a neighbour's creep flips a row of edge pixels), an alarm
+/// from 25 pixels left (a 9 × 9 square changed, under 4 cm a side). Chosen on development
+/// seeds 31 and 33 (`bench twin --pixel-check`, 100 orders each, README "Change no face
+/// explains"): the surprises only this caught left regions of 35 to 12 323 pixels.
+pub const UNEXPLAINED: Unexplained = Unexplained {
+    erode_px: 2,
+    min_px: 25,
+};
+
+/// What a step took out, for the pixel check: the face of the wall before it that the twin
+/// pulled in its world ([`vacated`]), the commanded face (the plan's, where the gripper
+/// went), and how deep a box may reach into the shelf (its depth).
+#[derive(Debug, Clone, Copy)]
+pub struct Taken<'a> {
+    pub vacated: Option<&'a FaceRect>,
+    pub at: Option<&'a FaceRect>,
+    pub depth_m: f64,
+}
+
 /// [`unchanged_left_out`] for faces on the shelf plane seen through `cam` in the frames
-/// `before` and `after` (one pose); with `p.vacated_left_out`, the pixels of the box pulled
-/// out are not counted: `vacated` is its face before the step and how deep it may reach (the
-/// shelf's depth; [`stackpick_capture::Camera::px_box_to_depth`]), the box grown by a pixel —
-/// its top and side faces go with it too.
+/// `before` and `after` (one pose), a change being a difference beyond [`noise_delta`]; with
+/// `p.vacated_left_out`, the pixels of the box pulled out are not counted: its face before
+/// the step extruded to the shelf's depth ([`stackpick_capture::Camera::px_box_to_depth`]),
+/// grown by a pixel — its top and side faces go with it too. With `p.unexplained`, the
+/// regions that changed outside the pulled box and the commanded face
+/// ([`unexplained_changes`]) go into `c.unexplained`.
 pub fn unchanged_pixels_left_out(
     c: &mut Compared,
     expected: &[FaceRect],
@@ -284,12 +479,28 @@ pub fn unchanged_pixels_left_out(
     cam: &stackpick_capture::Camera,
     (before, after): (&image::RgbImage, &image::RgbImage),
     p: PixelCheck,
-    vacated: Option<(&FaceRect, f64)>,
+    taken: Taken<'_>,
 ) {
-    let skip = vacated
-        .filter(|_| p.vacated_left_out)
-        .and_then(|(v, depth_m)| cam.px_box_to_depth(v, depth_m))
-        .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0]);
+    let p = PixelCheck {
+        delta: noise_delta(before, after, p.delta),
+        ..p
+    };
+    let grown = |f: &FaceRect| {
+        cam.px_box_to_depth(f, taken.depth_m)
+            .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0])
+    };
+    let skip = taken.vacated.filter(|_| p.vacated_left_out).and_then(grown);
+    if let Some(u) = p.unexplained {
+        // The pulled box's pixels and the commanded face's (the box the gripper took, seen
+        // in pieces or not) change by design.
+        let boxes: Vec<[f64; 4]> = taken
+            .vacated
+            .into_iter()
+            .chain(taken.at)
+            .filter_map(grown)
+            .collect();
+        c.unexplained = unexplained_changes(before, after, p.delta, &boxes, u);
+    }
     let changed = |f: &FaceRect| {
         // Behind the camera: not known to be unchanged.
         cam.px_box(f).map_or(f64::INFINITY, |px| {
@@ -612,6 +823,7 @@ mod tests {
             missing: vec![3],
             unexpected: vec![4],
             max_deviation_m: 0.03,
+            ..Compared::default()
         };
         let expected = [
             f(1, 0.0, 0.0, 1.0, 1.0),
@@ -697,6 +909,113 @@ mod tests {
         assert!((changed_rows_outside(&a, &b, slid, 8, Some(pulled)) - 2.0).abs() < 1e-9);
     }
 
+    /// Change no face explains, from drawn frames: a 40 × 40 px box that leaves is one region
+    /// (its square eroded by 2 px: 36 × 36 pixels; its pixel box grown back is the box's); one
+    /// that slides 3 px changes bands 3 px wide, thinner than the 5 px square, and is left out,
+    /// one that slides 6 px leaves two bands of 2 × 36 pixels; a row of flipped edge pixels is
+    /// nothing; a box that leaves inside a pixel box to skip (the pulled box's) is nothing; a
+    /// region under `min_px` is not reported.
+    #[test]
+    fn change_no_face_explains() {
+        let grey = image::Rgb([90, 90, 90]);
+        let paint =
+            |img: &mut image::RgbImage, u: std::ops::Range<u32>, v: std::ops::Range<u32>, c| {
+                for y in v {
+                    for x in u.clone() {
+                        img.put_pixel(x, y, c);
+                    }
+                }
+            };
+        let kraft = image::Rgb([200, 150, 60]);
+        let mut a = image::RgbImage::from_pixel(300, 200, grey);
+        paint(&mut a, 20..60, 30..70, kraft);
+        paint(&mut a, 100..140, 30..70, kraft);
+        paint(&mut a, 200..240, 30..70, kraft);
+        paint(&mut a, 20..60, 120..160, kraft);
+        let mut b = image::RgbImage::from_pixel(300, 200, grey);
+        // The first box left; the second slid 3 px, the third 6 px, the fourth stayed with
+        // a row of its edge pixels a shade brighter.
+        paint(&mut b, 103..143, 30..70, kraft);
+        paint(&mut b, 206..246, 30..70, kraft);
+        paint(&mut b, 20..60, 120..160, kraft);
+        paint(&mut b, 20..60, 159..160, image::Rgb([220, 170, 80]));
+        let u = Unexplained {
+            erode_px: 2,
+            min_px: 1,
+        };
+        let r = unexplained_changes(&a, &b, 8, &[], u);
+        assert_eq!(
+            r,
+            vec![
+                ChangedRegion {
+                    px: [20, 30, 60, 70],
+                    area: 36 * 36
+                },
+                ChangedRegion {
+                    px: [200, 30, 206, 70],
+                    area: 2 * 36
+                },
+                ChangedRegion {
+                    px: [240, 30, 246, 70],
+                    area: 2 * 36
+                },
+            ]
+        );
+        // The box that left is the pulled one: its pixel box is skipped.
+        let skipped = unexplained_changes(&a, &b, 8, &[[19.0, 29.0, 61.0, 71.0]], u);
+        assert_eq!(
+            skipped.iter().map(|r| r.area).collect::<Vec<_>>(),
+            vec![72, 72]
+        );
+        let big = Unexplained { min_px: 100, ..u };
+        assert_eq!(unexplained_changes(&a, &b, 8, &[], big).len(), 1);
+        assert!(unexplained_changes(&a, &a, 8, &[], u).is_empty());
+        // An alarm names it.
+        let c = Compared {
+            unexplained: r,
+            ..Compared::default()
+        };
+        assert!(!c.clean());
+        assert!(
+            c.describe().contains("3 region(s), the largest 1296 px"),
+            "{}",
+            c.describe()
+        );
+    }
+
+    /// The change threshold follows the camera's noise, read off the pair: a noiseless pair
+    /// keeps `delta`, also with 40 % of it changed for real; a pair with noise σ = 3 in each
+    /// frame (σ √2 ≈ 4.2 in their difference) gets about 4 × 4.2 ≈ 17, under which a channel
+    /// of pure noise stays nearly always; heavy noise stops at 4 × `delta`.
+    #[test]
+    fn the_change_threshold_follows_the_noise() {
+        let a = image::RgbImage::from_pixel(320, 200, image::Rgb([90, 120, 150]));
+        let mut b = a.clone();
+        for y in 0..80 {
+            for x in 0..320 {
+                b.put_pixel(x, y, image::Rgb([200, 30, 30]));
+            }
+        }
+        assert_eq!(noise_delta(&a, &a, 8), 8);
+        assert_eq!(noise_delta(&a, &b, 8), 8);
+        let noisy = |sigma, seq| {
+            let mut n = a.clone();
+            stackpick_capture::sensor_noise(&mut n, sigma, 5, seq);
+            n
+        };
+        let (n1, n2) = (noisy(3.0, 1), noisy(3.0, 2));
+        let d = noise_delta(&n1, &n2, 8);
+        assert!((14..=21).contains(&d), "{d}");
+        let passed = n1
+            .pixels()
+            .zip(n2.pixels())
+            .flat_map(|(p, q)| (0..3).map(move |c| p.0[c].abs_diff(q.0[c])))
+            .filter(|x| *x > d)
+            .count();
+        assert!(passed * 1000 < 320 * 200 * 3, "{passed} channels over {d}");
+        assert_eq!(noise_delta(&noisy(20.0, 1), &noisy(20.0, 2), 8), 32);
+    }
+
     /// Matching and deviations from geometry: a face 2 cm to the right (two edges off) is
     /// matched and moved by 2 cm; one whose right edge alone is 2 cm off is not moved (a
     /// segmenter's answer to a neighbour leaving); one gone is missing; a new one is
@@ -771,6 +1090,51 @@ mod tests {
         let c = compare_after(&expected, &seen, &tol, None);
         assert_eq!(c.moved, vec![3], "{c:?}");
         assert!(c.missing.is_empty() && c.unexpected.is_empty(), "{c:?}");
+    }
+
+    /// The plan saw one box where the twin's frame before the step shows two pieces: the
+    /// gripper takes the box at the commanded face's centre whole, so the piece it was not
+    /// aimed at is gone too and not missing; a face gone that lies outside the commanded one
+    /// (a neighbour that fell), or only partly inside it, still is.
+    #[test]
+    fn pieces_of_the_commanded_box_leave_with_it() {
+        let tol = Tolerance {
+            edge_m: 0.005,
+            single_edge_m: 0.05,
+        };
+        // The plan's face of the box, a little taller than the box (the plan's frame's error).
+        let at = f(7, 1.0, 0.0, 0.6, 0.34);
+        let before = [
+            // The commanded box in two pieces; the gripper aims at 1.3, inside piece 1.
+            f(1, 1.0, 0.0, 0.35, 0.3),
+            f(2, 1.35, 0.0, 0.25, 0.3),
+            // A neighbour that stays, one beside it that falls, one on top of it that falls
+            // (the commanded face reaches 3 of its 20 cm).
+            f(3, 0.5, 0.0, 0.45, 0.3),
+            f(4, 1.65, 0.0, 0.3, 0.3),
+            f(5, 1.1, 0.31, 0.3, 0.2),
+        ];
+        assert_eq!(face_at(&before, &at).map(|f| f.id), Some(1));
+        let prediction = Prediction {
+            face: Some(1),
+            faces: before[1..].to_vec(),
+            moved: vec![],
+            clear: vec![],
+            fallen: vec![],
+        };
+        let seen = [f(13, 0.5, 0.0, 0.45, 0.3)];
+        let raw = compare_step(&before, &prediction, &seen, &tol, None);
+        assert_eq!(raw.missing, vec![2, 4, 5]);
+        let c = compare_step(&before, &prediction, &seen, &tol, Some(&at));
+        assert_eq!(c.missing, vec![4, 5], "{c:?}");
+        // Faces that are the boxes (an oracle's): none lies inside another, none left out.
+        let whole = [f(1, 1.0, 0.0, 0.6, 0.3), before[2], before[3]];
+        let p = Prediction {
+            faces: whole[1..].to_vec(),
+            ..prediction
+        };
+        let c = compare_step(&whole, &p, &[], &tol, Some(&whole[0]));
+        assert_eq!(c.missing, vec![3, 4]);
     }
 
     /// The rule's arithmetic: the pixel floor, the segmenter's error, the ceiling, the single

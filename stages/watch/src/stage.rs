@@ -179,6 +179,40 @@ impl Watch {
         self
     }
 
+    /// The pixel check of a step of attempt `key` (when on, and the twin holds the frame
+    /// before it): `before` the wall seen before the step, `after` the frame after it.
+    fn pixels_compared(
+        &self,
+        compared: &mut Compared,
+        key: (u64, u32),
+        (before, prediction, observed): (&[FaceRect], &Prediction, &[FaceRect]),
+        after: &Captured,
+        at: Option<&FaceRect>,
+    ) {
+        let (Some(p), Some(before_img)) = (
+            self.pixel_check,
+            self.mirror
+                .as_ref()
+                .filter(|m| m.key == key)
+                .and_then(|m| m.image.as_ref()),
+        ) else {
+            return;
+        };
+        crate::unchanged_pixels_left_out(
+            compared,
+            &prediction.faces,
+            observed,
+            &after.frame.camera,
+            (before_img, &after.frame.image),
+            p,
+            crate::Taken {
+                vacated: crate::vacated(before, prediction),
+                at,
+                depth_m: self.world.shelf.depth,
+            },
+        );
+    }
+
     /// Frame `frame` of `view`, from the pose of frame `pose`, and its faces; the tolerance of
     /// that frame.
     fn observe(
@@ -347,25 +381,15 @@ impl Stage for Watch {
         };
         let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
         let t = Instant::now();
-        let mut compared = compare_step(&before, &prediction, &observed, &tol);
+        let mut compared = compare_step(&before, &prediction, &observed, &tol, at.as_ref());
         let pixel_check = self.pixel_check;
-        if let (Some(p), Some(before_img)) = (
-            pixel_check,
-            self.mirror
-                .as_ref()
-                .filter(|m| m.key == key)
-                .and_then(|m| m.image.as_ref()),
-        ) {
-            crate::unchanged_pixels_left_out(
-                &mut compared,
-                &prediction.faces,
-                &observed,
-                &cap.frame.camera,
-                (before_img, &cap.frame.image),
-                p,
-                crate::vacated(&before, &prediction).map(|v| (v, self.world.shelf.depth)),
-            );
-        }
+        self.pixels_compared(
+            &mut compared,
+            key,
+            (&before, &prediction, &observed),
+            &cap,
+            at.as_ref(),
+        );
         let check = Check {
             step: req.step,
             kind: command.kind,
@@ -442,6 +466,7 @@ pub fn checked_event(k: &Check) -> Body {
         moved: k.compared.moved.clone(),
         missing: k.compared.missing.clone(),
         unexpected: k.compared.unexpected.clone(),
+        unexplained: k.compared.unexplained.clone(),
         predicted_moved: k.prediction.moved.clone(),
         predicted_collapse: k.prediction.clear.clone(),
         frame_before: k.frame_before,
