@@ -278,8 +278,11 @@ impl Watch {
                 out.rack_changed = Some(c);
             }
         }
-        // The plan's wall against the wall now: a plan made on another wall is stale.
-        let stale = compare(&req.expected, &faces, &tol);
+        // The plan's wall against the wall now, less what the segmenter's regrouping explains
+        // (two frames of a still wall can be segmented apart, by the camera's noise): a plan
+        // made on another wall is stale.
+        let mut stale = compare(&req.expected, &faces, &tol);
+        crate::restructured(&mut stale, &req.expected, &faces);
         self.mirror = Some(Mirror {
             key,
             faces: faces.clone(),
