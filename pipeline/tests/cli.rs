@@ -978,6 +978,10 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
             vec!["--only", "1", "--camera-noise", "31"],
             "--camera-noise 31: give a standard deviation from 0 to 30",
         ),
+        (
+            vec!["--only", "1", "--no-unexplained"],
+            "--no-unexplained: change no face explains is part of the pixel check",
+        ),
     ] {
         let o = run(&[&base[..], &args[..]].concat());
         let err = String::from_utf8_lossy(&o.stderr);

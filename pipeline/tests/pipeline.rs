@@ -240,6 +240,27 @@ fn the_pixel_check_is_recorded_and_replayed() {
     let events = ok(&["state", off.join("run.mcap").to_str().unwrap(), "--events"]);
     let text = String::from_utf8(events.stdout).unwrap();
     assert!(text.contains("pick_checked") && !text.contains("pixel_check"));
+    // The pixel check without its search for change no face explains.
+    let part = tmp.path().join("part");
+    fs::create_dir_all(&part).unwrap();
+    let cfg_part = config(
+        &part,
+        "[twin]\npixel_check = true\nunexplained = false\n[[orders]]\nid = 1\ntargets = [13]\n",
+    );
+    ok(&["run", "--config", cfg_part.to_str().unwrap()]);
+    let checks: Vec<serde_json::Value> = events_of(&part.join("run.mcap"))
+        .into_iter()
+        .filter(|e| e["body"]["type"] == "pick_checked")
+        .collect();
+    assert!(!checks.is_empty());
+    for c in &checks {
+        assert_eq!(
+            c["body"]["pixel_check"],
+            serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
+                "unexplained": null}),
+            "{c}"
+        );
+    }
     let noisy = fs::read_to_string(&cfg)
         .unwrap()
         .replace("height = 720\n", "height = 720\nnoise = 99.0\n");

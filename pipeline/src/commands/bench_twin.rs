@@ -46,6 +46,10 @@ pub struct TwinArgs {
     /// between the frames before and after a step is not moved, missing or new.
     #[arg(long)]
     pub pixel_check: bool,
+    /// With `--pixel-check`: change no face explains is no alarm (`[twin] unexplained =
+    /// false`).
+    #[arg(long)]
+    pub no_unexplained: bool,
     /// The simulated camera's sensor noise (standard deviation, 0–255 units, each frame its
     /// own; `[camera] noise`).
     #[arg(long, default_value_t = 0.0)]
@@ -241,7 +245,7 @@ struct Setting {
     decisions: DecisionSettings,
     pull: Option<Pull>,
     veto: bool,
-    pixel_check: bool,
+    pixel_check: Option<stackpick_watch::PixelCheck>,
     dump: Option<std::path::PathBuf>,
 }
 
@@ -268,7 +272,7 @@ fn run_order(
     let edge = edge_error(&seg, s.decisions.noise_m)?;
     let mut watch = Watch::new(s.camera, rack_seed, seg, world, edge, check)
         .with_veto(s.veto)
-        .with_pixel_check(s.pixel_check.then_some(stackpick_watch::PIXEL_CHECK));
+        .with_pixel_check(s.pixel_check);
     let mut capture = Capture {
         pictures: Pictures::Sim {
             camera: s.camera,
@@ -378,20 +382,20 @@ fn pct(sorted: &[f64], p: f64) -> Option<f64> {
     Some(sorted[((sorted.len() - 1) as f64 * p).round() as usize])
 }
 
-pub fn run(a: TwinArgs) -> Result<()> {
+/// The options' own checks; the rack's variation they name.
+fn checked(a: &TwinArgs) -> Result<Variation> {
     anyhow::ensure!(a.orders > 0, "--orders must be at least 1");
     anyhow::ensure!(a.pull_m_s >= 0.0, "--pull-m-s must not be negative");
+    anyhow::ensure!(
+        a.pixel_check || !a.no_unexplained,
+        "--no-unexplained: change no face explains is part of the pixel check; give --pixel-check too"
+    );
     let most = crate::live::config::MAX_NOISE;
     anyhow::ensure!(
         a.camera_noise.is_finite() && (0.0..=most).contains(&a.camera_noise),
         "--camera-noise {}: give a standard deviation from 0 to {most} (0–255 units)",
         a.camera_noise
     );
-    let variation = match a.variation.as_str() {
-        "warehouse" => Variation::Warehouse,
-        "none" => Variation::None,
-        other => anyhow::bail!("--variation {other:?}: choose warehouse or none"),
-    };
     if let Some(o) = a.only {
         anyhow::ensure!(
             (1..=a.orders).contains(&o),
@@ -399,6 +403,15 @@ pub fn run(a: TwinArgs) -> Result<()> {
             a.orders
         );
     }
+    Ok(match a.variation.as_str() {
+        "warehouse" => Variation::Warehouse,
+        "none" => Variation::None,
+        other => anyhow::bail!("--variation {other:?}: choose warehouse or none"),
+    })
+}
+
+pub fn run(a: TwinArgs) -> Result<()> {
+    let variation = checked(&a)?;
     let staged = match &a.dump {
         Some(dir) => {
             anyhow::ensure!(
@@ -442,7 +455,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         decisions,
         pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
         veto: !a.no_veto,
-        pixel_check: a.pixel_check,
+        pixel_check: crate::live::config::pixel_check(a.pixel_check, !a.no_unexplained),
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
     };
     let n = scenes.len() as u64;
@@ -578,7 +591,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
             "seed": a.seed, "segmenter": a.segmenter, "variation": a.variation,
             "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": a.pixel_check,
-            "camera_noise": a.camera_noise, "seconds": secs,
+            "unexplained": a.pixel_check && !a.no_unexplained, "camera_noise": a.camera_noise, "seconds": secs,
         })
     }
 }

@@ -255,12 +255,7 @@ pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::W
         s.cfg.twin.check,
     )
     .with_veto(s.cfg.twin.veto)
-    .with_pixel_check(
-        s.cfg
-            .twin
-            .pixel_check
-            .then_some(stackpick_watch::PIXEL_CHECK),
-    ))
+    .with_pixel_check(s.cfg.twin.pixel_check()))
 }
 
 /// The frame source of a run.

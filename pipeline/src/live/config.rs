@@ -30,6 +30,7 @@
 //! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
 //! veto = true                  # refuse a step the twin's world says moves or drops boxes
 //! pixel_check = false          # a face whose pixels did not change in a step is not moved, missing or new
+//! unexplained = true           # with the pixel check: change where no face explains it is an alarm
 //! [record]
 //! path = "out/run.mcap"
 //! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
@@ -149,6 +150,25 @@ pub struct TwinConfig {
     /// moved, missing or new (`stackpick_watch::PIXEL_CHECK`); off by default.
     #[serde(default)]
     pub pixel_check: bool,
+    /// With the pixel check: pixels that changed where no face explains it are an alarm
+    /// (`stackpick_watch::UNEXPLAINED`); on by default.
+    #[serde(default = "yes")]
+    pub unexplained: bool,
+}
+
+impl TwinConfig {
+    /// The pixel check these settings ask for (None: off).
+    pub fn pixel_check(&self) -> Option<stackpick_watch::PixelCheck> {
+        pixel_check(self.pixel_check, self.unexplained)
+    }
+}
+
+/// The committed pixel check when `on`, with change no face explains an alarm or not.
+pub fn pixel_check(on: bool, unexplained: bool) -> Option<stackpick_watch::PixelCheck> {
+    on.then_some(stackpick_watch::PixelCheck {
+        unexplained: unexplained.then_some(stackpick_watch::UNEXPLAINED),
+        ..stackpick_watch::PIXEL_CHECK
+    })
 }
 
 fn yes() -> bool {
@@ -165,6 +185,7 @@ impl Default for TwinConfig {
             replans: one_replan(),
             veto: true,
             pixel_check: false,
+            unexplained: true,
         }
     }
 }
