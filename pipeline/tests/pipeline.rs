@@ -217,19 +217,22 @@ fn the_pixel_check_is_recorded_and_replayed() {
         .find(|e| e["body"]["type"] == "run_started")
         .expect("a run_started event");
     assert_eq!(started["body"]["camera"]["noise"], 3.0, "{started}");
-    let checks: Vec<&serde_json::Value> = events
-        .iter()
-        .filter(|e| e["body"]["type"] == "pick_checked")
-        .collect();
-    assert!(!checks.is_empty(), "the twin checked no step");
-    for c in &checks {
-        assert_eq!(
-            c["body"]["pixel_check"],
-            serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
-                "unexplained": {"erode_px": 2, "min_px": 25}}),
-            "{c}"
-        );
-    }
+    // Every check of a recording says the pixel check it was made with.
+    let all_made_with = |events: &[serde_json::Value], pixel_check: serde_json::Value| {
+        let checks: Vec<&serde_json::Value> = events
+            .iter()
+            .filter(|e| e["body"]["type"] == "pick_checked")
+            .collect();
+        assert!(!checks.is_empty(), "the twin checked no step");
+        for c in checks {
+            assert_eq!(c["body"]["pixel_check"], pixel_check, "{c}");
+        }
+    };
+    all_made_with(
+        &events,
+        serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
+            "unexplained": {"erode_px": 2, "min_px": 25}}),
+    );
     let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     // Off: no field.
@@ -248,19 +251,11 @@ fn the_pixel_check_is_recorded_and_replayed() {
         "[twin]\npixel_check = true\nunexplained = false\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     ok(&["run", "--config", cfg_part.to_str().unwrap()]);
-    let checks: Vec<serde_json::Value> = events_of(&part.join("run.mcap"))
-        .into_iter()
-        .filter(|e| e["body"]["type"] == "pick_checked")
-        .collect();
-    assert!(!checks.is_empty());
-    for c in &checks {
-        assert_eq!(
-            c["body"]["pixel_check"],
-            serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
-                "unexplained": null}),
-            "{c}"
-        );
-    }
+    all_made_with(
+        &events_of(&part.join("run.mcap")),
+        serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
+            "unexplained": null}),
+    );
     let noisy = fs::read_to_string(&cfg)
         .unwrap()
         .replace("height = 720\n", "height = 720\nnoise = 99.0\n");

@@ -420,28 +420,31 @@ fn twin_checks(
                 fallen: vec![],
             },
         };
-        let mut compared =
-            stackpick_watch::compare_step(&before, &prediction, &observed, &tol, at.as_ref());
-        if let Some(p) = pixel_check {
-            let image = |frame: &u64| {
-                rec.frames.get(frame).with_context(|| {
-                    format!("order {id}: the twin's frame {frame} is not in the recording")
-                })
-            };
-            stackpick_watch::unchanged_pixels_left_out(
-                &mut compared,
-                &prediction.faces,
-                &observed,
-                &cam,
-                (image(frame_before)?, image(frame_after)?),
+        let image = |frame: &u64| {
+            rec.frames.get(frame).with_context(|| {
+                format!("order {id}: the twin's frame {frame} is not in the recording")
+            })
+        };
+        let pixels = match pixel_check {
+            Some(p) => Some((
                 *p,
-                stackpick_watch::Taken {
-                    vacated: stackpick_watch::vacated(&before, &prediction),
-                    at: at.as_ref(),
-                    depth_m: world.shelf.depth,
+                stackpick_watch::StepFrames {
+                    cam: &cam,
+                    before: image(frame_before)?,
+                    after: image(frame_after)?,
                 },
-            );
-        }
+            )),
+            None => None,
+        };
+        let compared = stackpick_watch::check_step(
+            &before,
+            &prediction,
+            &observed,
+            &tol,
+            at.as_ref(),
+            pixels,
+            world.shelf.depth,
+        );
         let Body::PickChecked { camera_frame, .. } = &e.body else {
             unreachable!()
         };

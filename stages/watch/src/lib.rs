@@ -273,11 +273,22 @@ pub fn changed_rows_outside(
             if skipped(u, v) {
                 continue;
             }
-            let (a, b) = (before.get_pixel(u, v).0, after.get_pixel(u, v).0);
-            changed += usize::from((0..3).any(|c| a[c].abs_diff(b[c]) > delta));
+            changed += usize::from(pixel_changed(before, after, u, v, delta));
         }
     }
     changed as f64 / f64::from((u1 - u0).min(v1 - v0))
+}
+
+/// Pixel (u, v) differs by more than `delta` (0–255) in any channel between the two frames.
+fn pixel_changed(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    u: u32,
+    v: u32,
+    delta: u8,
+) -> bool {
+    let (a, b) = (before.get_pixel(u, v).0, after.get_pixel(u, v).0);
+    (0..3).any(|c| a[c].abs_diff(b[c]) > delta)
 }
 
 /// Leaves out of `c` the faces whose pixels did not change between the frame before the step
@@ -362,11 +373,7 @@ pub fn unexplained_changes(
     for y in 0..h {
         let mut row = 0u32;
         for x in 0..w {
-            let (a, b) = (
-                before.get_pixel(x as u32, y as u32).0,
-                after.get_pixel(x as u32, y as u32).0,
-            );
-            let changed = (0..3).any(|c| a[c].abs_diff(b[c]) > delta) && !skipped(x, y);
+            let changed = pixel_changed(before, after, x as u32, y as u32, delta) && !skipped(x, y);
             row += u32::from(changed);
             sums[(y + 1) * stride + x + 1] = sums[y * stride + x + 1] + row;
         }
@@ -454,6 +461,46 @@ pub const UNEXPLAINED: Unexplained = Unexplained {
     erode_px: 2,
     min_px: 25,
 };
+
+/// The frames a step's pixel check reads: the camera they were taken through (one pose) and
+/// the frames before and after the step.
+#[derive(Debug, Clone, Copy)]
+pub struct StepFrames<'a> {
+    pub cam: &'a stackpick_capture::Camera,
+    pub before: &'a image::RgbImage,
+    pub after: &'a image::RgbImage,
+}
+
+/// A step's check as the twin node makes it and `replay --check` redoes it: [`compare_step`],
+/// then, with a pixel check and the step's frames, [`unchanged_pixels_left_out`] (the pulled
+/// box and the commanded face reaching `depth_m` into the shelf).
+pub fn check_step(
+    before: &[FaceRect],
+    prediction: &Prediction,
+    observed: &[FaceRect],
+    tol: &Tolerance,
+    at: Option<&FaceRect>,
+    pixels: Option<(PixelCheck, StepFrames<'_>)>,
+    depth_m: f64,
+) -> Compared {
+    let mut c = compare_step(before, prediction, observed, tol, at);
+    if let Some((p, f)) = pixels {
+        unchanged_pixels_left_out(
+            &mut c,
+            &prediction.faces,
+            observed,
+            f.cam,
+            (f.before, f.after),
+            p,
+            Taken {
+                vacated: vacated(before, prediction),
+                at,
+                depth_m,
+            },
+        );
+    }
+    c
+}
 
 /// What a step took out, for the pixel check: the face of the wall before it that the twin
 /// pulled in its world ([`vacated`]), the commanded face (the plan's, where the gripper

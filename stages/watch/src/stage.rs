@@ -15,7 +15,7 @@ use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
 
 use crate::{
-    Compared, EdgeError, PixelCheck, Prediction, Tolerance, WorldModel, compare, compare_step,
+    Compared, EdgeError, PixelCheck, Prediction, Tolerance, WorldModel, check_step, compare,
     predict,
 };
 
@@ -179,38 +179,24 @@ impl Watch {
         self
     }
 
-    /// The pixel check of a step of attempt `key` (when on, and the twin holds the frame
-    /// before it): `before` the wall seen before the step, `after` the frame after it.
-    fn pixels_compared(
-        &self,
-        compared: &mut Compared,
+    /// The pixel check and the frames it reads for a step of attempt `key` whose frame after
+    /// is `after` (None: the check is off, or the twin holds no frame before the step).
+    fn step_pixels<'a>(
+        &'a self,
         key: (u64, u32),
-        (before, prediction, observed): (&[FaceRect], &Prediction, &[FaceRect]),
-        after: &Captured,
-        at: Option<&FaceRect>,
-    ) {
-        let (Some(p), Some(before_img)) = (
-            self.pixel_check,
-            self.mirror
-                .as_ref()
-                .filter(|m| m.key == key)
-                .and_then(|m| m.image.as_ref()),
-        ) else {
-            return;
+        after: &'a Captured,
+    ) -> Option<(PixelCheck, crate::StepFrames<'a>)> {
+        let before = self
+            .mirror
+            .as_ref()
+            .filter(|m| m.key == key)
+            .and_then(|m| m.image.as_ref())?;
+        let frames = crate::StepFrames {
+            cam: &after.frame.camera,
+            before,
+            after: &after.frame.image,
         };
-        crate::unchanged_pixels_left_out(
-            compared,
-            &prediction.faces,
-            observed,
-            &after.frame.camera,
-            (before_img, &after.frame.image),
-            p,
-            crate::Taken {
-                vacated: crate::vacated(before, prediction),
-                at,
-                depth_m: self.world.shelf.depth,
-            },
-        );
+        self.pixel_check.map(|p| (p, frames))
     }
 
     /// Frame `frame` of `view`, from the pose of frame `pose`, and its faces; the tolerance of
@@ -384,15 +370,16 @@ impl Stage for Watch {
         };
         let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
         let t = Instant::now();
-        let mut compared = compare_step(&before, &prediction, &observed, &tol, at.as_ref());
-        let pixel_check = self.pixel_check;
-        self.pixels_compared(
-            &mut compared,
-            key,
-            (&before, &prediction, &observed),
-            &cap,
+        let compared = check_step(
+            &before,
+            &prediction,
+            &observed,
+            &tol,
             at.as_ref(),
+            self.step_pixels(key, &cap),
+            self.world.shelf.depth,
         );
+        let pixel_check = self.pixel_check;
         let check = Check {
             step: req.step,
             kind: command.kind,
