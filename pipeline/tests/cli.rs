@@ -979,8 +979,20 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
             "--camera-noise 31: give a standard deviation from 0 to 30",
         ),
         (
-            vec!["--only", "1", "--no-unexplained"],
+            vec!["--only", "1", "--camera-exposure", "0.4"],
+            "--camera-exposure 0.4: give a share of brightness from 0 to 0.3",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--no-unexplained"],
             "--no-unexplained: change no face explains is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--no-exposure-match"],
+            "--no-exposure-match: matching the frames' exposure is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--pixel-check"],
+            "cannot be used with",
         ),
     ] {
         let o = run(&[&base[..], &args[..]].concat());

@@ -188,25 +188,27 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
 }
 
-/// `[twin] pixel_check = true`, with a camera whose frames carry sensor noise (`[camera]
-/// noise = 3`): the run's camera says its noise, every `pick_checked` says the pixel check it
-/// was made with (the committed settings), and `replay --check` redoes each check with it on
-/// the recorded frames — no difference (the threshold read off the noisy frames, the regions
-/// no face explains, as recorded). Without it (the default) the events carry no such field,
-/// as the recordings made before it. A noise out of range is refused, naming the key.
+/// The pixel check (on by default since session 19), with a camera whose frames carry sensor
+/// noise and auto exposure (`[camera] noise = 3`, `exposure = 0.05`): the run's camera says
+/// both, every `pick_checked` says the pixel check it was made with (the committed settings,
+/// exposure matched), and `replay --check` redoes each check with it on the recorded frames —
+/// no difference (the gains and the threshold read off the frames, the regions no face
+/// explains, as recorded). With `[twin] pixel_check = false` the events carry no such field,
+/// as the recordings made before it. A noise or an exposure out of range is refused, naming
+/// the key.
 /// (Whether the check leaves anything out on this wall is not asserted; what it leaves out
 /// is `stackpick-watch`'s unit tests, on drawn frames.)
 #[test]
 fn the_pixel_check_is_recorded_and_replayed() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(
-        tmp.path(),
-        "[twin]\npixel_check = true\n[[orders]]\nid = 1\ntargets = [13]\n",
-    );
+    let cfg = config(tmp.path(), "[[orders]]\nid = 1\ntargets = [13]\n");
     let text = fs::read_to_string(&cfg).unwrap();
     fs::write(
         &cfg,
-        text.replace("height = 720\n", "height = 720\nnoise = 3.0\n"),
+        text.replace(
+            "height = 720\n",
+            "height = 720\nnoise = 3.0\nexposure = 0.05\n",
+        ),
     )
     .unwrap();
     ok(&["run", "--config", cfg.to_str().unwrap()]);
@@ -217,6 +219,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
         .find(|e| e["body"]["type"] == "run_started")
         .expect("a run_started event");
     assert_eq!(started["body"]["camera"]["noise"], 3.0, "{started}");
+    assert_eq!(started["body"]["camera"]["exposure"], 0.05, "{started}");
     // Every check of a recording says the pixel check it was made with.
     let all_made_with = |events: &[serde_json::Value], pixel_check: serde_json::Value| {
         let checks: Vec<&serde_json::Value> = events
@@ -231,14 +234,17 @@ fn the_pixel_check_is_recorded_and_replayed() {
     all_made_with(
         &events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
-            "unexplained": {"erode_px": 2, "min_px": 25}}),
+            "unexplained": {"erode_px": 2, "min_px": 25}, "match_exposure": true}),
     );
     let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     // Off: no field.
     let off = tmp.path().join("off");
     fs::create_dir_all(&off).unwrap();
-    let cfg = config(&off, "[[orders]]\nid = 1\ntargets = [13]\n");
+    let cfg = config(
+        &off,
+        "[twin]\npixel_check = false\n[[orders]]\nid = 1\ntargets = [13]\n",
+    );
     ok(&["run", "--config", cfg.to_str().unwrap()]);
     let events = ok(&["state", off.join("run.mcap").to_str().unwrap(), "--events"]);
     let text = String::from_utf8(events.stdout).unwrap();
@@ -248,25 +254,26 @@ fn the_pixel_check_is_recorded_and_replayed() {
     fs::create_dir_all(&part).unwrap();
     let cfg_part = config(
         &part,
-        "[twin]\npixel_check = true\nunexplained = false\n[[orders]]\nid = 1\ntargets = [13]\n",
+        "[twin]\nunexplained = false\nmatch_exposure = false\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     ok(&["run", "--config", cfg_part.to_str().unwrap()]);
     all_made_with(
         &events_of(&part.join("run.mcap")),
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
-            "unexplained": null}),
+            "unexplained": null, "match_exposure": false}),
     );
-    let noisy = fs::read_to_string(&cfg)
-        .unwrap()
-        .replace("height = 720\n", "height = 720\nnoise = 99.0\n");
-    fs::write(&cfg, noisy).unwrap();
-    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("[camera] noise") && err.contains("99"),
-        "{err}"
-    );
+    let good = fs::read_to_string(&cfg).unwrap();
+    for (line, key, value) in [
+        ("noise = 99.0", "[camera] noise", "99"),
+        ("exposure = 0.5", "[camera] exposure", "0.5"),
+    ] {
+        let bad = good.replace("height = 720\n", &format!("height = 720\n{line}\n"));
+        fs::write(&cfg, bad).unwrap();
+        let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(key) && err.contains(value), "{err}");
+    }
 }
 
 #[test]

@@ -145,6 +145,10 @@ pub struct CameraSetup {
     /// as in recordings made before this field).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub noise: f64,
+    /// Auto exposure: each frame's gain drawn from `[1 − exposure, 1 + exposure]` (0: none,
+    /// as in recordings made before this field).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub exposure: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -216,6 +220,12 @@ pub struct PixelCheck {
     /// as in recordings made before this field).
     #[serde(default)]
     pub unexplained: Option<Unexplained>,
+    /// The frame before the step is brought to the exposure of the frame after it before
+    /// they are compared (a gain per channel, read off the pair: a camera's auto exposure
+    /// changes every pixel's brightness between two frames of a wall that did not change).
+    /// False in recordings made before this field.
+    #[serde(default)]
+    pub match_exposure: bool,
 }
 
 /// How the pixel check looks for change no face explains: the pixels that changed between

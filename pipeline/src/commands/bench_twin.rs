@@ -42,18 +42,31 @@ pub struct TwinArgs {
     /// stops the order).
     #[arg(long)]
     pub no_veto: bool,
-    /// The twin's pixel check (`[twin] pixel_check`): a face whose pixels did not change
-    /// between the frames before and after a step is not moved, missing or new.
+    /// Without the twin's pixel check (`[twin] pixel_check = false`; on by default since
+    /// session 19): a face whose pixels did not change between the frames before and after a
+    /// step is not moved, missing or new.
+    #[arg(long, conflicts_with = "pixel_check")]
+    pub no_pixel_check: bool,
+    /// With the pixel check: the default (the flag is kept so that the commands written
+    /// before it was the default run as they did).
     #[arg(long)]
     pub pixel_check: bool,
-    /// With `--pixel-check`: change no face explains is no alarm (`[twin] unexplained =
+    /// With the pixel check: change no face explains is no alarm (`[twin] unexplained =
     /// false`).
     #[arg(long)]
     pub no_unexplained: bool,
+    /// With the pixel check: the frames compared as they are, their exposure not matched
+    /// (`[twin] match_exposure = false`).
+    #[arg(long)]
+    pub no_exposure_match: bool,
     /// The simulated camera's sensor noise (standard deviation, 0–255 units, each frame its
     /// own; `[camera] noise`).
     #[arg(long, default_value_t = 0.0)]
     pub camera_noise: f64,
+    /// The simulated camera's auto exposure: each frame's gain drawn from `[1 − e, 1 + e]`
+    /// (`[camera] exposure`, 0–0.3).
+    #[arg(long, default_value_t = 0.0)]
+    pub camera_exposure: f64,
     /// The segmenter the decisions and the twin see with.
     #[arg(long, default_value = "model")]
     pub segmenter: String,
@@ -387,8 +400,18 @@ fn checked(a: &TwinArgs) -> Result<Variation> {
     anyhow::ensure!(a.orders > 0, "--orders must be at least 1");
     anyhow::ensure!(a.pull_m_s >= 0.0, "--pull-m-s must not be negative");
     anyhow::ensure!(
-        a.pixel_check || !a.no_unexplained,
-        "--no-unexplained: change no face explains is part of the pixel check; give --pixel-check too"
+        !a.no_pixel_check || !a.no_unexplained,
+        "--no-unexplained: change no face explains is part of the pixel check, which --no-pixel-check turns off"
+    );
+    anyhow::ensure!(
+        !a.no_pixel_check || !a.no_exposure_match,
+        "--no-exposure-match: matching the frames' exposure is part of the pixel check, which --no-pixel-check turns off"
+    );
+    let most = crate::live::config::MAX_EXPOSURE;
+    anyhow::ensure!(
+        a.camera_exposure.is_finite() && (0.0..=most).contains(&a.camera_exposure),
+        "--camera-exposure {}: give a share of brightness from 0 to {most} (each frame's gain within 1 ± it)",
+        a.camera_exposure
     );
     let most = crate::live::config::MAX_NOISE;
     anyhow::ensure!(
@@ -446,6 +469,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
     let setting = Setting {
         camera: CameraConfig {
             noise: a.camera_noise,
+            exposure: a.camera_exposure,
             ..CameraConfig::default()
         },
         settings: RackSettings {
@@ -455,7 +479,11 @@ pub fn run(a: TwinArgs) -> Result<()> {
         decisions,
         pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
         veto: !a.no_veto,
-        pixel_check: crate::live::config::pixel_check(a.pixel_check, !a.no_unexplained),
+        pixel_check: crate::live::config::pixel_check(
+            !a.no_pixel_check,
+            !a.no_unexplained,
+            !a.no_exposure_match,
+        ),
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
     };
     let n = scenes.len() as u64;
@@ -553,6 +581,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
         json!({
             "orders": runs.len(), "only": a.only, "seed": a.seed, "segmenter": a.segmenter,
             "variation": a.variation, "pull_m_s": a.pull_m_s, "camera_noise": a.camera_noise,
+            "camera_exposure": a.camera_exposure,
             "fallen_per_1000_without_check": harm_without as f64 * 1000.0 / n,
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
             "seconds": secs,
@@ -590,8 +619,10 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "picked_with_check": with.iter().filter(|r| r.picked).count(),
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
             "seed": a.seed, "segmenter": a.segmenter, "variation": a.variation,
-            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": a.pixel_check,
-            "unexplained": a.pixel_check && !a.no_unexplained, "camera_noise": a.camera_noise, "seconds": secs,
+            "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": !a.no_pixel_check,
+            "unexplained": !a.no_pixel_check && !a.no_unexplained,
+            "match_exposure": !a.no_pixel_check && !a.no_exposure_match,
+            "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
         })
     }
 }

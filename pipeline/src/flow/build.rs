@@ -55,6 +55,7 @@ impl Setup {
             jitter_m: c.jitter_m,
             jitter_rad: c.jitter_rad,
             noise: c.noise,
+            exposure: c.exposure,
         }
     }
 

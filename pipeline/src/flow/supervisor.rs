@@ -83,6 +83,7 @@ pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
             jitter_rad: c.camera.jitter_rad,
             seed: c.rack.camera_seed,
             noise: c.camera.noise,
+            exposure: c.camera.exposure,
         }),
     }
 }

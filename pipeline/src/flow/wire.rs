@@ -672,6 +672,7 @@ mod tests {
                     at_most: 0.5,
                     vacated_left_out: false,
                     unexplained: None,
+                    match_exposure: false,
                 }),
                 vec![],
             ),

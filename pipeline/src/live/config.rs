@@ -10,6 +10,8 @@
 //! [camera]
 //! width = 1280
 //! height = 720
+//! noise = 0.0                  # the simulated camera's sensor noise (standard deviation, 0–255 units; 0–30)
+//! exposure = 0.0               # its auto exposure: each frame's gain within 1 ± exposure (0–0.3)
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
@@ -29,8 +31,9 @@
 //! check = true                 # false: steps go to the rack unchecked (measuring only)
 //! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
 //! veto = true                  # refuse a step the twin's world says moves or drops boxes
-//! pixel_check = false          # a face whose pixels did not change in a step is not moved, missing or new
+//! pixel_check = true           # a face whose pixels did not change in a step is not moved, missing or new
 //! unexplained = true           # with the pixel check: change where no face explains it is an alarm
+//! match_exposure = true        # with the pixel check: the frames' exposure matched before they are compared
 //! [record]
 //! path = "out/run.mcap"
 //! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
@@ -147,26 +150,37 @@ pub struct TwinConfig {
     #[serde(default = "yes")]
     pub veto: bool,
     /// A face whose pixels did not change between the frames before and after a step is not
-    /// moved, missing or new (`stackpick_watch::PIXEL_CHECK`); off by default.
-    #[serde(default)]
+    /// moved, missing or new (`stackpick_watch::PIXEL_CHECK`); on by default (off until
+    /// session 19).
+    #[serde(default = "yes")]
     pub pixel_check: bool,
     /// With the pixel check: pixels that changed where no face explains it are an alarm
     /// (`stackpick_watch::UNEXPLAINED`); on by default.
     #[serde(default = "yes")]
     pub unexplained: bool,
+    /// With the pixel check: the frame before a step brought to the exposure of the frame
+    /// after it before they are compared (`stackpick_watch::exposure_matched`); on by default.
+    #[serde(default = "yes")]
+    pub match_exposure: bool,
 }
 
 impl TwinConfig {
     /// The pixel check these settings ask for (None: off).
     pub fn pixel_check(&self) -> Option<stackpick_watch::PixelCheck> {
-        pixel_check(self.pixel_check, self.unexplained)
+        pixel_check(self.pixel_check, self.unexplained, self.match_exposure)
     }
 }
 
-/// The committed pixel check when `on`, with change no face explains an alarm or not.
-pub fn pixel_check(on: bool, unexplained: bool) -> Option<stackpick_watch::PixelCheck> {
+/// The committed pixel check when `on`, with change no face explains an alarm or not, and
+/// the frames' exposure matched or not.
+pub fn pixel_check(
+    on: bool,
+    unexplained: bool,
+    match_exposure: bool,
+) -> Option<stackpick_watch::PixelCheck> {
     on.then_some(stackpick_watch::PixelCheck {
         unexplained: unexplained.then_some(stackpick_watch::UNEXPLAINED),
+        match_exposure,
         ..stackpick_watch::PIXEL_CHECK
     })
 }
@@ -184,8 +198,9 @@ impl Default for TwinConfig {
             check: true,
             replans: one_replan(),
             veto: true,
-            pixel_check: false,
+            pixel_check: true,
             unexplained: true,
+            match_exposure: true,
         }
     }
 }
@@ -296,6 +311,10 @@ pub struct CameraSection {
     /// for each frame (0: none, the default).
     #[serde(default)]
     pub noise: f64,
+    /// The simulated camera's auto exposure: each frame's brightness scaled by a gain drawn
+    /// from `[1 − exposure, 1 + exposure]` (0: none, the default).
+    #[serde(default)]
+    pub exposure: f64,
     /// A calibrated camera for frames from a folder (`[rack] source = "dir"`): focal length
     /// in pixels (square pixels, principal point at the image centre) …
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -355,6 +374,13 @@ impl CameraSection {
                 self.noise
             );
         }
+        if !(self.exposure.is_finite() && (0.0..=MAX_EXPOSURE).contains(&self.exposure)) {
+            bail!(
+                "[camera] exposure: {} must be a share of brightness from 0 to {MAX_EXPOSURE} \
+                 (each frame's gain within 1 ± exposure)",
+                self.exposure
+            );
+        }
         for (k, v) in [("yaw", self.yaw), ("pitch", self.pitch)] {
             if let Some(v) = v
                 && !(v.is_finite() && v.abs() < 0.5)
@@ -368,6 +394,9 @@ impl CameraSection {
 
 /// Most sensor noise the simulated camera takes (standard deviation, 0–255 units).
 pub const MAX_NOISE: f64 = 30.0;
+
+/// Most auto-exposure change the simulated camera takes (each frame's gain within 1 ± it).
+pub const MAX_EXPOSURE: f64 = 0.3;
 
 fn default_jitter_m() -> f64 {
     0.01
@@ -384,6 +413,7 @@ impl Default for CameraSection {
             jitter_m: default_jitter_m(),
             jitter_rad: default_jitter_rad(),
             noise: 0.0,
+            exposure: 0.0,
             f_px: None,
             pos: None,
             yaw: None,

@@ -184,6 +184,9 @@ pub struct CameraConfig {
     pub jitter_rad: f64,
     /// Sensor noise (standard deviation, 0–255 units), drawn afresh for each frame (0: none).
     pub noise: f64,
+    /// Auto exposure: each frame's brightness scaled by its own gain, drawn from
+    /// `[1 − exposure, 1 + exposure]` (0: every frame as rendered).
+    pub exposure: f64,
 }
 
 impl Default for CameraConfig {
@@ -194,6 +197,7 @@ impl Default for CameraConfig {
             jitter_m: 0.01,
             jitter_rad: 0.004,
             noise: 0.0,
+            exposure: 0.0,
         }
     }
 }
@@ -526,7 +530,7 @@ impl SimRack {
         let camera = self.camera_for(seq);
         let boxes = self.current_boxes();
         let (mut image, ids) = render(&self.scene.shelf, &boxes, &camera, self.seed);
-        sensor_noise(&mut image, self.camera.noise, self.seed, seq);
+        sensor_response(&mut image, &self.camera, self.seed, seq);
         Frame {
             seq,
             image,
@@ -607,6 +611,27 @@ struct Quad {
     /// Tape across the face (fraction of its width), for front and top faces of boxes.
     tape: bool,
     depth: f64,
+}
+
+/// What the sensor makes of a rendered frame: its auto exposure's gain ([`exposure_gain`]),
+/// then its noise ([`sensor_noise`]), both drawn from `seed` and the frame's number `seq`.
+pub fn sensor_response(img: &mut RgbImage, cam: &CameraConfig, seed: u64, seq: u64) {
+    exposure_gain(img, cam.exposure, seed, seq);
+    sensor_noise(img, cam.noise, seed, seq);
+}
+
+/// Scales every channel of `img` by one gain drawn uniformly from `[1 − e, 1 + e]` for the
+/// frame `seq` of `seed` (rounded, clipped to 0–255) — what a camera's auto exposure does
+/// between two frames of a scene that did not change. Nothing for `e` 0.
+pub fn exposure_gain(img: &mut RgbImage, e: f64, seed: u64, seq: u64) {
+    if e <= 0.0 {
+        return;
+    }
+    let mut r = Pcg64Mcg::seed_from_u64(mix_seed(seed ^ 0xe4_905e, seq));
+    let g = 1.0 + e * (2.0 * r.random::<f64>() - 1.0);
+    for c in img.pixels_mut().flat_map(|p| p.0.iter_mut()) {
+        *c = (f64::from(*c) * g).round().clamp(0.0, 255.0) as u8;
+    }
 }
 
 /// Adds sensor noise of standard deviation `sigma` (0–255 units; a sum of two uniforms, as
@@ -898,6 +923,36 @@ mod tests {
                 "{p:?} at {u},{v}"
             );
         }
+    }
+
+    /// Auto exposure scales a frame by one gain within 1 ± e (a pixel of 200 reads 200 × g,
+    /// every channel alike), the same frame number the same gain, frames their own; 0
+    /// leaves the frame as rendered.
+    #[test]
+    fn each_frame_has_its_own_exposure() {
+        let img = RgbImage::from_pixel(8, 8, image::Rgb([200, 100, 50]));
+        let gain = |e: f64, seq: u64| {
+            let mut m = img.clone();
+            exposure_gain(&mut m, e, 7, seq);
+            m
+        };
+        assert_eq!(gain(0.0, 1), img);
+        let mut seen = Vec::new();
+        for seq in 0..20 {
+            let m = gain(0.1, seq);
+            assert_eq!(m, gain(0.1, seq));
+            assert!(m.pixels().all(|p| p == m.get_pixel(0, 0)));
+            let g = f64::from(m.get_pixel(0, 0).0[0]) / 200.0;
+            assert!((0.895..=1.105).contains(&g), "gain {g}");
+            let [_, gg, gb] = m.get_pixel(0, 0).0;
+            assert!(
+                (f64::from(gg) - 100.0 * g).abs() <= 1.0 && (f64::from(gb) - 50.0 * g).abs() <= 1.0
+            );
+            seen.push(m.get_pixel(0, 0).0[0]);
+        }
+        seen.sort_unstable();
+        seen.dedup();
+        assert!(seen.len() >= 10, "{seen:?}");
     }
 }
 

@@ -94,7 +94,7 @@ impl Stage for Capture {
                 let pose = shot.pose_frame.unwrap_or(shot.frame);
                 let cam = camera_for(&view.shelf, camera, *seed, pose);
                 let (mut image, ids) = render(&view.shelf, &view.boxes, &cam, *seed);
-                crate::sensor_noise(&mut image, camera.noise, *seed, shot.frame);
+                crate::sensor_response(&mut image, camera, *seed, shot.frame);
                 if *point_targets {
                     order = point_at_targets(&order, &view.boxes, &cam, shot.frame)?;
                 }

@@ -338,6 +338,54 @@ pub fn noise_delta(before: &image::RgbImage, after: &image::RgbImage, delta: u8)
     delta.max((4.0 * sigma).ceil().min(most).min(255.0) as u8)
 }
 
+/// The gain of each channel from `before` to `after` (two frames of one pose), when a
+/// camera's auto exposure changed between them by more than 0.2 %: the median of after /
+/// before over every 5th pixel whose channel reads 24–250 in both (darker pixels round too
+/// coarsely, brighter may clip) — so half the frame may have changed for real before it is
+/// misread. None when no channel's gain is that far from 1 (a pair from a camera that holds
+/// its exposure is left exactly as it is) or fewer than 100 pixels can be read.
+pub fn exposure_gains(before: &image::RgbImage, after: &image::RgbImage) -> Option<[f64; 3]> {
+    let mut gains = [1.0; 3];
+    for (c, g) in gains.iter_mut().enumerate() {
+        let mut r: Vec<f32> = before
+            .pixels()
+            .zip(after.pixels())
+            .step_by(5)
+            .filter_map(|(a, b)| {
+                let (x, y) = (a.0[c], b.0[c]);
+                ((24..=250).contains(&x) && (24..=250).contains(&y))
+                    .then(|| f32::from(y) / f32::from(x))
+            })
+            .collect();
+        if r.len() < 100 {
+            return None;
+        }
+        let q = r.len() / 2;
+        let (_, median, _) = r.select_nth_unstable_by(q, f32::total_cmp);
+        *g = f64::from(*median);
+    }
+    gains
+        .iter()
+        .any(|g| (g - 1.0).abs() > 0.002)
+        .then_some(gains)
+}
+
+/// `before` brought to the exposure of `after` ([`exposure_gains`]: each channel scaled by
+/// its gain, rounded, clipped to 0–255); None when the exposure did not change.
+pub fn exposure_matched(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+) -> Option<image::RgbImage> {
+    let g = exposure_gains(before, after)?;
+    let mut m = before.clone();
+    for p in m.pixels_mut() {
+        for (c, v) in p.0.iter_mut().enumerate() {
+            *v = (f64::from(*v) * g[c]).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    Some(m)
+}
+
 /// Regions of `after` that changed from `before` where no change is expected: the pixels
 /// differing by more than `delta` (0–255, in any channel), less those inside the pixel boxes
 /// `skip` (`[u0, v0, u1, v1]`), each kept only where the whole square of `2 × erode_px + 1`
@@ -450,6 +498,7 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     at_most: 0.5,
     vacated_left_out: true,
     unexplained: Some(UNEXPLAINED),
+    match_exposure: true,
 };
 
 /// Change no face explains: kept where a 5 × 5 square changed (a slide under 2 cm, 5 px at
@@ -513,7 +562,9 @@ pub struct Taken<'a> {
 }
 
 /// [`unchanged_left_out`] for faces on the shelf plane seen through `cam` in the frames
-/// `before` and `after` (one pose), a change being a difference beyond [`noise_delta`]; with
+/// `before` and `after` (one pose) — with `p.match_exposure`, `before` first brought to
+/// `after`'s exposure ([`exposure_matched`]) —, a change being a difference beyond
+/// [`noise_delta`]; with
 /// `p.vacated_left_out`, the pixels of the box pulled out are not counted: its face before
 /// the step extruded to the shelf's depth ([`stackpick_capture::Camera::px_box_to_depth`]),
 /// grown by a pixel — its top and side faces go with it too. With `p.unexplained`, the
@@ -528,6 +579,11 @@ pub fn unchanged_pixels_left_out(
     p: PixelCheck,
     taken: Taken<'_>,
 ) {
+    let matched = p
+        .match_exposure
+        .then(|| exposure_matched(before, after))
+        .flatten();
+    let before = matched.as_ref().unwrap_or(before);
     let p = PixelCheck {
         delta: noise_delta(before, after, p.delta),
         ..p
@@ -1061,6 +1117,59 @@ mod tests {
             .count();
         assert!(passed * 1000 < 320 * 200 * 3, "{passed} channels over {d}");
         assert_eq!(noise_delta(&noisy(20.0, 1), &noisy(20.0, 2), 8), 32);
+    }
+
+    /// Auto exposure: a frame 6 % brighter than the one before it, where nothing moved, reads
+    /// a gain of 1.06 in each channel and, matched, changes nowhere — unmatched, every pixel
+    /// brighter than 8 / 0.06 ≈ 133 differs by more than the 8 grey levels of a change, so
+    /// change no face explains would cover the bright half of the frame. A box that left
+    /// (a 40 × 40 square) is still its own region after matching, and with 40 % of the frame
+    /// changed for real the gain is still read right (the median); a camera that holds its
+    /// exposure leaves the pair as it is.
+    #[test]
+    fn the_frames_exposure_is_matched() {
+        let a = image::RgbImage::from_fn(320, 200, |x, y| {
+            let v = |k: u32| (40 + (x * 7 + y * 3 + k * 50) % 200) as u8;
+            image::Rgb([v(0), v(1), v(2)])
+        });
+        let brighter = |img: &image::RgbImage, g: f64| {
+            let mut b = img.clone();
+            for c in b.pixels_mut().flat_map(|p| p.0.iter_mut()) {
+                *c = (f64::from(*c) * g).round().clamp(0.0, 255.0) as u8;
+            }
+            b
+        };
+        assert_eq!(exposure_gains(&a, &a), None);
+        assert!(exposure_matched(&a, &a).is_none());
+        let b = brighter(&a, 1.06);
+        let g = exposure_gains(&a, &b).expect("the exposure changed");
+        assert!(g.iter().all(|g| (g - 1.06).abs() < 0.005), "{g:?}");
+        let u = UNEXPLAINED;
+        let unmatched = unexplained_changes(&a, &b, 8, &[], u);
+        let area: u32 = unmatched.iter().map(|r| r.area).sum();
+        assert!(area > 320 * 200 / 10, "{area} px changed unmatched");
+        let m = exposure_matched(&a, &b).unwrap();
+        assert_eq!(unexplained_changes(&m, &b, 8, &[], u), vec![]);
+        // A box that left: its 40 × 40 pixels show the back of the shelf.
+        let mut left = b.clone();
+        for y in 60..100 {
+            for x in 100..140 {
+                left.put_pixel(x, y, image::Rgb([20, 22, 26]));
+            }
+        }
+        let m = exposure_matched(&a, &left).unwrap();
+        let found = unexplained_changes(&m, &left, 8, &[], u);
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(found[0].px[0] <= 100 && found[0].px[2] >= 140, "{found:?}");
+        // 40 % of the frame changed for real, the rest 6 % brighter.
+        let mut much = b.clone();
+        for y in 0..80 {
+            for x in 0..320 {
+                much.put_pixel(x, y, image::Rgb([200, 30, 30]));
+            }
+        }
+        let g = exposure_gains(&a, &much).expect("the exposure changed");
+        assert!(g.iter().all(|g| (g - 1.06).abs() < 0.01), "{g:?}");
     }
 
     /// Matching and deviations from geometry: a face 2 cm to the right (two edges off) is
