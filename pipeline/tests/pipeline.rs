@@ -236,6 +236,16 @@ fn the_pixel_check_is_recorded_and_replayed() {
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
             "unexplained": {"erode_px": 2, "min_px": 25}, "match_exposure": true}),
     );
+    // The twin saw its frames at the plan's frame's exposure (replay redoes that from the
+    // recorded plan frame).
+    let plan_exposure = |events: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        events
+            .iter()
+            .filter(|e| e["body"]["type"] == "pick_checked")
+            .map(|e| e["body"]["plan_exposure"].clone())
+            .collect()
+    };
+    assert!(plan_exposure(&events).iter().all(|p| p == true));
     let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
     // Off: no field.
@@ -254,11 +264,17 @@ fn the_pixel_check_is_recorded_and_replayed() {
     fs::create_dir_all(&part).unwrap();
     let cfg_part = config(
         &part,
-        "[twin]\nunexplained = false\nmatch_exposure = false\n[[orders]]\nid = 1\ntargets = [13]\n",
+        "[twin]\nunexplained = false\nmatch_exposure = false\nplan_exposure = false\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     ok(&["run", "--config", cfg_part.to_str().unwrap()]);
+    let part_events = events_of(&part.join("run.mcap"));
+    assert!(
+        plan_exposure(&part_events)
+            .iter()
+            .all(serde_json::Value::is_null)
+    );
     all_made_with(
-        &events_of(&part.join("run.mcap")),
+        &part_events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
             "unexplained": null, "match_exposure": false}),
     );

@@ -413,6 +413,10 @@ pub enum Body {
         /// The pixel check the comparison was made with (absent: none).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         pixel_check: Option<PixelCheck>,
+        /// The twin's frames were brought to the exposure of the plan's frame (`camera_frame`)
+        /// before it segmented them (absent: not, as in recordings made before session 20).
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        plan_exposure: bool,
     },
     /// The twin stops the order: after step `step` (`before: false`) the wall is not what it
     /// predicted, or before it (`before: true`) the wall is not the one the plan was made on.

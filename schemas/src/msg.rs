@@ -56,8 +56,20 @@ pub struct View {
     pub boxes: Vec<BoxSpec>,
 }
 
+/// A frame's pixels on a grid (every `step`-th pixel across and down, from `step / 2`; RGB,
+/// row by row) of a `width` × `height` frame: what the twin brings its own frames of the same
+/// pose to the exposure of, so that its segmenter sees them as the plan's frame was seen.
+/// Empty (`step` 0): none.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ExposureGrid {
+    pub step: u32,
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+}
+
 /// The front faces of a frame, from segment to complement: every face seen, and the order's
-/// targets as box ids (pixels resolved).
+/// targets as box ids (pixels resolved), and the frame's [`ExposureGrid`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Segmented {
     pub frame: u64,
@@ -66,6 +78,7 @@ pub struct Segmented {
     pub oracle: bool,
     pub faces: Vec<FaceRect>,
     pub targets: Vec<u32>,
+    pub exposure: ExposureGrid,
 }
 
 /// A plan and the frame it was made from, from plan to execute, with the faces of that frame
@@ -75,6 +88,8 @@ pub struct PlanMade {
     pub frame: u64,
     pub plan: Plan,
     pub faces: Vec<FaceRect>,
+    /// The frame's pixels on a grid, for the twin.
+    pub exposure: ExposureGrid,
 }
 
 /// A robot command, from execute to the plant: one step of a plan made from frame `frame`.
@@ -113,6 +128,8 @@ pub struct StepRequest {
     pub command: RobotCommand,
     pub step: u32,
     pub expected: Vec<FaceRect>,
+    /// The plan's frame's pixels on a grid: the exposure the twin sees its frames at.
+    pub exposure: ExposureGrid,
 }
 
 /// From the twin to the plant: carry out `command`, or (`look`) only say what the camera would

@@ -59,6 +59,10 @@ pub struct TwinArgs {
     /// (`[twin] match_exposure = false`).
     #[arg(long)]
     pub no_exposure_match: bool,
+    /// The twin segments its frames as taken, not brought to the exposure of the plan's
+    /// frame first (`[twin] plan_exposure = false`).
+    #[arg(long)]
+    pub no_plan_exposure: bool,
     /// The simulated camera's sensor noise (standard deviation, 0–255 units, each frame its
     /// own; `[camera] noise`).
     #[arg(long, default_value_t = 0.0)]
@@ -259,6 +263,7 @@ struct Setting {
     pull: Option<Pull>,
     veto: bool,
     pixel_check: Option<stackpick_watch::PixelCheck>,
+    plan_exposure: bool,
     dump: Option<std::path::PathBuf>,
 }
 
@@ -285,7 +290,8 @@ fn run_order(
     let edge = edge_error(&seg, s.decisions.noise_m)?;
     let mut watch = Watch::new(s.camera, rack_seed, seg, world, edge, check)
         .with_veto(s.veto)
-        .with_pixel_check(s.pixel_check);
+        .with_pixel_check(s.pixel_check)
+        .with_plan_exposure(s.plan_exposure);
     let mut capture = Capture {
         pictures: Pictures::Sim {
             camera: s.camera,
@@ -484,6 +490,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
             !a.no_unexplained,
             !a.no_exposure_match,
         ),
+        plan_exposure: !a.no_plan_exposure,
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
     };
     let n = scenes.len() as u64;
@@ -622,6 +629,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": !a.no_pixel_check,
             "unexplained": !a.no_pixel_check && !a.no_unexplained,
             "match_exposure": !a.no_pixel_check && !a.no_exposure_match,
+            "plan_exposure": !a.no_plan_exposure,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
         })
     }

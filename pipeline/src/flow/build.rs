@@ -256,7 +256,8 @@ pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::W
         s.cfg.twin.check,
     )
     .with_veto(s.cfg.twin.veto)
-    .with_pixel_check(s.cfg.twin.pixel_check()))
+    .with_pixel_check(s.cfg.twin.pixel_check())
+    .with_plan_exposure(s.cfg.twin.plan_exposure))
 }
 
 /// The frame source of a run.

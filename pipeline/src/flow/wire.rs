@@ -16,7 +16,7 @@ use stackpick_execute::plant::PlantStep;
 use stackpick_execute::{Executed, StepDone};
 use stackpick_schemas::events::{BoxState, Event, FrameSource, Order};
 use stackpick_schemas::msg::{
-    PlanMade, PlantRequest, RobotReply, Segmented, Shot, StepRequest, View,
+    ExposureGrid, PlanMade, PlantRequest, RobotReply, Segmented, Shot, StepRequest, View,
 };
 use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_watch::Compared;
@@ -273,6 +273,7 @@ struct ComplementFields<'a> {
     targets: Cow<'a, [u32]>,
     width: u32,
     height: u32,
+    exposure: Cow<'a, ExposureGrid>,
 }
 
 impl Wire for Complemented {
@@ -288,6 +289,7 @@ impl Wire for Complemented {
                 targets: Cow::Borrowed(&self.targets),
                 width: self.image.width(),
                 height: self.image.height(),
+                exposure: Cow::Borrowed(&self.exposure),
             },
         )?;
         Ok((meta, vec![self.image.as_raw().as_slice()]))
@@ -300,6 +302,7 @@ impl Wire for Complemented {
             faces: m.faces.into_owned(),
             targets: m.targets.into_owned(),
             image: image_of(Self::TOPIC, m.width, m.height, bulk)?,
+            exposure: m.exposure.into_owned(),
         })
     }
 }
@@ -516,12 +519,15 @@ mod tests {
         assert_eq!(back.frame.instance_ids, c.frame.instance_ids);
         assert_eq!(back.frame.camera, c.frame.camera);
         assert_eq!(back.order, c.order);
+        let grid = stackpick_capture::exposure_grid(&c.frame.image);
+        assert_eq!(grid.rgb.len(), 3 * 160 * 90, "a 1280 × 720 frame's grid");
         let seg = Segmented {
             frame: 3,
             segmenter: "sim-truth".into(),
             oracle: true,
             faces: faces(400),
             targets: (0..20).collect(),
+            exposure: grid.clone(),
         };
         assert_eq!(round(&seg), seg);
         let comp = Complemented {
@@ -529,10 +535,12 @@ mod tests {
             faces: faces(400),
             targets: vec![1, 2],
             image: RgbImage::from_pixel(160, 120, image::Rgb([1, 2, 3])),
+            exposure: grid.clone(),
         };
         let back = round(&comp);
         assert_eq!((back.faces, back.targets), (comp.faces, comp.targets));
         assert_eq!(back.image, comp.image);
+        assert_eq!(back.exposure, grid);
         let cls = Classified {
             frame: 3,
             faces: faces(400),
@@ -543,8 +551,41 @@ mod tests {
                 stable: false,
                 explanation: None,
             },
+            exposure: grid.clone(),
         };
         assert_eq!(round(&cls), cls);
+        let step = PlantStep {
+            reply: RobotReply {
+                command: RobotCommand {
+                    frame: 3,
+                    kind: StepKind::Pick,
+                    box_id: 4,
+                    face: Some(faces(5)[4]),
+                },
+                status: AckStatus::Stale,
+                pulled: Some(9),
+                moved: (0..400).collect(),
+                latest_frame: 5,
+                alarm: Some("why".into()),
+            },
+            boxes: Some(rack.box_states()),
+            view: Some(stackpick_schemas::msg::View {
+                shelf: scene.shelf,
+                boxes: rack.current_boxes(),
+            }),
+            frame: 8,
+            look: false,
+        };
+        assert_eq!(round(&step), step);
+    }
+
+    /// A plan of 300 steps and a step request, each with its frame's exposure grid (43 kB
+    /// of a 1280 × 720 frame), come back whole.
+    #[test]
+    fn plans_and_steps_round_trip_with_their_frames_grid() {
+        let grid = stackpick_capture::exposure_grid(&RgbImage::from_fn(1280, 720, |x, y| {
+            image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x + y) % 239) as u8])
+        }));
         let plan = PlanMade {
             frame: 3,
             plan: Plan {
@@ -575,31 +616,21 @@ mod tests {
                     h: 0.25,
                 })
                 .collect(),
+            exposure: grid.clone(),
         };
         assert_eq!(round(&plan), plan);
-        let step = PlantStep {
-            reply: RobotReply {
-                command: RobotCommand {
-                    frame: 3,
-                    kind: StepKind::Pick,
-                    box_id: 4,
-                    face: Some(faces(5)[4]),
-                },
-                status: AckStatus::Stale,
-                pulled: Some(9),
-                moved: (0..400).collect(),
-                latest_frame: 5,
-                alarm: Some("why".into()),
+        let req = StepRequest {
+            command: RobotCommand {
+                frame: 3,
+                kind: StepKind::SetAside,
+                box_id: 7,
+                face: Some(faces(8)[7]),
             },
-            boxes: Some(rack.box_states()),
-            view: Some(stackpick_schemas::msg::View {
-                shelf: scene.shelf,
-                boxes: rack.current_boxes(),
-            }),
-            frame: 8,
-            look: false,
+            step: 2,
+            expected: faces(300),
+            exposure: grid,
         };
-        assert_eq!(round(&step), step);
+        assert_eq!(round(&req), req);
     }
 
     /// The twin's reply to execute comes back whole, with its frames (pixels and instance ids).
@@ -711,6 +742,7 @@ mod tests {
                 observed: faces(2),
                 check_ms: 31.0,
                 pixel_check,
+                plan_exposure: pixel_check.is_some(),
             };
             let with = Checked {
                 check: Some(check.clone()),
@@ -729,6 +761,7 @@ mod tests {
             faces: faces(3),
             targets: vec![1],
             image: RgbImage::new(10, 10),
+            exposure: ExposureGrid::default(),
         };
         let (meta, bulk) = comp.encode().unwrap();
         let short = &bulk.concat()[..299];

@@ -1,7 +1,10 @@
 //! Replay: the recorded frames and orders through the current stages, in process, every
 //! decision compared with the recording.
 
+use std::sync::Arc;
+
 use anyhow::{Context, Result, bail};
+use image::RgbImage;
 use rayon::prelude::*;
 use stackpick_capture::stage::Captured;
 use stackpick_capture::{Camera, Frame};
@@ -346,6 +349,42 @@ fn replay_order(
 /// by the current segmenter, the step predicted in a fresh rapier world of the wall seen
 /// before it, the prediction compared with the wall seen after — each `pick_checked` compared
 /// with the recorded one (all but `check_ms`, a timing).
+/// The frames before and after a step of order `id` as the twin saw them: as recorded, or
+/// brought to the exposure of the plan's frame `plan_frame` (the twin's `plan_exposure`).
+fn twin_frames(
+    rec: &Recording,
+    id: u64,
+    (before, after): (u64, u64),
+    plan_frame: Option<u64>,
+) -> Result<(Arc<RgbImage>, Arc<RgbImage>)> {
+    let reference = match plan_frame {
+        Some(p) => Some(stackpick_capture::exposure_grid(
+            rec.frames.get(&p).with_context(|| {
+                format!(
+                    "order {id}: the plan's frame {p}, whose exposure the twin saw its frames \
+                     at, is not in the recording"
+                )
+            })?,
+        )),
+        None => None,
+    };
+    let seen = |frame: u64| -> Result<Arc<RgbImage>> {
+        let image = rec.frames.get(&frame).with_context(|| {
+            format!("order {id}: the twin's frame {frame} is not in the recording")
+        })?;
+        Ok(
+            match reference
+                .as_ref()
+                .and_then(|r| stackpick_watch::at_exposure_of(r, image))
+            {
+                Some((m, _)) => Arc::new(m),
+                None => image.clone(),
+            },
+        )
+    };
+    Ok((seen(before)?, seen(after)?))
+}
+
 fn twin_checks(
     report: &mut ReplayReport,
     d: &Decisions,
@@ -366,6 +405,8 @@ fn twin_checks(
             pull_m_s,
             check_ms,
             pixel_check,
+            camera_frame,
+            plan_exposure,
             ..
         } = &e.body
         else {
@@ -381,13 +422,16 @@ fn twin_checks(
             }
             return Ok(());
         }
-        let faces_of = |frame: u64| -> Result<Vec<stackpick_schemas::FaceRect>> {
-            let image = rec.frames.get(&frame).with_context(|| {
-                format!("order {id}: the twin's frame {frame} is not in the recording")
-            })?;
+        let (seen_before, seen_after) = twin_frames(
+            rec,
+            id,
+            (*frame_before, *frame_after),
+            plan_exposure.then_some(*camera_frame),
+        )?;
+        let faces_of = |frame: u64, image: &RgbImage| -> Result<Vec<stackpick_schemas::FaceRect>> {
             let f = Frame {
                 seq: frame,
-                image: (**image).clone(),
+                image: image.clone(),
                 instance_ids: rec.ids.get(&frame).map(|v| (**v).clone()),
                 camera: cam,
             };
@@ -398,8 +442,8 @@ fn twin_checks(
                 .map_err(|e| anyhow::anyhow!("order {id}: the twin's frame {frame}: {e}"))?;
             Ok(seg.detections.iter().map(|d| d.face).collect())
         };
-        let before = faces_of(*frame_before)?;
-        let observed = faces_of(*frame_after)?;
+        let before = faces_of(*frame_before, &seen_before)?;
+        let observed = faces_of(*frame_after, &seen_after)?;
         let tol = stackpick_watch::Tolerance {
             edge_m: *tolerance_m,
             single_edge_m: *single_edge_tolerance_m,
@@ -420,22 +464,16 @@ fn twin_checks(
                 fallen: vec![],
             },
         };
-        let image = |frame: &u64| {
-            rec.frames.get(frame).with_context(|| {
-                format!("order {id}: the twin's frame {frame} is not in the recording")
-            })
-        };
-        let pixels = match pixel_check {
-            Some(p) => Some((
-                *p,
+        let pixels = pixel_check.map(|p| {
+            (
+                p,
                 stackpick_watch::StepFrames {
                     cam: &cam,
-                    before: image(frame_before)?,
-                    after: image(frame_after)?,
+                    before: &seen_before,
+                    after: &seen_after,
                 },
-            )),
-            None => None,
-        };
+            )
+        });
         let compared = stackpick_watch::check_step(
             &before,
             &prediction,
@@ -445,9 +483,6 @@ fn twin_checks(
             pixels,
             world.shelf.depth,
         );
-        let Body::PickChecked { camera_frame, .. } = &e.body else {
-            unreachable!()
-        };
         let check = stackpick_watch::stage::Check {
             step: *step,
             kind: *kind,
@@ -463,6 +498,7 @@ fn twin_checks(
             observed,
             check_ms: *check_ms,
             pixel_check: *pixel_check,
+            plan_exposure: *plan_exposure,
         };
         let now = stackpick_watch::stage::checked_event(&check);
         compare(report, id, "twin", Some(&e.body), Some(now));

@@ -634,6 +634,28 @@ pub fn exposure_gain(img: &mut RgbImage, e: f64, seed: u64, seq: u64) {
     }
 }
 
+/// Pixels between two points of an [`exposure_grid`]: 8, a 160 × 90 grid of a 1280 × 720 frame
+/// (14 400 pixels, 43 kB).
+pub const EXPOSURE_GRID_STEP: u32 = 8;
+
+/// `img`'s pixels on a grid of [`EXPOSURE_GRID_STEP`] (from half a step in, row by row): what
+/// a later frame of the same pose is brought to the exposure of.
+pub fn exposure_grid(img: &RgbImage) -> stackpick_schemas::msg::ExposureGrid {
+    let step = EXPOSURE_GRID_STEP;
+    let mut rgb = Vec::new();
+    for y in (step / 2..img.height()).step_by(step as usize) {
+        for x in (step / 2..img.width()).step_by(step as usize) {
+            rgb.extend_from_slice(&img.get_pixel(x, y).0);
+        }
+    }
+    stackpick_schemas::msg::ExposureGrid {
+        step,
+        width: img.width(),
+        height: img.height(),
+        rgb,
+    }
+}
+
 /// Adds sensor noise of standard deviation `sigma` (0–255 units; a sum of two uniforms, as
 /// the aisle frames' noise) to every channel of `img`, drawn from `seed` and the frame's
 /// number `seq` (each frame its own). Nothing for `sigma` 0.

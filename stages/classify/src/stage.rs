@@ -21,6 +21,8 @@ pub struct Classified {
     /// The assessor that judged it.
     pub assessor: String,
     pub assessment: Assessment,
+    /// The frame's pixels on a grid, for the twin.
+    pub exposure: stackpick_schemas::msg::ExposureGrid,
 }
 
 /// The classify stage.
@@ -61,6 +63,7 @@ impl Stage for Classify {
             targets: c.targets.clone(),
             assessor: self.assessor.name().to_owned(),
             assessment: self.assess(c)?,
+            exposure: c.exposure.clone(),
         })
     }
 

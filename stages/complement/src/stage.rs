@@ -3,7 +3,7 @@
 use image::RgbImage;
 use stackpick_schemas::FaceRect;
 use stackpick_schemas::events::{Body, StageId};
-use stackpick_schemas::msg::Segmented;
+use stackpick_schemas::msg::{ExposureGrid, Segmented};
 use stackpick_stage::{Ctx, Stage, StageError};
 
 use crate::{Face, RenderConfig, render_complement};
@@ -17,6 +17,8 @@ pub struct Complemented {
     pub targets: Vec<u32>,
     /// The faces left once the targets are gone, drawn.
     pub image: RgbImage,
+    /// The frame's pixels on a grid, for the twin.
+    pub exposure: ExposureGrid,
 }
 
 impl Complemented {
@@ -61,6 +63,7 @@ impl Stage for Complement {
             faces: s.faces.clone(),
             targets: s.targets.clone(),
             image: render_complement(&left, &self.render, 0),
+            exposure: s.exposure.clone(),
         })
     }
 

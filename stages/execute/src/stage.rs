@@ -2,7 +2,7 @@
 //! through [`Ctx::robot`].
 
 use stackpick_schemas::events::{AckStatus, Body, StageId, StepResult};
-use stackpick_schemas::msg::{PlanMade, RobotCommand, StepRequest};
+use stackpick_schemas::msg::{ExposureGrid, PlanMade, RobotCommand, StepRequest};
 use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_stage::{Ctx, RobotLink, Stage, StageError};
 
@@ -18,6 +18,7 @@ struct Linked<'a> {
     order: u64,
     frame: u64,
     faces: &'a [FaceRect],
+    exposure: &'a ExposureGrid,
     /// Faces the plan's steps so far took out, and the index of the next step.
     taken: Vec<u32>,
     step: u32,
@@ -46,6 +47,7 @@ impl Linked<'_> {
                 },
                 step,
                 expected,
+                exposure: self.exposure.clone(),
             })
             .map_err(|e| ExecuteError::Robot(e.message))?;
         if r.status == AckStatus::Done {
@@ -113,6 +115,7 @@ impl Stage for Execute {
             order,
             frame: p.frame,
             faces: &p.faces,
+            exposure: &p.exposure,
             taken: vec![],
             step: 0,
             steps: p.plan.steps.len(),

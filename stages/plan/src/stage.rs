@@ -38,6 +38,7 @@ impl Stage for Plan {
             frame: c.frame,
             plan,
             faces: c.faces.clone(),
+            exposure: c.exposure.clone(),
         })
     }
 

@@ -62,6 +62,7 @@ impl Stage for Segment {
             oracle: seg.oracle,
             faces,
             targets,
+            exposure: stackpick_capture::exposure_grid(&frame.image),
         })
     }
 

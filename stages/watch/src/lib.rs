@@ -345,14 +345,22 @@ pub fn noise_delta(before: &image::RgbImage, after: &image::RgbImage, delta: u8)
 /// misread. None when no channel's gain is that far from 1 (a pair from a camera that holds
 /// its exposure is left exactly as it is) or fewer than 100 pixels can be read.
 pub fn exposure_gains(before: &image::RgbImage, after: &image::RgbImage) -> Option<[f64; 3]> {
-    let mut gains = [1.0; 3];
-    for (c, g) in gains.iter_mut().enumerate() {
-        let mut r: Vec<f32> = before
+    median_gains(|| {
+        before
             .pixels()
             .zip(after.pixels())
             .step_by(5)
+            .map(|(a, b)| (a.0, b.0))
+    })
+}
+
+/// The gains of [`exposure_gains`] over pairs of pixels (before, after).
+fn median_gains<I: Iterator<Item = ([u8; 3], [u8; 3])>>(pairs: impl Fn() -> I) -> Option<[f64; 3]> {
+    let mut gains = [1.0; 3];
+    for (c, g) in gains.iter_mut().enumerate() {
+        let mut r: Vec<f32> = pairs()
             .filter_map(|(a, b)| {
-                let (x, y) = (a.0[c], b.0[c]);
+                let (x, y) = (a[c], b[c]);
                 ((24..=250).contains(&x) && (24..=250).contains(&y))
                     .then(|| f32::from(y) / f32::from(x))
             })
@@ -370,20 +378,53 @@ pub fn exposure_gains(before: &image::RgbImage, after: &image::RgbImage) -> Opti
         .then_some(gains)
 }
 
+/// `img` with each channel scaled by its gain in `g` (rounded, clipped to 0–255).
+fn scaled(img: &image::RgbImage, g: [f64; 3]) -> image::RgbImage {
+    let mut m = img.clone();
+    for p in m.pixels_mut() {
+        for (c, v) in p.0.iter_mut().enumerate() {
+            *v = (f64::from(*v) * g[c]).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    m
+}
+
 /// `before` brought to the exposure of `after` ([`exposure_gains`]: each channel scaled by
 /// its gain, rounded, clipped to 0–255); None when the exposure did not change.
 pub fn exposure_matched(
     before: &image::RgbImage,
     after: &image::RgbImage,
 ) -> Option<image::RgbImage> {
-    let g = exposure_gains(before, after)?;
-    let mut m = before.clone();
-    for p in m.pixels_mut() {
-        for (c, v) in p.0.iter_mut().enumerate() {
-            *v = (f64::from(*v) * g[c]).round().clamp(0.0, 255.0) as u8;
-        }
+    exposure_gains(before, after).map(|g| scaled(before, g))
+}
+
+/// `img`, a frame of the pose of the frame whose grid is `reference`, brought to that
+/// frame's exposure, and the gains it was brought by (the frame's over the reference's, as
+/// [`exposure_gains`] reads them on the grid's pixels); None when the exposure is the
+/// reference's, the grid is empty or of another frame size. The twin segments its frames so,
+/// as the plan's frame was seen: the learned segmenter finds faces differently in a frame of
+/// another exposure.
+pub fn at_exposure_of(
+    reference: &stackpick_schemas::msg::ExposureGrid,
+    img: &image::RgbImage,
+) -> Option<(image::RgbImage, [f64; 3])> {
+    let step = reference.step;
+    if step == 0 || (reference.width, reference.height) != img.dimensions() {
+        return None;
     }
-    Some(m)
+    let ys = (step / 2..img.height()).step_by(step as usize);
+    let xs = (step / 2..img.width()).step_by(step as usize);
+    if reference.rgb.len() != 3 * ys.len() * xs.len() {
+        return None;
+    }
+    let g = median_gains(|| {
+        let xs = xs.clone();
+        ys.clone()
+            .flat_map(move |y| xs.clone().map(move |x| img.get_pixel(x, y).0))
+            .zip(reference.rgb.chunks_exact(3))
+            .map(|(now, r)| ([r[0], r[1], r[2]], now))
+    })?;
+    Some((scaled(img, g.map(|g| 1.0 / g)), g))
 }
 
 /// Regions of `after` that changed from `before` where no change is expected: the pixels
@@ -1170,6 +1211,50 @@ mod tests {
         }
         let g = exposure_gains(&a, &much).expect("the exposure changed");
         assert!(g.iter().all(|g| (g - 1.06).abs() < 0.01), "{g:?}");
+    }
+
+    /// The twin's frame brought to the plan's frame's exposure from the plan frame's grid
+    /// alone: a frame 10 % darker comes back within a grey level or two of the plan's frame
+    /// (the gain read within 0.5 %), also when 40 % of it changed for real; the plan's own
+    /// exposure, an empty grid, or a grid of another frame size leave the frame as it is.
+    #[test]
+    fn a_frame_is_seen_at_the_plan_frames_exposure() {
+        let plan = image::RgbImage::from_fn(320, 200, |x, y| {
+            let v = |k: u32| (40 + (x * 7 + y * 3 + k * 50) % 200) as u8;
+            image::Rgb([v(0), v(1), v(2)])
+        });
+        let grid = stackpick_capture::exposure_grid(&plan);
+        assert_eq!(grid.rgb.len(), 3 * (320 / 8) * (200 / 8));
+        let darker = |img: &image::RgbImage| {
+            let mut b = img.clone();
+            for c in b.pixels_mut().flat_map(|p| p.0.iter_mut()) {
+                *c = (f64::from(*c) * 0.9).round() as u8;
+            }
+            b
+        };
+        assert!(at_exposure_of(&grid, &plan).is_none());
+        assert!(at_exposure_of(&Default::default(), &darker(&plan)).is_none());
+        assert!(at_exposure_of(&grid, &image::RgbImage::new(200, 320)).is_none());
+        let (seen, g) = at_exposure_of(&grid, &darker(&plan)).expect("another exposure");
+        assert!(g.iter().all(|g| (g - 0.9).abs() < 0.0045), "{g:?}");
+        let diffs: Vec<i32> = seen
+            .as_raw()
+            .iter()
+            .zip(plan.as_raw())
+            .map(|(&a, &b)| (i32::from(a) - i32::from(b)).abs())
+            .collect();
+        assert!(diffs.iter().all(|&d| d <= 2), "{:?}", diffs.iter().max());
+        let mean = diffs.iter().sum::<i32>() as f64 / diffs.len() as f64;
+        assert!(mean < 0.6, "{mean}");
+        // 40 % of the frame changed for real (boxes gone, the back of the shelf there).
+        let mut changed = darker(&plan);
+        for y in 0..80 {
+            for x in 0..320 {
+                changed.put_pixel(x, y, image::Rgb([30, 32, 36]));
+            }
+        }
+        let (_, g) = at_exposure_of(&grid, &changed).expect("another exposure");
+        assert!(g.iter().all(|g| (g - 0.9).abs() < 0.01), "{g:?}");
     }
 
     /// Matching and deviations from geometry: a face 2 cm to the right (two edges off) is

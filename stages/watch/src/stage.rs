@@ -9,7 +9,7 @@ use std::time::Instant;
 use stackpick_capture::CameraConfig;
 use stackpick_capture::stage::{Capture, Captured, Pictures};
 use stackpick_schemas::events::{AckStatus, Body, Order, StageId};
-use stackpick_schemas::msg::{PlantRequest, RobotReply, Shot, StepRequest, View};
+use stackpick_schemas::msg::{ExposureGrid, PlantRequest, RobotReply, Shot, StepRequest, View};
 use stackpick_schemas::{FaceRect, StepKind};
 use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
@@ -39,6 +39,9 @@ pub struct Check {
     pub check_ms: f64,
     /// The pixel check the comparison was made with.
     pub pixel_check: Option<PixelCheck>,
+    /// The twin's frames were brought to the exposure of the plan's frame before it
+    /// segmented them ([`crate::at_exposure_of`]).
+    pub plan_exposure: bool,
 }
 
 impl Check {
@@ -115,8 +118,23 @@ struct Mirror {
     faces: Vec<FaceRect>,
     frame: u64,
     tol: Tolerance,
-    /// The frame's pixels, with `pixel_check`.
+    /// The frame's pixels as the twin saw them (at the plan's exposure, with
+    /// `plan_exposure`), with `pixel_check`.
     image: Option<image::RgbImage>,
+}
+
+/// A frame the twin took (recorded as taken) and, when it was brought to the plan's
+/// exposure, the frame it segmented.
+struct Seen {
+    cap: Captured,
+    matched: Option<image::RgbImage>,
+}
+
+impl Seen {
+    /// The pixels the twin saw.
+    fn image(&self) -> &image::RgbImage {
+        self.matched.as_ref().unwrap_or(&self.cap.frame.image)
+    }
 }
 
 /// The twin stage.
@@ -136,6 +154,9 @@ pub struct Watch {
     /// same pose) is not moved, missing or new ([`crate::unchanged_pixels_left_out`]); None:
     /// off.
     pub pixel_check: Option<PixelCheck>,
+    /// Bring each frame to the exposure of the plan's frame before segmenting it
+    /// ([`crate::at_exposure_of`], from the plan's [`ExposureGrid`]).
+    pub plan_exposure: bool,
     mirror: Option<Mirror>,
 }
 
@@ -162,6 +183,7 @@ impl Watch {
             check,
             veto: true,
             pixel_check: None,
+            plan_exposure: false,
             mirror: None,
         }
     }
@@ -169,6 +191,13 @@ impl Watch {
     /// As built, with a face whose pixels did not change left out of the check's differences.
     pub fn with_pixel_check(mut self, p: Option<PixelCheck>) -> Self {
         self.pixel_check = p;
+        self
+    }
+
+    /// As built, bringing (`true`) or not its frames to the plan's frame's exposure before
+    /// segmenting them.
+    pub fn with_plan_exposure(mut self, on: bool) -> Self {
+        self.plan_exposure = on;
         self
     }
 
@@ -184,7 +213,7 @@ impl Watch {
     fn step_pixels<'a>(
         &'a self,
         key: (u64, u32),
-        after: &'a Captured,
+        after: &'a Seen,
     ) -> Option<(PixelCheck, crate::StepFrames<'a>)> {
         let before = self
             .mirror
@@ -192,22 +221,23 @@ impl Watch {
             .filter(|m| m.key == key)
             .and_then(|m| m.image.as_ref())?;
         let frames = crate::StepFrames {
-            cam: &after.frame.camera,
+            cam: &after.cap.frame.camera,
             before,
-            after: &after.frame.image,
+            after: after.image(),
         };
         self.pixel_check.map(|p| (p, frames))
     }
 
-    /// Frame `frame` of `view`, from the pose of frame `pose`, and its faces; the tolerance of
-    /// that frame.
+    /// Frame `frame` of `view`, from the pose of frame `pose`, as seen (at the exposure of
+    /// the plan's frame, whose grid is `reference`, with `plan_exposure`), and its faces; the
+    /// tolerance of that frame.
     fn observe(
         &mut self,
         ctx: &mut Ctx<'_>,
         view: View,
-        frame: u64,
-        pose: u64,
-    ) -> Result<(Captured, Vec<FaceRect>, Tolerance, f64), StageError> {
+        (frame, pose): (u64, u64),
+        reference: &ExposureGrid,
+    ) -> Result<(Seen, Vec<FaceRect>, Tolerance, f64), StageError> {
         let shot = Shot {
             order: Order {
                 id: ctx.order,
@@ -218,18 +248,34 @@ impl Watch {
             view: Some(view),
             pose_frame: Some(pose),
         };
-        let c = self.capture.process(ctx, &shot)?;
+        let cap = self.capture.process(ctx, &shot)?;
         let t = Instant::now();
-        let seg = self
-            .segmenter
-            .segment(&c.frame)
-            .map_err(|e| StageError::new(format!("twin: {e}")))?;
+        let matched = self
+            .plan_exposure
+            .then(|| crate::at_exposure_of(reference, &cap.frame.image))
+            .flatten()
+            .map(|(image, _)| image);
+        let seg = match &matched {
+            Some(image) => self.segmenter.segment(&stackpick_capture::Frame {
+                seq: cap.frame.seq,
+                image: image.clone(),
+                instance_ids: cap.frame.instance_ids.clone(),
+                camera: cap.frame.camera,
+            }),
+            None => self.segmenter.segment(&cap.frame),
+        }
+        .map_err(|e| StageError::new(format!("twin: {e}")))?;
         let faces = seg.detections.iter().map(|d| d.face).collect();
-        let cam = &c.frame.camera;
+        let cam = &cap.frame.camera;
         // One pixel on the front plane at the camera's distance.
         let px_m = (-cam.pos[2]).max(0.1) / cam.f_px;
         let tol = Tolerance::rule(self.edge, px_m);
-        Ok((c, faces, tol, t.elapsed().as_secs_f64() * 1e3))
+        Ok((
+            Seen { cap, matched },
+            faces,
+            tol,
+            t.elapsed().as_secs_f64() * 1e3,
+        ))
     }
     /// The first look of an attempt: the wall now, compared with the mirror of the last order
     /// (`rack_changed`) and with the wall the plan was made on (a stale plan is refused, `out`
@@ -255,9 +301,10 @@ impl Watch {
             out.reply = plant_of(ctx)?.send(go)?.reply;
             return Ok(None);
         };
-        let (cap, faces, tol, _) = self.observe(ctx, view, look.frame, command.frame)?;
-        let image = self.pixel_check.map(|_| cap.frame.image.clone());
-        out.frames.push(cap);
+        let (seen, faces, tol, _) =
+            self.observe(ctx, view, (look.frame, command.frame), &req.exposure)?;
+        let image = self.pixel_check.map(|_| seen.image().clone());
+        out.frames.push(seen.cap);
         if let Some(m) = &self.mirror {
             let c = compare(&m.faces, &faces, &tol);
             if !c.clean() {
@@ -368,7 +415,8 @@ impl Stage for Watch {
         let Some(view) = done.view.filter(|_| out.reply.status == AckStatus::Done) else {
             return Ok(out);
         };
-        let (cap, observed, _, seg_ms) = self.observe(ctx, view, done.frame, command.frame)?;
+        let (seen, observed, _, seg_ms) =
+            self.observe(ctx, view, (done.frame, command.frame), &req.exposure)?;
         let t = Instant::now();
         let compared = check_step(
             &before,
@@ -376,7 +424,7 @@ impl Stage for Watch {
             &observed,
             &tol,
             at.as_ref(),
-            self.step_pixels(key, &cap),
+            self.step_pixels(key, &seen),
             self.world.shelf.depth,
         );
         let pixel_check = self.pixel_check;
@@ -395,9 +443,10 @@ impl Stage for Watch {
             observed: observed.clone(),
             check_ms: seg_ms + t.elapsed().as_secs_f64() * 1e3,
             pixel_check,
+            plan_exposure: self.plan_exposure,
         };
-        let image = self.pixel_check.map(|_| cap.frame.image.clone());
-        out.frames.push(cap);
+        let image = self.pixel_check.map(|_| seen.image().clone());
+        out.frames.push(seen.cap);
         out.reply.alarm = check.alarm();
         out.check = Some(check);
         self.mirror = Some(Mirror {
@@ -467,6 +516,7 @@ pub fn checked_event(k: &Check) -> Body {
         observed: k.observed.clone(),
         check_ms: k.check_ms,
         pixel_check: k.pixel_check,
+        plan_exposure: k.plan_exposure,
     }
 }
 
@@ -507,6 +557,7 @@ mod tests {
             observed: vec![],
             check_ms: 0.0,
             pixel_check: None,
+            plan_exposure: false,
         }
     }
 

@@ -9,7 +9,7 @@ use stackpick_capture::{CameraConfig, Disturbance, RackSettings, SimRack, Variat
 use stackpick_execute::Motion;
 use stackpick_execute::plant::Plant;
 use stackpick_schemas::events::{AckStatus, Body, Order};
-use stackpick_schemas::msg::{PlantReply, PlantRequest, RobotCommand, StepRequest};
+use stackpick_schemas::msg::{ExposureGrid, PlantReply, PlantRequest, RobotCommand, StepRequest};
 use stackpick_schemas::{FaceRect, Scene, Shelf, StepKind};
 use stackpick_segment::Segmenter;
 use stackpick_stage::{Ctx, PlantLink, Stage, StageError};
@@ -169,6 +169,7 @@ fn step(
         },
         step: k,
         expected: expected.to_vec(),
+        exposure: ExposureGrid::default(),
     };
     watch.process(&mut ctx, &req).unwrap()
 }
