@@ -201,7 +201,10 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
 #[test]
 fn the_pixel_check_is_recorded_and_replayed() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(tmp.path(), "[[orders]]\nid = 1\ntargets = [13]\n");
+    let cfg = config(
+        tmp.path(),
+        "[twin]\nplan_exposure = true\n[[orders]]\nid = 1\ntargets = [13]\n",
+    );
     let text = fs::read_to_string(&cfg).unwrap();
     fs::write(
         &cfg,
@@ -264,7 +267,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
     fs::create_dir_all(&part).unwrap();
     let cfg_part = config(
         &part,
-        "[twin]\nunexplained = false\nmatch_exposure = false\nplan_exposure = false\n[[orders]]\nid = 1\ntargets = [13]\n",
+        "[twin]\nunexplained = false\nmatch_exposure = false\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     ok(&["run", "--config", cfg_part.to_str().unwrap()]);
     let part_events = events_of(&part.join("run.mcap"));

@@ -59,10 +59,10 @@ pub struct TwinArgs {
     /// (`[twin] match_exposure = false`).
     #[arg(long)]
     pub no_exposure_match: bool,
-    /// The twin segments its frames as taken, not brought to the exposure of the plan's
-    /// frame first (`[twin] plan_exposure = false`).
+    /// The twin brings its frames to the exposure of the plan's frame before it segments
+    /// them (`[twin] plan_exposure = true`; off by default).
     #[arg(long)]
-    pub no_plan_exposure: bool,
+    pub plan_exposure: bool,
     /// The simulated camera's sensor noise (standard deviation, 0–255 units, each frame its
     /// own; `[camera] noise`).
     #[arg(long, default_value_t = 0.0)]
@@ -490,7 +490,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
             !a.no_unexplained,
             !a.no_exposure_match,
         ),
-        plan_exposure: !a.no_plan_exposure,
+        plan_exposure: a.plan_exposure,
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
     };
     let n = scenes.len() as u64;
@@ -629,7 +629,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": !a.no_pixel_check,
             "unexplained": !a.no_pixel_check && !a.no_unexplained,
             "match_exposure": !a.no_pixel_check && !a.no_exposure_match,
-            "plan_exposure": !a.no_plan_exposure,
+            "plan_exposure": a.plan_exposure,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
         })
     }

@@ -34,7 +34,7 @@
 //! pixel_check = true           # a face whose pixels did not change in a step is not moved, missing or new
 //! unexplained = true           # with the pixel check: change where no face explains it is an alarm
 //! match_exposure = true        # with the pixel check: the frames' exposure matched before they are compared
-//! plan_exposure = true         # the twin's frames brought to the plan's frame's exposure before it segments them
+//! plan_exposure = false        # true: the twin's frames brought to the plan's frame's exposure before it segments them
 //! [record]
 //! path = "out/run.mcap"
 //! # rerun = "out/run.rrd"      # also stream to rerun (a file, or rerun+http://…/proxy)
@@ -164,8 +164,10 @@ pub struct TwinConfig {
     #[serde(default = "yes")]
     pub match_exposure: bool,
     /// Each of the twin's frames brought to the exposure of the plan's frame before it is
-    /// segmented (`stackpick_watch::at_exposure_of`); on by default (session 20).
-    #[serde(default = "yes")]
+    /// segmented (`stackpick_watch::at_exposure_of`); off by default (session 20: on
+    /// development seed 31 it cut the stale-plan refusals at ±15 % exposure, 10 → 4, and
+    /// not at ±5 %, 12 → 14; README "Session 20").
+    #[serde(default)]
     pub plan_exposure: bool,
 }
 
@@ -206,7 +208,7 @@ impl Default for TwinConfig {
             pixel_check: true,
             unexplained: true,
             match_exposure: true,
-            plan_exposure: true,
+            plan_exposure: false,
         }
     }
 }
