@@ -372,15 +372,12 @@ fn twin_frames(
         let image = rec.frames.get(&frame).with_context(|| {
             format!("order {id}: the twin's frame {frame} is not in the recording")
         })?;
-        Ok(
-            match reference
-                .as_ref()
-                .and_then(|r| stackpick_watch::at_exposure_of(r, image))
-            {
-                Some((m, _)) => Arc::new(m),
-                None => image.clone(),
-            },
-        )
+        let matched = match &reference {
+            Some(r) => stackpick_watch::at_exposure_of(r, image)
+                .with_context(|| format!("order {id}: the twin's frame {frame}"))?,
+            None => None,
+        };
+        Ok(matched.map_or_else(|| image.clone(), |(m, _)| Arc::new(m)))
     };
     Ok((seen(before)?, seen(after)?))
 }

@@ -398,33 +398,62 @@ pub fn exposure_matched(
     exposure_gains(before, after).map(|g| scaled(before, g))
 }
 
+/// A plan frame's grid that cannot be read against a frame of the twin.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "the plan frame's exposure grid is of a {grid_w} × {grid_h} frame (every {grid_step} px), \
+     the twin's frame is {w} × {h} (every {step} px)"
+)]
+pub struct GridMismatch {
+    pub grid_w: u32,
+    pub grid_h: u32,
+    pub grid_step: u32,
+    pub w: u32,
+    pub h: u32,
+    pub step: u32,
+}
+
 /// `img`, a frame of the pose of the frame whose grid is `reference`, brought to that
 /// frame's exposure, and the gains it was brought by (the frame's over the reference's, as
-/// [`exposure_gains`] reads them on the grid's pixels); None when the exposure is the
-/// reference's, the grid is empty or of another frame size. The twin segments its frames so,
-/// as the plan's frame was seen: the learned segmenter finds faces differently in a frame of
-/// another exposure.
+/// [`exposure_gains`] reads them, on the pixels of the same grid,
+/// [`stackpick_capture::exposure_grid`]); None when the exposure is the reference's or the
+/// grid is empty (no reference). A grid of another frame size or step is an error. The twin
+/// segments its frames so, as the plan's frame was seen: the learned segmenter finds faces
+/// differently in a frame of another exposure.
 pub fn at_exposure_of(
     reference: &stackpick_schemas::msg::ExposureGrid,
     img: &image::RgbImage,
-) -> Option<(image::RgbImage, [f64; 3])> {
-    let step = reference.step;
-    if step == 0 || (reference.width, reference.height) != img.dimensions() {
-        return None;
+) -> Result<Option<(image::RgbImage, [f64; 3])>, GridMismatch> {
+    if reference.step == 0 {
+        return Ok(None);
     }
-    let ys = (step / 2..img.height()).step_by(step as usize);
-    let xs = (step / 2..img.width()).step_by(step as usize);
-    if reference.rgb.len() != 3 * ys.len() * xs.len() {
-        return None;
+    let now = stackpick_capture::exposure_grid(img);
+    if (now.step, now.width, now.height, now.rgb.len())
+        != (
+            reference.step,
+            reference.width,
+            reference.height,
+            reference.rgb.len(),
+        )
+    {
+        return Err(GridMismatch {
+            grid_w: reference.width,
+            grid_h: reference.height,
+            grid_step: reference.step,
+            w: now.width,
+            h: now.height,
+            step: now.step,
+        });
     }
-    let g = median_gains(|| {
-        let xs = xs.clone();
-        ys.clone()
-            .flat_map(move |y| xs.clone().map(move |x| img.get_pixel(x, y).0))
-            .zip(reference.rgb.chunks_exact(3))
-            .map(|(now, r)| ([r[0], r[1], r[2]], now))
-    })?;
-    Some((scaled(img, g.map(|g| 1.0 / g)), g))
+    let pixel = |c: &[u8]| [c[0], c[1], c[2]];
+    let gains = median_gains(|| {
+        reference
+            .rgb
+            .chunks_exact(3)
+            .zip(now.rgb.chunks_exact(3))
+            .map(|(r, n)| (pixel(r), pixel(n)))
+    });
+    Ok(gains.map(|g| (scaled(img, g.map(|g| 1.0 / g)), g)))
 }
 
 /// Regions of `after` that changed from `before` where no change is expected: the pixels
@@ -1173,16 +1202,9 @@ mod tests {
             let v = |k: u32| (40 + (x * 7 + y * 3 + k * 50) % 200) as u8;
             image::Rgb([v(0), v(1), v(2)])
         });
-        let brighter = |img: &image::RgbImage, g: f64| {
-            let mut b = img.clone();
-            for c in b.pixels_mut().flat_map(|p| p.0.iter_mut()) {
-                *c = (f64::from(*c) * g).round().clamp(0.0, 255.0) as u8;
-            }
-            b
-        };
         assert_eq!(exposure_gains(&a, &a), None);
         assert!(exposure_matched(&a, &a).is_none());
-        let b = brighter(&a, 1.06);
+        let b = scaled(&a, [1.06; 3]);
         let g = exposure_gains(&a, &b).expect("the exposure changed");
         assert!(g.iter().all(|g| (g - 1.06).abs() < 0.005), "{g:?}");
         let u = UNEXPLAINED;
@@ -1225,17 +1247,17 @@ mod tests {
         });
         let grid = stackpick_capture::exposure_grid(&plan);
         assert_eq!(grid.rgb.len(), 3 * (320 / 8) * (200 / 8));
-        let darker = |img: &image::RgbImage| {
-            let mut b = img.clone();
-            for c in b.pixels_mut().flat_map(|p| p.0.iter_mut()) {
-                *c = (f64::from(*c) * 0.9).round() as u8;
-            }
-            b
-        };
-        assert!(at_exposure_of(&grid, &plan).is_none());
-        assert!(at_exposure_of(&Default::default(), &darker(&plan)).is_none());
-        assert!(at_exposure_of(&grid, &image::RgbImage::new(200, 320)).is_none());
-        let (seen, g) = at_exposure_of(&grid, &darker(&plan)).expect("another exposure");
+        let darker = |img: &image::RgbImage| scaled(img, [0.9; 3]);
+        assert_eq!(at_exposure_of(&grid, &plan), Ok(None));
+        assert_eq!(
+            at_exposure_of(&Default::default(), &darker(&plan)),
+            Ok(None)
+        );
+        let e = at_exposure_of(&grid, &image::RgbImage::new(200, 320)).unwrap_err();
+        assert!(e.to_string().contains("320 × 200 frame") && e.to_string().contains("200 × 320"));
+        let (seen, g) = at_exposure_of(&grid, &darker(&plan))
+            .unwrap()
+            .expect("another exposure");
         assert!(g.iter().all(|g| (g - 0.9).abs() < 0.0045), "{g:?}");
         let diffs: Vec<i32> = seen
             .as_raw()
@@ -1253,7 +1275,9 @@ mod tests {
                 changed.put_pixel(x, y, image::Rgb([30, 32, 36]));
             }
         }
-        let (_, g) = at_exposure_of(&grid, &changed).expect("another exposure");
+        let (_, g) = at_exposure_of(&grid, &changed)
+            .unwrap()
+            .expect("another exposure");
         assert!(g.iter().all(|g| (g - 0.9).abs() < 0.01), "{g:?}");
     }
 

@@ -250,11 +250,12 @@ impl Watch {
         };
         let cap = self.capture.process(ctx, &shot)?;
         let t = Instant::now();
-        let matched = self
-            .plan_exposure
-            .then(|| crate::at_exposure_of(reference, &cap.frame.image))
-            .flatten()
-            .map(|(image, _)| image);
+        let matched = match self.plan_exposure {
+            true => crate::at_exposure_of(reference, &cap.frame.image)
+                .map_err(|e| StageError::new(format!("twin: frame {frame}: {e}")))?
+                .map(|(image, _)| image),
+            false => None,
+        };
         let seg = match &matched {
             Some(image) => self.segmenter.segment(&stackpick_capture::Frame {
                 seq: cap.frame.seq,
