@@ -326,8 +326,11 @@ fn segment_turns_a_folder_of_frames_into_faces_on_the_shelf() {
 /// the frame (by its width or height, a metre or more on the shelf) would put every face it adds
 /// away from its box. (On this frame 2 of the 8 added faces match, the others lie on no whole
 /// front face; on the held-out frames of the README about two in three of those added do.)
-#[test]
-fn the_full_resolution_pass_adds_small_faces_on_true_faces() {
+/// Segments frame 3 of seed 4243's aisle frames (a skyline wall) with each segmenter named:
+/// their faces, and the frame's visible whole front faces.
+type FacesAndTruths = (Vec<Vec<serde_json::Value>>, Vec<(f64, f64, f64, f64)>);
+
+fn skyline_frame_faces(segmenters: &[&str]) -> FacesAndTruths {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     let d = data.display().to_string();
@@ -366,14 +369,22 @@ fn the_full_resolution_pass_adds_small_faces_on_true_faces() {
                 .unwrap();
         l["faces"].as_array().unwrap().clone()
     };
-    let (found, fine) = (run("model"), run("model-fine"));
+    (
+        segmenters.iter().map(|s| run(s)).collect(),
+        visible_truths(&line),
+    )
+}
+
+#[test]
+fn the_full_resolution_pass_adds_small_faces_on_true_faces() {
+    let (faces, truths) = skyline_frame_faces(&["model", "model-fine"]);
+    let (found, fine) = (faces[0].clone(), faces[1].clone());
     assert_eq!(
         &fine[..found.len()],
         &found[..],
         "the first pass's faces come first, unchanged"
     );
     let added = &fine[found.len()..];
-    let truths = visible_truths(&line);
     let small_missed = truths
         .iter()
         .filter(|t| (t.2 - t.0).min(t.3 - t.1) < 0.12)
@@ -395,6 +406,45 @@ fn the_full_resolution_pass_adds_small_faces_on_true_faces() {
         on_truth >= 2,
         "{on_truth} of {} added faces on a true face: {added:?}",
         added.len()
+    );
+}
+
+/// `--segmenter model-4` (the committed network whose map has a cell every 4 frame pixels
+/// instead of 8): on the same skyline frame it finds more of the faces under 12 cm on a side
+/// (IoU ≥ 0.5 on the shelf plane) than `model` does, as cells half the size let a face of
+/// 13–27 pixels have interior cells at all; its card says so (cells of 4 pixels, from the
+/// stride-4 network's checkpoint).
+#[test]
+fn the_model_with_finer_cells_finds_more_small_faces() {
+    let (faces, truths) = skyline_frame_faces(&["model", "model-4"]);
+    let small: Vec<_> = truths
+        .iter()
+        .filter(|t| (t.2 - t.0).min(t.3 - t.1) < 0.12)
+        .collect();
+    let found = |fs: &[serde_json::Value]| {
+        small
+            .iter()
+            .filter(|t| fs.iter().any(|f| iou(***t, rect(f)) >= 0.5))
+            .count()
+    };
+    let (coarse, fine) = (found(&faces[0]), found(&faces[1]));
+    assert!(
+        fine > coarse,
+        "{} small faces: model found {coarse}, model-4 {fine}",
+        small.len()
+    );
+    let card: serde_json::Value = serde_json::from_str(
+        &fs::read_to_string(root().join("stages/segment/models/seg4.onnx.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(card["shape"]["stride"], 2);
+    assert_eq!(card["shape"]["scale"], 2);
+    assert!(
+        card["command"]
+            .as_str()
+            .unwrap()
+            .contains("--init stages/segment/models/seg-train-checkpoint/"),
+        "{card}"
     );
 }
 

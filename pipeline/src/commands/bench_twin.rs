@@ -74,6 +74,9 @@ pub struct TwinArgs {
     /// The segmenter the decisions and the twin see with.
     #[arg(long, default_value = "model")]
     pub segmenter: String,
+    /// The learned segmenter's ONNX file (its card beside it; default: the committed model).
+    #[arg(long)]
+    pub segmenter_model: Option<std::path::PathBuf>,
     /// Speed the robot pulls boxes out (m/s).
     #[arg(long, default_value_t = 0.4)]
     pub pull_m_s: f64,
@@ -463,7 +466,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
     let shelf: Shelf = scenes[0].1.shelf;
     let decisions = DecisionSettings {
         segmenter: a.segmenter.clone(),
-        segmenter_model: None,
+        segmenter_model: a.segmenter_model.clone(),
         assessor: "ensemble".into(),
         members: vec!["statics".into(), "cnn".into(), "twin".into()],
         planner: "min".into(),
@@ -471,7 +474,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         shelf,
         friction: scenes[0].1.friction,
     };
-    segmenter(&a.segmenter, None).context("--segmenter")?;
+    segmenter(&a.segmenter, a.segmenter_model.as_deref()).context("--segmenter")?;
     let setting = Setting {
         camera: CameraConfig {
             noise: a.camera_noise,

@@ -44,6 +44,14 @@ pub struct Args {
     /// rectangles (decode setting; default: the card's).
     #[arg(long)]
     pub min_fill: Option<f64>,
+    /// The learned segmenter's parting of groups joined by a narrow bridge: the smallest core
+    /// part (decode setting `min_core`; 0: off; default: the card's).
+    #[arg(long)]
+    pub min_core: Option<usize>,
+    /// The learned segmenter leaves out groups inside another's box (decode setting
+    /// `drop_nested`; default: the card's).
+    #[arg(long)]
+    pub drop_nested: Option<bool>,
     /// The learned segmenter's cut at seams inside faces (decode setting; default: the
     /// card's): `off`, or `MIN_DIFF,MIN_PART_M,MIN_STRAIGHT,MIN_SCORE` (see `segment::seams`).
     #[arg(long)]
@@ -141,12 +149,16 @@ fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
         && (a.seam_bias.is_some()
             || a.min_cells.is_some()
             || a.min_fill.is_some()
+            || a.min_core.is_some()
+            || a.drop_nested.is_some()
             || a.seams.is_some())
     {
         let m = std::sync::Arc::get_mut(m).context("the segmenter is shared")?;
         m.seam_bias = a.seam_bias.unwrap_or(m.seam_bias);
         m.min_cells = a.min_cells.unwrap_or(m.min_cells);
         m.min_fill = a.min_fill.unwrap_or(m.min_fill);
+        m.min_core = a.min_core.unwrap_or(m.min_core);
+        m.drop_nested = a.drop_nested.unwrap_or(m.drop_nested);
         if let Some(spec) = &a.seams {
             m.seams = seams_of(spec)?;
         }
@@ -200,6 +212,7 @@ fn tally_sizes(truths: &[FaceRect], found: &[bool], by_size: &mut [(usize, usize
 
 pub fn run(a: Args) -> Result<()> {
     anyhow::ensure!(a.count > 0, "--count must be at least 1");
+    card_segmenter(a.card, &a.segmenter)?;
     let segmenter = segmenter_of(&a)?;
     if let stackpick_segment::Segmenter::Model(m) = &segmenter {
         let trained = m
@@ -286,13 +299,11 @@ pub fn run(a: Args) -> Result<()> {
         "recall_50_by_smaller_side_cm": SIZE_BINS_CM.iter().zip(&by_size).map(|(lo, (n, f))| {
             json!({"from_cm": lo, "faces": n, "recall": ratio(*f as f64, *n as f64)})
         }).collect::<Vec<_>>(),
-        "misses_50": {"merged": s50.iter().map(|s| s.misses.merged).sum::<usize>(),
-                      "split": s50.iter().map(|s| s.misses.split).sum::<usize>(),
-                      "off": s50.iter().map(|s| s.misses.off).sum::<usize>(),
-                      "none": s50.iter().map(|s| s.misses.none).sum::<usize>()},
+        "misses_50": misses_json(&s50),
+        "extras_50": extras_json(&s50),
         "width": a.width, "height": a.height, "look": a.look,
         "decode": match &segmenter {
-            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "fine": m.fine, "seams": m.seams}),
+            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "min_core": m.min_core, "drop_nested": m.drop_nested, "fine": m.fine, "seams": m.seams}),
             _ => json!(null),
         },
     });
@@ -321,16 +332,44 @@ pub fn run(a: Args) -> Result<()> {
     Ok(())
 }
 
+/// The misses by kind, summed over the frames.
+fn misses_json(s: &[stackpick_segment::score::FrameScore]) -> serde_json::Value {
+    let sum = |f: fn(&stackpick_segment::score::Misses) -> usize| {
+        s.iter().map(|s| f(&s.misses)).sum::<usize>()
+    };
+    json!({"merged": sum(|m| m.merged), "split": sum(|m| m.split),
+           "off": sum(|m| m.off), "none": sum(|m| m.none)})
+}
+
+/// What the faces matched to nothing lie on, summed over the frames.
+fn extras_json(s: &[stackpick_segment::score::FrameScore]) -> serde_json::Value {
+    let sum = |f: fn(&stackpick_segment::score::Extras) -> usize| {
+        s.iter().map(|s| f(&s.extras)).sum::<usize>()
+    };
+    json!({"merge": sum(|e| e.merge), "piece": sum(|e| e.piece),
+           "off": sum(|e| e.off), "phantom": sum(|e| e.phantom)})
+}
+
+/// With `--card`, only the committed learned segmenters have a card to write to.
+fn card_segmenter(card: bool, segmenter: &str) -> Result<()> {
+    anyhow::ensure!(
+        !card || matches!(segmenter, "model" | "model-4"),
+        "--card: only the learned segmenters (--segmenter model or model-4) have a card"
+    );
+    Ok(())
+}
+
 /// Puts `out` into the card of the model evaluated, as `metrics` (atomically).
 fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
-    anyhow::ensure!(
-        a.segmenter == "model",
-        "--card: only the learned segmenter (--segmenter model) has a card"
-    );
+    card_segmenter(true, &a.segmenter)?;
     let model = a
         .segmenter_model
         .clone()
-        .unwrap_or_else(stackpick_segment::model::default_model_path);
+        .unwrap_or_else(if a.segmenter == "model-4" {
+            stackpick_segment::model::model_4_path
+        } else {
+            stackpick_segment::model::default_model_path
+        });
     let card = stackpick_segment::model::card_path(&model);
     let text = std::fs::read_to_string(&card)
         .map_err(|e| anyhow::anyhow!("reading {}: {e}", card.display()))?;
@@ -338,8 +377,16 @@ fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{}: not a card: {e}", card.display()))?;
     let mut m = out.clone();
     m["command"] = json!(format!(
-        "stackpick seg-eval --count {} --seed {} --width {} --height {} --card",
-        a.count, a.seed, a.width, a.height
+        "stackpick seg-eval --count {} --seed {} --width {} --height {}{} --card",
+        a.count,
+        a.seed,
+        a.width,
+        a.height,
+        if a.segmenter == "model" {
+            String::new()
+        } else {
+            format!(" --segmenter {}", a.segmenter)
+        }
     ));
     v["metrics"] = m;
     let tmp = card.with_extension("json.partial");

@@ -41,6 +41,13 @@ pub struct Args {
     /// Seed of the frames and the initial weights (evaluate on other seeds).
     #[arg(long, default_value_t = SegTrainConfig::default().seed)]
     pub seed: u64,
+    /// Input pixels a map cell: 4, or 2 (the fine head: cells of 4 frame pixels).
+    #[arg(long, default_value_t = SegTrainConfig::default().stride)]
+    pub stride: u32,
+    /// Start from the stride-4 network of this burnpack file (a checkpoint's
+    /// step-*.model.bpk, e.g. the committed stages/segment/models/seg-train-checkpoint/…).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Export the network of the checkpoint as it is (a look at a run under way: the card
     /// says which step of how many), without training.
     #[arg(long)]
@@ -60,8 +67,18 @@ pub fn run(a: Args) -> Result<()> {
         batch: a.batch,
         lr: a.lr,
         seed: a.seed,
+        stride: a.stride,
+        init: a.init.clone(),
         ..SegTrainConfig::default()
     };
+    anyhow::ensure!(
+        matches!(cfg.stride, 2 | 4),
+        "--stride {}: the network's map is at stride 4 or 2",
+        cfg.stride
+    );
+    if let Some(init) = &cfg.init {
+        anyhow::ensure!(init.is_file(), "--init {}: no such file", init.display());
+    }
     anyhow::ensure!(
         cfg.steps > 0 && cfg.batch > 0 && a.every > 0,
         "--steps, --batch and --every must be > 0"
@@ -156,10 +173,21 @@ fn export(
         "loss",
         &[("train", means.clone())],
     )?;
-    let base = format!(
+    let mut base = format!(
         "stackpick train-seg --steps {} --batch {} --lr {} --seed {}",
         cfg.steps, cfg.batch, cfg.lr, cfg.seed
     );
+    if cfg.stride != 4 {
+        base += &format!(" --stride {}", cfg.stride);
+    }
+    if let Some(init) = &cfg.init {
+        base += &format!(" --init {}", init.display());
+    }
+    let architecture = if cfg.stride == 2 {
+        "conv4x4/4(24)-relu, conv3x3(48)-relu [a], conv3x3/2(64)-relu [b], conv3x3/2(96)-relu, nearest-up + [b] conv3x3(64)-relu, nearest-up + [a] conv3x3(48)-relu [u]; fine head: conv2x2/2(16)-relu, conv3x3(16)-relu [z], conv1x1 of [u] (16)-relu, nearest-up + [z] conv3x3(16)-relu, conv1x1(3)"
+    } else {
+        "conv4x4/4(24)-relu, conv3x3(48)-relu [a], conv3x3/2(64)-relu [b], conv3x3/2(96)-relu, nearest-up + [b] conv3x3(64)-relu, nearest-up + [a] conv3x3(48)-relu, conv1x1(3)"
+    };
     let command = match at_step {
         None => base,
         Some(step) => format!(
@@ -178,9 +206,9 @@ fn export(
                   "data": format!("capture::aisle::aisle_frame(seed {}, k) for k in 0..{}, drawn on the fly at {}×{}", cfg.seed, trained.losses.len() * cfg.batch, cfg.frame[0], cfg.frame[1]),
                   "loss_first_25": means.first(), "loss_last_25": means.last()},
         "command": command,
-        "architecture": "conv4x4/4(24)-relu, conv3x3(48)-relu [a], conv3x3/2(64)-relu [b], conv3x3/2(96)-relu, nearest-up + [b] conv3x3(64)-relu, nearest-up + [a] conv3x3(48)-relu, conv1x1(3)",
+        "architecture": architecture,
         "onnx": {"opset": 18, "input": format!("position 0: [1, 3, {}, {}] f32 in [0,1]: the frame shrunk by {} (block means), zero-padded right and bottom", shape.height, shape.width, shape.scale),
-                 "output": format!("position 0: [1, 3, {}, {}] logits of background, interior, seam per cell of {} frame pixels", shape.height / 4, shape.width / 4, shape.cell_px())},
+                 "output": format!("position 0: [1, 3, {}, {}] logits of background, interior, seam per cell of {} frame pixels", shape.height / shape.stride, shape.width / shape.stride, shape.cell_px())},
     });
     if let Some(step) = at_step {
         card["checkpoint"] = json!({"step": step, "of": cfg.steps,

@@ -69,11 +69,13 @@ impl Setup {
 pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Segmenter> {
     match name {
         "sim-truth" => Ok(Segmenter::SimTruth),
-        "model" | "model-fine" => {
-            let path = model_path.map_or_else(
-                stackpick_segment::model::default_model_path,
-                std::path::Path::to_path_buf,
-            );
+        "model" | "model-fine" | "model-4" => {
+            let committed = if name == "model-4" {
+                stackpick_segment::model::model_4_path
+            } else {
+                stackpick_segment::model::default_model_path
+            };
+            let path = model_path.map_or_else(committed, std::path::Path::to_path_buf);
             let mut m = stackpick_segment::model::LearnedSegmenter::load(&path, 2)?;
             if name == "model-fine" && m.fine.is_none() {
                 m.fine = Some(stackpick_segment::model::FinePass::default());
@@ -90,7 +92,7 @@ pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Seg
             Ok(Segmenter::Yolo(Arc::new(m)))
         }
         other => bail!(
-            "unknown segmenter {other:?} (`model`, `model-fine` (the model with its full-resolution pass for small faces), `yolo` with --segmenter-model, or `sim-truth`, the test oracle)"
+            "unknown segmenter {other:?} (`model`, `model-fine` (the model with its full-resolution pass for small faces), `model-4` (the model whose cells are 4 frame pixels), `yolo` with --segmenter-model, or `sim-truth`, the test oracle)"
         ),
     }
 }

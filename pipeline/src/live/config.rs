@@ -15,7 +15,7 @@
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
-//! segmenter = "model"          # the learned one (default); "model-fine" (with its full-resolution pass for small faces); "yolo" (your export); "sim-truth" (test oracle)
+//! segmenter = "model"          # the learned one (default); "model-fine" (with its full-resolution pass for small faces); "model-4" (cells of 4 frame pixels); "yolo" (your export); "sim-truth" (test oracle)
 //! # segmenter_model = "my.onnx" # model's ONNX (default: the committed one); yolo's export
 //! assessor = "ensemble"        # cnn, statics, twin, ensemble
 //! members = ["statics", "cnn", "twin"]
@@ -552,7 +552,7 @@ impl RunConfig {
     fn check_segmenter(&self) -> Result<()> {
         let (seg, source) = (self.stages.segmenter.as_str(), self.rack.source.as_str());
         match (seg, source) {
-            ("sim-truth" | "model" | "model-fine" | "yolo", _) => {}
+            ("sim-truth" | "model" | "model-fine" | "model-4" | "yolo", _) => {}
             (other, _) => bail!(
                 "[stages] segmenter: {other:?} is not one of model, model-fine, yolo, sim-truth (the test oracle)"
             ),

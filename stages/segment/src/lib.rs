@@ -89,6 +89,7 @@ impl Segmenter {
         match self {
             Segmenter::SimTruth => "sim-truth",
             Segmenter::Model(m) if m.fine.is_some() => "model-fine",
+            Segmenter::Model(m) if m.card.shape.cell_px() == 4 => "model-4",
             Segmenter::Model(_) => "model",
             Segmenter::Yolo(_) => "yolo",
         }

@@ -136,6 +136,128 @@ impl Group {
     }
 }
 
+/// Groups parted where they are joined by a bridge at most two cells wide (a seam the
+/// network drew with a gap): a group's **core** is its cells whose four neighbours are all in
+/// it; where the core falls into two or more 4-connected parts of at least `min_core` cells,
+/// the group is parted among them, each of its other cells going to the part it reaches first
+/// through the group (breadth first from every part at once, ties to the part found first).
+/// A group with fewer than two such parts (a small or narrow face has no core at all) stays
+/// whole. `min_core` 0 parts nothing.
+pub fn split_bridges(groups: Vec<Group>, (mw, mh): (u32, u32), min_core: usize) -> Vec<Group> {
+    if min_core == 0 {
+        return groups;
+    }
+    let n = (mw * mh) as usize;
+    // Which group each cell is in (usize::MAX: none).
+    let mut owner = vec![usize::MAX; n];
+    for (gi, g) in groups.iter().enumerate() {
+        for &k in &g.cells {
+            owner[k] = gi;
+        }
+    }
+    let neighbours = |k: usize| {
+        let (i, j) = (k as u32 % mw, k as u32 / mw);
+        let mut out = [None; 4];
+        if i > 0 {
+            out[0] = Some(k - 1);
+        }
+        if i + 1 < mw {
+            out[1] = Some(k + 1);
+        }
+        if j > 0 {
+            out[2] = Some(k - mw as usize);
+        }
+        if j + 1 < mh {
+            out[3] = Some(k + mw as usize);
+        }
+        out
+    };
+    let mut out = Vec::new();
+    for (gi, g) in groups.into_iter().enumerate() {
+        let in_g = |k: usize| owner[k] == gi;
+        let core: Vec<usize> = g
+            .cells
+            .iter()
+            .copied()
+            .filter(|&k| neighbours(k).iter().all(|m| m.is_some_and(in_g)))
+            .collect();
+        // The core's 4-connected parts of at least min_core cells.
+        let mut part = std::collections::HashMap::<usize, usize>::new();
+        let mut parts = 0usize;
+        let is_core: std::collections::HashSet<usize> = core.iter().copied().collect();
+        let mut labelled = std::collections::HashSet::new();
+        for &c in &core {
+            if labelled.contains(&c) {
+                continue;
+            }
+            let mut comp = vec![c];
+            labelled.insert(c);
+            let mut i = 0;
+            while i < comp.len() {
+                for m in neighbours(comp[i]).into_iter().flatten() {
+                    if is_core.contains(&m) && labelled.insert(m) {
+                        comp.push(m);
+                    }
+                }
+                i += 1;
+            }
+            if comp.len() >= min_core {
+                for k in comp {
+                    part.insert(k, parts);
+                }
+                parts += 1;
+            }
+        }
+        if parts < 2 {
+            out.push(g);
+            continue;
+        }
+        // Breadth first from every part at once, in the order the parts were found.
+        let mut queue: std::collections::VecDeque<usize> = core
+            .iter()
+            .copied()
+            .filter(|k| part.contains_key(k))
+            .collect();
+        while let Some(k) = queue.pop_front() {
+            let p = part[&k];
+            for m in neighbours(k).into_iter().flatten() {
+                if in_g(m) && !part.contains_key(&m) {
+                    part.insert(m, p);
+                    queue.push_back(m);
+                }
+            }
+        }
+        let mut cells = vec![Vec::new(); parts];
+        for &k in &g.cells {
+            cells[part[&k]].push(k);
+        }
+        out.extend(cells.into_iter().map(|c| Group::of_cells(c, mw)));
+    }
+    out
+}
+
+/// Groups whose cell box lies inside another group's (a label or a print ringed by seams the
+/// network drew inside a face: front faces do not overlap, so a face inside a face is a piece
+/// of it) left out.
+pub fn drop_nested(groups: Vec<Group>) -> Vec<Group> {
+    let inside = |a: &Group, b: &Group| {
+        a.c0 >= b.c0
+            && a.c1 <= b.c1
+            && a.r0 >= b.r0
+            && a.r1 <= b.r1
+            && a.cells.len() < b.cells.len()
+    };
+    let keep: Vec<bool> = groups
+        .iter()
+        .map(|g| !groups.iter().any(|o| inside(g, o)))
+        .collect();
+    groups
+        .into_iter()
+        .zip(keep)
+        .filter_map(|(g, k)| k.then_some(g))
+        .collect()
+}
+
 /// Groups cut into rectangles: front faces are rectangles, so a group that fills less than
 /// `min_fill` of its cell box (an L where a box and the one on it merged across a faint seam)
 /// is cut along the row or column that makes its parts fill their boxes best, both parts at
@@ -267,6 +389,78 @@ mod tests {
     /// one L-shaped group come apart at the row where they meet (the network's faint seam is
     /// there; cut at column 3 the parts would be rectangles too, so the seam decides); a
     /// rectangle with a hole (a label) stays whole; with `min_fill` 0 nothing is cut.
+    /// Two blocks joined by a bridge one or two cells wide are parted, every cell kept and
+    /// the bridge's cells going to the block they touch first; a block with a notch, a
+    /// bridge three cells wide, a face with no core (2 × 2, or 2 cells wide) and `min_core`
+    /// 0 stay whole.
+    #[test]
+    fn groups_joined_by_a_narrow_bridge_are_parted() {
+        let (mw, mh) = (20u32, 10u32);
+        let map_of = |cells: &[(u32, u32)]| {
+            let mut m = vec![BACKGROUND; (mw * mh) as usize];
+            for &(i, j) in cells {
+                m[(j * mw + i) as usize] = INTERIOR;
+            }
+            m
+        };
+        let block = |c0: u32, r0: u32, w: u32, h: u32| {
+            (c0..c0 + w).flat_map(move |i| (r0..r0 + h).map(move |j| (i, j)))
+        };
+        let parted = |cells: Vec<(u32, u32)>, min_core: usize| {
+            let m = map_of(&cells);
+            let g = groups_of_maps(&m, (mw, mh), 1);
+            assert_eq!(g.len(), 1, "one group to start with");
+            let mut out = split_bridges(g, (mw, mh), min_core);
+            out.sort_by_key(|g| g.c0);
+            let total: usize = out.iter().map(|g| g.cells.len()).sum();
+            assert_eq!(total, cells.len(), "every cell kept");
+            out.iter()
+                .map(|g| (g.c0, g.c1, g.r0, g.r1))
+                .collect::<Vec<_>>()
+        };
+        for width in [1u32, 2] {
+            // Blocks at columns 1–6 and 9–14, rows 1–6; the bridge over columns 7–8.
+            let cells: Vec<_> = block(1, 1, 6, 6)
+                .chain(block(9, 1, 6, 6))
+                .chain(block(7, 3, 2, width))
+                .collect();
+            assert_eq!(
+                parted(cells.clone(), 4),
+                vec![(1, 7, 1, 6), (8, 14, 1, 6)],
+                "bridge {width} wide"
+            );
+            assert_eq!(parted(cells, 0), vec![(1, 14, 1, 6)]);
+        }
+        let wide: Vec<_> = block(1, 1, 6, 6)
+            .chain(block(9, 1, 6, 6))
+            .chain(block(7, 2, 2, 3))
+            .collect();
+        assert_eq!(parted(wide, 4), vec![(1, 14, 1, 6)]);
+        let mut notched: Vec<_> = block(1, 1, 8, 6).collect();
+        notched.retain(|&(i, j)| !(i == 4 && j <= 3));
+        assert_eq!(parted(notched, 4), vec![(1, 8, 1, 6)]);
+        assert_eq!(parted(block(3, 3, 2, 2).collect(), 1), vec![(3, 4, 3, 4)]);
+        assert_eq!(parted(block(3, 1, 2, 8).collect(), 1), vec![(3, 4, 1, 8)]);
+    }
+
+    /// A group inside another's box (a label ringed by seams inside a face) is left out; side
+    /// by side groups and a group in the bend of an L (not inside its box) are kept.
+    #[test]
+    fn a_group_inside_a_face_is_left_out() {
+        let g = |c0, r0, c1, r1, n| Group {
+            c0,
+            r0,
+            c1,
+            r1,
+            cells: (0..n).collect(),
+        };
+        let face = g(0, 0, 9, 9, 80);
+        let label = g(3, 3, 5, 5, 9);
+        let beside = g(10, 0, 14, 9, 50);
+        let kept = drop_nested(vec![face.clone(), label, beside.clone()]);
+        assert_eq!(kept, vec![face, beside]);
+    }
+
     #[test]
     fn an_l_shaped_group_is_cut_into_its_two_rectangles() {
         let mw = 12u32;

@@ -18,8 +18,7 @@ use serde::{Deserialize, Serialize};
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
 
-use crate::maps::NET_STRIDE;
-use crate::maps::{groups_of_maps, rect_of_group, split_groups};
+use crate::maps::{drop_nested, groups_of_maps, rect_of_group, split_bridges, split_groups};
 use crate::net::{NetShape, classes_of_logits, input_of};
 use crate::refine::{RefineConfig, refine_face};
 use crate::seams::{SeamSplit, split_face};
@@ -43,6 +42,15 @@ pub fn default_model_path() -> PathBuf {
     stackpick_onnx::committed_model(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("models/seg.onnx"),
         "stages/segment/models/seg.onnx",
+    )
+}
+
+/// The committed model whose map has a cell every 4 frame pixels (`--segmenter model-4`):
+/// `stages/segment/models/seg4.onnx`, found as [`default_model_path`] is.
+pub fn model_4_path() -> PathBuf {
+    stackpick_onnx::committed_model(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/seg4.onnx"),
+        "stages/segment/models/seg4.onnx",
     )
 }
 
@@ -82,9 +90,11 @@ fn read_card(model: &Path) -> Result<SegCard, ModelError> {
         || s.width == 0
         || !s.height.is_multiple_of(16)
         || !s.width.is_multiple_of(16)
+        || !matches!(s.stride, 1 | 2 | 4 | 8 | 16)
     {
         return Err(ModelError(format!(
-            "{}: field shape {s:?}: scale must be > 0 and height, width positive multiples of 16",
+            "{}: field shape {s:?}: scale must be > 0, height and width positive multiples of \
+             16, stride one of 1, 2, 4, 8, 16",
             path.display()
         )));
     }
@@ -141,6 +151,13 @@ pub struct LearnedSegmenter {
     /// Groups filling less of their cell box are cut into rectangles
     /// ([`crate::maps::split_groups`]; the card's `decode.min_fill`, or 0: none).
     pub min_fill: f64,
+    /// Groups joined by a bridge at most two cells wide are parted where their cores (cells
+    /// with all four neighbours in the group) fall apart into parts of at least this many
+    /// cells ([`crate::maps::split_bridges`]; the card's `decode.min_core`, or 0: none).
+    pub min_core: usize,
+    /// Groups inside another group's box are left out ([`crate::maps::drop_nested`]; the
+    /// card's `decode.drop_nested`, or false).
+    pub drop_nested: bool,
     /// The full-resolution pass for small faces (None: off; the card's `decode.fine`).
     pub fine: Option<FinePass>,
     /// Faces cut at the seams the image shows inside them ([`crate::seams`]; None: off; the
@@ -195,6 +212,12 @@ impl LearnedSegmenter {
                 .and_then(|v| v.as_f64())
                 .map_or(0.0, |v| v as f32),
             min_fill: decode("min_fill").and_then(|v| v.as_f64()).unwrap_or(0.0),
+            min_core: decode("min_core")
+                .and_then(|v| v.as_u64())
+                .map_or(0, |v| v as usize),
+            drop_nested: decode("drop_nested")
+                .and_then(|v| v.as_bool())
+                .unwrap_or(false),
             fine: match decode("fine") {
                 None | Some(serde_json::Value::Null) => None,
                 Some(v) => Some(
@@ -270,21 +293,23 @@ impl LearnedSegmenter {
     ) -> Result<Vec<ScoredFace>, ModelError> {
         let (tw, th) = (self.card.shape.width, self.card.shape.height);
         let (w, h) = (img.width(), img.height());
-        let refine = RefineConfig::for_stride(NET_STRIDE);
+        // A cell of the map is `cs` frame pixels here.
+        let cs = self.card.shape.stride;
+        let refine = RefineConfig::for_stride(cs);
         // The card's input size, fed the frame as it is.
         let full = NetShape {
             scale: 1,
             ..self.card.shape
         };
         let mut out: Vec<ScoredFace> = Vec::new();
-        for &v0 in &tile_starts(h, th) {
-            for &u0 in &tile_starts(w, tw) {
+        for &v0 in &tile_starts(h, th, cs) {
+            for &u0 in &tile_starts(w, tw, cs) {
                 let tile = image::imageops::crop_imm(img, u0, v0, tw.min(w - u0), th.min(h - v0))
                     .to_image();
                 let (logits, (mw, mh)) = self.logits_as(&tile, full)?;
                 let classes = classes_of_logits(&logits, (mw, mh), self.seam_bias);
                 let n = (mw * mh) as usize;
-                let (tmw, tmh) = (tile.width() / NET_STRIDE, tile.height() / NET_STRIDE);
+                let (tmw, tmh) = (tile.width() / cs, tile.height() / cs);
                 for g in groups_of_maps(&classes, (mw, mh), fine.min_cells) {
                     // Wholly inside the tile (a tile's edge inside the frame cuts faces).
                     if (g.c0 == 0 && u0 > 0)
@@ -295,13 +320,13 @@ impl LearnedSegmenter {
                         continue;
                     }
                     let shifted = crate::maps::Group {
-                        c0: g.c0 + u0 / NET_STRIDE,
-                        c1: g.c1 + u0 / NET_STRIDE,
-                        r0: g.r0 + v0 / NET_STRIDE,
-                        r1: g.r1 + v0 / NET_STRIDE,
+                        c0: g.c0 + u0 / cs,
+                        c1: g.c1 + u0 / cs,
+                        r0: g.r0 + v0 / cs,
+                        r1: g.r1 + v0 / cs,
                         cells: vec![],
                     };
-                    let Some(seed) = rect_of_group(&shifted, NET_STRIDE, cam) else {
+                    let Some(seed) = rect_of_group(&shifted, cs, cam) else {
                         continue;
                     };
                     if seed.w.min(seed.h) >= fine.max_side_m {
@@ -333,7 +358,11 @@ impl LearnedSegmenter {
         let n = (mw * mh) as usize;
         let stride = self.card.shape.cell_px();
         let mut out = Vec::new();
-        let groups = groups_of_maps(&classes, (mw, mh), self.min_cells);
+        let groups = split_bridges(
+            groups_of_maps(&classes, (mw, mh), self.min_cells),
+            (mw, mh),
+            self.min_core,
+        );
         let p_seam: Vec<f32> = (0..n)
             .map(|k| {
                 let (b, i, s) = (logits[k], logits[n + k], logits[2 * n + k]);
@@ -341,7 +370,11 @@ impl LearnedSegmenter {
                 (s - m).exp() / ((b - m).exp() + (i - m).exp() + (s - m).exp())
             })
             .collect();
-        for g in split_groups(groups, mw, self.min_fill, self.min_cells, &p_seam) {
+        let mut groups = split_groups(groups, mw, self.min_fill, self.min_cells, &p_seam);
+        if self.drop_nested {
+            groups = drop_nested(groups);
+        }
+        for g in groups {
             let Some(seed) = rect_of_group(&g, stride, cam) else {
                 continue;
             };
@@ -377,14 +410,14 @@ impl LearnedSegmenter {
 }
 
 /// Where tiles of `t` pixels start along a side of `n` (as few as cover it, spread evenly,
-/// each start a whole number of cells so a tile's cells are the frame's).
-fn tile_starts(n: u32, t: u32) -> Vec<u32> {
+/// each start a whole number of cells of `cell` pixels so a tile's cells are the frame's).
+fn tile_starts(n: u32, t: u32, cell: u32) -> Vec<u32> {
     if n <= t {
         return vec![0];
     }
     let k = n.div_ceil(t);
     let mut starts: Vec<u32> = (0..k)
-        .map(|i| (n - t) * i / (k - 1) / NET_STRIDE * NET_STRIDE)
+        .map(|i| (n - t) * i / (k - 1) / cell * cell)
         .collect();
     // A side within a cell of the tile's rounds its second start down to the first.
     starts.dedup();
@@ -429,6 +462,7 @@ fn mean_interior(logits: &[f32], n: usize, cells: &[usize]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::maps::NET_STRIDE;
 
     /// Tiles cover the side to within a cell, start on cell boundaries, and overlap only as
     /// much as covering it needs: 1280 = 2 × 640 exactly; 720 needs two 368-px tiles, the second
@@ -436,14 +470,17 @@ mod tests {
     /// than a cell, is one tile.
     #[test]
     fn tiles_cover_the_frame_on_cell_boundaries() {
-        assert_eq!(tile_starts(1280, 640), vec![0, 640]);
-        assert_eq!(tile_starts(720, 368), vec![0, 352]);
-        assert_eq!(tile_starts(368, 368), vec![0]);
-        assert_eq!(tile_starts(100, 368), vec![0]);
-        assert_eq!(tile_starts(642, 640), vec![0]);
-        assert_eq!(tile_starts(644, 640), vec![0, 4]);
+        let c = NET_STRIDE;
+        assert_eq!(tile_starts(1280, 640, c), vec![0, 640]);
+        assert_eq!(tile_starts(720, 368, c), vec![0, 352]);
+        assert_eq!(tile_starts(368, 368, c), vec![0]);
+        assert_eq!(tile_starts(100, 368, c), vec![0]);
+        assert_eq!(tile_starts(642, 640, c), vec![0]);
+        assert_eq!(tile_starts(644, 640, c), vec![0, 4]);
+        // Cells of 2 pixels: starts on even pixels.
+        assert_eq!(tile_starts(642, 640, 2), vec![0, 2]);
         for n in [641u32, 1000, 1281, 1920, 2001] {
-            let s = tile_starts(n, 640);
+            let s = tile_starts(n, 640, c);
             assert!(s.len() as u32 <= n.div_ceil(640), "{n}: {s:?}");
             assert!(s.iter().all(|v| v % NET_STRIDE == 0), "{n}: {s:?}");
             assert!(

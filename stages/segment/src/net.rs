@@ -2,41 +2,57 @@
 //! (`stackpick_train::seg`) and its runner ([`crate::model`]): the frame shrunk by an integer
 //! `scale` (the mean of each `scale` × `scale` block), zero-padded at the right and bottom to
 //! the network's input size, RGB planes in [0, 1]; out come three logits (background,
-//! interior, seam) per cell of [`NET_STRIDE`] input pixels, that is `NET_STRIDE · scale` frame
-//! pixels. The padded cells are background in the targets.
+//! interior, seam) per cell of `stride` input pixels ([`NET_STRIDE`] unless the card says
+//! otherwise), that is `stride · scale` frame pixels. The padded cells are background in the
+//! targets.
 
 use image::RgbImage;
 
 use crate::maps::{BACKGROUND, NET_STRIDE, maps_of_ids};
 
-/// How a network is fed: the frame shrunk by `scale`, padded to `height` × `width`.
+/// How a network is fed: the frame shrunk by `scale`, padded to `height` × `width`; its map
+/// has a cell every `stride` input pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct NetShape {
     pub scale: u32,
     pub height: u32,
     pub width: u32,
+    /// Input pixels a map cell along each axis (cards before the stride-2 network have none:
+    /// [`NET_STRIDE`]).
+    #[serde(default = "net_stride")]
+    pub stride: u32,
+}
+
+fn net_stride() -> u32 {
+    NET_STRIDE
 }
 
 impl NetShape {
     /// Frame pixels a map cell.
     pub fn cell_px(&self) -> u32 {
-        NET_STRIDE * self.scale
+        self.stride * self.scale
     }
 
     /// The map's width and height (cells).
     pub fn map(&self) -> (u32, u32) {
-        (self.width / NET_STRIDE, self.height / NET_STRIDE)
+        (self.width / self.stride, self.height / self.stride)
     }
 
     /// The padded input for frames of `w` × `h`: the smallest multiple of 16 at or above the
-    /// shrunk frame.
+    /// shrunk frame; a map cell every [`NET_STRIDE`] input pixels.
     pub fn for_frame(w: u32, h: u32, scale: u32) -> Self {
         let up = |n: u32| n.div_ceil(scale).div_ceil(16) * 16;
         Self {
             scale,
             height: up(h),
             width: up(w),
+            stride: NET_STRIDE,
         }
+    }
+
+    /// The same input with a map cell every `stride` input pixels.
+    pub fn with_stride(self, stride: u32) -> Self {
+        Self { stride, ..self }
     }
 
     /// Whether a `w` × `h` frame fits the input once shrunk.
@@ -144,6 +160,7 @@ mod tests {
             scale: 2,
             height: 16,
             width: 16,
+            stride: NET_STRIDE,
         };
         let err = input_of(&RgbImage::new(40, 4), &small).unwrap_err();
         assert!(err.contains("16×16"), "{err}");
@@ -169,6 +186,13 @@ mod tests {
         // border 15..25) and cell 3 (border 23..33) hold both; cell 4 none; 5.. are padding.
         assert_eq!(&t[..8], &[1, 1, 2, 2, 0, 0, 0, 0]);
         assert_eq!(&t[24..32], &[0; 8]);
+        // A map cell every 2 input pixels: cells of 4 frame pixels, twice as many each way.
+        let fine = shape.with_stride(2);
+        assert_eq!((fine.cell_px(), fine.map()), (4, (16, 8)));
+        let t = targets_of(&ids, w, h, &fine);
+        // Cells 0–4 (u up to 20, border 21) inside the face; 5 (border 19..25) and 6 (23..29)
+        // hold both; 7–9 none; 10.. padding.
+        assert_eq!(&t[..16], &[1, 1, 1, 1, 1, 2, 2, 0, 0, 0, 0, 0, 0, 0, 0, 0]);
         let logits = [
             vec![0.0, 1.0, 0.2, 0.0],
             vec![1.0, 0.0, 0.0, 0.5],

@@ -39,6 +39,35 @@ pub struct FrameScore {
     pub misses: Misses,
     /// Whether each truth (in the order given) was matched.
     pub found: Vec<bool>,
+    /// What each face seen but matched to no truth lies on.
+    pub extras: Extras,
+}
+
+/// What the faces seen and matched to no truth lie on: covering the centres of two or more
+/// true faces (`merge`), with its centre on a true face it does not cover the centre of (a
+/// `piece` of it: a split, a label, tape) or that it covers but too far off (`off`), or with
+/// its centre on no true face (`phantom`: shelf, rack, a top or side face).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Extras {
+    pub merge: usize,
+    pub piece: usize,
+    pub off: usize,
+    pub phantom: usize,
+}
+
+fn extra_of(truths: &[FaceRect], s: &FaceRect, e: &mut Extras) {
+    let covers = truths.iter().filter(|t| holds(s, centre(t))).count();
+    if covers >= 2 {
+        e.merge += 1;
+    } else if let Some(t) = truths.iter().find(|t| holds(t, centre(s))) {
+        if holds(s, centre(t)) {
+            e.off += 1;
+        } else {
+            e.piece += 1;
+        }
+    } else {
+        e.phantom += 1;
+    }
 }
 
 /// Why truths were missed: a found face over it that also covers another box's centre
@@ -115,6 +144,9 @@ pub fn score_frame(truths: &[FaceRect], seen: &[FaceRect], threshold: f64) -> Fr
     for i in (0..truths.len()).filter(|&i| !used_t[i]) {
         miss_of(truths, seen, i, &mut out.misses);
     }
+    for j in (0..seen.len()).filter(|&j| !used_s[j]) {
+        extra_of(truths, &seen[j], &mut out.extras);
+    }
     out.found = used_t;
     out
 }
@@ -161,7 +193,8 @@ mod tests {
     }
 
     /// Misses by kind, from geometry: one face over two side-by-side boxes is a merge of
-    /// both; a box seen as its two halves is a split; a box with nothing on it is `none`.
+    /// both; a box seen as its two halves is a split; a box with nothing on it is `none`; and
+    /// the faces matched to nothing, by what they lie on.
     #[test]
     fn misses_are_told_apart() {
         let truths = [
@@ -186,6 +219,21 @@ mod tests {
                 split: 1,
                 off: 0,
                 none: 1
+            }
+        );
+        // The faces matched to nothing: the one over two boxes is a merge; the left half of the
+        // wide box a piece of it (its centre on the box, the box's centre not under it); the
+        // right half covers the box's centre (0.21) but too little of it: off; one on nothing
+        // is a phantom.
+        let mut more = seen.to_vec();
+        more.push(r(3.0, 3.0, 0.1, 0.1));
+        assert_eq!(
+            score_frame(&truths, &more, 0.5).extras,
+            Extras {
+                merge: 1,
+                piece: 1,
+                off: 1,
+                phantom: 1
             }
         );
     }

@@ -8,6 +8,14 @@
 //! down to ⅛ (64) and 1/16 (96) with stride 2, back up by nearest resizing and 3 × 3
 //! convolutions with the skip connections of the same resolution, and a 1 × 1 head with three
 //! logits per cell. Input height and width must be multiples of 16.
+//!
+//! With the fine head ([`FineHead`], `SegTrainConfig::stride` 2) the map has a cell every two
+//! input pixels (4 frame pixels of a frame shrunk by 2, where a face under 10 cm on a side is
+//! 4–7 cells across instead of 2–3): a 2 × 2 stride-2 stem of its own (16 channels) and a 3 × 3
+//! convolution see the input at ½, the ¼ decoder's features are cut to 16 channels by a 1 × 1
+//! convolution, resized up and joined with them, a 3 × 3 convolution (16) and a 1 × 1 head
+//! give the logits. The rest is the stride-4 network's, so it can start from a trained one
+//! (`SegTrainConfig::init`).
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -36,6 +44,32 @@ pub struct SegNet {
     up1: Conv2d,
     head: Conv2d,
     relu: Relu,
+    /// The map at ½ of the input instead of ¼ (None: the stride-4 network).
+    fine: Option<FineHead>,
+}
+
+/// The layers that take the stride-4 network's ¼ features to a map at ½ of the input.
+#[derive(Module, Debug)]
+pub struct FineHead {
+    stem: Conv2d,
+    c1: Conv2d,
+    reduce: Conv2d,
+    join: Conv2d,
+    head: Conv2d,
+}
+
+impl FineHead {
+    pub fn new(device: &Device) -> Self {
+        Self {
+            stem: Conv2dConfig::new([3, 16], [2, 2])
+                .with_stride([2, 2])
+                .init(device),
+            c1: conv3(16, 16, 1, device),
+            reduce: Conv2dConfig::new([48, 16], [1, 1]).init(device),
+            join: conv3(16 + 16, 16, 1, device),
+            head: Conv2dConfig::new([16, 3], [1, 1]).init(device),
+        }
+    }
 }
 
 fn conv3(i: usize, o: usize, stride: usize, device: &Device) -> Conv2d {
@@ -54,6 +88,7 @@ fn up(x: Tensor<4>, like: &Tensor<4>) -> Tensor<4> {
 }
 
 impl SegNet {
+    /// The stride-4 network, freshly initialised.
     pub fn new(device: &Device) -> Self {
         Self {
             stem: Conv2dConfig::new([3, 24], [4, 4])
@@ -66,20 +101,54 @@ impl SegNet {
             up1: conv3(64 + 48, 48, 1, device),
             head: Conv2dConfig::new([48, 3], [1, 1]).init(device),
             relu: Relu::new(),
+            fine: None,
         }
     }
 
-    /// Logits [B, 3, H/4, W/4] of an RGB batch [B, 3, H, W] in [0, 1].
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// The network with a map cell every `stride` input pixels (4, or 2 with a fresh
+    /// [`FineHead`]): the stride-4 network `self` is, with the fine head added at 2.
+    pub fn at_stride(mut self, stride: usize, device: &Device) -> Result<Self, String> {
+        match stride {
+            4 => self.fine = None,
+            2 => self.fine = Some(FineHead::new(device)),
+            s => return Err(format!("stride {s}: the network's map is at stride 4 or 2")),
+        }
+        Ok(self)
+    }
+
+    /// Input pixels a map cell.
+    pub fn stride(&self) -> usize {
+        if self.fine.is_some() { 2 } else { 4 }
+    }
+
+    /// The ¼ decoder's features [B, 48, H/4, W/4].
+    fn features(&self, x: Tensor<4>) -> Tensor<4> {
         let r = |t| self.relu.forward(t);
         let a = r(self.c1.forward(r(self.stem.forward(x))));
         let b = r(self.down1.forward(a.clone()));
         let c = r(self.down2.forward(b.clone()));
         let u2 = r(self.up2.forward(Tensor::cat(vec![up(c, &b), b], 1)));
-        let u1 = r(self
+        r(self
             .up1
-            .forward(Tensor::cat(vec![up(u2, &a), a.clone()], 1)));
-        self.head.forward(u1)
+            .forward(Tensor::cat(vec![up(u2, &a), a.clone()], 1)))
+    }
+
+    /// The stride-4 head's logits [B, 3, H/4, W/4] (with the fine head too: what the network
+    /// it started from answers, while its shared layers are unchanged).
+    pub fn forward_coarse(&self, x: Tensor<4>) -> Tensor<4> {
+        self.head.forward(self.features(x))
+    }
+
+    /// Logits [B, 3, H/s, W/s] of an RGB batch [B, 3, H, W] in [0, 1], s the stride.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let Some(f) = &self.fine else {
+            return self.forward_coarse(x);
+        };
+        let r = |t| self.relu.forward(t);
+        let z = r(f.c1.forward(r(f.stem.forward(x.clone()))));
+        let u = r(f.reduce.forward(self.features(x)));
+        let j = r(f.join.forward(Tensor::cat(vec![up(u, &z), z], 1)));
+        f.head.forward(j)
     }
 }
 
@@ -98,6 +167,17 @@ pub struct SegTrainConfig {
     pub weights: [f32; 3],
     /// Seed of the frames and the initial weights.
     pub seed: u64,
+    /// Input pixels a map cell: 4, or 2 (the fine head).
+    #[serde(default = "four")]
+    pub stride: u32,
+    /// Start from the stride-4 network of this burnpack file (a checkpoint's
+    /// `step-*.model.bpk`) instead of fresh weights; the fine head starts fresh.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
+}
+
+fn four() -> u32 {
+    4
 }
 
 impl Default for SegTrainConfig {
@@ -111,6 +191,8 @@ impl Default for SegTrainConfig {
             warmup: 50,
             weights: [1.0, 1.0, 4.0],
             seed: 17,
+            stride: 4,
+            init: None,
         }
     }
 }
@@ -118,7 +200,7 @@ impl Default for SegTrainConfig {
 impl SegTrainConfig {
     /// The network's input for this run's frames.
     pub fn shape(&self) -> NetShape {
-        NetShape::for_frame(self.frame[0], self.frame[1], self.scale)
+        NetShape::for_frame(self.frame[0], self.frame[1], self.scale).with_stride(self.stride)
     }
 
     /// The learning rate of step `step` (0-based).
@@ -195,6 +277,7 @@ pub fn checkpoint_model(dir: &Path) -> Result<(SegNet, SegCheckpoint), String> {
     let (m, _) = ckpt_files(dir, state.step);
     let device = Device::flex();
     let model = SegNet::new(&device)
+        .at_stride(state.config.stride as usize, &device)?
         .try_load_file(&m)
         .map_err(|e| format!("{}: {e}", m.display()))?;
     Ok((model, state))
@@ -265,6 +348,12 @@ pub fn train_seg(
     device.seed(cfg.seed);
     train_device.seed(cfg.seed);
     let mut model = SegNet::new(&train_device);
+    if let Some(init) = &cfg.init {
+        model = model
+            .try_load_file(init)
+            .map_err(|e| format!("{}: not a stride-4 network: {e}", init.display()))?;
+    }
+    let mut model = model.at_stride(cfg.stride as usize, &train_device)?;
     let mut optim = AdamConfig::new().init();
     let mut state = SegCheckpoint {
         config: cfg.clone(),
@@ -350,8 +439,8 @@ pub fn train_seg(
 }
 
 /// Exports `model` to ONNX for frames of `height` × `width` (multiples of 16; one frame a
-/// run): input `frame` [1, 3, height, width] in [0, 1], output the logits [1, 3, height/4,
-/// width/4].
+/// run): input `frame` [1, 3, height, width] in [0, 1], output the logits [1, 3, height/s,
+/// width/s], s its stride.
 pub fn export_seg_onnx(
     model: &SegNet,
     path: &std::path::Path,
@@ -487,46 +576,117 @@ mod tests {
         );
     }
 
-    /// The exported ONNX gives what burn gives, through ONNX Runtime (the product's runtime).
+    /// The exported ONNX gives what burn gives, through ONNX Runtime (the product's runtime),
+    /// for the stride-4 network and the one with the fine head.
     #[test]
     fn the_exported_network_runs_in_onnx_runtime_as_in_burn() {
         let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
         let device = Device::flex();
         device.seed(3);
-        let model = SegNet::new(&device);
         let dir = std::env::temp_dir().join(format!("stackpick-seg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("seg.onnx");
-        export_seg_onnx(&model, &path, [96, 160]).unwrap();
-        assert!(export_seg_onnx(&model, &path, [90, 160]).is_err());
-        let mut r = Pcg64Mcg::seed_from_u64(9);
-        let x: Vec<f32> = (0..3 * 96 * 160)
-            .map(|_| r.random_range(0.0..1.0))
-            .collect();
-        let burn_out: Vec<f32> = model
-            .forward(Tensor::<4>::from_data(
-                TensorData::new(x.clone(), [1, 3, 96, 160]),
-                &device,
-            ))
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        let env = stackpick_classify::cnn::environment().unwrap();
-        let mut session = ort::session::Session::builder(env)
-            .unwrap()
-            .commit_from_file(&path)
-            .unwrap();
-        let arr = ndarray::Array4::from_shape_vec((1, 3, 96, 160), x).unwrap();
-        let input = ort::value::TensorRef::from_array_view(arr.view()).unwrap();
-        let outputs = session.run(ort::inputs![input]).unwrap();
-        let (shape, y) = outputs[0].try_extract_tensor::<f32>().unwrap();
-        assert_eq!(shape.to_vec(), vec![1, 3, 24, 40]);
-        let worst = y
-            .iter()
-            .zip(&burn_out)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
-        assert!(worst <= 1e-4, "largest difference {worst}");
+        for stride in [4usize, 2] {
+            let model = SegNet::new(&device).at_stride(stride, &device).unwrap();
+            assert_eq!(model.stride(), stride);
+            let path = dir.join(format!("seg-{stride}.onnx"));
+            export_seg_onnx(&model, &path, [96, 160]).unwrap();
+            assert!(export_seg_onnx(&model, &path, [90, 160]).is_err());
+            let mut r = Pcg64Mcg::seed_from_u64(9);
+            let x: Vec<f32> = (0..3 * 96 * 160)
+                .map(|_| r.random_range(0.0..1.0))
+                .collect();
+            let burn_out: Vec<f32> = model
+                .forward(Tensor::<4>::from_data(
+                    TensorData::new(x.clone(), [1, 3, 96, 160]),
+                    &device,
+                ))
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let env = stackpick_classify::cnn::environment().unwrap();
+            let mut session = ort::session::Session::builder(env)
+                .unwrap()
+                .commit_from_file(&path)
+                .unwrap();
+            let arr = ndarray::Array4::from_shape_vec((1, 3, 96, 160), x).unwrap();
+            let input = ort::value::TensorRef::from_array_view(arr.view()).unwrap();
+            let outputs = session.run(ort::inputs![input]).unwrap();
+            let (shape, y) = outputs[0].try_extract_tensor::<f32>().unwrap();
+            let (mh, mw) = (96 / stride as i64, 160 / stride as i64);
+            assert_eq!(shape.to_vec(), vec![1, 3, mh, mw], "stride {stride}");
+            assert_eq!(y.len(), burn_out.len());
+            let worst = y
+                .iter()
+                .zip(&burn_out)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            assert!(worst <= 1e-4, "stride {stride}: largest difference {worst}");
+        }
+        assert!(SegNet::new(&device).at_stride(3, &device).is_err());
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// The fine head starts from a trained stride-4 network: before a step its coarse head
+    /// answers exactly what that network answers (the shared layers are its weights), its map
+    /// has a cell every 2 input pixels, and a short run from there learns more than the
+    /// priors of the finer cells. A file that is not a network is an error naming it.
+    #[test]
+    fn the_fine_head_starts_from_a_trained_network_and_learns() {
+        let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+        let base = finished(train_seg(&small(9), None, |_, _| {}).unwrap());
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("base.model.bpk");
+        base.model.clone().save_file(&file).unwrap();
+        let fine_cfg = |steps| SegTrainConfig {
+            stride: 2,
+            init: Some(file.clone()),
+            ..small(steps)
+        };
+        let start = finished(train_seg(&fine_cfg(0), None, |_, _| {}).unwrap());
+        let device = Device::flex();
+        let mut r = Pcg64Mcg::seed_from_u64(5);
+        let x = Tensor::<4>::from_data(
+            TensorData::new(
+                (0..3 * 96 * 160)
+                    .map(|_| r.random_range(0.0..1.0))
+                    .collect::<Vec<f32>>(),
+                [1, 3, 96, 160],
+            ),
+            &device,
+        );
+        assert_eq!(
+            start.model.forward_coarse(x.clone()).into_data(),
+            base.model.forward(x.clone()).into_data()
+        );
+        assert_eq!(start.model.forward(x).dims(), [1, 3, 48, 80]);
+        let cfg = fine_cfg(40);
+        assert_eq!(cfg.shape().cell_px(), 4);
+        let run = finished(train_seg(&cfg, None, |_, _| {}).unwrap());
+        let last = &run.losses[30..];
+        let model_loss = last.iter().sum::<f64>() / last.len() as f64;
+        let mut cells = Vec::new();
+        for k in 1000..1020 {
+            cells.extend(sample_of(cfg.seed, k, &cfg).unwrap().1);
+        }
+        assert_eq!(cells.len(), 20 * 48 * 80);
+        let prior = prior_loss(&cells, cfg.weights);
+        assert!(
+            model_loss < prior,
+            "loss {:.3} → {model_loss:.3}, priors {prior:.3}",
+            run.losses[0]
+        );
+        let bad = dir.path().join("not-a-model.bpk");
+        std::fs::write(&bad, b"no").unwrap();
+        let err = train_seg(
+            &SegTrainConfig {
+                init: Some(bad.clone()),
+                ..fine_cfg(1)
+            },
+            None,
+            |_, _| {},
+        )
+        .err()
+        .unwrap();
+        assert!(err.contains("not-a-model.bpk"), "{err}");
     }
 }
