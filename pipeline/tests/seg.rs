@@ -488,3 +488,59 @@ fn refusals(
     assert!(!bad_out.exists());
     assert!(!tmp.join("bad.jsonl.partial").exists());
 }
+
+/// `train-seg` refuses a stride the network has no head for and an `--init` file that is not
+/// there, naming them, before it trains or writes anything; `seg-eval --card` is refused
+/// before any frame for a segmenter with no card.
+#[test]
+fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m.onnx");
+    let ck = tmp.path().join("ck");
+    let (o, c) = (out.display().to_string(), ck.display().to_string());
+    let bad = run(&[
+        "train-seg",
+        "--stride",
+        "3",
+        "--steps",
+        "1",
+        "--checkpoints",
+        &c,
+        "--out",
+        &o,
+    ]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("--stride 3"), "{err}");
+    let missing = tmp.path().join("no-such.model.bpk");
+    let bad = run(&[
+        "train-seg",
+        "--stride",
+        "2",
+        "--init",
+        missing.to_str().unwrap(),
+        "--steps",
+        "1",
+        "--checkpoints",
+        &c,
+        "--out",
+        &o,
+    ]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("no-such.model.bpk"), "{err}");
+    assert!(!out.exists() && !ck.exists(), "nothing written");
+    let bad = run(&[
+        "seg-eval",
+        "--count",
+        "1",
+        "--seed",
+        "9101",
+        "--segmenter",
+        "sim-truth",
+        "--card",
+    ]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("--card"), "{err}");
+}
