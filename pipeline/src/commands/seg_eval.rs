@@ -52,6 +52,10 @@ pub struct Args {
     /// `drop_nested`; default: the card's).
     #[arg(long)]
     pub drop_nested: Option<bool>,
+    /// The learned segmenter's cut along seam lines across a group: `SHARE,P` (decode
+    /// setting `seam_lines`), or `off`.
+    #[arg(long)]
+    pub seam_lines: Option<String>,
     /// The learned segmenter's cut at seams inside faces (decode setting; default: the
     /// card's): `off`, or `MIN_DIFF,MIN_PART_M,MIN_STRAIGHT,MIN_SCORE` (see `segment::seams`).
     #[arg(long)]
@@ -151,6 +155,7 @@ fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
             || a.min_fill.is_some()
             || a.min_core.is_some()
             || a.drop_nested.is_some()
+            || a.seam_lines.is_some()
             || a.seams.is_some())
     {
         let m = std::sync::Arc::get_mut(m).context("the segmenter is shared")?;
@@ -159,6 +164,19 @@ fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
         m.min_fill = a.min_fill.unwrap_or(m.min_fill);
         m.min_core = a.min_core.unwrap_or(m.min_core);
         m.drop_nested = a.drop_nested.unwrap_or(m.drop_nested);
+        if let Some(spec) = &a.seam_lines {
+            m.seam_lines = match spec.as_str() {
+                "off" => None,
+                s => {
+                    let v: Vec<&str> = s.split(',').collect();
+                    anyhow::ensure!(v.len() == 2, "--seam-lines {s}: SHARE,P or off");
+                    Some((
+                        v[0].parse().context("--seam-lines SHARE")?,
+                        v[1].parse().context("--seam-lines P")?,
+                    ))
+                }
+            };
+        }
         if let Some(spec) = &a.seams {
             m.seams = seams_of(spec)?;
         }
@@ -303,7 +321,7 @@ pub fn run(a: Args) -> Result<()> {
         "extras_50": extras_json(&s50),
         "width": a.width, "height": a.height, "look": a.look,
         "decode": match &segmenter {
-            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "min_core": m.min_core, "drop_nested": m.drop_nested, "fine": m.fine, "seams": m.seams}),
+            stackpick_segment::Segmenter::Model(m) => json!({"seam_bias": m.seam_bias, "min_cells": m.min_cells, "min_fill": m.min_fill, "min_core": m.min_core, "drop_nested": m.drop_nested, "seam_lines": m.seam_lines, "fine": m.fine, "seams": m.seams}),
             _ => json!(null),
         },
     });

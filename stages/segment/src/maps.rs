@@ -258,6 +258,66 @@ pub fn drop_nested(groups: Vec<Group>) -> Vec<Group> {
         .collect()
 }
 
+/// Groups cut along a line the network drew as a seam across them: a row (or column) strictly
+/// inside a group's cell box where, over the box's whole width (height), at least `min_share`
+/// of the cells are seam cells of the map or cells of the group the network gave P(seam) ≥
+/// `min_p` (`seam`), is where two faces the map joined meet; the group is cut there (the line's
+/// cells left out), both parts at least `min_cells`, the line with the largest share first, and
+/// the parts again (at most 8 deep). `min_share` above 1 cuts nothing.
+pub fn cut_at_seam_lines(
+    groups: Vec<Group>,
+    classes: &[u8],
+    mw: u32,
+    seam: &[f32],
+    (min_share, min_p): (f64, f32),
+    min_cells: usize,
+) -> Vec<Group> {
+    let mut out = Vec::new();
+    let mut todo: Vec<(Group, u32)> = groups.into_iter().map(|g| (g, 0)).collect();
+    while let Some((g, depth)) = todo.pop() {
+        let in_g: std::collections::HashSet<usize> = g.cells.iter().copied().collect();
+        let seamy = |k: usize| {
+            classes[k] == SEAM || (in_g.contains(&k) && seam.get(k).is_some_and(|p| *p >= min_p))
+        };
+        let mut best: Option<(f64, bool, u32)> = None;
+        for (rows, lo, hi, span) in [
+            (true, g.r0, g.r1, (g.c0, g.c1)),
+            (false, g.c0, g.c1, (g.r0, g.r1)),
+        ] {
+            for line in lo + 1..hi {
+                let n = span.1 - span.0 + 1;
+                let hits = (span.0..=span.1)
+                    .filter(|&t| {
+                        let (i, j) = if rows { (t, line) } else { (line, t) };
+                        seamy((j * mw + i) as usize)
+                    })
+                    .count();
+                let share = hits as f64 / f64::from(n);
+                if share >= min_share && best.is_none_or(|b| share > b.0) {
+                    best = Some((share, rows, line));
+                }
+            }
+        }
+        let parts = best.filter(|_| depth < 8).and_then(|(_, rows, line)| {
+            let at = |k: usize| {
+                let (i, j) = (k as u32 % mw, k as u32 / mw);
+                if rows { j } else { i }
+            };
+            let a: Vec<usize> = g.cells.iter().copied().filter(|&k| at(k) < line).collect();
+            let b: Vec<usize> = g.cells.iter().copied().filter(|&k| at(k) > line).collect();
+            (a.len() >= min_cells && b.len() >= min_cells).then_some((a, b))
+        });
+        match parts {
+            Some((a, b)) => {
+                todo.push((Group::of_cells(b, mw), depth + 1));
+                todo.push((Group::of_cells(a, mw), depth + 1));
+            }
+            None => out.push(g),
+        }
+    }
+    out
+}
+
 /// Groups cut into rectangles: front faces are rectangles, so a group that fills less than
 /// `min_fill` of its cell box (an L where a box and the one on it merged across a faint seam)
 /// is cut along the row or column that makes its parts fill their boxes best, both parts at
@@ -459,6 +519,82 @@ mod tests {
         let beside = g(10, 0, 14, 9, 50);
         let kept = drop_nested(vec![face.clone(), label, beside.clone()]);
         assert_eq!(kept, vec![face, beside]);
+    }
+
+    /// Two faces the map joined (a 12 × 6 block of interior cells) are cut at the column
+    /// where the network's P(seam) runs across the block (or where seam cells run across its
+    /// box), the column's cells left out; a line of high P(seam) over only half the block, or
+    /// one at the block's border, cuts nothing; parts under `min_cells` are not made.
+    #[test]
+    fn groups_are_cut_where_a_seam_line_runs_across_them() {
+        let (mw, mh) = (16u32, 8u32);
+        let mut classes = vec![BACKGROUND; (mw * mh) as usize];
+        for j in 1..7 {
+            for i in 1..13 {
+                classes[(j * mw + i) as usize] = INTERIOR;
+            }
+        }
+        let groups = || groups_of_maps(&classes, (mw, mh), 1);
+        let mut seam = vec![0.0f32; classes.len()];
+        for j in 1..7 {
+            seam[(j * mw + 6) as usize] = 0.4;
+        }
+        let boxes = |gs: Vec<Group>| {
+            let mut b: Vec<_> = gs.iter().map(|g| (g.c0, g.c1, g.r0, g.r1)).collect();
+            b.sort();
+            b
+        };
+        let cut = cut_at_seam_lines(groups(), &classes, mw, &seam, (0.8, 0.3), 4);
+        assert_eq!(boxes(cut), vec![(1, 5, 1, 6), (7, 12, 1, 6)]);
+        assert_eq!(
+            boxes(cut_at_seam_lines(
+                groups(),
+                &classes,
+                mw,
+                &seam,
+                (1.1, 0.3),
+                4
+            )),
+            vec![(1, 12, 1, 6)]
+        );
+        assert_eq!(
+            boxes(cut_at_seam_lines(
+                groups(),
+                &classes,
+                mw,
+                &seam,
+                (0.8, 0.5),
+                4
+            )),
+            vec![(1, 12, 1, 6)],
+            "P(seam) under min_p"
+        );
+        assert_eq!(
+            boxes(cut_at_seam_lines(
+                groups(),
+                &classes,
+                mw,
+                &seam,
+                (0.8, 0.3),
+                40
+            )),
+            vec![(1, 12, 1, 6)],
+            "parts too small"
+        );
+        let mut half = vec![0.0f32; classes.len()];
+        let mut border = vec![0.0f32; classes.len()];
+        for j in 1..7 {
+            border[(j * mw + 1) as usize] = 0.9;
+            if j < 4 {
+                half[(j * mw + 6) as usize] = 0.9;
+            }
+        }
+        for s in [&half, &border] {
+            assert_eq!(
+                boxes(cut_at_seam_lines(groups(), &classes, mw, s, (0.8, 0.3), 4)),
+                vec![(1, 12, 1, 6)]
+            );
+        }
     }
 
     #[test]

@@ -18,7 +18,9 @@ use serde::{Deserialize, Serialize};
 use stackpick_capture::Camera;
 use stackpick_schemas::FaceRect;
 
-use crate::maps::{drop_nested, groups_of_maps, rect_of_group, split_bridges, split_groups};
+use crate::maps::{
+    cut_at_seam_lines, drop_nested, groups_of_maps, rect_of_group, split_bridges, split_groups,
+};
 use crate::net::{NetShape, classes_of_logits, input_of};
 use crate::refine::{RefineConfig, refine_face};
 use crate::seams::{SeamSplit, split_face};
@@ -158,6 +160,10 @@ pub struct LearnedSegmenter {
     /// Groups inside another group's box are left out ([`crate::maps::drop_nested`]; the
     /// card's `decode.drop_nested`, or false).
     pub drop_nested: bool,
+    /// Groups cut along a line the network drew as a seam across them: (share of the line,
+    /// lowest P(seam) of a group's cell on it) ([`crate::maps::cut_at_seam_lines`]; the card's
+    /// `decode.seam_lines` `[share, p]`, or None: off).
+    pub seam_lines: Option<(f64, f32)>,
     /// The full-resolution pass for small faces (None: off; the card's `decode.fine`).
     pub fine: Option<FinePass>,
     /// Faces cut at the seams the image shows inside them ([`crate::seams`]; None: off; the
@@ -215,6 +221,8 @@ impl LearnedSegmenter {
             min_core: decode("min_core")
                 .and_then(|v| v.as_u64())
                 .map_or(0, |v| v as usize),
+            seam_lines: decode("seam_lines")
+                .and_then(|v| serde_json::from_value::<(f64, f32)>(v).ok()),
             drop_nested: decode("drop_nested")
                 .and_then(|v| v.as_bool())
                 .unwrap_or(false),
@@ -371,6 +379,9 @@ impl LearnedSegmenter {
             })
             .collect();
         let mut groups = split_groups(groups, mw, self.min_fill, self.min_cells, &p_seam);
+        if let Some(lines) = self.seam_lines {
+            groups = cut_at_seam_lines(groups, &classes, mw, &p_seam, lines, self.min_cells);
+        }
         if self.drop_nested {
             groups = drop_nested(groups);
         }
