@@ -491,43 +491,33 @@ fn refusals(
 
 /// `train-seg` refuses a stride the network has no head for and an `--init` file that is not
 /// there, naming them, before it trains or writes anything; `seg-eval --card` is refused
-/// before any frame for a segmenter with no card.
+/// before any frame for a segmenter with no card, as are a card's malformed seam-line cut and
+/// a `--seam-lines` out of range.
 #[test]
 fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("m.onnx");
     let ck = tmp.path().join("ck");
     let (o, c) = (out.display().to_string(), ck.display().to_string());
-    let bad = run(&[
-        "train-seg",
-        "--stride",
-        "3",
-        "--steps",
-        "1",
-        "--checkpoints",
-        &c,
-        "--out",
-        &o,
-    ]);
-    assert!(!bad.status.success());
-    let err = String::from_utf8_lossy(&bad.stderr);
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train-seg",
+            "--steps",
+            "1",
+            "--checkpoints",
+            &c,
+            "--out",
+            &o,
+        ];
+        args.extend_from_slice(extra);
+        let bad = run(&args);
+        assert!(!bad.status.success(), "{extra:?}");
+        String::from_utf8_lossy(&bad.stderr).into_owned()
+    };
+    let err = train(&["--stride", "3"]);
     assert!(err.contains("--stride 3"), "{err}");
     let missing = tmp.path().join("no-such.model.bpk");
-    let bad = run(&[
-        "train-seg",
-        "--stride",
-        "2",
-        "--init",
-        missing.to_str().unwrap(),
-        "--steps",
-        "1",
-        "--checkpoints",
-        &c,
-        "--out",
-        &o,
-    ]);
-    assert!(!bad.status.success());
-    let err = String::from_utf8_lossy(&bad.stderr);
+    let err = train(&["--stride", "2", "--init", missing.to_str().unwrap()]);
     assert!(err.contains("no-such.model.bpk"), "{err}");
     assert!(!out.exists() && !ck.exists(), "nothing written");
     let bad = run(&[
@@ -543,4 +533,25 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("--card"), "{err}");
+    // A card whose seam-line cut is not [share, p], and a cut out of range, are refused.
+    let model = tmp.path().join("seg4.onnx");
+    fs::copy(root().join("stages/segment/models/seg4.onnx"), &model).unwrap();
+    let mut card: serde_json::Value = serde_json::from_str(
+        &fs::read_to_string(root().join("stages/segment/models/seg4.onnx.json")).unwrap(),
+    )
+    .unwrap();
+    card["decode"]["seam_lines"] = serde_json::json!("wide");
+    fs::write(tmp.path().join("seg4.onnx.json"), card.to_string()).unwrap();
+    let m = model.display().to_string();
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["seg-eval", "--count", "1", "--seed", "9101"];
+        args.extend_from_slice(extra);
+        let bad = run(&args);
+        assert!(!bad.status.success(), "{extra:?}");
+        String::from_utf8_lossy(&bad.stderr).into_owned()
+    };
+    let err = eval(&["--segmenter-model", &m]);
+    assert!(err.contains("decode.seam_lines"), "{err}");
+    let err = eval(&["--segmenter", "model-4", "--seam-lines", "0.8,2"]);
+    assert!(err.contains("--seam-lines 0.8,2"), "{err}");
 }

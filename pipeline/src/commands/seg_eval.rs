@@ -170,10 +170,13 @@ fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
                 s => {
                     let v: Vec<&str> = s.split(',').collect();
                     anyhow::ensure!(v.len() == 2, "--seam-lines {s}: SHARE,P or off");
-                    Some((
-                        v[0].parse().context("--seam-lines SHARE")?,
-                        v[1].parse().context("--seam-lines P")?,
-                    ))
+                    let share: f64 = v[0].parse().context("--seam-lines SHARE")?;
+                    let p: f32 = v[1].parse().context("--seam-lines P")?;
+                    anyhow::ensure!(
+                        share > 0.0 && (0.0..=1.0).contains(&p),
+                        "--seam-lines {s}: SHARE must be > 0 and P within 0..1"
+                    );
+                    Some((share, p))
                 }
             };
         }

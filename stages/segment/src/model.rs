@@ -221,8 +221,14 @@ impl LearnedSegmenter {
             min_core: decode("min_core")
                 .and_then(|v| v.as_u64())
                 .map_or(0, |v| v as usize),
-            seam_lines: decode("seam_lines")
-                .and_then(|v| serde_json::from_value::<(f64, f32)>(v).ok()),
+            seam_lines: match decode("seam_lines") {
+                None | Some(serde_json::Value::Null) => None,
+                Some(v) => Some(serde_json::from_value::<(f64, f32)>(v).map_err(|e| {
+                    err(format!(
+                        "card field decode.seam_lines: [share, p] expected: {e}"
+                    ))
+                })?),
+            },
             drop_nested: decode("drop_nested")
                 .and_then(|v| v.as_bool())
                 .unwrap_or(false),
