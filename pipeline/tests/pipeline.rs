@@ -573,14 +573,15 @@ fn a_recording_becomes_a_rerun_stream_that_shows_each_decision() {
     assert!(plan.contains("SetAside box"), "{plan}");
     // The twin's wall, in the rack's numbering (each face drawn on the box at it): first
     // every box with the target marked, then the plan's set-asides numbered, and at the end
-    // the wall without the boxes the robot took (the golden sets aside 13, the box it sees
-    // merged with 12 on top, and 9, the box on the target, then picks 4).
+    // the wall without the boxes the robot took (the golden sets aside 9, the one box
+    // resting on the target, as the oracle's plan does — the decode sees 12 and 13 apart
+    // since session 22 — then picks 4).
     let walls = ent["twin/boxes"].join("\n");
     assert!(walls.contains("[0, 1, 2, 3, 4 target, 5, 6,"), "{walls}");
-    assert!(walls.contains("13 set aside #1"), "{walls}");
-    assert!(walls.contains("9 set aside #2"), "{walls}");
+    assert!(walls.contains("9 set aside #1"), "{walls}");
+    assert!(!walls.contains("set aside #2"), "{walls}");
     assert!(
-        walls.contains("[0, 1, 2, 3, 5, 6, 7, 8, 10, 11, 12]"),
+        walls.contains("[0, 1, 2, 3, 5, 6, 7, 8, 10, 11, 12, 13]"),
         "{walls}"
     );
 }

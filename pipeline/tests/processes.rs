@@ -503,10 +503,10 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
     let orders = v["orders"].as_array().unwrap();
     assert_eq!(orders.len(), 4, "{v}");
     // The top box comes out directly; the generator's first target (box 0 of wall 1 of seed
-    // 11, bottom left, two boxes stacked on it) needs set-asides, or, where the segmenter
-    // saw it merged with the box on it, the robot finds no box at the merged face's centre
-    // and the order stops there, safely; the box chosen by pixel (bottom row) is picked; the
-    // box that is not there fails at capture (nobody can point at it), alone.
+    // 11, bottom left, boxes stacked on it) needs set-asides, or, where the segmenter saw it
+    // merged with the box on it, the robot finds no box at the merged face's centre and the
+    // order stops there, safely; the box chosen by pixel (bottom row) is picked; the box that
+    // is not there fails at capture (nobody can point at it), alone.
     assert!(orders[0]["set_aside"].as_array().unwrap().is_empty(), "{v}");
     assert_eq!(orders[0]["picked"].as_array().unwrap().len(), 1, "{v}");
     match orders[1]["failed"].as_str() {
@@ -527,7 +527,43 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
         None => assert_eq!(orders[2]["picked"].as_array().unwrap().len(), 1, "{v}"),
         Some(f) => assert!(f.starts_with("execute: the twin refused"), "{v}"),
     }
-    assert!(orders.iter().all(|o| o["collapsed"] != true), "{v}");
+    // The rack hides masses, centres of mass and frictions from the twin, and a pull drags
+    // what rests on the pulled box by friction: a step may move a box (the rack's ground
+    // truth). Every step that did is followed by the twin's alarm after it, before the order's
+    // next step; and the order's summary names the boxes.
+    let events = events_of(&rec);
+    let mut surprises = 0;
+    for (i, e) in events.iter().enumerate() {
+        let b = &e["body"];
+        if b["type"] != "rack_step" || b["moved"].as_array().is_none_or(|m| m.is_empty()) {
+            continue;
+        }
+        surprises += 1;
+        let (order, attempt) = (&e["meta"]["order"], &e["meta"]["attempt"]);
+        let later = events[i + 1..]
+            .iter()
+            .filter(|l| l["meta"]["order"] == *order && l["meta"]["attempt"] == *attempt);
+        let mut alarmed = false;
+        for l in later {
+            match l["body"]["type"].as_str() {
+                Some("twin_alarm") if l["body"]["before"] == false => {
+                    alarmed = true;
+                    break;
+                }
+                Some("rack_step") => break,
+                _ => {}
+            }
+        }
+        assert!(alarmed, "a step moved {} unseen: {v}", b["moved"]);
+        let summary = orders.iter().find(|o| o["order"] == *order).unwrap();
+        assert_eq!(summary["collapsed"], true, "{v}");
+        for m in b["moved"].as_array().unwrap() {
+            assert!(summary["moved"].as_array().unwrap().contains(m), "{v}");
+        }
+    }
+    let flagged = orders.iter().filter(|o| o["collapsed"] == true).count();
+    assert!(flagged <= surprises, "{v}");
+    assert_eq!(flagged == 0, surprises == 0, "{v}");
     assert!(
         orders[3]["failed"].as_str().unwrap().starts_with("capture"),
         "{v}"

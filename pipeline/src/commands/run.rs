@@ -63,6 +63,21 @@ pub fn run_config(
     Ok((r, out))
 }
 
+/// What the rack's boxes did in an order, and whether the twin saw it: empty when nothing moved.
+fn harm(s: &OrderSummary) -> String {
+    if !s.collapsed {
+        return String::new();
+    }
+    let twin = match s.twin_alarms {
+        0 => "the twin did not alarm".to_string(),
+        n => format!("the twin alarmed {n} time(s)"),
+    };
+    format!(
+        " — BOXES MOVED on the rack (> 1 cm or > 2°, or off the shelf): {:?}; {twin}",
+        s.moved
+    )
+}
+
 /// Prints one line per order.
 pub fn print_summary(out: &[OrderSummary]) {
     for s in out {
@@ -86,7 +101,7 @@ pub fn print_summary(out: &[OrderSummary]) {
                 },
                 s.set_aside,
                 s.picked,
-                if s.collapsed { " — COLLAPSE" } else { "" }
+                harm(s)
             ),
         }
     }

@@ -19,7 +19,13 @@ pub struct OrderSummary {
     pub set_aside: Vec<u32>,
     pub picked: Vec<u32>,
     pub refused: bool,
+    /// The rack moved a box beyond the label thresholds (> 1 cm or > 2°) or dropped one
+    /// during the order (its ground truth): `moved` names them.
     pub collapsed: bool,
+    /// The rack's boxes that moved so, in the order their steps moved them (once each).
+    pub moved: Vec<u32>,
+    /// The twin's alarms in this order, of any attempt (after a step, or before it).
+    pub twin_alarms: u32,
     pub failed: Option<String>,
     pub explanation: Option<String>,
     /// The order reached its end (done or failed).
@@ -43,6 +49,8 @@ impl OrderSummary {
             picked: vec![],
             refused: false,
             collapsed: false,
+            moved: vec![],
+            twin_alarms: 0,
             failed: None,
             explanation: None,
             finished: false,
@@ -152,6 +160,11 @@ impl RunState {
                         if !moved.is_empty() {
                             s.collapsed = true;
                         }
+                        for b in moved {
+                            if !s.moved.contains(b) {
+                                s.moved.push(*b);
+                            }
+                        }
                     }
                 }
             }
@@ -164,7 +177,12 @@ impl RunState {
                 self.twin_checks += 1;
                 self.twin_wall = Some(observed.clone());
             }
-            Body::TwinAlarm { .. } => self.twin_alarms += 1,
+            Body::TwinAlarm { .. } => {
+                self.twin_alarms += 1;
+                if let Some(s) = self.orders.get_mut(&id) {
+                    s.twin_alarms += 1;
+                }
+            }
             Body::StageRestarted { retry_attempt, .. }
             | Body::OrderReplanned { retry_attempt, .. } => {
                 if let Some(s) = self.orders.get_mut(&id) {
@@ -176,6 +194,8 @@ impl RunState {
                     fresh.rack_logged = s.rack_logged;
                     // What the rack's boxes did stays too.
                     fresh.collapsed = s.collapsed;
+                    fresh.moved = std::mem::take(&mut s.moved);
+                    fresh.twin_alarms = s.twin_alarms;
                     *s = fresh;
                 }
             }
