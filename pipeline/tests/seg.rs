@@ -554,4 +554,40 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     assert!(err.contains("decode.seam_lines"), "{err}");
     let err = eval(&["--segmenter", "model-4", "--seam-lines", "0.8,2"]);
     assert!(err.contains("--seam-lines 0.8,2"), "{err}");
+    // `--card` writes the run's figures into the card beside the model, with the command
+    // that made them — the look included (the twin's tolerance is read from them).
+    let good = tmp.path().join("good");
+    fs::create_dir_all(&good).unwrap();
+    let model = good.join("seg4.onnx");
+    fs::copy(root().join("stages/segment/models/seg4.onnx"), &model).unwrap();
+    fs::copy(
+        root().join("stages/segment/models/seg4.onnx.json"),
+        good.join("seg4.onnx.json"),
+    )
+    .unwrap();
+    let m = model.display().to_string();
+    ok(&[
+        "seg-eval",
+        "--count",
+        "1",
+        "--seed",
+        "9101",
+        "--segmenter",
+        "model-4",
+        "--segmenter-model",
+        &m,
+        "--look",
+        "rack",
+        "--card",
+    ]);
+    let card: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(good.join("seg4.onnx.json")).unwrap()).unwrap();
+    let metrics = &card["metrics"];
+    assert_eq!(metrics["frames"], 1, "{metrics}");
+    assert_eq!(metrics["look"], "rack", "{metrics}");
+    let command = metrics["command"].as_str().unwrap();
+    assert!(
+        command.contains("--count 1 --seed 9101") && command.contains("--look rack"),
+        "{command}"
+    );
 }

@@ -398,7 +398,7 @@ fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{}: not a card: {e}", card.display()))?;
     let mut m = out.clone();
     m["command"] = json!(format!(
-        "stackpick seg-eval --count {} --seed {} --width {} --height {}{} --card",
+        "stackpick seg-eval --count {} --seed {} --width {} --height {}{}{} --card",
         a.count,
         a.seed,
         a.width,
@@ -407,6 +407,11 @@ fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
             String::new()
         } else {
             format!(" --segmenter {}", a.segmenter)
+        },
+        if a.look == "aisle" {
+            String::new()
+        } else {
+            format!(" --look {}", a.look)
         }
     ));
     v["metrics"] = m;
