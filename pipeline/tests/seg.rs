@@ -520,16 +520,16 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     let err = train(&["--stride", "2", "--init", missing.to_str().unwrap()]);
     assert!(err.contains("no-such.model.bpk"), "{err}");
     assert!(!out.exists() && !ck.exists(), "nothing written");
-    let bad = run(&[
-        "seg-eval",
-        "--count",
-        "1",
-        "--seed",
-        "9101",
-        "--segmenter",
-        "sim-truth",
-        "--card",
-    ]);
+    // `seg-eval` on one development frame, with `extra`.
+    let one_frame = |extra: &[&str]| -> Vec<String> {
+        ["seg-eval", "--count", "1", "--seed", "9101"]
+            .iter()
+            .chain(extra)
+            .map(|a| a.to_string())
+            .collect()
+    };
+    let args = one_frame(&["--segmenter", "sim-truth", "--card"]);
+    let bad = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("--card"), "{err}");
@@ -544,9 +544,8 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     fs::write(tmp.path().join("seg4.onnx.json"), card.to_string()).unwrap();
     let m = model.display().to_string();
     let eval = |extra: &[&str]| {
-        let mut args = vec!["seg-eval", "--count", "1", "--seed", "9101"];
-        args.extend_from_slice(extra);
-        let bad = run(&args);
+        let args = one_frame(extra);
+        let bad = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
         assert!(!bad.status.success(), "{extra:?}");
         String::from_utf8_lossy(&bad.stderr).into_owned()
     };
@@ -566,12 +565,7 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     )
     .unwrap();
     let m = model.display().to_string();
-    ok(&[
-        "seg-eval",
-        "--count",
-        "1",
-        "--seed",
-        "9101",
+    let args = one_frame(&[
         "--segmenter",
         "model-4",
         "--segmenter-model",
@@ -580,6 +574,7 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
         "rack",
         "--card",
     ]);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let card: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(good.join("seg4.onnx.json")).unwrap()).unwrap();
     let metrics = &card["metrics"];
