@@ -491,8 +491,8 @@ fn refusals(
 
 /// `train-seg` refuses a stride the network has no head for and an `--init` file that is not
 /// there, naming them, before it trains or writes anything; `seg-eval --card` is refused
-/// before any frame for a segmenter with no card, as are a card's malformed seam-line cut and
-/// a `--seam-lines` out of range.
+/// before any frame for a segmenter with no card, as are a card's malformed or out-of-range
+/// decode settings and a `--seam-lines` out of range.
 #[test]
 fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     let tmp = tempfile::tempdir().unwrap();
@@ -551,6 +551,20 @@ fn train_seg_and_seg_eval_refuse_what_they_cannot_do() {
     };
     let err = eval(&["--segmenter-model", &m]);
     assert!(err.contains("decode.seam_lines"), "{err}");
+    // Out of range in the card, or another decode setting of the wrong kind: refused too,
+    // naming the field (never read as the default).
+    for (field, value) in [
+        ("seam_lines", serde_json::json!([0.8, 2.0])),
+        ("min_core", serde_json::json!("eight")),
+        ("drop_nested", serde_json::json!(1)),
+    ] {
+        let mut c = card.clone();
+        c["decode"]["seam_lines"] = serde_json::json!([0.8, 0.3]);
+        c["decode"][field] = value;
+        fs::write(tmp.path().join("seg4.onnx.json"), c.to_string()).unwrap();
+        let err = eval(&["--segmenter-model", &m]);
+        assert!(err.contains(&format!("decode.{field}")), "{err}");
+    }
     let err = eval(&["--segmenter", "model-4", "--seam-lines", "0.8,2"]);
     assert!(err.contains("--seam-lines 0.8,2"), "{err}");
     // `--card` writes the run's figures into the card beside the model, with the command

@@ -172,10 +172,8 @@ fn segmenter_of(a: &Args) -> Result<stackpick_segment::Segmenter> {
                     anyhow::ensure!(v.len() == 2, "--seam-lines {s}: SHARE,P or off");
                     let share: f64 = v[0].parse().context("--seam-lines SHARE")?;
                     let p: f32 = v[1].parse().context("--seam-lines P")?;
-                    anyhow::ensure!(
-                        share > 0.0 && (0.0..=1.0).contains(&p),
-                        "--seam-lines {s}: SHARE must be > 0 and P within 0..1"
-                    );
+                    stackpick_segment::maps::check_seam_lines((share, p))
+                        .map_err(|e| anyhow::anyhow!("--seam-lines {s}: {e}"))?;
                     Some((share, p))
                 }
             };

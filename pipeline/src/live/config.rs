@@ -554,7 +554,7 @@ impl RunConfig {
         match (seg, source) {
             ("sim-truth" | "model" | "model-fine" | "model-4" | "yolo", _) => {}
             (other, _) => bail!(
-                "[stages] segmenter: {other:?} is not one of model, model-fine, yolo, sim-truth (the test oracle)"
+                "[stages] segmenter: {other:?} is not one of model, model-fine, model-4, yolo, sim-truth (the test oracle)"
             ),
         }
         if seg == "yolo" && self.stages.segmenter_model.is_none() {

@@ -258,6 +258,18 @@ pub fn drop_nested(groups: Vec<Group>) -> Vec<Group> {
         .collect()
 }
 
+/// Whether `(min_share, min_p)` are settings [`cut_at_seam_lines`] can use: a share above 0
+/// (above 1 cuts nothing) and a probability within 0..1.
+pub fn check_seam_lines((min_share, min_p): (f64, f32)) -> Result<(), String> {
+    if min_share > 0.0 && (0.0..=1.0).contains(&min_p) {
+        Ok(())
+    } else {
+        Err(format!(
+            "[{min_share}, {min_p}]: the share must be > 0 and P within 0..1"
+        ))
+    }
+}
+
 /// Groups cut along a line the network drew as a seam across them: a row (or column) strictly
 /// inside a group's cell box where, over the box's whole width (height), at least `min_share`
 /// of the cells are seam cells of the map or cells of the group the network gave P(seam) ≥
@@ -544,43 +556,21 @@ mod tests {
             b.sort();
             b
         };
-        let cut = cut_at_seam_lines(groups(), &classes, mw, &seam, (0.8, 0.3), 4);
-        assert_eq!(boxes(cut), vec![(1, 5, 1, 6), (7, 12, 1, 6)]);
-        assert_eq!(
+        let cut = |s: &[f32], lines: (f64, f32), min_cells: usize| {
             boxes(cut_at_seam_lines(
                 groups(),
                 &classes,
                 mw,
-                &seam,
-                (1.1, 0.3),
-                4
-            )),
-            vec![(1, 12, 1, 6)]
-        );
-        assert_eq!(
-            boxes(cut_at_seam_lines(
-                groups(),
-                &classes,
-                mw,
-                &seam,
-                (0.8, 0.5),
-                4
-            )),
-            vec![(1, 12, 1, 6)],
-            "P(seam) under min_p"
-        );
-        assert_eq!(
-            boxes(cut_at_seam_lines(
-                groups(),
-                &classes,
-                mw,
-                &seam,
-                (0.8, 0.3),
-                40
-            )),
-            vec![(1, 12, 1, 6)],
-            "parts too small"
-        );
+                s,
+                lines,
+                min_cells,
+            ))
+        };
+        assert_eq!(cut(&seam, (0.8, 0.3), 4), vec![(1, 5, 1, 6), (7, 12, 1, 6)]);
+        let whole = vec![(1, 12, 1, 6)];
+        assert_eq!(cut(&seam, (1.1, 0.3), 4), whole, "share above 1");
+        assert_eq!(cut(&seam, (0.8, 0.5), 4), whole, "P(seam) under min_p");
+        assert_eq!(cut(&seam, (0.8, 0.3), 40), whole, "parts too small");
         let mut half = vec![0.0f32; classes.len()];
         let mut border = vec![0.0f32; classes.len()];
         for j in 1..7 {
@@ -590,11 +580,11 @@ mod tests {
             }
         }
         for s in [&half, &border] {
-            assert_eq!(
-                boxes(cut_at_seam_lines(groups(), &classes, mw, s, (0.8, 0.3), 4)),
-                vec![(1, 12, 1, 6)]
-            );
+            assert_eq!(cut(s, (0.8, 0.3), 4), whole);
         }
+        assert!(check_seam_lines((0.8, 0.3)).is_ok());
+        assert!(check_seam_lines((0.0, 0.3)).is_err());
+        assert!(check_seam_lines((0.8, 1.5)).is_err());
     }
 
     #[test]

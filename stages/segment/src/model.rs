@@ -206,46 +206,48 @@ impl LearnedSegmenter {
             )));
         }
         let stride = s.cell_px();
-        let decode = |k: &str| card.extra.get("decode").and_then(|d| d.get(k)).cloned();
+        // A decode setting of the card: absent or null is None; one of the wrong kind is an
+        // error naming the field (never silently the default).
+        fn decode<T: serde::de::DeserializeOwned>(
+            card: &SegCard,
+            k: &str,
+            what: &str,
+        ) -> Result<Option<T>, String> {
+            match card.extra.get("decode").and_then(|d| d.get(k)) {
+                None | Some(serde_json::Value::Null) => Ok(None),
+                Some(v) => serde_json::from_value(v.clone())
+                    .map(Some)
+                    .map_err(|e| format!("card field decode.{k}: {what} expected: {e}")),
+            }
+        }
+        let seam_lines: Option<(f64, f32)> =
+            decode(&card, "seam_lines", "[share, p]").map_err(err)?;
+        if let Some(lines) = seam_lines {
+            crate::maps::check_seam_lines(lines)
+                .map_err(|e| err(format!("card field decode.seam_lines: {e}")))?;
+        }
         Ok(Self {
             session: Mutex::new(session),
             path: model.to_path_buf(),
             refine: RefineConfig::for_stride(stride),
-            min_cells: decode("min_cells")
-                .and_then(|v| v.as_u64())
-                .map_or(2, |v| v as usize),
-            seam_bias: decode("seam_bias")
-                .and_then(|v| v.as_f64())
-                .map_or(0.0, |v| v as f32),
-            min_fill: decode("min_fill").and_then(|v| v.as_f64()).unwrap_or(0.0),
-            min_core: decode("min_core")
-                .and_then(|v| v.as_u64())
-                .map_or(0, |v| v as usize),
-            seam_lines: match decode("seam_lines") {
-                None | Some(serde_json::Value::Null) => None,
-                Some(v) => Some(serde_json::from_value::<(f64, f32)>(v).map_err(|e| {
-                    err(format!(
-                        "card field decode.seam_lines: [share, p] expected: {e}"
-                    ))
-                })?),
-            },
-            drop_nested: decode("drop_nested")
-                .and_then(|v| v.as_bool())
+            min_cells: decode(&card, "min_cells", "a count of cells")
+                .map_err(err)?
+                .unwrap_or(2),
+            seam_bias: decode(&card, "seam_bias", "a number")
+                .map_err(err)?
+                .unwrap_or(0.0),
+            min_fill: decode(&card, "min_fill", "a number")
+                .map_err(err)?
+                .unwrap_or(0.0),
+            min_core: decode(&card, "min_core", "a count of cells")
+                .map_err(err)?
+                .unwrap_or(0),
+            seam_lines,
+            drop_nested: decode(&card, "drop_nested", "true or false")
+                .map_err(err)?
                 .unwrap_or(false),
-            fine: match decode("fine") {
-                None | Some(serde_json::Value::Null) => None,
-                Some(v) => Some(
-                    serde_json::from_value(v)
-                        .map_err(|e| err(format!("card field decode.fine: {e}")))?,
-                ),
-            },
-            seams: match decode("seams") {
-                None | Some(serde_json::Value::Null) => None,
-                Some(v) => Some(
-                    serde_json::from_value(v)
-                        .map_err(|e| err(format!("card field decode.seams: {e}")))?,
-                ),
-            },
+            fine: decode(&card, "fine", "the full-resolution pass's settings").map_err(err)?,
+            seams: decode(&card, "seams", "the seam cut's settings").map_err(err)?,
             card,
         })
     }
