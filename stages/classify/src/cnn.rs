@@ -134,6 +134,8 @@ impl CnnAssessor {
             .map_err(builder_err)?
             .with_inter_threads(1)
             .map_err(builder_err)?
+            .with_intra_op_spinning(false)
+            .map_err(builder_err)?
             .commit_from_file(model)
             .map_err(|e| {
                 AssessError::Model(format!(

@@ -99,8 +99,15 @@ pub fn committed_model(near_source: PathBuf, rel: &str) -> PathBuf {
     near_source
 }
 
-/// A session of the ONNX model at `path` (full graph optimisation, `threads` intra-op threads,
-/// one inter-op thread); the error names the file.
+/// A session of the ONNX model at `path` (full graph optimisation, `threads` intra-op threads
+/// that sleep between runs rather than spin, one inter-op thread); the error names the file.
+///
+/// Not spinning: ONNX Runtime's pool threads spin for a while after each run by default,
+/// taking a core from whatever runs next on a 2-core machine — the twin's check after it,
+/// the planner's rapier world, another stage's process. `bench twin --orders 30 --seed 31`
+/// (2026-12-23, the two alternated twice in the same minutes): the check 79 / 85 ms p50 and
+/// 136 / 120 ms p99 spinning, 59 / 61 and 78 / 96 ms not; `seg-eval --count 40` alone, 25 / 29
+/// against 27 / 28 ms p50 (the same within the machine's noise).
 pub fn session(path: &Path, threads: usize) -> Result<ort::session::Session, String> {
     use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
     let err = |e: String| format!("{}: {e}", path.display());
@@ -112,6 +119,8 @@ pub fn session(path: &Path, threads: usize) -> Result<ort::session::Session, Str
         .with_intra_threads(threads)
         .map_err(be)?
         .with_inter_threads(1)
+        .map_err(be)?
+        .with_intra_op_spinning(false)
         .map_err(be)?
         .commit_from_file(path)
         .map_err(|e| {
