@@ -532,6 +532,17 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
     // truth). Every step that did is followed by the twin's alarm after it, before the order's
     // next step; and the order's summary names the boxes.
     let events = events_of(&rec);
+    // The robot pulls boxes out, so the planner sets aside what a pull would drag
+    // (`DRAG_SHARE`), and the recording says so for replay.
+    let started = events
+        .iter()
+        .find(|e| e["body"]["type"] == "run_started")
+        .unwrap();
+    assert_eq!(
+        started["body"]["drag_share"].as_f64(),
+        Some(stackpick_plan::DRAG_SHARE),
+        "{started}"
+    );
     let mut surprises = 0;
     for (i, e) in events.iter().enumerate() {
         let b = &e["body"];

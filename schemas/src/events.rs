@@ -270,6 +270,11 @@ pub enum Body {
         /// The simulated camera.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         camera: Option<CameraSetup>,
+        /// The min planner's drag rule: a box resting on one to be pulled with more than this
+        /// share of its weight is set aside first (set when the robot pulls boxes out; absent:
+        /// boxes judged as if they vanished, as in every recording made before it).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        drag_share: Option<f64>,
     },
     OrderReceived {
         order: Order,

@@ -545,3 +545,81 @@ fn a_search_plan_can_be_required_to_pass_on_the_walls_the_faces_could_be() {
     assert_eq!(collapses(&s, &careful), None, "{:?}", careful.steps);
     assert_ne!(set_asides(&careful), set_asides(&plain));
 }
+
+#[test]
+fn a_box_resting_on_a_pulled_box_is_set_aside_when_the_pull_could_drag_it() {
+    // pyramid-middle: box 4 (x 0.612–1.012) rests on target 1 over [0.612, 0.704] and on box
+    // 2 over [0.708, 1.012]; box 3 (0.15–0.55) on box 0 over [0.15, 0.5] and on 1 over
+    // [0.504, 0.55]. A rigid box on spring-like contacts presses linearly along them, its
+    // resultant through the centre of mass; with the centre of mass 6 cm (15 % of 40 cm)
+    // towards box 1 the pressure's integral over the contact on 1 is, by hand:
+    // box 4: contacts' middle m = 0.8130, second moment I = 0.005288 m³, slope k = (0.752 −
+    // m) · 0.396 / I = −4.57 /m, share 0.092 · (1 + k (0.658 − m)) / 0.396 = 0.397;
+    // box 3: m = 0.3485, I = 0.005240, k = 4.65, share 0.046 · (1 + k (0.527 − m)) / 0.396
+    // = 0.213.
+    let s = handmade_scene("pyramid-middle");
+    let w = wall(&s);
+    let g = support_graph(&w);
+    let none = std::collections::BTreeSet::new();
+    let share4 = stackpick_plan::worst_share_on(&g, &w, 4, 1, &none);
+    let share3 = stackpick_plan::worst_share_on(&g, &w, 3, 1, &none);
+    assert!((share4 - 0.397).abs() < 0.005, "{share4}");
+    assert!((share3 - 0.213).abs() < 0.005, "{share3}");
+    // Not resting on it: nothing; resting on nothing else: all of it.
+    assert_eq!(stackpick_plan::worst_share_on(&g, &w, 5, 1, &none), 0.0);
+    let gone: std::collections::BTreeSet<u32> = [2].into();
+    assert_eq!(stackpick_plan::worst_share_on(&g, &w, 4, 1, &gone), 1.0);
+
+    // Without the rule min picks box 1 directly (the wall without it stands); with a share of
+    // 0.3, box 4 goes first — and box 5, which would tip off box 3 without it — while box 3,
+    // at 0.21, stays; with 0.1 (`DRAG_SHARE`) box 3 goes too.
+    let direct = min().plan(&w, &s.targets).unwrap();
+    assert!(set_asides(&direct).is_empty(), "{direct:?}");
+    let with = |share: f64| {
+        min_with(MinConfig {
+            drag_share: Some(share),
+            ..MinConfig::default()
+        })
+        .plan(&w, &s.targets)
+        .unwrap()
+    };
+    let m3 = with(0.3);
+    assert_eq!(set_asides(&m3), vec![5, 4], "{m3:#?}");
+    assert!(m3.steps[1].reason.contains("drag box 4"), "{m3:#?}");
+    let m1 = with(stackpick_plan::DRAG_SHARE);
+    assert_eq!(sorted(set_asides(&m1)), vec![3, 4, 5], "{m1:#?}");
+    for m in [&m3, &m1] {
+        assert_eq!(picks(m), vec![1]);
+        assert_eq!(collapses(&s, m), None);
+    }
+    // Why, in the physics of a pull (the robot lifts the box 5 mm, which presses it into what
+    // rests on it, then pulls it out at 0.4 m/s): box 1 with the rack's most grip (0.7), the
+    // others the least (0.35), box 4's centre of mass 6 cm towards box 1 — pulling box 1
+    // drags box 4; with 5 and 4 set aside first it drags box 3 (0.21 of its weight on box 1
+    // as it stands, more once lifted); with 3 gone too, nothing moves.
+    let truth: std::collections::HashMap<u32, stackpick_twin::BoxTruth> = s
+        .boxes
+        .iter()
+        .map(|b| {
+            let t = stackpick_twin::BoxTruth {
+                mass_kg: 150.0 * b.w * b.h * b.d,
+                com_offset_m: [if b.id == 4 { -0.06 } else { 0.0 }, 0.0, 0.0],
+                friction: if b.id == 1 { 0.7 } else { 0.35 },
+            };
+            (b.id, t)
+        })
+        .collect();
+    let pull = Some(stackpick_twin::Pull::picking(0.4));
+    let run = |p: &Plan| {
+        let order: Vec<u32> = p.steps.iter().map(|s| s.box_id).collect();
+        stackpick_twin::execute_removals_in(&s, &order, &PhysicsConfig::execution(), &truth, pull)
+    };
+    let dragged = run(&direct);
+    assert_eq!(dragged.collapsed_at, Some(0), "{dragged:?}");
+    assert!(dragged.steps[0].moved.contains(&4), "{dragged:?}");
+    let dragged = run(&m3);
+    assert_eq!(dragged.collapsed_at, Some(2), "{dragged:?}");
+    assert_eq!(dragged.steps[2].moved, vec![3], "{dragged:?}");
+    let held = run(&m1);
+    assert_eq!(held.collapsed_at, None, "{held:?}");
+}

@@ -97,6 +97,16 @@ pub struct TwinArgs {
     /// and moved into place when the run ends) — for looking at an alarm.
     #[arg(long)]
     pub dump: Option<std::path::PathBuf>,
+    /// The min planner's drag rule (`share` or `off`; default: the rule of a robot that pulls,
+    /// off with `--pull-m-s 0`): a box resting on one to be pulled with more than this share
+    /// of its weight is set aside first.
+    #[arg(long, value_parser = super::plan_bench::share_or_off)]
+    pub drag_share: Option<super::plan_bench::DragShare>,
+    /// Orders run at once (0: one per core). The live pipeline runs one order at a time, so
+    /// `--jobs 1` times the twin's check as it runs there; two at once on 2 cores share them
+    /// with the other order's planning and rapier worlds.
+    #[arg(long, default_value_t = 0)]
+    pub jobs: usize,
     /// Print a machine-readable result on stdout.
     #[arg(long)]
     pub json: bool,
@@ -473,6 +483,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         noise_m: 0.005,
         shelf,
         friction: scenes[0].1.friction,
+        drag_share: drag_share(&a),
     };
     segmenter(&a.segmenter, a.segmenter_model.as_deref()).context("--segmenter")?;
     let setting = Setting {
@@ -499,36 +510,42 @@ pub fn run(a: TwinArgs) -> Result<()> {
     let n = scenes.len() as u64;
     let pb = crate::output::progress(n * if a.no_check { 1 } else { 2 }, "orders");
     let t = Instant::now();
-    let runs: Vec<(OrderRun, Option<OrderRun>)> = scenes
-        .par_iter()
-        .map_init(
-            || setting.decisions.decisions().expect("the decision stages"),
-            |d, (k, scene)| -> Result<(OrderRun, Option<OrderRun>)> {
-                let k = *k;
-                let mut s = setting.decisions.clone();
-                s.shelf = scene.shelf;
-                s.friction = scene.friction;
-                let one = Setting {
-                    decisions: s,
-                    ..setting.clone()
-                };
-                d.plan.shelf = scene.shelf;
-                d.plan.friction = scene.friction;
-                d.classify.shelf = scene.shelf;
-                d.classify.friction = scene.friction;
-                let without = run_order(k, scene, a.seed, &one, d, false)?;
-                pb.inc(1);
-                let with = if a.no_check {
-                    None
-                } else {
-                    let r = run_order(k, scene, a.seed, &one, d, true)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.jobs)
+        .build()
+        .context("--jobs")?;
+    let runs: Vec<(OrderRun, Option<OrderRun>)> = pool.install(|| {
+        scenes
+            .par_iter()
+            .map_init(
+                || setting.decisions.decisions().expect("the decision stages"),
+                |d, (k, scene)| -> Result<(OrderRun, Option<OrderRun>)> {
+                    let k = *k;
+                    let mut s = setting.decisions.clone();
+                    s.shelf = scene.shelf;
+                    s.friction = scene.friction;
+                    let one = Setting {
+                        decisions: s,
+                        ..setting.clone()
+                    };
+                    d.plan.shelf = scene.shelf;
+                    d.plan.friction = scene.friction;
+                    d.classify.shelf = scene.shelf;
+                    d.classify.friction = scene.friction;
+                    let without = run_order(k, scene, a.seed, &one, d, false)?;
                     pb.inc(1);
-                    Some(r)
-                };
-                Ok((without, with))
-            },
-        )
-        .collect::<Result<_>>()?;
+                    let with = if a.no_check {
+                        None
+                    } else {
+                        let r = run_order(k, scene, a.seed, &one, d, true)?;
+                        pb.inc(1);
+                        Some(r)
+                    };
+                    Ok((without, with))
+                },
+            )
+            .collect::<Result<_>>()
+    })?;
     pb.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
     if let Some(path) = &a.alarms {
@@ -583,6 +600,14 @@ fn write_alarms(
     Ok(())
 }
 
+/// The min planner's drag rule: `--drag-share`, else that of a robot pulling at `--pull-m-s`.
+fn drag_share(a: &TwinArgs) -> Option<f64> {
+    match a.drag_share {
+        Some(d) => d.0,
+        None => crate::flow::build::drag_share_of(a.pull_m_s),
+    }
+}
+
 /// The benchmark's figures.
 fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> serde_json::Value {
     let n = runs.len() as f64;
@@ -634,6 +659,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "match_exposure": !a.no_pixel_check && !a.no_exposure_match,
             "plan_exposure": a.plan_exposure,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
+            "jobs": a.jobs, "drag_share": drag_share(a),
         })
     }
 }

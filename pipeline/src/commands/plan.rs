@@ -62,7 +62,7 @@ pub fn run(a: Args) -> Result<()> {
     );
     let scenes = load_scenes(&a.scenes)?;
     let assessor = Arc::from(a.opts.build(&a.assessor)?);
-    let min_cfg = a.min.config()?;
+    let min_cfg = a.min.config(0.0)?;
     let Some(planner) = stackpick_plan::planner(&a.planner, assessor, min_cfg) else {
         bail!(
             "unknown planner {:?}; choose one of {:?}",

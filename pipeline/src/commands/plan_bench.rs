@@ -134,6 +134,33 @@ pub struct MinArgs {
     /// edge within the noise of the sight).
     #[arg(long, value_enum, default_value_t = DrawArg::from(MinConfig::default().variant_draw))]
     pub variant_draw: DrawArg,
+    /// A box resting on a box to be pulled with more than this share of its weight (its
+    /// centre of mass anywhere within 15 % of its width off its centre) is set aside first —
+    /// the pull would drag it; `off`: boxes are judged as if they vanished. Default: the rule
+    /// of a robot that pulls (`stackpick_plan::DRAG_SHARE`) with `--pull-m-s` above 0, off
+    /// with boxes that vanish.
+    #[arg(long, value_parser = share_or_off)]
+    pub drag_share: Option<DragShare>,
+}
+
+/// `--drag-share`: a share, or off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DragShare(pub Option<f64>);
+
+pub fn share_or_off(v: &str) -> Result<DragShare, String> {
+    match v {
+        "off" => Ok(DragShare(None)),
+        _ => share(v).map(|x| DragShare(Some(x))),
+    }
+}
+
+impl std::fmt::Display for DragShare {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            None => f.write_str("off"),
+            Some(x) => write!(f, "{x}"),
+        }
+    }
 }
 
 /// `--variant-draw`.
@@ -180,8 +207,10 @@ fn positive(v: &str) -> Result<f64, String> {
 }
 
 impl MinArgs {
-    /// The settings, or an error naming the flag whose value cannot be used with the others.
-    pub fn config(&self) -> anyhow::Result<MinConfig> {
+    /// The settings for a robot that pulls boxes out at `pull_m_s` (0: they vanish; it sets
+    /// the drag rule's default), or an error naming the flag whose value cannot be used with
+    /// the others.
+    pub fn config(&self, pull_m_s: f64) -> anyhow::Result<MinConfig> {
         if self.fallback_draws > 0 {
             anyhow::ensure!(
                 self.fallback_draws >= self.fallback_variants,
@@ -215,6 +244,10 @@ impl MinArgs {
             sides_as_seen: !self.no_sides_as_seen,
             search_on_variants: self.search_on_variants,
             variant_draw: self.variant_draw.into(),
+            drag_share: match self.drag_share {
+                Some(d) => d.0,
+                None => crate::flow::build::drag_share_of(pull_m_s),
+            },
         })
     }
 }
@@ -310,7 +343,7 @@ pub fn run(a: Args) -> Result<()> {
     let assessor: Arc<dyn stackpick_classify::StabilityAssessor> =
         Arc::from(a.opts.build(&a.assessor)?);
     crate::cnn::refuse_training_seed(&a.assessor, &a.opts, a.seed)?;
-    let planners = planners(assessor, a.min.config()?);
+    let planners = planners(assessor, a.min.config(a.pull_m_s)?);
     let mut scenes = generate(a.seed, 0, a.structures, &a.cases.cases, !a.json);
     for s in &mut scenes {
         s.targets.truncate(a.max_targets);
@@ -566,7 +599,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_wider": !a.min.no_fallback_wider, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants, "variant_draw": format!("{:?}", a.min.variant_draw).to_lowercase()},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_wider": !a.min.no_fallback_wider, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants, "variant_draw": format!("{:?}", a.min.variant_draw).to_lowercase(), "drag_share": a.min.config(a.pull_m_s).ok().and_then(|c| c.drag_share)},
     })
 }
 

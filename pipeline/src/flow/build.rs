@@ -126,6 +126,16 @@ pub struct DecisionSettings {
     pub noise_m: f64,
     pub shelf: Shelf,
     pub friction: f64,
+    /// The min planner's drag rule (`MinConfig::drag_share`; see [`drag_share_of`]).
+    pub drag_share: Option<f64>,
+}
+
+/// The min planner's drag rule for a robot that pulls boxes out at `pull_m_s` (0: they
+/// vanish): `stackpick_plan::DRAG_SHARE` when it pulls, off when boxes vanish — the planner
+/// knows how its robot takes a box out (lifted 5 mm and pulled, so friction drags what rests
+/// on it), not the rack's hidden masses and frictions.
+pub fn drag_share_of(pull_m_s: f64) -> Option<f64> {
+    (pull_m_s > 0.0).then_some(stackpick_plan::DRAG_SHARE)
 }
 
 impl DecisionSettings {
@@ -140,6 +150,7 @@ impl DecisionSettings {
             noise_m: st.noise_m,
             shelf: s.shelf,
             friction: s.friction,
+            drag_share: drag_share_of(s.cfg.robot.pull_m_s),
         }
     }
 
@@ -154,7 +165,11 @@ impl DecisionSettings {
 
     fn plan(&self) -> Result<Plan> {
         let a = assessor(&self.assessor, &self.members)?;
-        let Some(planner) = stackpick_plan::planner(&self.planner, a, Default::default()) else {
+        let min = stackpick_plan::MinConfig {
+            drag_share: self.drag_share,
+            ..Default::default()
+        };
+        let Some(planner) = stackpick_plan::planner(&self.planner, a, min) else {
             bail!(
                 "unknown planner {:?}; choose one of {:?}",
                 self.planner,

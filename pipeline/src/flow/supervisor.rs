@@ -85,6 +85,7 @@ pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
             noise: c.camera.noise,
             exposure: c.camera.exposure,
         }),
+        drag_share: crate::flow::build::drag_share_of(c.robot.pull_m_s),
     }
 }
 

@@ -109,6 +109,7 @@ pub fn decision_settings(
         members,
         planner: p,
         noise_m,
+        drag_share,
         ..
     } = settings(rec)?
     else {
@@ -124,6 +125,7 @@ pub fn decision_settings(
         noise_m: *noise_m,
         shelf: *shelf,
         friction: *friction,
+        drag_share: *drag_share,
     };
     // Unknown names fail here, before any order.
     d.decisions()?;

@@ -7,6 +7,12 @@ mod fallback;
 mod search;
 mod subsets;
 
+pub use search::{COM_OFFSET_SHARE, worst_share_on};
+
+/// The drag rule's share for a robot that pulls boxes out (`MinConfig::drag_share`), chosen
+/// on development walls (README, "Plans that know the robot pulls").
+pub const DRAG_SHARE: f64 = 0.1;
+
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
@@ -83,6 +89,12 @@ pub struct MinConfig {
     pub search_on_variants: bool,
     /// How the walls the faces could be are drawn (see [`VariantDraw`]).
     pub variant_draw: VariantDraw,
+    /// A box is pulled out towards the aisle, and friction drags what rests on it: with
+    /// `Some(s)`, a plan may not pull a box while a box left on the wall rests on it with more
+    /// than `s` of its weight (its centre of mass anywhere within 15 % of its width off its
+    /// centre; `search::worst_share_on`) — that box is set aside first. None: only the walls
+    /// on the way are judged (boxes vanish, as in the paper).
+    pub drag_share: Option<f64>,
 }
 
 impl Default for MinConfig {
@@ -103,6 +115,7 @@ impl Default for MinConfig {
             sides_as_seen: true,
             search_on_variants: false,
             variant_draw: VariantDraw::Redraw,
+            drag_share: None,
         }
     }
 }
@@ -454,6 +467,7 @@ impl Min {
             known,
             on_variants: self.cfg.search_on_variants.then(|| self.variant_rule()),
             variant_draw: self.cfg.variant_draw,
+            drag_share: self.cfg.drag_share,
         };
         let mut how = Vec::new();
         let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;

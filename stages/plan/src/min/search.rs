@@ -53,6 +53,87 @@ pub(super) struct Search<'a> {
     pub(super) on_variants: Option<VariantRule>,
     /// How the walls the faces could be are drawn.
     pub(super) variant_draw: VariantDraw,
+    /// See `MinConfig::drag_share`.
+    pub(super) drag_share: Option<f64>,
+}
+
+/// The centre of mass of a box may lie this share of its width off its centre, either way: the
+/// warehouse spread the planners do not know (`[rack] variation = "warehouse"`).
+pub const COM_OFFSET_SHARE: f64 = 0.15;
+
+/// The largest share of box `u`'s weight that may rest on box `b`, its centre of mass anywhere
+/// within [`COM_OFFSET_SHARE`] of its width off its centre, for a rigid box on contacts that
+/// give like springs (rapier's, and a real carton's): the pressure under it is linear along its
+/// contacts (those on boxes in `gone` left out), its resultant through the centre of mass; the
+/// share is what acts over the contacts on `b`, from 0 to 1 (1 when it rests on nothing else,
+/// 0 when it does not rest on `b`).
+pub fn worst_share_on(g: &SupportGraph, wall: &Wall, u: u32, b: u32, gone: &BTreeSet<u32>) -> f64 {
+    let Some(f) = wall.faces.iter().find(|f| f.id == u) else {
+        return 0.0;
+    };
+    let contacts: Vec<(bool, f64, f64)> = g
+        .supports_of(u)
+        .into_iter()
+        .filter(|(s, _)| !matches!(s, Support::Box(i) if *i != b && gone.contains(i)))
+        .map(|(s, c)| (s == Support::Box(b), c.x0, c.x1))
+        .collect();
+    let length = |on: bool| -> f64 {
+        contacts
+            .iter()
+            .filter(|c| c.0 == on)
+            .map(|c| c.2 - c.1)
+            .sum()
+    };
+    let (on_b, other) = (length(true), length(false));
+    if on_b <= 0.0 {
+        return 0.0;
+    }
+    if other <= 0.0 {
+        return 1.0;
+    }
+    // p(x) = (1 + k (x − m)) / L: its integral is 1, its moment about m is k I / L.
+    let total = on_b + other;
+    let m = contacts
+        .iter()
+        .map(|c| (c.1 + c.2) / 2.0 * (c.2 - c.1))
+        .sum::<f64>()
+        / total;
+    let inertia: f64 = contacts
+        .iter()
+        .map(|c| {
+            let (l, d) = (c.2 - c.1, (c.1 + c.2) / 2.0 - m);
+            l.powi(3) / 12.0 + l * d * d
+        })
+        .sum();
+    let share_at = |com: f64| -> f64 {
+        let k = (com - m) * total / inertia;
+        contacts
+            .iter()
+            .filter(|c| c.0)
+            .map(|c| (c.2 - c.1) * (1.0 + k * ((c.1 + c.2) / 2.0 - m)) / total)
+            .sum::<f64>()
+            .clamp(0.0, 1.0)
+    };
+    let centre = f.x + f.w / 2.0;
+    let off = COM_OFFSET_SHARE * f.w;
+    share_at(centre - off).max(share_at(centre + off))
+}
+
+/// The first box left on the wall after pulling `b` (the boxes in `gone`, `b` included, taken
+/// out) that rests on `b` with more than `share` of its weight ([`worst_share_on`]), with that
+/// share: the pull drags it.
+fn dragged(
+    g: &SupportGraph,
+    wall: &Wall,
+    b: u32,
+    gone: &BTreeSet<u32>,
+    share: f64,
+) -> Option<(u32, f64)> {
+    g.carried_by(Support::Box(b))
+        .into_iter()
+        .filter(|u| !gone.contains(u))
+        .map(|u| (u, worst_share_on(g, wall, u, b, gone)))
+        .find(|&(_, got)| got > share)
 }
 
 /// How a plan is judged on the walls the faces could be: the count (at most `accept` of the
@@ -178,6 +259,23 @@ impl Search<'_> {
                     moving: vec![b],
                     why: format!("box {b} would rest only on removed boxes"),
                 });
+            }
+        }
+        // Free: a pull that would drag a box resting on the pulled one (`MinConfig::drag_share`).
+        if let Some(share) = self.drag_share {
+            for (k, r) in prefixes.iter().enumerate() {
+                if let Some((u, got)) = dragged(self.g, self.wall, order[k], r, share) {
+                    return Ok(Check::Invalid {
+                        step: k,
+                        moving: vec![u],
+                        why: format!(
+                            "pulling box {} would drag box {u}, which rests on it with up to \
+                             {:.0} % of its weight",
+                            order[k],
+                            got * 100.0
+                        ),
+                    });
+                }
             }
         }
         // The final wall first (it rules out most candidates), then the steps in order.
