@@ -26,7 +26,8 @@
 //! pick_s = 10.0
 //! set_aside_s = 10.0
 //! speed = 1.0
-//! pull_m_s = 0.4               # boxes are pulled towards the aisle at this speed; 0: they vanish
+//! pull_m_s = 0.4               # boxes are pulled towards the aisle at this speed (and min sets
+//!                              # aside first what a pull would drag); 0: they vanish
 //! [twin]            # the live twin between execute and the rack (optional)
 //! check = true                 # false: steps go to the rack unchecked (measuring only)
 //! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
