@@ -191,16 +191,82 @@ pub fn compare_step(
     tol: &Tolerance,
     at: Option<&FaceRect>,
 ) -> Compared {
+    compared_and_taken(before, prediction, observed, tol, at).0
+}
+
+/// [`compare_step`], and the box the gripper took as the faces show it ([`commanded_box`]).
+fn compared_and_taken(
+    before: &[FaceRect],
+    prediction: &Prediction,
+    observed: &[FaceRect],
+    tol: &Tolerance,
+    at: Option<&FaceRect>,
+) -> (Compared, Option<FaceRect>) {
     let mut c = compare_after(
         &prediction.faces,
         observed,
         tol,
         vacated(before, prediction),
     );
-    if let Some(at) = at {
+    let taken = at.map(|at| {
         commanded_pieces_left_out(&mut c, &prediction.faces, at);
+        commanded_box(&mut c, &prediction.faces, at, tol.edge_m)
+    });
+    (c, taken)
+}
+
+/// The box the gripper took, as far as the faces gone after the step show it: the commanded
+/// face `at`, joined with each face of `expected` that is now missing and completes it to one
+/// rectangle — beside it with the same bottom and top, or under it with the same left and
+/// right edge, every edge within `tol_m` —, again and again while one does; those faces are
+/// left out of `missing`. A segmenter that draws a seam across a box where it has none (the
+/// print, the tape, a crease) gives the plan and the twin two faces of one box, and the gripper
+/// takes the box whole; on development seed 35 (`bench twin --orders 300`, 2026-12-24) 8 of
+/// the 20 false alarms were faces gone that lay wholly on the pulled box, 6 of them such
+/// pieces (false alarms 20 → 15 with this, surprises caught 35 either way). Not above it: a
+/// box resting on the pulled one that the pull carries off the shelf leaves the same picture,
+/// and the planner's drag rule sets aside whatever a pull could drag, so a face left there is
+/// a box of its own. Not a face apart from it by more than `tol_m`: a neighbour that fell
+/// leaves a face whose edges are its own. What stays possible is a touching neighbour of the
+/// same height (or a box under it of the same width) leaving the shelf whole with the pull;
+/// friction on side faces pressed by nothing but the neighbour's give does not carry a box
+/// out, and one under the pulled box stays on its own supports (a box that tips there is
+/// still seen where it fell, off its place: moved). Returns the rectangle.
+pub fn commanded_box(
+    c: &mut Compared,
+    expected: &[FaceRect],
+    at: &FaceRect,
+    tol_m: f64,
+) -> FaceRect {
+    let near = |a: f64, b: f64| (a - b).abs() <= tol_m;
+    let mut r = *at;
+    loop {
+        let joins = |f: &FaceRect| {
+            let beside = near(f.y, r.y)
+                && near(f.y + f.h, r.y + r.h)
+                && (near(f.x, r.x + r.w) || near(f.x + f.w, r.x));
+            let under = near(f.x, r.x) && near(f.x + f.w, r.x + r.w) && near(f.y + f.h, r.y);
+            beside || under
+        };
+        let Some(k) = c
+            .missing
+            .iter()
+            .position(|id| expected.iter().find(|f| f.id == *id).is_some_and(joins))
+        else {
+            return r;
+        };
+        let id = c.missing.remove(k);
+        let f = expected.iter().find(|f| f.id == id).copied().unwrap_or(r);
+        let (x0, y0) = (r.x.min(f.x), r.y.min(f.y));
+        let (x1, y1) = ((r.x + r.w).max(f.x + f.w), (r.y + r.h).max(f.y + f.h));
+        r = FaceRect {
+            x: x0,
+            y: y0,
+            w: x1 - x0,
+            h: y1 - y0,
+            ..r
+        };
     }
-    c
 }
 
 /// Leaves out of `missing` the faces that lie inside the commanded face `at` (by
@@ -592,7 +658,8 @@ pub struct StepFrames<'a> {
 
 /// A step's check as the twin node makes it and `replay --check` redoes it: [`compare_step`],
 /// then, with a pixel check and the step's frames, [`unchanged_pixels_left_out`] (the pulled
-/// box and the commanded face reaching `depth_m` into the shelf).
+/// box and the commanded face with the pieces that left with it, [`commanded_box`], reaching
+/// `depth_m` into the shelf).
 pub fn check_step(
     before: &[FaceRect],
     prediction: &Prediction,
@@ -602,7 +669,7 @@ pub fn check_step(
     pixels: Option<(PixelCheck, StepFrames<'_>)>,
     depth_m: f64,
 ) -> Compared {
-    let mut c = compare_step(before, prediction, observed, tol, at);
+    let (mut c, taken) = compared_and_taken(before, prediction, observed, tol, at);
     if let Some((p, f)) = pixels {
         unchanged_pixels_left_out(
             &mut c,
@@ -613,7 +680,7 @@ pub fn check_step(
             p,
             Taken {
                 vacated: vacated(before, prediction),
-                at,
+                at: taken.as_ref(),
                 depth_m,
             },
         );
@@ -623,7 +690,8 @@ pub fn check_step(
 
 /// What a step took out, for the pixel check: the face of the wall before it that the twin
 /// pulled in its world ([`vacated`]), the commanded face (the plan's, where the gripper
-/// went), and how deep a box may reach into the shelf (its depth).
+/// went; in [`check_step`] joined with the pieces of it that left, [`commanded_box`]), and how
+/// deep a box may reach into the shelf (its depth).
 #[derive(Debug, Clone, Copy)]
 pub struct Taken<'a> {
     pub vacated: Option<&'a FaceRect>,
@@ -960,6 +1028,17 @@ mod tests {
 
     fn f(id: u32, x: f64, y: f64, w: f64, h: f64) -> FaceRect {
         FaceRect { id, x, y, w, h }
+    }
+
+    /// The twin's prediction for pulling `before[0]`: the others where they are.
+    fn first_pulled(before: &[FaceRect]) -> Prediction {
+        Prediction {
+            face: Some(before[0].id),
+            faces: before[1..].to_vec(),
+            moved: vec![],
+            clear: vec![],
+            fallen: vec![],
+        }
     }
 
     /// Two frames of one pose: a grey wall with a 40 × 40 px box that slides 3 px to the right
@@ -1380,13 +1459,7 @@ mod tests {
             f(5, 1.1, 0.31, 0.3, 0.2),
         ];
         assert_eq!(face_at(&before, &at).map(|f| f.id), Some(1));
-        let prediction = Prediction {
-            face: Some(1),
-            faces: before[1..].to_vec(),
-            moved: vec![],
-            clear: vec![],
-            fallen: vec![],
-        };
+        let prediction = first_pulled(&before);
         let seen = [f(13, 0.5, 0.0, 0.45, 0.3)];
         let raw = compare_step(&before, &prediction, &seen, &tol, None);
         assert_eq!(raw.missing, vec![2, 4, 5]);
@@ -1400,6 +1473,48 @@ mod tests {
         };
         let c = compare_step(&whole, &p, &[], &tol, Some(&whole[0]));
         assert_eq!(c.missing, vec![3, 4]);
+    }
+
+    /// A box seen in pieces beside each other or one under another leaves whole with the
+    /// gripper: the faces gone that complete the commanded face to one rectangle (edges within
+    /// the tolerance) are not missing. A face on top of it (a box the pull carried off), one
+    /// of another height beside it and one a gap away are, and so is a piece whose edges are
+    /// off by more than the tolerance.
+    #[test]
+    fn faces_that_complete_the_commanded_box_leave_with_it() {
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        let at = f(9, 1.0, 0.3, 0.4, 0.3);
+        let before = [
+            f(1, 1.0, 0.3, 0.4, 0.3),
+            // Two pieces to its right (the second 4 mm off the first's top and bottom), one
+            // under it: together with it the box 1.0..1.9 × 0.0..0.6.
+            f(2, 1.4, 0.3, 0.3, 0.3),
+            f(3, 1.7, 0.304, 0.2, 0.296),
+            f(4, 1.005, 0.0, 0.89, 0.3),
+            // On top of it; beside it but lower; beside it a gap of 3 cm away.
+            f(5, 1.0, 0.6, 0.4, 0.2),
+            f(6, 0.7, 0.3, 0.3, 0.2),
+            f(7, 1.93, 0.3, 0.3, 0.3),
+        ];
+        let prediction = first_pulled(&before);
+        let raw = compare_step(&before, &prediction, &[], &tol, None);
+        assert_eq!(raw.missing, vec![2, 3, 4, 5, 6, 7]);
+        let c = compare_step(&before, &prediction, &[], &tol, Some(&at));
+        assert_eq!(c.missing, vec![5, 6, 7], "{c:?}");
+        let mut c = raw.clone();
+        let r = commanded_box(&mut c, &prediction.faces, &at, tol.edge_m);
+        let want = [1.0, 0.0, 0.9, 0.6];
+        for (got, want) in [r.x, r.y, r.w, r.h].into_iter().zip(want) {
+            assert!((got - want).abs() < 1e-9, "{r:?}");
+        }
+        // With a tolerance under the second piece's 4 mm it stays missing, and so does the
+        // piece under, whose left edge is 5 mm off and whose right edge is the second's.
+        let mut c = raw;
+        commanded_box(&mut c, &prediction.faces, &at, 0.003);
+        assert_eq!(c.missing, vec![3, 4, 5, 6, 7], "{c:?}");
     }
 
     /// The rule's arithmetic: the pixel floor, the segmenter's error, the ceiling, the single
