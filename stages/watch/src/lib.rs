@@ -230,8 +230,9 @@ fn compared_and_taken(
 /// leaves a face whose edges are its own. What stays possible is a touching neighbour of the
 /// same height (or a box under it of the same width) leaving the shelf whole with the pull;
 /// friction on side faces pressed by nothing but the neighbour's give does not carry a box
-/// out, and one under the pulled box stays on its own supports (a box that tips there is
-/// still seen where it fell, off its place: moved). Returns the rectangle.
+/// out, and one under the pulled box stays on its own supports (one that tips there most
+/// likely stays in view near its place: moved, not missing). With the oracle's faces on
+/// seed 35 the rule changed nothing. Returns the rectangle.
 pub fn commanded_box(
     c: &mut Compared,
     expected: &[FaceRect],
