@@ -430,8 +430,11 @@ fn the_fallback_is_also_judged_on_walls_the_faces_could_be_that_stand() {
     );
     assert_eq!(collapses(&s, &m), None, "{:?}", m.steps);
     let draws = MinConfig::default().fallback_standing_draws.unwrap();
+    // Unbounded simulations: drawing every standing wall there is to draw takes more than the
+    // default budget, which would refuse first, for want of simulations.
     let too_few = plan_with(MinConfig {
         fallback_min_standing: draws + 2,
+        max_simulations: None,
         ..MinConfig::default()
     });
     // The count's refusal, saying what the walls that stand found.
@@ -622,4 +625,38 @@ fn a_box_resting_on_a_pulled_box_is_set_aside_when_the_pull_could_drag_it() {
     assert_eq!(dragged.steps[2].moved, vec![3], "{dragged:?}");
     let held = run(&m1);
     assert_eq!(held.collapsed_at, None, "{held:?}");
+}
+
+#[test]
+fn a_plan_whose_rehearsals_run_out_of_simulations_is_refused_saying_so() {
+    // pyramid-middle seen exactly: min picks box 1 directly once one rehearsal of that plan in
+    // the twin passes (no variants without noise, no second search), so one simulation is
+    // enough and none is not: then no plan is taken unrehearsed — graph G's fallback cannot
+    // be rehearsed either — and the order is refused, naming the budget.
+    let s = handmade_scene("pyramid-middle");
+    let w = wall(&s);
+    let with = |max_simulations| {
+        min_with(MinConfig {
+            max_simulations,
+            ..MinConfig::default()
+        })
+        .plan(&w, &s.targets)
+        .unwrap()
+    };
+    let free = with(None);
+    assert!(!free.refused && set_asides(&free).is_empty(), "{free:#?}");
+    let one = with(Some(1));
+    assert_eq!(one.steps, free.steps, "{one:#?}");
+    let none = with(Some(0));
+    assert!(none.refused && none.steps.is_empty(), "{none:#?}");
+    assert!(
+        none.explanation
+            .contains("used up their budget of 0 simulations"),
+        "{}",
+        none.explanation
+    );
+    assert_eq!(
+        MinConfig::default().max_simulations,
+        Some(stackpick_plan::MAX_SIMULATIONS)
+    );
 }

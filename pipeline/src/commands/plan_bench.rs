@@ -85,6 +85,10 @@ pub struct MinArgs {
     /// Most rehearsals in the twin per plan of the `min` planner (0: none).
     #[arg(long, default_value_t = MinConfig::default().max_rehearsals)]
     pub max_rehearsals: usize,
+    /// Most rehearsal simulations in the twin per order of the `min` planner, both searches
+    /// and the fallback together; once spent the order is refused (0: no limit).
+    #[arg(long, default_value_t = MinConfig::default().max_simulations.unwrap_or(0))]
+    pub max_simulations: usize,
     /// Simulated seconds after each removal in a rehearsal.
     #[arg(long, value_parser = positive, default_value_t = MinConfig::default().rehearsal_step_s)]
     pub rehearsal_step_s: f64,
@@ -232,6 +236,7 @@ impl MinArgs {
             max_assessments: self.max_assessments,
             max_subsets: self.max_subsets,
             max_rehearsals: self.max_rehearsals,
+            max_simulations: (self.max_simulations > 0).then_some(self.max_simulations),
             rehearsal_strictness: self.rehearsal_strictness,
             rehearsal_step_s: self.rehearsal_step_s,
             fallback_repairs: self.fallback_repairs,
@@ -599,7 +604,7 @@ fn summary(
         "ratio_pick_time_total": mt / gt.max(1e-9),
         "ratio_pick_time_mean": ratio_time_mean,
         "cycle_time_s": {"pick": a.cycle.pick_s, "set_aside": a.cycle.set_aside_s, "return": a.cycle.return_s},
-        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_wider": !a.min.no_fallback_wider, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants, "variant_draw": format!("{:?}", a.min.variant_draw).to_lowercase(), "drag_share": a.min.config(a.pull_m_s).ok().and_then(|c| c.drag_share)},
+        "min_budget": {"max_assessments": a.min.max_assessments, "max_subsets": a.min.max_subsets, "max_rehearsals": a.min.max_rehearsals, "max_simulations": (a.min.max_simulations > 0).then_some(a.min.max_simulations), "rehearsal_strictness": a.min.rehearsal_strictness, "fallback_repairs": a.min.fallback_repairs, "fallback_wider": !a.min.no_fallback_wider, "fallback_strictness": a.min.fallback_strictness, "fallback_variants": a.min.fallback_variants, "fallback_accept": a.min.fallback_accept, "fallback_draws": a.min.fallback_draws, "fallback_min_standing": a.min.fallback_min_standing, "sides_as_seen": !a.min.no_sides_as_seen, "search_on_variants": a.min.search_on_variants, "variant_draw": format!("{:?}", a.min.variant_draw).to_lowercase(), "drag_share": a.min.config(a.pull_m_s).ok().and_then(|c| c.drag_share)},
     })
 }
 

@@ -32,7 +32,7 @@ use stackpick_twin::perceive::{RebuildConfig, perturb_faces, rebuild_scene, vary
 use stackpick_twin::{Support, SupportGraph};
 
 pub use graph_g::GraphG;
-pub use min::{COM_OFFSET_SHARE, DRAG_SHARE, Min, MinConfig, worst_share_on};
+pub use min::{COM_OFFSET_SHARE, DRAG_SHARE, MAX_SIMULATIONS, Min, MinConfig, worst_share_on};
 pub use paper::Paper;
 
 /// The wall as the planner sees it.

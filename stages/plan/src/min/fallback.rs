@@ -29,8 +29,12 @@ use crate::{Wall, list, top_down};
 fn rehearse_all(min: &Min, s: &mut Search<'_>, order: &[u32]) -> Rehearsals {
     s.max_rehearsals = usize::MAX;
     let accept = min.cfg.fallback_accept;
+    let bad = s.rehearse(order);
+    if s.spent() {
+        return Rehearsals::out_of_simulations();
+    }
     let seen = Rehearsal {
-        bad: s.rehearse(order).flatten(),
+        bad: bad.flatten(),
         stands: s.seen_stands(order),
     };
     let mut r = s.judged_on_variants(order, seen, min.variant_rule());
@@ -134,6 +138,17 @@ pub(super) fn graph_g_or_refuse(
                 },
                 p.explanation
             );
+        }
+        Some(_) if s.spent() => {
+            p.refused = true;
+            p.explanation = format!(
+                "min: refused — no plan the {assessor} assessor accepts within {budget} \
+                 assessments ({searched}), and the rehearsals in the twin used up their budget \
+                 of {} simulations before graph G's plan{after_repair} passed; the order needs a \
+                 person",
+                min.cfg.max_simulations.unwrap_or_default()
+            );
+            p.steps.clear();
         }
         Some((k, moving)) => {
             p.refused = true;

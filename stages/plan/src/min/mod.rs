@@ -95,7 +95,20 @@ pub struct MinConfig {
     /// centre; `search::worst_share_on`) — that box is set aside first. None: only the walls
     /// on the way are judged (boxes vanish, as in the paper).
     pub drag_share: Option<f64>,
+    /// Most simulations in the twin one plan may run for its rehearsals — the search's, the
+    /// fallback's, on the wall as seen, with side neighbours as seen and on the walls the faces
+    /// could be, both searches of an order together (the assessor's own are
+    /// `max_assessments`'). Once they are spent every further rehearsal fails, so no plan is
+    /// taken unrehearsed and the order is refused, saying so. Deterministic, unlike a time
+    /// limit. None: no limit. The default, 40, was chosen on development seed 5 (150 walls,
+    /// ±1 cm, warehouse truth and pulls; `plan-bench --max-simulations 0|40|25`): with 40 every
+    /// plan is the one without a limit while the slowest plan takes 6.5 s instead of 12.0 (p99
+    /// 9.3 → 5.1 s); 25 refuses 2 more orders.
+    pub max_simulations: Option<usize>,
 }
+
+/// The default of `MinConfig::max_simulations`.
+pub const MAX_SIMULATIONS: usize = 40;
 
 impl Default for MinConfig {
     fn default() -> Self {
@@ -116,6 +129,7 @@ impl Default for MinConfig {
             search_on_variants: false,
             variant_draw: VariantDraw::Redraw,
             drag_share: None,
+            max_simulations: Some(MAX_SIMULATIONS),
         }
     }
 }
@@ -468,6 +482,7 @@ impl Min {
             on_variants: self.cfg.search_on_variants.then(|| self.variant_rule()),
             variant_draw: self.cfg.variant_draw,
             drag_share: self.cfg.drag_share,
+            max_simulations: self.cfg.max_simulations,
         };
         let mut how = Vec::new();
         let repair = greedy_repair(&mut s, &g, &pool_set, &targets)?;
@@ -506,6 +521,12 @@ impl Min {
         }
         let Some(set) = found else {
             let p = fallback::graph_g_or_refuse(self, &mut s, wall, &targets, &g, &how);
+            tracing::debug!(
+                simulations = s.known.simulations,
+                spent = s.known.spent,
+                refused = p.refused,
+                "rehearsal simulations of the plan"
+            );
             return Ok((p, s.known));
         };
         let on_variants = if s.on_variants.is_some() && wall.noise_m > 0.0 && s.max_rehearsals > 0 {
@@ -523,6 +544,12 @@ impl Min {
             s.rehearsed.len()
         );
         let p = self.plan_of(&s, targets.clone(), &set, &why_needed, explanation);
+        tracing::debug!(
+            simulations = s.known.simulations,
+            spent = s.known.spent,
+            refused = p.refused,
+            "rehearsal simulations of the plan"
+        );
         Ok((p, s.known))
     }
 }

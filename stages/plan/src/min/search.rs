@@ -55,6 +55,8 @@ pub(super) struct Search<'a> {
     pub(super) variant_draw: VariantDraw,
     /// See `MinConfig::drag_share`.
     pub(super) drag_share: Option<f64>,
+    /// See `MinConfig::max_simulations` (spent are counted in `known`).
+    pub(super) max_simulations: Option<usize>,
 }
 
 /// The centre of mass of a box may lie this share of its width off its centre, either way: the
@@ -171,6 +173,10 @@ pub(super) struct Known {
     assessed: HashMap<Vec<u32>, Assessment>,
     rehearsed: HashMap<(Vec<u32>, Thresholds), Rehearsal>,
     on_variants: HashMap<(Vec<u32>, Thresholds, bool), Rehearsals>,
+    /// Rehearsal simulations run so far for this order (both searches).
+    pub(super) simulations: usize,
+    /// A rehearsal was refused for want of simulations (`MinConfig::max_simulations`).
+    pub(super) spent: bool,
 }
 
 /// Walls the faces could be rehearsed side by side (the rest of the count waits for them):
@@ -202,6 +208,20 @@ impl Rehearsals {
         !self.as_seen_failed
             && self.of >= min_of.max(1)
             && self.failed as f64 <= accept * self.of as f64
+    }
+}
+
+impl Rehearsals {
+    /// Nothing rehearsed for want of simulations (`MinConfig::max_simulations`): failed.
+    pub(super) fn out_of_simulations() -> Self {
+        Rehearsals {
+            failed: 1,
+            of: 1,
+            left_out: 0,
+            first_bad: Some((0, Vec::new())),
+            as_seen_failed: false,
+            standing_note: String::new(),
+        }
     }
 }
 
@@ -398,11 +418,34 @@ impl Search<'_> {
         let key = (order.to_vec(), self.thresholds());
         let r = match self.known.rehearsed.get(&key) {
             Some(r) => r.clone(),
-            None => rehearse_standing(self.scene, order, &self.physics, self.wall.noise_m, true),
+            None => {
+                if !self.spend(1) {
+                    return None;
+                }
+                rehearse_standing(self.scene, order, &self.physics, self.wall.noise_m, true)
+            }
         };
         self.known.rehearsed.insert(key, r.clone());
         self.rehearsed.insert(order.to_vec(), r.clone());
         Some(r.bad)
+    }
+
+    /// Takes `n` simulations from the plan's budget (`MinConfig::max_simulations`); false, and
+    /// the budget marked spent, when there are not that many left.
+    pub(super) fn spend(&mut self, n: usize) -> bool {
+        if let Some(cap) = self.max_simulations
+            && self.known.simulations + n > cap
+        {
+            self.known.spent = true;
+            return false;
+        }
+        self.known.simulations += n;
+        true
+    }
+
+    /// Whether a rehearsal was refused for want of simulations.
+    pub(super) fn spent(&self) -> bool {
+        self.known.spent
     }
 
     /// Whether the wall as seen stood where `order` works, in its rehearsal (false: not
@@ -422,10 +465,15 @@ impl Search<'_> {
     /// `order` rehearsed on the wall with its side neighbours as seen: the first failing step
     /// and the boxes it moves (None: passed, or not asked).
     pub(super) fn as_seen(&mut self, order: &[u32]) -> Outcome {
-        let scene = self.sides_as_seen.as_ref()?;
+        self.sides_as_seen.as_ref()?;
         if let Some(r) = self.on_sides_as_seen.get(order) {
             return r.clone();
         }
+        if !self.spend(1) {
+            // Out of simulations: not passed.
+            return Some((0, Vec::new()));
+        }
+        let scene = self.sides_as_seen.as_ref()?;
         let bad = rehearse_on(scene, order, &self.physics, self.wall.noise_m);
         self.on_sides_as_seen.insert(order.to_vec(), bad.clone());
         bad
@@ -478,6 +526,13 @@ impl Search<'_> {
             }
             // A fixed number at a time, side by side: the same walls and counts on any machine.
             let end = (v + REHEARSALS_AT_ONCE).min(draws);
+            if !self.spend(end - v) {
+                // Out of simulations: what is not rehearsed fails.
+                r.failed += total - r.of;
+                r.of = total;
+                r.first_bad.get_or_insert((0, Vec::new()));
+                break;
+            }
             let results: Vec<Rehearsal> = (v..end)
                 .into_par_iter()
                 .map(|k| {
