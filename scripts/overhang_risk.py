@@ -60,9 +60,17 @@ def flags(scene, order, share):
     return out
 
 
+def lines(path):
+    try:
+        with open(path) as f:
+            return f.readlines()
+    except OSError as e:
+        sys.exit(f"{path}: cannot read: {e.strerror}")
+
+
 def plans_of(path, planner):
     rows = {}
-    for n, line in enumerate(open(path), 1):
+    for n, line in enumerate(lines(path), 1):
         try:
             r = json.loads(line)
         except json.JSONDecodeError as e:
@@ -83,7 +91,7 @@ def main():
     ap.add_argument("--list", action="store_true", help="print every collapse with its flags")
     a = ap.parse_args()
     scenes = {}
-    for n, line in enumerate(open(a.scenes), 1):
+    for n, line in enumerate(lines(a.scenes), 1):
         try:
             s = json.loads(line)
         except json.JSONDecodeError as e:

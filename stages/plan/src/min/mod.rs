@@ -100,10 +100,12 @@ pub struct MinConfig {
     /// could be, both searches of an order together (the assessor's own are
     /// `max_assessments`'). Once they are spent every further rehearsal fails, so no plan is
     /// taken unrehearsed and the order is refused, saying so. Deterministic, unlike a time
-    /// limit. None: no limit. The default, 40, was chosen on development seed 5 (150 walls,
-    /// ±1 cm, warehouse truth and pulls; `plan-bench --max-simulations 0|40|25`): with 40 every
-    /// plan is the one without a limit while the slowest plan takes 6.5 s instead of 12.0 (p99
-    /// 9.3 → 5.1 s); 25 refuses 2 more orders.
+    /// limit. None: no limit. The default, 40, was chosen on development seeds 5 and 7 (150
+    /// walls each, ±1 cm, warehouse truth and pulls; `plan-bench --max-simulations 0|40|25`):
+    /// with 40 every plan is the one without a limit while the slowest plans get faster (seed
+    /// 5: p99 9.3 → 5.1 s, max 12.0 → 6.5 s; seed 7: p99 3.05 → 1.88 s); 25 refuses 2 more
+    /// orders on seed 5. On faces from the learned segmenter it does refuse more (README,
+    /// "Plans that know the robot pulls").
     pub max_simulations: Option<usize>,
 }
 
@@ -445,6 +447,16 @@ impl Planner for Min {
     }
 }
 
+/// The rehearsal simulations a search has run for its order so far (`MinConfig::max_simulations`).
+fn log_simulations(s: &Search<'_>, p: &Plan) {
+    tracing::debug!(
+        simulations = s.known.simulations,
+        spent = s.known.spent,
+        refused = p.refused,
+        "rehearsal simulations of the plan"
+    );
+}
+
 impl Min {
     /// The search of [`Min`] (see there); with `sides_as_seen`, every rehearsal is made there
     /// too and must pass.
@@ -521,12 +533,7 @@ impl Min {
         }
         let Some(set) = found else {
             let p = fallback::graph_g_or_refuse(self, &mut s, wall, &targets, &g, &how);
-            tracing::debug!(
-                simulations = s.known.simulations,
-                spent = s.known.spent,
-                refused = p.refused,
-                "rehearsal simulations of the plan"
-            );
+            log_simulations(&s, &p);
             return Ok((p, s.known));
         };
         let on_variants = if s.on_variants.is_some() && wall.noise_m > 0.0 && s.max_rehearsals > 0 {
@@ -544,12 +551,7 @@ impl Min {
             s.rehearsed.len()
         );
         let p = self.plan_of(&s, targets.clone(), &set, &why_needed, explanation);
-        tracing::debug!(
-            simulations = s.known.simulations,
-            spent = s.known.spent,
-            refused = p.refused,
-            "rehearsal simulations of the plan"
-        );
+        log_simulations(&s, &p);
         Ok((p, s.known))
     }
 }

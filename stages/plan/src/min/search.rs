@@ -209,9 +209,7 @@ impl Rehearsals {
             && self.of >= min_of.max(1)
             && self.failed as f64 <= accept * self.of as f64
     }
-}
 
-impl Rehearsals {
     /// Nothing rehearsed for want of simulations (`MinConfig::max_simulations`): failed.
     pub(super) fn out_of_simulations() -> Self {
         Rehearsals {
