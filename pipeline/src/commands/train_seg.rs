@@ -44,10 +44,14 @@ pub struct Args {
     /// Input pixels a map cell: 4, or 2 (the fine head: cells of 4 frame pixels).
     #[arg(long, default_value_t = SegTrainConfig::default().stride)]
     pub stride: u32,
-    /// Start from the stride-4 network of this burnpack file (a checkpoint's
-    /// step-*.model.bpk, e.g. the committed stages/segment/models/seg-train-checkpoint/…).
+    /// Start from the network of this burnpack file (a checkpoint's step-*.model.bpk, e.g.
+    /// the committed stages/segment/models/seg-train-checkpoint/…): a stride-4 network, or
+    /// with --stride 2 also a stride-2 one (going on from a fine-head run).
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Loss weight of the seam class (background and interior weigh 1).
+    #[arg(long, default_value_t = SegTrainConfig::default().weights[2])]
+    pub seam_weight: f32,
     /// Export the network of the checkpoint as it is (a look at a run under way: the card
     /// says which step of how many), without training.
     #[arg(long)]
@@ -69,8 +73,14 @@ pub fn run(a: Args) -> Result<()> {
         seed: a.seed,
         stride: a.stride,
         init: a.init.clone(),
+        weights: [1.0, 1.0, a.seam_weight],
         ..SegTrainConfig::default()
     };
+    anyhow::ensure!(
+        a.seam_weight.is_finite() && a.seam_weight > 0.0,
+        "--seam-weight must be > 0, got {}",
+        a.seam_weight
+    );
     anyhow::ensure!(
         matches!(cfg.stride, 2 | 4),
         "--stride {}: the network's map is at stride 4 or 2",
@@ -182,6 +192,9 @@ fn export(
     }
     if let Some(init) = &cfg.init {
         base += &format!(" --init {}", init.display());
+    }
+    if cfg.weights != SegTrainConfig::default().weights {
+        base += &format!(" --seam-weight {}", cfg.weights[2]);
     }
     let architecture = if cfg.stride == 2 {
         "conv4x4/4(24)-relu, conv3x3(48)-relu [a], conv3x3/2(64)-relu [b], conv3x3/2(96)-relu, nearest-up + [b] conv3x3(64)-relu, nearest-up + [a] conv3x3(48)-relu [u]; fine head: conv2x2/2(16)-relu, conv3x3(16)-relu [z], conv1x1 of [u] (16)-relu, nearest-up + [z] conv3x3(16)-relu, conv1x1(3)"

@@ -170,8 +170,9 @@ pub struct SegTrainConfig {
     /// Input pixels a map cell: 4, or 2 (the fine head).
     #[serde(default = "four")]
     pub stride: u32,
-    /// Start from the stride-4 network of this burnpack file (a checkpoint's
-    /// `step-*.model.bpk`) instead of fresh weights; the fine head starts fresh.
+    /// Start from the network of this burnpack file (a checkpoint's `step-*.model.bpk`)
+    /// instead of fresh weights: a stride-4 network (the fine head starts fresh), or at
+    /// stride 2 also a stride-2 one, whole.
     #[serde(default)]
     pub init: Option<PathBuf>,
 }
@@ -333,6 +334,30 @@ fn save_checkpoint(
     Ok(())
 }
 
+/// The network a run starts from: fresh weights, or those of `cfg.init` — a stride-4
+/// network (at stride 2 its fine head starts fresh) or, at stride 2, a stride-2 network whole
+/// (a run that goes on from a finished fine-head run with a schedule of its own). A stride-4
+/// file is tried first, so a stride-4 start draws the fine head exactly as it always did.
+fn initial_model(cfg: &SegTrainConfig, device: &Device) -> Result<SegNet, String> {
+    let stride = cfg.stride as usize;
+    let Some(init) = &cfg.init else {
+        return SegNet::new(device).at_stride(stride, device);
+    };
+    match SegNet::new(device).try_load_file(init) {
+        Ok(model) => model.at_stride(stride, device),
+        Err(e4) if stride == 2 => SegNet::new(device)
+            .at_stride(2, device)?
+            .try_load_file(init)
+            .map_err(|e2| {
+                format!(
+                    "{}: neither a stride-4 network ({e4}) nor a stride-2 one ({e2})",
+                    init.display()
+                )
+            }),
+        Err(e) => Err(format!("{}: not a stride-4 network: {e}", init.display())),
+    }
+}
+
 /// Trains from scratch, or from the checkpoint in `ck.dir` when there is one (made with the
 /// same settings; any other is an error naming the difference). The same settings give the
 /// same losses however often the run was stopped and resumed: frame `k` of a step is drawn
@@ -347,13 +372,7 @@ pub fn train_seg(
     let train_device = device.clone().autodiff();
     device.seed(cfg.seed);
     train_device.seed(cfg.seed);
-    let mut model = SegNet::new(&train_device);
-    if let Some(init) = &cfg.init {
-        model = model
-            .try_load_file(init)
-            .map_err(|e| format!("{}: not a stride-4 network: {e}", init.display()))?;
-    }
-    let mut model = model.at_stride(cfg.stride as usize, &train_device)?;
+    let mut model = initial_model(cfg, &train_device)?;
     let mut optim = AdamConfig::new().init();
     let mut state = SegCheckpoint {
         config: cfg.clone(),
@@ -675,6 +694,46 @@ mod tests {
             "loss {:.3} → {model_loss:.3}, priors {prior:.3}",
             run.losses[0]
         );
+        // A finished fine-head network goes on whole: before a step the run's network is it.
+        let fine_file = dir.path().join("fine.model.bpk");
+        run.model.clone().save_file(&fine_file).unwrap();
+        let again = finished(
+            train_seg(
+                &SegTrainConfig {
+                    init: Some(fine_file.clone()),
+                    seed: 31,
+                    ..fine_cfg(0)
+                },
+                None,
+                |_, _| {},
+            )
+            .unwrap(),
+        );
+        let y = Tensor::<4>::from_data(
+            TensorData::new(
+                (0..3 * 96 * 160)
+                    .map(|_| r.random_range(0.0..1.0))
+                    .collect::<Vec<f32>>(),
+                [1, 3, 96, 160],
+            ),
+            &device,
+        );
+        assert_eq!(
+            again.model.forward(y.clone()).into_data(),
+            run.model.forward(y.clone()).into_data()
+        );
+        // ... and a stride-4 run cannot start from it.
+        let err = train_seg(
+            &SegTrainConfig {
+                init: Some(fine_file.clone()),
+                ..small(0)
+            },
+            None,
+            |_, _| {},
+        )
+        .err()
+        .unwrap();
+        assert!(err.contains("not a stride-4 network"), "{err}");
         let bad = dir.path().join("not-a-model.bpk");
         std::fs::write(&bad, b"no").unwrap();
         let err = train_seg(
