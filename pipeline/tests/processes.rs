@@ -543,6 +543,12 @@ fn the_main_job_runs_its_orders_end_to_end_and_writes_a_recording_and_a_rerun_fi
         Some(stackpick_plan::DRAG_SHARE),
         "{started}"
     );
+    // ... and its budget of rehearsal simulations, which replay plans under.
+    assert_eq!(
+        started["body"]["max_simulations"].as_u64(),
+        Some(stackpick_plan::MAX_SIMULATIONS as u64),
+        "{started}"
+    );
     let mut surprises = 0;
     for (i, e) in events.iter().enumerate() {
         let b = &e["body"];

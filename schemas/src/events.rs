@@ -275,6 +275,11 @@ pub enum Body {
         /// boxes judged as if they vanished, as in every recording made before it).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         drag_share: Option<f64>,
+        /// The min planner's budget of rehearsal simulations per order (`MinConfig::
+        /// max_simulations`; absent: no limit, as in every recording made before it was
+        /// recorded — the build of 2026-12-24 ran with 40 without recording it).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        max_simulations: Option<usize>,
     },
     OrderReceived {
         order: Order,

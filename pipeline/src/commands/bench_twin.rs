@@ -102,6 +102,9 @@ pub struct TwinArgs {
     /// of its weight is set aside first.
     #[arg(long, value_parser = super::plan_bench::share_or_off)]
     pub drag_share: Option<super::plan_bench::DragShare>,
+    /// The min planner's budget of rehearsal simulations per order (0: none).
+    #[arg(long, default_value_t = stackpick_plan::MinConfig::default().max_simulations.unwrap_or(0))]
+    pub max_simulations: usize,
     /// Orders run at once (0: one per core). The live pipeline runs one order at a time, so
     /// `--jobs 1` times the twin's check as it runs there; two at once on 2 cores share them
     /// with the other order's planning and rapier worlds.
@@ -484,6 +487,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         shelf,
         friction: scenes[0].1.friction,
         drag_share: drag_share(&a),
+        max_simulations: (a.max_simulations > 0).then_some(a.max_simulations),
     };
     segmenter(&a.segmenter, a.segmenter_model.as_deref()).context("--segmenter")?;
     let setting = Setting {
@@ -660,6 +664,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "plan_exposure": a.plan_exposure,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
             "jobs": a.jobs, "drag_share": drag_share(a),
+            "max_simulations": (a.max_simulations > 0).then_some(a.max_simulations),
         })
     }
 }

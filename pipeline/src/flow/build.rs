@@ -128,6 +128,9 @@ pub struct DecisionSettings {
     pub friction: f64,
     /// The min planner's drag rule (`MinConfig::drag_share`; see [`drag_share_of`]).
     pub drag_share: Option<f64>,
+    /// The min planner's budget of rehearsal simulations per order (`MinConfig::
+    /// max_simulations`).
+    pub max_simulations: Option<usize>,
 }
 
 /// The min planner's drag rule for a robot that pulls boxes out at `pull_m_s` (0: they
@@ -151,6 +154,7 @@ impl DecisionSettings {
             shelf: s.shelf,
             friction: s.friction,
             drag_share: drag_share_of(s.cfg.robot.pull_m_s),
+            max_simulations: stackpick_plan::MinConfig::default().max_simulations,
         }
     }
 
@@ -167,6 +171,7 @@ impl DecisionSettings {
         let a = assessor(&self.assessor, &self.members)?;
         let min = stackpick_plan::MinConfig {
             drag_share: self.drag_share,
+            max_simulations: self.max_simulations,
             ..Default::default()
         };
         let Some(planner) = stackpick_plan::planner(&self.planner, a, min) else {

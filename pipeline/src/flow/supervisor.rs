@@ -86,6 +86,7 @@ pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
             exposure: c.camera.exposure,
         }),
         drag_share: crate::flow::build::drag_share_of(c.robot.pull_m_s),
+        max_simulations: stackpick_plan::MinConfig::default().max_simulations,
     }
 }
 

@@ -110,6 +110,7 @@ pub fn decision_settings(
         planner: p,
         noise_m,
         drag_share,
+        max_simulations,
         ..
     } = settings(rec)?
     else {
@@ -126,6 +127,7 @@ pub fn decision_settings(
         shelf: *shelf,
         friction: *friction,
         drag_share: *drag_share,
+        max_simulations: *max_simulations,
     };
     // Unknown names fail here, before any order.
     d.decisions()?;

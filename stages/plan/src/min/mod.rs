@@ -100,17 +100,18 @@ pub struct MinConfig {
     /// could be, both searches of an order together (the assessor's own are
     /// `max_assessments`'). Once they are spent every further rehearsal fails, so no plan is
     /// taken unrehearsed and the order is refused, saying so. Deterministic, unlike a time
-    /// limit. None: no limit. The default, 40, was chosen on development seeds 5 and 7 (150
-    /// walls each, ±1 cm, warehouse truth and pulls; `plan-bench --max-simulations 0|40|25`):
-    /// with 40 every plan is the one without a limit while the slowest plans get faster (seed
-    /// 5: p99 9.3 → 5.1 s, max 12.0 → 6.5 s; seed 7: p99 3.05 → 1.88 s); 25 refuses 2 more
-    /// orders on seed 5. On faces from the learned segmenter it does refuse more (README,
-    /// "Plans that know the robot pulls").
+    /// limit. None: no limit. The default, 150, was chosen on the development walls of both
+    /// generators so that no decision differs from a planner without a limit: the most an
+    /// order took was 134 on skyline seed 101 (145 walls MuJoCo holds, ±1 cm; 40 refused 5 of
+    /// them more, 80 2, 120 1) and 89 on Table-1 seed 5 (150 walls, ±1 cm, warehouse truth
+    /// and pulls). A refused order goes to a person, which costs more than seconds of
+    /// planning; the budget bounds the slowest orders (on Table-1 seed 5 the slowest 11.8 s
+    /// against 5.9 s with 40; README, "Plans that know the robot pulls").
     pub max_simulations: Option<usize>,
 }
 
 /// The default of `MinConfig::max_simulations`.
-pub const MAX_SIMULATIONS: usize = 40;
+pub const MAX_SIMULATIONS: usize = 150;
 
 impl Default for MinConfig {
     fn default() -> Self {
