@@ -412,8 +412,8 @@ fn the_full_resolution_pass_adds_small_faces_on_true_faces() {
 /// `--segmenter model-4` (the committed network whose map has a cell every 4 frame pixels
 /// instead of 8): on the same skyline frame it finds more of the faces under 12 cm on a side
 /// (IoU ≥ 0.5 on the shelf plane) than `model` does, as cells half the size let a face of
-/// 13–27 pixels have interior cells at all; its card says so (cells of 4 pixels, from the
-/// stride-4 network's checkpoint).
+/// 13–27 pixels have interior cells at all; its card says so (cells of 4 pixels, trained from
+/// the stride-4 network's checkpoint and then on from its own).
 #[test]
 fn the_model_with_finer_cells_finds_more_small_faces() {
     let (faces, truths) = skyline_frame_faces(&["model", "model-4"]);
@@ -439,13 +439,28 @@ fn the_model_with_finer_cells_finds_more_small_faces() {
     .unwrap();
     assert_eq!(card["shape"]["stride"], 2);
     assert_eq!(card["shape"]["scale"], 2);
+    // Trained in two stages: the fine head from the stride-4 network's finished run, then on
+    // from that network whole; the card's command is the last stage's, and each stage's
+    // checkpoint it starts from is committed.
+    let stages = card["stages"].as_array().unwrap();
+    assert_eq!(stages.len(), 2, "{card}");
     assert!(
-        card["command"]
+        stages[0]["command"]
             .as_str()
             .unwrap()
-            .contains("--init stages/segment/models/seg-train-checkpoint/"),
+            .contains("--init stages/segment/models/seg-train-checkpoint/step-004000.model.bpk"),
         "{card}"
     );
+    let last = card["command"].as_str().unwrap();
+    assert_eq!(stages[1]["command"].as_str(), Some(last));
+    let init = "stages/segment/models/seg4-train-checkpoint/step-001500.model.bpk";
+    assert!(last.contains(&format!("--init {init}")), "{card}");
+    for f in [
+        init,
+        "stages/segment/models/seg-train-checkpoint/step-004000.model.bpk",
+    ] {
+        assert!(root().join(f).is_file(), "{f}");
+    }
 }
 
 /// `segment`'s refusals: each names its file or field, and leaves no output.
