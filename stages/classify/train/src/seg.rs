@@ -664,15 +664,18 @@ mod tests {
         let start = finished(train_seg(&fine_cfg(0), None, |_, _| {}).unwrap());
         let device = Device::flex();
         let mut r = Pcg64Mcg::seed_from_u64(5);
-        let x = Tensor::<4>::from_data(
-            TensorData::new(
-                (0..3 * 96 * 160)
-                    .map(|_| r.random_range(0.0..1.0))
-                    .collect::<Vec<f32>>(),
-                [1, 3, 96, 160],
-            ),
-            &device,
-        );
+        let mut frame = || {
+            Tensor::<4>::from_data(
+                TensorData::new(
+                    (0..3 * 96 * 160)
+                        .map(|_| r.random_range(0.0..1.0))
+                        .collect::<Vec<f32>>(),
+                    [1, 3, 96, 160],
+                ),
+                &device,
+            )
+        };
+        let x = frame();
         assert_eq!(
             start.model.forward_coarse(x.clone()).into_data(),
             base.model.forward(x.clone()).into_data()
@@ -709,43 +712,24 @@ mod tests {
             )
             .unwrap(),
         );
-        let y = Tensor::<4>::from_data(
-            TensorData::new(
-                (0..3 * 96 * 160)
-                    .map(|_| r.random_range(0.0..1.0))
-                    .collect::<Vec<f32>>(),
-                [1, 3, 96, 160],
-            ),
-            &device,
-        );
+        let y = frame();
         assert_eq!(
             again.model.forward(y.clone()).into_data(),
             run.model.forward(y.clone()).into_data()
         );
+        let refused = |cfg: SegTrainConfig| train_seg(&cfg, None, |_, _| {}).err().unwrap();
         // ... and a stride-4 run cannot start from it.
-        let err = train_seg(
-            &SegTrainConfig {
-                init: Some(fine_file.clone()),
-                ..small(0)
-            },
-            None,
-            |_, _| {},
-        )
-        .err()
-        .unwrap();
+        let err = refused(SegTrainConfig {
+            init: Some(fine_file.clone()),
+            ..small(0)
+        });
         assert!(err.contains("not a stride-4 network"), "{err}");
         let bad = dir.path().join("not-a-model.bpk");
         std::fs::write(&bad, b"no").unwrap();
-        let err = train_seg(
-            &SegTrainConfig {
-                init: Some(bad.clone()),
-                ..fine_cfg(1)
-            },
-            None,
-            |_, _| {},
-        )
-        .err()
-        .unwrap();
+        let err = refused(SegTrainConfig {
+            init: Some(bad.clone()),
+            ..fine_cfg(1)
+        });
         assert!(err.contains("not-a-model.bpk"), "{err}");
     }
 }
