@@ -21,8 +21,11 @@ use stackpick_twin::perceive::perturb_faces;
 pub enum PerceptionKind {
     /// The true faces, every edge moved by up to ± `--noise`.
     Noise,
-    /// The learned segmenter on a rendered frame of the wall.
+    /// The first learned segmenter (`model`, cells of 8 frame pixels) on a rendered frame.
     Model,
+    /// The default learned segmenter (`model-4`, cells of 4 frame pixels) on a rendered frame.
+    #[value(name = "model-4")]
+    Model4,
     /// The learned segmenter with its full-resolution pass for small faces (`model-fine`).
     ModelFine,
 }
@@ -74,11 +77,13 @@ impl Perception {
     pub fn new(kind: PerceptionKind, noise: f64, model: Option<&std::path::Path>) -> Result<Self> {
         Ok(match kind {
             PerceptionKind::Noise => Perception::Noise(noise),
-            PerceptionKind::Model | PerceptionKind::ModelFine => Perception::Model {
-                segmenter: crate::flow::build::segmenter(&kind.name(), model)?,
-                width: 1280,
-                height: 720,
-            },
+            PerceptionKind::Model | PerceptionKind::Model4 | PerceptionKind::ModelFine => {
+                Perception::Model {
+                    segmenter: crate::flow::build::segmenter(&kind.name(), model)?,
+                    width: 1280,
+                    height: 720,
+                }
+            }
         })
     }
 

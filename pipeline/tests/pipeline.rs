@@ -162,20 +162,12 @@ fn an_order_for_a_missing_box_fails_alone_and_is_recorded() {
         f.contains("capture") && f.contains("99") && f.contains("not on the shelf"),
         "{f}"
     );
-    // The next order still runs: through every decision to the robot. (On this wall the
-    // twin, its world rebuilt from the learned segmenter's faces after the set-aside, where
-    // two boxes are one face, predicts a collapse the rack does not have and refuses the pick:
-    // a false veto, reported in the README; the order then stops safely at execute.)
-    match orders[2]["failed"].as_str() {
-        None => assert!(!orders[2]["picked"].as_array().unwrap().is_empty()),
-        Some(f) => assert!(f.starts_with("execute: the twin"), "{}", orders[2]),
-    }
-    assert!(
-        !orders[2]["set_aside"].as_array().unwrap().is_empty()
-            || !orders[2]["picked"].as_array().unwrap().is_empty(),
-        "the next order still runs: {}",
-        orders[2]
-    );
+    // The next order still runs: through every decision to the robot. The pixel falls on
+    // rack box 2 (bottom row), which the oracle's faces pick directly (`targets = [2]` with
+    // `segmenter = "sim-truth"`), and so must the learned segmenter's. (An earlier model saw
+    // two boxes here as one face, and the twin then refused the pick.)
+    assert!(orders[2]["failed"].is_null(), "{}", orders[2]);
+    assert_eq!(orders[2]["picked"], serde_json::json!([2]), "{}", orders[2]);
     let f = orders[3]["failed"].as_str().unwrap();
     assert!(
         f.contains("pixel (2, 2)") && f.contains("shows no box"),

@@ -51,9 +51,9 @@ pub enum What {
         /// time); without it the robot moves instantly.
         #[arg(long)]
         robot_speed: Option<f64>,
-        /// The segmenter of the runs: `model` (the pipeline's default) or `sim-truth` (the
-        /// oracle, for a baseline in the same minutes).
-        #[arg(long, default_value = "model")]
+        /// The segmenter of the runs: `model-4` (the pipeline's default), `model` or
+        /// `sim-truth` (the oracle, for a baseline in the same minutes).
+        #[arg(long, default_value = "model-4")]
         segmenter: String,
         #[arg(long)]
         json: bool,

@@ -72,7 +72,7 @@ pub struct TwinArgs {
     #[arg(long, default_value_t = 0.0)]
     pub camera_exposure: f64,
     /// The segmenter the decisions and the twin see with.
-    #[arg(long, default_value = "model")]
+    #[arg(long, default_value = "model-4")]
     pub segmenter: String,
     /// The learned segmenter's ONNX file (its card beside it; default: the committed model).
     #[arg(long)]

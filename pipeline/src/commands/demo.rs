@@ -135,9 +135,12 @@ pub fn run(a: Args) -> Result<()> {
             c.camera.width,
             c.camera.height,
             if c.stages.segmenter.starts_with("model") {
-                "model (the learned one: pixels only; the rack points at id targets by pixel)"
+                format!(
+                    "{} (the learned one: pixels only; the rack points at id targets by pixel)",
+                    c.stages.segmenter
+                )
             } else {
-                c.stages.segmenter.as_str()
+                c.stages.segmenter.clone()
             },
             if a.in_process {
                 "threads (crossbeam)"

@@ -21,9 +21,10 @@ pub struct Args {
     pub count: u64,
     #[arg(long)]
     pub seed: u64,
-    /// The segmenter: `model` (the learned one), `model-fine` (with its full-resolution pass
-    /// for small faces), `yolo` (with --segmenter-model) or `sim-truth` (the instance-id oracle).
-    #[arg(long, default_value = "model")]
+    /// The segmenter: `model-4` (the learned one, the default), `model` (the first one, cells
+    /// of 8 frame pixels), `model-fine` (`model` with its full-resolution pass for small faces),
+    /// `yolo` (with --segmenter-model) or `sim-truth` (the instance-id oracle).
+    #[arg(long, default_value = "model-4")]
     pub segmenter: String,
     /// The learned segmenter's ONNX file (its card beside it).
     #[arg(long)]
@@ -401,7 +402,7 @@ fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
         a.seed,
         a.width,
         a.height,
-        if a.segmenter == "model" {
+        if a.segmenter == "model-4" {
             String::new()
         } else {
             format!(" --segmenter {}", a.segmenter)

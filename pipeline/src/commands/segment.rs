@@ -28,10 +28,11 @@ pub struct Args {
     /// The camera and the shelf (`[camera]`, `[shelf]`).
     #[arg(long)]
     pub camera: PathBuf,
-    /// `model` (the learned segmenter), `model-fine` (with its full-resolution pass for small
+    /// `model-4` (the learned segmenter, cells of 4 frame pixels: the default), `model` (the
+    /// first one, cells of 8), `model-fine` (`model` with its full-resolution pass for small
     /// faces), `yolo` (with --segmenter-model) or `sim-truth` (needs instance ids: not for
     /// folders).
-    #[arg(long, default_value = "model")]
+    #[arg(long, default_value = "model-4")]
     pub segmenter: String,
     /// The learned segmenter's ONNX file (its card beside it).
     #[arg(long)]

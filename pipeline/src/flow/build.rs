@@ -64,8 +64,8 @@ impl Setup {
     }
 }
 
-/// The segmenter called `name`: `model` (the learned one, from `model_path` or the committed
-/// model), `yolo` (a YOLOv8-seg export at `model_path`) or `sim-truth` (the instance-id oracle).
+/// The segmenter called `name`: `model-4` (the default learned one) or `model` (the first),
+/// from `model_path` or the committed file, `yolo` (a YOLOv8-seg export at `model_path`) or `sim-truth` (the instance-id oracle).
 pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Segmenter> {
     match name {
         "sim-truth" => Ok(Segmenter::SimTruth),

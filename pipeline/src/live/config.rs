@@ -15,8 +15,8 @@
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
-//! segmenter = "model"          # the learned one (default); "model-fine" (with its full-resolution pass for small faces); "model-4" (cells of 4 frame pixels); "yolo" (your export); "sim-truth" (test oracle)
-//! # segmenter_model = "my.onnx" # model's ONNX (default: the committed one); yolo's export
+//! segmenter = "model-4"        # the learned one (default: cells of 4 frame pixels); "model" (the first, cells of 8); "model-fine" (model with its full-resolution pass for small faces); "yolo" (your export); "sim-truth" (test oracle)
+//! # segmenter_model = "my.onnx" # the learned model's ONNX (default: the committed one); yolo's export
 //! assessor = "ensemble"        # cnn, statics, twin, ensemble
 //! members = ["statics", "cnn", "twin"]
 //! planner = "min"              # graph-g, paper, min
@@ -434,10 +434,12 @@ impl Default for CameraSection {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StagesConfig {
-    /// `model` (the default: the learned segmenter), `yolo` or `sim-truth` (the test oracle).
+    /// `model-4` (the default: the learned segmenter), `model`, `model-fine`, `yolo` or
+    /// `sim-truth` (the test oracle).
     #[serde(default)]
     pub segmenter: String,
-    /// The segmenter's ONNX file: `model`'s (default: the committed one) or `yolo`'s (needed).
+    /// The segmenter's ONNX file: the learned model's (default: the committed one) or `yolo`'s
+    /// (needed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub segmenter_model: Option<PathBuf>,
     #[serde(default = "default_assessor")]
@@ -451,7 +453,7 @@ pub struct StagesConfig {
 }
 
 fn default_segmenter() -> String {
-    "model".into()
+    "model-4".into()
 }
 fn default_assessor() -> String {
     "ensemble".into()
