@@ -426,6 +426,64 @@ fn the_twin_benchmark_reports_its_figures() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--orders"));
 }
 
+/// The robot's face-height check on a wall where the segmenter draws two stacked boxes as one
+/// face (development seed 35, order 53: the face the plan sets aside is two boxes tall): with
+/// the check the pull is refused and no box leaves the shelf; without it the robot pulls the
+/// lower box and the one on it falls off the shelf (the rack's ground truth, no twin check).
+#[test]
+fn the_face_height_check_refuses_a_face_of_two_stacked_boxes() {
+    let twin = |extra: &[&str]| {
+        let mut args = vec![
+            "bench",
+            "twin",
+            "--orders",
+            "300",
+            "--seed",
+            "35",
+            "--only",
+            "53",
+            "--no-check",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json_of(&ok(&args))
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let faces = tmp.path().join("faces.jsonl");
+    let with = twin(&["--faces", faces.to_str().unwrap()]);
+    assert_eq!(with["faces_too_tall_without_check"], 1, "{with}");
+    assert_eq!(with["fallen_per_1000_without_check"], 0.0, "{with}");
+    let tol = with["face_height_check_m"].as_f64().unwrap();
+    assert!((0.03..0.1).contains(&tol), "{with}");
+    // `--faces`: the refused step's face is taller than the box found at its centre by more
+    // than the tolerance, and no step after it was sent.
+    let lines: Vec<serde_json::Value> = fs::read_to_string(&faces)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let last = lines.last().unwrap();
+    assert_eq!(last["status"], "face_too_tall", "{last}");
+    let (face_h, box_h) = (
+        last["face_cm"][1].as_f64().unwrap(),
+        last["box_cm"][1].as_f64().unwrap(),
+    );
+    assert!(face_h > box_h + 100.0 * tol, "{last}");
+    assert!(
+        lines[..lines.len() - 1]
+            .iter()
+            .all(|l| l["status"] == "done"),
+        "{lines:?}"
+    );
+    let without = twin(&["--no-face-height-check"]);
+    assert_eq!(without["faces_too_tall_without_check"], 0, "{without}");
+    assert!(without["face_height_check_m"].is_null(), "{without}");
+    assert_eq!(
+        without["fallen_per_1000_without_check"], 1000.0,
+        "{without}"
+    );
+}
+
 /// (stamp s, body) of every event of a recording, in stamp order.
 fn events(rec: &Path) -> Vec<(f64, serde_json::Value)> {
     let bytes = fs::read(rec).unwrap();

@@ -117,6 +117,11 @@ pub enum AckStatus {
     /// Refused by the twin before the step: the wall it sees is not the one the plan was made
     /// on (a stale plan), or the command's face shows no box there.
     TwinRefused,
+    /// Refused before the pull: the commanded face is taller than the box the gripper's
+    /// scanner read at its centre (that box's size from the warehouse's records) by more than
+    /// the run's tolerance (`run_started.face_height_check_m`) — the face holds a box standing
+    /// on another (a segmenter's merge), and pulling the lower would drag the upper off.
+    FaceTooTall,
 }
 
 /// Where one box is: its front face's lower-left corner as placed, moved by its centre's
@@ -280,6 +285,11 @@ pub enum Body {
         /// recorded — the build of 2026-12-24 ran with 40 without recording it).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         max_simulations: Option<usize>,
+        /// The robot's face-height check: a commanded face taller than the box scanned at its
+        /// centre by more than this (m) is refused before the pull (`AckStatus::FaceTooTall`;
+        /// absent: no such check, as in every recording made before it).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        face_height_check_m: Option<f64>,
     },
     OrderReceived {
         order: Order,

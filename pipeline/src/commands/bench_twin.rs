@@ -87,6 +87,11 @@ pub struct TwinArgs {
     /// surprise, the rack's moved boxes, the twin's reason).
     #[arg(long)]
     pub alarms: Option<std::path::PathBuf>,
+    /// Write every step the robot was sent, of both runs (JSON Lines: order, run, step, kind,
+    /// the commanded face's size, the box the robot found at its centre and its size, what the
+    /// rack did, the boxes the step moved) — for choosing the face-height check's tolerance.
+    #[arg(long)]
+    pub faces: Option<std::path::PathBuf>,
     /// Run only this order (1-based, as `--alarms` numbers them) of the seed's walls: the same
     /// wall and rack as in the whole run.
     #[arg(long)]
@@ -105,6 +110,10 @@ pub struct TwinArgs {
     /// The min planner's budget of rehearsal simulations per order (0: none).
     #[arg(long, default_value_t = stackpick_plan::MinConfig::default().max_simulations.unwrap_or(0))]
     pub max_simulations: usize,
+    /// Without the robot's face-height check (`[robot] face_height_check = false`): a face
+    /// taller than the box scanned at its centre is pulled all the same.
+    #[arg(long)]
+    pub no_face_height_check: bool,
     /// Orders run at once (0: one per core). The live pipeline runs one order at a time, so
     /// `--jobs 1` times the twin's check as it runs there; two at once on 2 cores share them
     /// with the other order's planning and rapier worlds.
@@ -140,6 +149,10 @@ struct OrderRun {
     picked: bool,
     /// `--dump`'s lines (the checked run's).
     dumped: Vec<String>,
+    /// Steps the robot refused before the pull: the face larger than the box scanned.
+    face_too_tall: usize,
+    /// `--faces`' lines.
+    faces: Vec<String>,
 }
 
 /// The robot as execute reaches it: the twin, then the plant, in this thread.
@@ -149,6 +162,9 @@ struct Local<'a> {
     order: u64,
     attempt: u32,
     steps: &'a mut Vec<StepStat>,
+    face_too_tall: &'a mut usize,
+    faces: &'a mut Vec<String>,
+    check: bool,
     dump: Option<&'a std::path::Path>,
     /// `--dump`'s lines of this order, and its first failure (the run then fails with it).
     dumped: &'a mut Vec<String>,
@@ -203,6 +219,37 @@ impl RobotLink for Local<'_> {
             }
         }
         let refused = c.refused.is_some();
+        if c.reply.status == AckStatus::FaceTooTall {
+            *self.face_too_tall += 1;
+        }
+        if let Some(f) = request.command.face {
+            let found = stackpick_execute::plant::box_at_face(
+                &before
+                    .iter()
+                    .map(|b| stackpick_schemas::BoxSpec {
+                        id: b.id,
+                        x: b.x,
+                        y: b.y,
+                        w: b.w,
+                        h: b.h,
+                        d: b.d,
+                        mass: None,
+                    })
+                    .collect::<Vec<_>>(),
+                &f,
+            )
+            .and_then(|id| before.iter().find(|b| b.id == id));
+            self.faces.push(
+                json!({
+                    "order": self.order, "run": if self.check { "with_check" } else { "without_check" },
+                    "attempt": self.attempt, "step": request.step, "kind": request.command.kind,
+                    "face_cm": [100.0 * f.w, 100.0 * f.h],
+                    "box": found.map(|b| b.id), "box_cm": found.map(|b| [100.0 * b.w, 100.0 * b.h]),
+                    "status": c.reply.status, "moved": c.reply.moved,
+                })
+                .to_string(),
+            );
+        }
         if c.reply.status == AckStatus::Done || refused {
             self.steps.push(StepStat {
                 surprise: !c.reply.moved.is_empty(),
@@ -281,6 +328,7 @@ struct Setting {
     pixel_check: Option<stackpick_watch::PixelCheck>,
     plan_exposure: bool,
     dump: Option<std::path::PathBuf>,
+    face_height_check_m: Option<f64>,
 }
 
 /// One order on `scene`'s wall: the decisions on a fresh frame, the plan executed through
@@ -295,7 +343,8 @@ fn run_order(
 ) -> Result<OrderRun> {
     let rack_seed = seed.wrapping_mul(1000).wrapping_add(k);
     let rack = SimRack::with_settings(scene, s.camera, rack_seed, s.settings);
-    let mut plant = Plant::new(Some(rack), Motion::instant());
+    let mut plant =
+        Plant::new(Some(rack), Motion::instant()).with_face_height_check(s.face_height_check_m);
     let seg = d.segment.segmenter.clone();
     let world = WorldModel {
         shelf: s.decisions.shelf,
@@ -366,6 +415,9 @@ fn run_order(
             order: order.id,
             attempt,
             steps: &mut run.steps,
+            face_too_tall: &mut run.face_too_tall,
+            faces: &mut run.faces,
+            check,
             dump: s.dump.as_deref().filter(|_| check),
             dumped: &mut run.dumped,
             dump_err: &mut dump_err,
@@ -510,6 +562,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         ),
         plan_exposure: a.plan_exposure,
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
+        face_height_check_m: face_height_check_m(&a).context("--segmenter")?,
     };
     let n = scenes.len() as u64;
     let pb = crate::output::progress(n * if a.no_check { 1 } else { 2 }, "orders");
@@ -555,6 +608,9 @@ pub fn run(a: TwinArgs) -> Result<()> {
     if let Some(path) = &a.alarms {
         write_alarms(path, &ks, &runs)?;
     }
+    if let Some(path) = &a.faces {
+        write_faces(path, &runs)?;
+    }
     if let Some(d) = staged {
         let lines = runs
             .iter()
@@ -570,6 +626,19 @@ pub fn run(a: TwinArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(())
+}
+
+/// `--faces`: every step sent to the robot, of both runs, a JSON line each.
+fn write_faces(path: &std::path::Path, runs: &[(OrderRun, Option<OrderRun>)]) -> Result<()> {
+    let lines = runs
+        .iter()
+        .flat_map(|r| {
+            r.0.faces
+                .iter()
+                .chain(r.1.iter().flat_map(|w| w.faces.iter()))
+        })
+        .cloned();
+    crate::output::write_lines_atomic(path, lines)
 }
 
 /// Every alarm and every surprise of the checked run, a JSON line each.
@@ -623,6 +692,8 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "camera_exposure": a.camera_exposure,
             "fallen_per_1000_without_check": harm_without as f64 * 1000.0 / n,
             "picked_without_check": runs.iter().filter(|r| r.0.picked).count(),
+            "face_height_check_m": face_height_check_m(a).ok().flatten(),
+            "faces_too_tall_without_check": runs.iter().map(|r| r.0.face_too_tall).sum::<usize>(),
             "seconds": secs,
         })
     } else {
@@ -665,6 +736,18 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
             "jobs": a.jobs, "drag_share": drag_share(a),
             "max_simulations": (a.max_simulations > 0).then_some(a.max_simulations),
+            "face_height_check_m": face_height_check_m(a).ok().flatten(),
+            "faces_too_tall_with_check": with.iter().map(|r| r.face_too_tall).sum::<usize>(),
+            "faces_too_tall_without_check": runs.iter().map(|r| r.0.face_too_tall).sum::<usize>(),
         })
     }
+}
+
+/// The face-height check's tolerance of the run (None: `--no-face-height-check`).
+fn face_height_check_m(a: &TwinArgs) -> Result<Option<f64>> {
+    if a.no_face_height_check {
+        return Ok(None);
+    }
+    crate::flow::build::face_height_check(&a.segmenter, a.segmenter_model.as_deref(), 0.005)
+        .map(Some)
 }

@@ -32,17 +32,29 @@ pub struct Setup {
     pub epoch_ns: u64,
     /// Fault injection: this node crashes when its input for this order arrives.
     pub crash: Option<(StageId, u64)>,
+    /// The robot's face-height check's tolerance (m; None: off, or no rack to check).
+    pub face_height_check_m: Option<f64>,
 }
 
 impl Setup {
     pub fn new(cfg: RunConfig, epoch_ns: u64, crash: Option<(StageId, u64)>) -> Result<Self> {
         let (shelf, friction) = decision_context(&cfg)?;
+        let face_height_check_m = if cfg.robot.face_height_check && cfg.rack.source == "sim" {
+            Some(face_height_check(
+                &cfg.stages.segmenter,
+                cfg.stages.segmenter_model.as_deref(),
+                cfg.stages.noise_m,
+            )?)
+        } else {
+            None
+        };
         Ok(Self {
             cfg,
             shelf,
             friction,
             epoch_ns,
             crash,
+            face_height_check_m,
         })
     }
 
@@ -256,6 +268,48 @@ pub fn edge_error(segmenter: &Segmenter, noise_m: f64) -> Result<stackpick_watch
     })
 }
 
+/// Smallest tolerance of the face-height check (m): a warehouse's recorded box sizes are good
+/// to about a centimetre, and each of a face's two opposite edges may be off by one more.
+pub const FACE_HEIGHT_CHECK_FLOOR_M: f64 = 0.03;
+
+/// The face-height check's tolerance for the segmenter called `name` (its card read, not its
+/// network): `max(3 cm, 2 × the segmenter's p95 edge error)` — a face's height is two
+/// opposite edges, each off by at most the p95 error in 19 faces of 20, while a face that
+/// holds a box standing on another is too tall by a whole box (15 cm or more on a Table-1
+/// wall). The p95
+/// error: the card's `metrics.edge_cm_p95` for the learned models, 0.27 cm for the oracle
+/// (`seg-eval` of `sim-truth`, README), twice the assumed noise for a YOLOv8-seg export.
+pub fn face_height_check(
+    name: &str,
+    model_path: Option<&std::path::Path>,
+    noise_m: f64,
+) -> Result<f64> {
+    let p95_m = match name {
+        "sim-truth" => 0.0027,
+        "yolo" => 2.0 * noise_m,
+        _ => {
+            let committed = if name == "model-4" {
+                stackpick_segment::model::model_4_path
+            } else {
+                stackpick_segment::model::default_model_path
+            };
+            let model = model_path.map_or_else(committed, std::path::Path::to_path_buf);
+            let card = stackpick_segment::model::card_path(&model);
+            let text = std::fs::read_to_string(&card)
+                .with_context(|| format!("reading the segmenter's card {}", card.display()))?;
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not JSON", card.display()))?;
+            v["metrics"]["edge_cm_p95"].as_f64().with_context(|| {
+                format!(
+                    "{}: metrics.edge_cm_p95 is missing (`stackpick seg-eval --card` writes it)",
+                    card.display()
+                )
+            })? / 100.0
+        }
+    };
+    Ok(FACE_HEIGHT_CHECK_FLOOR_M.max(2.0 * p95_m))
+}
+
 /// The twin stage of a run: the simulated camera (as the capture node draws it), the run's
 /// segmenter, the decisions' shelf, friction and edge error, and the robot's pull.
 pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::Watch> {
@@ -396,5 +450,35 @@ mod tests {
         for w in GRAPH[..6].windows(2) {
             assert_eq!(w[0].output, w[1].input, "{:?} → {:?}", w[0].id, w[1].id);
         }
+    }
+
+    /// The face-height check's tolerance: the 3 cm floor for the oracle (its p95 edge error
+    /// 0.27 cm), twice the p95 edge error on the committed card for each learned model (read
+    /// here from the card itself), and a clear error for a model without a card.
+    #[test]
+    fn the_face_height_check_is_twice_the_p95_edge_error_and_at_least_3_cm() {
+        assert_eq!(face_height_check("sim-truth", None, 0.005).unwrap(), 0.03);
+        for (name, path) in [
+            ("model-4", stackpick_segment::model::model_4_path()),
+            ("model", stackpick_segment::model::default_model_path()),
+        ] {
+            let card: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(stackpick_segment::model::card_path(&path)).unwrap(),
+            )
+            .unwrap();
+            let p95_m = card["metrics"]["edge_cm_p95"].as_f64().unwrap() / 100.0;
+            let tol = face_height_check(name, None, 0.005).unwrap();
+            assert!(
+                (tol - (2.0 * p95_m).max(0.03)).abs() < 1e-12,
+                "{name}: {tol}"
+            );
+        }
+        let tmp = tempfile::tempdir().unwrap();
+        let lost = tmp.path().join("lost.onnx");
+        let err = format!(
+            "{:#}",
+            face_height_check("model", Some(&lost), 0.005).unwrap_err()
+        );
+        assert!(err.contains("lost.onnx.json"), "{err}");
     }
 }

@@ -87,6 +87,7 @@ pub fn run_started(s: &Setup, scene: Option<&Scene>) -> Body {
         }),
         drag_share: crate::flow::build::drag_share_of(c.robot.pull_m_s),
         max_simulations: stackpick_plan::MinConfig::default().max_simulations,
+        face_height_check_m: s.face_height_check_m,
     }
 }
 
@@ -123,7 +124,7 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             .as_ref()
             .map(|sc| SimRack::with_settings(sc, s.camera(), s.cfg.rack.camera_seed, settings));
         let plant = Node::new(
-            Plant::new(rack, s.cfg.robot.motion()),
+            Plant::new(rack, s.cfg.robot.motion()).with_face_height_check(s.face_height_check_m),
             bus,
             s.epoch_ns,
             None,

@@ -28,6 +28,8 @@
 //! speed = 1.0
 //! pull_m_s = 0.4               # boxes are pulled towards the aisle at this speed (and min sets
 //!                              # aside first what a pull would drag); 0: they vanish
+//! face_height_check = true     # refuse to pull a face taller than the box the gripper's scanner
+//!                              # reads at its centre (a box standing on another seen as one face)
 //! [twin]            # the live twin between execute and the rack (optional)
 //! check = true                 # false: steps go to the rack unchecked (measuring only)
 //! replans = 1                  # fresh plans after a twin alarm before the order goes to a person
@@ -230,6 +232,17 @@ pub struct RobotConfig {
     /// rests on it); 0: the box vanishes at once, as in the label protocol.
     #[serde(default = "default_pull_m_s")]
     pub pull_m_s: f64,
+    /// The face-height check (simulated rack): before a pull the gripper's scanner reads the
+    /// box at the commanded face's centre, and a face taller than that box (its size from the
+    /// warehouse's records) by more than the segmenter's error allows is refused — it holds a
+    /// box standing on another. On by default; the tolerance is derived
+    /// (`build::face_height_check`).
+    #[serde(default = "default_face_height_check")]
+    pub face_height_check: bool,
+}
+
+fn default_face_height_check() -> bool {
+    true
 }
 
 fn default_pull_m_s() -> f64 {
@@ -252,6 +265,7 @@ impl Default for RobotConfig {
             set_aside_s: default_motion_s(),
             speed: default_speed(),
             pull_m_s: default_pull_m_s(),
+            face_height_check: default_face_height_check(),
         }
     }
 }

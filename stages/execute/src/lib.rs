@@ -39,6 +39,16 @@ pub enum ExecuteError {
         found.map_or_else(|| "?".to_owned(), |b| b.to_string())
     )]
     WrongBox { face: u32, found: Option<u32> },
+    #[error(
+        "the robot did not pull face {face} ({w_cm:.0} × {h_cm:.0} cm): box {} that the gripper's scanner read at its centre is shorter than it by more than the face-height check allows, so the face holds a box standing on another; nothing was pulled",
+        found.map_or_else(|| "?".to_owned(), |b| b.to_string())
+    )]
+    FaceTooTall {
+        face: u32,
+        found: Option<u32>,
+        w_cm: f64,
+        h_cm: f64,
+    },
     #[error("the twin stopped the order after step {step}: {reason}")]
     TwinAlarm { step: u32, reason: String },
     #[error("the twin refused step {step} before it: {reason}")]

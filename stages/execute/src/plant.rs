@@ -34,6 +34,9 @@ pub struct Plant {
     /// The rack's ids of the targets of the order under way (what the gripper's scanner
     /// checks a pick against; empty when the order named its boxes by pixel only).
     targets: Vec<u32>,
+    /// The face-height check's tolerance (m): a commanded face taller than the box scanned at
+    /// its centre by more than this is refused (None: no check).
+    face_height_check_m: Option<f64>,
 }
 
 impl Plant {
@@ -46,7 +49,20 @@ impl Plant {
             next_frame: 0,
             pulled: vec![],
             targets: vec![],
+            face_height_check_m: None,
         }
+    }
+
+    /// With the face-height check: before a pull the gripper's scanner reads the box at the
+    /// face's centre, and the warehouse's records give that box's size; a face taller than it
+    /// by more than `tol_m` holds more than one box, one standing on the other, and is refused
+    /// ([`AckStatus::FaceTooTall`]): pulling the lower drags the upper off the shelf. A face
+    /// only wider than its box (neighbours side by side) is pulled: the neighbour stays. None:
+    /// no check.
+    #[must_use]
+    pub fn with_face_height_check(mut self, tol_m: Option<f64>) -> Self {
+        self.face_height_check_m = tol_m;
+        self
     }
 
     /// Attempt `attempt` of order `order` is the one under way (earlier ones are given up).
@@ -104,6 +120,15 @@ pub fn box_at_face(boxes: &[BoxSpec], face: &FaceRect) -> Option<u32> {
         .map(|b| b.id)
 }
 
+/// Whether `face` is taller than box `id` (of `boxes`) by more than `tol_m` (None: never).
+/// The box's size is what the warehouse's records hold for the box the scanner read.
+pub fn face_too_tall(face: &FaceRect, boxes: &[BoxSpec], id: u32, tol_m: Option<f64>) -> bool {
+    let (Some(tol), Some(b)) = (tol_m, boxes.iter().find(|b| b.id == id)) else {
+        return false;
+    };
+    face.h > b.h + tol
+}
+
 impl Stage for Plant {
     type In = PlantRequest;
     type Out = PlantStep;
@@ -150,6 +175,13 @@ impl Stage for Plant {
                         && !self.targets.contains(&id) =>
                 {
                     reply.status = AckStatus::WrongBox;
+                }
+                Some(id)
+                    if c.face.is_some_and(|f| {
+                        face_too_tall(&f, &rack.current_boxes(), id, self.face_height_check_m)
+                    }) =>
+                {
+                    reply.status = AckStatus::FaceTooTall;
                 }
                 Some(id) => match rack.remove(id) {
                     Some(o) => reply.moved = o.moved,
@@ -291,6 +323,48 @@ mod tests {
         assert_eq!(plant.pulled(), &[2, 1]);
         // Without a face (an oracle's plan names the rack's ids), the id itself.
         let r = step(&mut plant, StepKind::SetAside, 0, None);
+        assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(0)));
+    }
+
+    /// The face-height check: a face seen over box 0 and box 2 standing on it (58 cm tall, its
+    /// centre on box 0, 30 cm tall) is refused before the pull with a tolerance of 5.6 cm —
+    /// nothing is pulled, both boxes stay — and pulled without the check; a face 4 cm wider
+    /// and 2 cm taller than box 1 alone is within the tolerance, and one twice its width (a
+    /// side-by-side merge: the neighbour stays) is not checked: both are pulled.
+    #[test]
+    fn a_face_taller_than_the_box_scanned_is_refused_before_the_pull() {
+        let order = Order {
+            id: 1,
+            targets: vec![],
+            pixels: vec![],
+        };
+        let merged = face(4, 0.2, 0.0, 0.4, 0.58);
+        let mut plant =
+            Plant::new(Some(rack()), Motion::instant()).with_face_height_check(Some(0.056));
+        plant.begin(1, 1);
+        plant.shot(&order, 0);
+        let r = step(&mut plant, StepKind::SetAside, 4, merged);
+        assert_eq!((r.status, r.pulled), (AckStatus::FaceTooTall, Some(0)));
+        assert_eq!(plant.rack.as_ref().unwrap().box_ids(), vec![0, 1, 2]);
+        assert!(plant.pulled().is_empty());
+        let r = step(
+            &mut plant,
+            StepKind::SetAside,
+            5,
+            face(5, 0.68, 0.0, 0.44, 0.32),
+        );
+        assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(1)));
+        let r = step(
+            &mut plant,
+            StepKind::SetAside,
+            6,
+            face(6, 0.15, 0.3, 0.8, 0.3),
+        );
+        assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(2)));
+        let mut unchecked = Plant::new(Some(rack()), Motion::instant());
+        unchecked.begin(1, 1);
+        unchecked.shot(&order, 0);
+        let r = step(&mut unchecked, StepKind::SetAside, 4, merged);
         assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(0)));
     }
 }

@@ -81,6 +81,15 @@ impl Linked<'_> {
                 face: box_id,
                 found: r.pulled,
             }),
+            AckStatus::FaceTooTall => {
+                let (w, h) = r.command.face.map_or((0.0, 0.0), |f| (f.w, f.h));
+                Err(ExecuteError::FaceTooTall {
+                    face: box_id,
+                    found: r.pulled,
+                    w_cm: w * 100.0,
+                    h_cm: h * 100.0,
+                })
+            }
             AckStatus::Stale => Err(ExecuteError::Stale {
                 order: self.order,
                 plan_frame: self.frame,
@@ -151,5 +160,78 @@ impl Stage for Execute {
             },
             done,
         ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_schemas::Plan;
+    use stackpick_schemas::msg::RobotReply;
+
+    /// A robot whose every command is refused as a face too tall for its box.
+    struct TooTall(usize);
+
+    impl RobotLink for TooTall {
+        fn act(&mut self, request: StepRequest) -> Result<RobotReply, StageError> {
+            self.0 += 1;
+            Ok(RobotReply {
+                command: request.command,
+                status: AckStatus::FaceTooTall,
+                pulled: Some(12),
+                moved: vec![],
+                latest_frame: 0,
+                alarm: None,
+            })
+        }
+    }
+
+    /// The robot's refusal of a face too tall ends the order at that step, naming the face,
+    /// its size and the box the scanner read; no later step is sent.
+    #[test]
+    fn a_face_too_tall_for_its_box_stops_the_order_with_the_sizes() {
+        let plan: Plan = serde_json::from_str(
+            r#"{"planner":"min","targets":[3],"explanation":"",
+                "steps":[{"kind":"set_aside","box":7,"reason":"on it"},
+                         {"kind":"pick","box":3,"reason":"target"}]}"#,
+        )
+        .unwrap();
+        let faces = vec![
+            FaceRect {
+                id: 7,
+                x: 0.2,
+                y: 0.3,
+                w: 0.4,
+                h: 0.62,
+            },
+            FaceRect {
+                id: 3,
+                x: 0.2,
+                y: 0.0,
+                w: 0.4,
+                h: 0.3,
+            },
+        ];
+        let p = PlanMade {
+            frame: 0,
+            plan,
+            faces,
+            exposure: ExposureGrid::default(),
+        };
+        let mut robot = TooTall(0);
+        let mut ctx = Ctx {
+            order: 1,
+            attempt: 1,
+            robot: Some(&mut robot),
+            plant: None,
+        };
+        let err = Execute.process(&mut ctx, &p).unwrap_err().message;
+        assert!(
+            err.contains("face 7 (40 × 62 cm)")
+                && err.contains("box 12")
+                && err.contains("standing on another"),
+            "{err}"
+        );
+        assert_eq!(robot.0, 1, "the pick after the refused step is never sent");
     }
 }
