@@ -439,11 +439,11 @@ fn the_model_with_finer_cells_finds_more_small_faces() {
     .unwrap();
     assert_eq!(card["shape"]["stride"], 2);
     assert_eq!(card["shape"]["scale"], 2);
-    // Trained in two stages: the fine head from the stride-4 network's finished run, then on
-    // from that network whole; the card's command is the last stage's, and each stage's
-    // checkpoint it starts from is committed.
+    // Trained in three stages: the fine head from the stride-4 network's finished run, then
+    // on from that network whole, twice; the card's command is the last stage's, each stage
+    // starts from the one before's last checkpoint, and each of those is committed.
     let stages = card["stages"].as_array().unwrap();
-    assert_eq!(stages.len(), 2, "{card}");
+    assert_eq!(stages.len(), 3, "{card}");
     assert!(
         stages[0]["command"]
             .as_str()
@@ -452,11 +452,21 @@ fn the_model_with_finer_cells_finds_more_small_faces() {
         "{card}"
     );
     let last = card["command"].as_str().unwrap();
-    assert_eq!(stages[1]["command"].as_str(), Some(last));
-    let init = "stages/segment/models/seg4-train-checkpoint/step-001500.model.bpk";
-    assert!(last.contains(&format!("--init {init}")), "{card}");
+    assert_eq!(stages[2]["command"].as_str(), Some(last));
+    let second = "stages/segment/models/seg4-train-checkpoint/step-001500.model.bpk";
+    let third = "stages/segment/models/seg4b-train-checkpoint/step-001200.model.bpk";
+    assert!(
+        stages[1]["command"]
+            .as_str()
+            .unwrap()
+            .contains(&format!("--init {second}")),
+        "{card}"
+    );
+    assert!(last.contains(&format!("--init {third}")), "{card}");
     for f in [
-        init,
+        second,
+        third,
+        "stages/segment/models/seg4c-train-checkpoint/step-001200.model.bpk",
         "stages/segment/models/seg-train-checkpoint/step-004000.model.bpk",
     ] {
         assert!(root().join(f).is_file(), "{f}");
