@@ -137,6 +137,21 @@ pub struct BoxState {
     pub angle_deg: f64,
 }
 
+/// The box where it is now, as a scene box (its mass unknown).
+impl From<&BoxState> for crate::BoxSpec {
+    fn from(b: &BoxState) -> Self {
+        Self {
+            id: b.id,
+            x: b.x,
+            y: b.y,
+            w: b.w,
+            h: b.h,
+            d: b.d,
+            mass: None,
+        }
+    }
+}
+
 /// The camera of a run: enough, with the rack's seed, to draw every frame again.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CameraSetup {

@@ -226,15 +226,7 @@ impl RobotLink for Local<'_> {
             let found = stackpick_execute::plant::box_at_face(
                 &before
                     .iter()
-                    .map(|b| stackpick_schemas::BoxSpec {
-                        id: b.id,
-                        x: b.x,
-                        y: b.y,
-                        w: b.w,
-                        h: b.h,
-                        d: b.d,
-                        mass: None,
-                    })
+                    .map(stackpick_schemas::BoxSpec::from)
                     .collect::<Vec<_>>(),
                 &f,
             )

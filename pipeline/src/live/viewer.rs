@@ -414,20 +414,7 @@ impl Viewer {
         moved: &[u32],
     ) -> Result<()> {
         let depth = self.shelf.map(|s| s.depth).unwrap_or(0.4) as f32;
-        let specs: Vec<BoxSpec> = self
-            .state
-            .boxes
-            .values()
-            .map(|b| BoxSpec {
-                id: b.id,
-                x: b.x,
-                y: b.y,
-                w: b.w,
-                h: b.h,
-                d: b.d,
-                mass: None,
-            })
-            .collect();
+        let specs: Vec<BoxSpec> = self.state.boxes.values().map(BoxSpec::from).collect();
         let on_rack = |ids: &[u32]| -> Vec<u32> {
             ids.iter()
                 .filter_map(|id| {
