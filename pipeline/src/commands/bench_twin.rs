@@ -149,7 +149,7 @@ struct OrderRun {
     picked: bool,
     /// `--dump`'s lines (the checked run's).
     dumped: Vec<String>,
-    /// Steps the robot refused before the pull: the face larger than the box scanned.
+    /// Steps the robot refused before the pull: the face taller than the box scanned.
     face_too_tall: usize,
     /// `--faces`' lines.
     faces: Vec<String>,

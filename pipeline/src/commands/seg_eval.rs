@@ -382,14 +382,7 @@ fn card_segmenter(card: bool, segmenter: &str) -> Result<()> {
 /// Puts `out` into the card of the model evaluated, as `metrics` (atomically).
 fn write_card_metrics(a: &Args, out: &serde_json::Value) -> Result<()> {
     card_segmenter(true, &a.segmenter)?;
-    let model = a
-        .segmenter_model
-        .clone()
-        .unwrap_or_else(if a.segmenter == "model-4" {
-            stackpick_segment::model::model_4_path
-        } else {
-            stackpick_segment::model::default_model_path
-        });
+    let model = crate::flow::build::learned_model_path(&a.segmenter, a.segmenter_model.as_deref());
     let card = stackpick_segment::model::card_path(&model);
     let text = std::fs::read_to_string(&card)
         .map_err(|e| anyhow::anyhow!("reading {}: {e}", card.display()))?;

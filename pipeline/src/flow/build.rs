@@ -76,18 +76,25 @@ impl Setup {
     }
 }
 
-/// The segmenter called `name`: `model-4` (the default learned one) or `model` (the first),
-/// from `model_path` or the committed file, `yolo` (a YOLOv8-seg export at `model_path`) or `sim-truth` (the instance-id oracle).
+/// The ONNX file of the learned segmenter called `name`: `model_path` if given, else the
+/// committed one (`seg4.onnx` for `model-4`, `seg.onnx` for `model` and `model-fine`).
+pub fn learned_model_path(name: &str, model_path: Option<&std::path::Path>) -> std::path::PathBuf {
+    let committed = if name == "model-4" {
+        stackpick_segment::model::model_4_path
+    } else {
+        stackpick_segment::model::default_model_path
+    };
+    model_path.map_or_else(committed, std::path::Path::to_path_buf)
+}
+
+/// The segmenter called `name`: `model-4` (the default learned one), `model` (the first) or
+/// `model-fine` (`model` with its full-resolution pass), from [`learned_model_path`]; `yolo`
+/// (a YOLOv8-seg export at `model_path`) or `sim-truth` (the instance-id oracle).
 pub fn segmenter(name: &str, model_path: Option<&std::path::Path>) -> Result<Segmenter> {
     match name {
         "sim-truth" => Ok(Segmenter::SimTruth),
         "model" | "model-fine" | "model-4" => {
-            let committed = if name == "model-4" {
-                stackpick_segment::model::model_4_path
-            } else {
-                stackpick_segment::model::default_model_path
-            };
-            let path = model_path.map_or_else(committed, std::path::Path::to_path_buf);
+            let path = learned_model_path(name, model_path);
             let mut m = stackpick_segment::model::LearnedSegmenter::load(&path, 2)?;
             if name == "model-fine" && m.fine.is_none() {
                 m.fine = Some(stackpick_segment::model::FinePass::default());
@@ -243,22 +250,10 @@ pub fn edge_error(segmenter: &Segmenter, noise_m: f64) -> Result<stackpick_watch
             max_m: 0.0095,
         },
         Segmenter::Model(m) => {
-            let card = stackpick_segment::model::card_path(&m.path);
-            let text = std::fs::read_to_string(&card)
-                .with_context(|| format!("reading the segmenter's card {}", card.display()))?;
-            let v: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not JSON", card.display()))?;
-            let cm = |k: &str| {
-                v["metrics"][k].as_f64().with_context(|| {
-                    format!(
-                        "{}: metrics.{k} is missing (`stackpick seg-eval --card` writes it)",
-                        card.display()
-                    )
-                })
-            };
+            let [p50, max] = card_metrics_cm(&m.path, ["edge_cm_p50", "edge_cm_max"])?;
             EdgeError {
-                p50_m: cm("edge_cm_p50")? / 100.0,
-                max_m: cm("edge_cm_max")? / 100.0,
+                p50_m: p50 / 100.0,
+                max_m: max / 100.0,
             }
         }
         Segmenter::Yolo(_) => EdgeError {
@@ -266,6 +261,26 @@ pub fn edge_error(segmenter: &Segmenter, noise_m: f64) -> Result<stackpick_watch
             max_m: 10.0 * noise_m,
         },
     })
+}
+
+/// The figures `keys` (cm) of the `metrics` that `seg-eval --card` wrote into the card of the
+/// learned model at `model`, each missing one an error naming the card and the field.
+fn card_metrics_cm<const N: usize>(model: &std::path::Path, keys: [&str; N]) -> Result<[f64; N]> {
+    let card = stackpick_segment::model::card_path(model);
+    let text = std::fs::read_to_string(&card)
+        .with_context(|| format!("reading the segmenter's card {}", card.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", card.display()))?;
+    let mut out = [0.0; N];
+    for (o, k) in out.iter_mut().zip(keys) {
+        *o = v["metrics"][k].as_f64().with_context(|| {
+            format!(
+                "{}: metrics.{k} is missing (`stackpick seg-eval --card` writes it)",
+                card.display()
+            )
+        })?;
+    }
+    Ok(out)
 }
 
 /// Smallest tolerance of the face-height check (m): a warehouse's recorded box sizes are good
@@ -276,9 +291,9 @@ pub const FACE_HEIGHT_CHECK_FLOOR_M: f64 = 0.03;
 /// network): `max(3 cm, 2 × the segmenter's p95 edge error)` — a face's height is two
 /// opposite edges, each off by at most the p95 error in 19 faces of 20, while a face that
 /// holds a box standing on another is too tall by a whole box (15 cm or more on a Table-1
-/// wall). The p95
-/// error: the card's `metrics.edge_cm_p95` for the learned models, 0.27 cm for the oracle
-/// (`seg-eval` of `sim-truth`, README), twice the assumed noise for a YOLOv8-seg export.
+/// wall). The p95 error: the card's `metrics.edge_cm_p95` for the learned models, 0.27 cm for
+/// the oracle (`seg-eval` of `sim-truth`, README), twice the assumed noise for a YOLOv8-seg
+/// export.
 pub fn face_height_check(
     name: &str,
     model_path: Option<&std::path::Path>,
@@ -287,25 +302,11 @@ pub fn face_height_check(
     let p95_m = match name {
         "sim-truth" => 0.0027,
         "yolo" => 2.0 * noise_m,
-        _ => {
-            let committed = if name == "model-4" {
-                stackpick_segment::model::model_4_path
-            } else {
-                stackpick_segment::model::default_model_path
-            };
-            let model = model_path.map_or_else(committed, std::path::Path::to_path_buf);
-            let card = stackpick_segment::model::card_path(&model);
-            let text = std::fs::read_to_string(&card)
-                .with_context(|| format!("reading the segmenter's card {}", card.display()))?;
-            let v: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not JSON", card.display()))?;
-            v["metrics"]["edge_cm_p95"].as_f64().with_context(|| {
-                format!(
-                    "{}: metrics.edge_cm_p95 is missing (`stackpick seg-eval --card` writes it)",
-                    card.display()
-                )
-            })? / 100.0
+        "model" | "model-fine" | "model-4" => {
+            let [p95] = card_metrics_cm(&learned_model_path(name, model_path), ["edge_cm_p95"])?;
+            p95 / 100.0
         }
+        other => bail!("unknown segmenter {other:?}: no edge error for the face-height check"),
     };
     Ok(FACE_HEIGHT_CHECK_FLOOR_M.max(2.0 * p95_m))
 }

@@ -163,8 +163,9 @@ impl Stage for Plant {
             reply.status = AckStatus::Stale;
         } else if let Some(rack) = self.rack.as_mut() {
             // The robot goes where the face was seen; without a face, to the box of that id.
+            let boxes = rack.current_boxes();
             let found = match &c.face {
-                Some(f) => box_at_face(&rack.current_boxes(), f),
+                Some(f) => box_at_face(&boxes, f),
                 None => Some(c.box_id),
             };
             reply.pulled = found;
@@ -178,7 +179,7 @@ impl Stage for Plant {
                 }
                 Some(id)
                     if c.face.is_some_and(|f| {
-                        face_too_tall(&f, &rack.current_boxes(), id, self.face_height_check_m)
+                        face_too_tall(&f, &boxes, id, self.face_height_check_m)
                     }) =>
                 {
                     reply.status = AckStatus::FaceTooTall;
