@@ -917,7 +917,7 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
         "--orders",
         "2",
         "--seed",
-        "31",
+        "35",
         "--segmenter",
         "sim-truth",
     ];
@@ -947,7 +947,8 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
             .map(|l| serde_json::from_str(l).unwrap())
             .collect()
     };
-    // Order 1 of seed 31 alarms (boxes the rack dragged): the same lines alone as in the run.
+    // Order 1 of seed 35 alarms (a box the rack dragged 1.2 cm): the same lines alone as in
+    // the run.
     let of_one: Vec<_> = lines(&all)
         .into_iter()
         .filter(|l| l["order"] == 1)
@@ -993,6 +994,14 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
         (
             vec!["--only", "1", "--no-pixel-check", "--pixel-check"],
             "cannot be used with",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--no-turn-check"],
+            "--no-turn-check / --turn-deg: the turn check is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--turn-deg", "0"],
+            "--turn-deg 0: give a turn above 0 degrees",
         ),
     ] {
         let o = run(&[&base[..], &args[..]].concat());

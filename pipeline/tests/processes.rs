@@ -484,6 +484,44 @@ fn the_face_height_check_refuses_a_face_of_two_stacked_boxes() {
     );
 }
 
+/// A box a pull turns on a corner (development seed 31, order 73: the box its lower
+/// neighbour's pull leaves resting on one end turns 3.2° about the depth axis and moves
+/// 0.5 cm on the front plane — a surprise by its turn alone) is drawn turned by the
+/// simulated camera, and the twin sees it move in the frame after the step.
+#[test]
+fn a_box_a_pull_turns_is_seen_turned() {
+    let tmp = tempfile::tempdir().unwrap();
+    let alarms = tmp.path().join("alarms.jsonl");
+    let v = json_of(&ok(&[
+        "bench",
+        "twin",
+        "--orders",
+        "300",
+        "--seed",
+        "31",
+        "--only",
+        "73",
+        "--alarms",
+        alarms.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["surprises"], 1, "{v}");
+    assert_eq!(v["caught"], 1, "{v}");
+    assert_eq!(v["false_alarms"], 0, "{v}");
+    let lines: Vec<serde_json::Value> = fs::read_to_string(&alarms)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let s: Vec<&serde_json::Value> = lines.iter().filter(|l| l["surprise"] == true).collect();
+    assert_eq!(s.len(), 1, "{lines:?}");
+    let motion = &s[0]["seen_motion_cm_deg"][0];
+    let (cm, deg) = (motion[1].as_f64().unwrap(), motion[2].as_f64().unwrap());
+    assert!(cm < 1.0 && deg > 2.0, "{motion}: a surprise by its turn");
+    let alarm = s[0]["alarm"].as_str().expect("the twin alarmed");
+    assert!(alarm.contains("moved"), "{alarm}");
+}
+
 /// (stamp s, body) of every event of a recording, in stamp order.
 fn events(rec: &Path) -> Vec<(f64, serde_json::Value)> {
     let bytes = fs::read(rec).unwrap();

@@ -246,6 +246,13 @@ pub struct PixelCheck {
     /// False in recordings made before this field.
     #[serde(default)]
     pub match_exposure: bool,
+    /// A face whose pixels changed counts as moved when two of its edges, measured on the
+    /// image gradients of the frames before and after the step, turned the same way by more
+    /// than this many degrees (`stackpick_watch::turn`): a box that turned on a corner keeps
+    /// most of its upright rectangle (None: not looked for, as in recordings made before this
+    /// field).
+    #[serde(default)]
+    pub turn_deg: Option<f64>,
 }
 
 /// How the pixel check looks for change no face explains: the pixels that changed between

@@ -53,7 +53,22 @@ pub struct Shot {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct View {
     pub shelf: Shelf,
+    /// Each box upright where its centre is now (on the shelf plane).
     pub boxes: Vec<BoxSpec>,
+    /// How the boxes listed here stand otherwise: drawn turned and out of the front plane as
+    /// the rack has them (a box not listed is drawn upright, its front on the shelf plane).
+    #[serde(default)]
+    pub tilts: Vec<BoxTilt>,
+}
+
+/// A box's pose beyond its upright place: how far its centre came out of its placed depth
+/// (`dz`, m; negative: towards the aisle) and its rotation about its centre from its placed
+/// pose (unit quaternion `[x, y, z, w]`, shelf axes: x along the shelf, y up, z into it).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BoxTilt {
+    pub id: u32,
+    pub dz: f64,
+    pub rotation: [f64; 4],
 }
 
 /// A frame's pixels on a grid (every `step`-th pixel across and down, from `step / 2`; RGB,

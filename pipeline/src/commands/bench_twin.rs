@@ -59,6 +59,14 @@ pub struct TwinArgs {
     /// (`[twin] match_exposure = false`).
     #[arg(long)]
     pub no_exposure_match: bool,
+    /// With the pixel check: turned edges are no move (`[twin] turn_check = false`).
+    #[arg(long)]
+    pub no_turn_check: bool,
+    /// With the pixel check and its turn check: the least turn of two edges that makes a
+    /// face moved, instead of `stackpick_watch::TURN_DEG` (for choosing it on development
+    /// seeds).
+    #[arg(long, value_name = "DEG", conflicts_with = "no_turn_check")]
+    pub turn_deg: Option<f64>,
     /// The twin brings its frames to the exposure of the plan's frame before it segments
     /// them (`[twin] plan_exposure = true`; off by default).
     #[arg(long)]
@@ -198,6 +206,14 @@ impl Local<'_> {
 
 impl RobotLink for Local<'_> {
     fn act(&mut self, request: StepRequest) -> Result<RobotReply, StageError> {
+        let _step = tracing::debug_span!(
+            "step",
+            order = self.order,
+            attempt = self.attempt,
+            step = request.step,
+            check = self.check
+        )
+        .entered();
         let before = self.plant_boxes();
         let mut direct = Direct {
             plant: self.plant,
@@ -473,6 +489,16 @@ fn checked(a: &TwinArgs) -> Result<Variation> {
         !a.no_pixel_check || !a.no_exposure_match,
         "--no-exposure-match: matching the frames' exposure is part of the pixel check, which --no-pixel-check turns off"
     );
+    anyhow::ensure!(
+        !a.no_pixel_check || (!a.no_turn_check && a.turn_deg.is_none()),
+        "--no-turn-check / --turn-deg: the turn check is part of the pixel check, which --no-pixel-check turns off"
+    );
+    if let Some(d) = a.turn_deg {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--turn-deg {d}: give a turn above 0 degrees"
+        );
+    }
     let most = crate::live::config::MAX_EXPOSURE;
     anyhow::ensure!(
         a.camera_exposure.is_finite() && (0.0..=most).contains(&a.camera_exposure),
@@ -547,11 +573,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         decisions,
         pull: (a.pull_m_s > 0.0).then(|| Pull::picking(a.pull_m_s)),
         veto: !a.no_veto,
-        pixel_check: crate::live::config::pixel_check(
-            !a.no_pixel_check,
-            !a.no_unexplained,
-            !a.no_exposure_match,
-        ),
+        pixel_check: pixel_check(&a),
         plan_exposure: a.plan_exposure,
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
         face_height_check_m: face_height_check_m(&a).context("--segmenter")?,
@@ -724,6 +746,8 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "pull_m_s": a.pull_m_s, "veto": !a.no_veto, "pixel_check": !a.no_pixel_check,
             "unexplained": !a.no_pixel_check && !a.no_unexplained,
             "match_exposure": !a.no_pixel_check && !a.no_exposure_match,
+            "turn_deg": (!a.no_pixel_check && !a.no_turn_check)
+                .then(|| a.turn_deg.unwrap_or(stackpick_watch::TURN_DEG)),
             "plan_exposure": a.plan_exposure,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
             "jobs": a.jobs, "drag_share": drag_share(a),
@@ -733,6 +757,21 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "faces_too_tall_without_check": runs.iter().map(|r| r.0.face_too_tall).sum::<usize>(),
         })
     }
+}
+
+/// The twin's pixel check the flags ask for (None: `--no-pixel-check`), the turn check's
+/// least turn `--turn-deg` where given.
+fn pixel_check(a: &TwinArgs) -> Option<stackpick_watch::PixelCheck> {
+    crate::live::config::pixel_check(
+        !a.no_pixel_check,
+        !a.no_unexplained,
+        !a.no_exposure_match,
+        !a.no_turn_check,
+    )
+    .map(|p| stackpick_watch::PixelCheck {
+        turn_deg: p.turn_deg.map(|d| a.turn_deg.unwrap_or(d)),
+        ..p
+    })
 }
 
 /// The face-height check's tolerance of the run (None: `--no-face-height-check`).

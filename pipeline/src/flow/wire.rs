@@ -96,7 +96,11 @@ fn no_bulk(topic: Topic, bulk: &[u8]) -> Result<(), WireError> {
 /// cannot read back).
 type BoxFields = (u32, [f64; 5], Option<f64>);
 
-type ViewFields = (stackpick_schemas::Shelf, Vec<BoxFields>);
+type ViewFields = (
+    stackpick_schemas::Shelf,
+    Vec<BoxFields>,
+    Vec<stackpick_schemas::msg::BoxTilt>,
+);
 
 fn view_fields(v: &View) -> ViewFields {
     let boxes = v
@@ -104,12 +108,13 @@ fn view_fields(v: &View) -> ViewFields {
         .iter()
         .map(|b| (b.id, [b.x, b.y, b.w, b.h, b.d], b.mass))
         .collect();
-    (v.shelf, boxes)
+    (v.shelf, boxes, v.tilts.clone())
 }
 
-fn view_of((shelf, boxes): ViewFields) -> View {
+fn view_of((shelf, boxes, tilts): ViewFields) -> View {
     View {
         shelf,
+        tilts,
         boxes: boxes
             .into_iter()
             .map(|(id, [x, y, w, h, d], mass)| stackpick_schemas::BoxSpec {
@@ -504,6 +509,7 @@ mod tests {
             view: Some(stackpick_schemas::msg::View {
                 shelf: scene.shelf,
                 boxes: rack.current_boxes(),
+                tilts: rack.tilts(),
             }),
             pose_frame: Some(1),
         };
@@ -572,6 +578,7 @@ mod tests {
             view: Some(stackpick_schemas::msg::View {
                 shelf: scene.shelf,
                 boxes: rack.current_boxes(),
+                tilts: rack.tilts(),
             }),
             frame: 8,
             look: false,
@@ -704,6 +711,7 @@ mod tests {
                     vacated_left_out: false,
                     unexplained: None,
                     match_exposure: false,
+                    turn_deg: None,
                 }),
                 vec![],
             ),

@@ -166,6 +166,11 @@ pub struct TwinConfig {
     /// after it before they are compared (`stackpick_watch::exposure_matched`); on by default.
     #[serde(default = "yes")]
     pub match_exposure: bool,
+    /// With the pixel check: a face whose edges turned between the frames before and after
+    /// a step by more than `stackpick_watch::TURN_DEG` (two edges the same way, measured on
+    /// the image gradients) is moved; on by default (session 27).
+    #[serde(default = "yes")]
+    pub turn_check: bool,
     /// Each of the twin's frames brought to the exposure of the plan's frame before it is
     /// segmented (`stackpick_watch::at_exposure_of`); off by default (session 20: on
     /// development seed 31 it cut the stale-plan refusals at ±15 % exposure, 10 → 4, and
@@ -177,20 +182,27 @@ pub struct TwinConfig {
 impl TwinConfig {
     /// The pixel check these settings ask for (None: off).
     pub fn pixel_check(&self) -> Option<stackpick_watch::PixelCheck> {
-        pixel_check(self.pixel_check, self.unexplained, self.match_exposure)
+        pixel_check(
+            self.pixel_check,
+            self.unexplained,
+            self.match_exposure,
+            self.turn_check,
+        )
     }
 }
 
-/// The committed pixel check when `on`, with change no face explains an alarm or not, and
-/// the frames' exposure matched or not.
+/// The committed pixel check when `on`, with change no face explains an alarm or not, the
+/// frames' exposure matched or not, and turned edges a move or not.
 pub fn pixel_check(
     on: bool,
     unexplained: bool,
     match_exposure: bool,
+    turn_check: bool,
 ) -> Option<stackpick_watch::PixelCheck> {
     on.then_some(stackpick_watch::PixelCheck {
         unexplained: unexplained.then_some(stackpick_watch::UNEXPLAINED),
         match_exposure,
+        turn_deg: turn_check.then_some(stackpick_watch::TURN_DEG),
         ..stackpick_watch::PIXEL_CHECK
     })
 }
@@ -211,6 +223,7 @@ impl Default for TwinConfig {
             pixel_check: true,
             unexplained: true,
             match_exposure: true,
+            turn_check: true,
             plan_exposure: false,
         }
     }

@@ -258,7 +258,7 @@ pub fn render_aisle(
         quads.extend(rack_quads(shelf));
     }
     let colours = box_colours(look, boxes);
-    let (faces, fronts) = box_quads(boxes, cam, &|id| colours[&id]);
+    let (faces, fronts) = box_quads(boxes, &[], cam, &|id| colours[&id]);
     quads.extend(faces);
     draw_all(&mut img, &mut ids, cam, quads, fronts);
     draw_patches(&mut img, &ids, cam, boxes, &patches(look, boxes));

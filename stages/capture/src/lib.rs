@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use stackpick_schemas::msg::BoxTilt;
 use stackpick_schemas::{BoxSpec, Scene, Shelf};
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::physics::{BoxPose, motion};
@@ -513,6 +514,38 @@ impl SimRack {
         camera_for(&self.scene.shelf, &self.camera, self.seed, seq)
     }
 
+    /// How every box on the shelf stands beyond its upright place ([`Rack::current_boxes`]):
+    /// its depth and turn from where it was placed, for the camera to draw it as it stands.
+    pub fn tilts(&self) -> Vec<BoxTilt> {
+        let spawn: std::collections::HashMap<u32, BoxPose> = self.spawn.iter().copied().collect();
+        self.twin
+            .poses()
+            .into_iter()
+            .filter_map(|(id, now)| {
+                let s = spawn.get(&id)?;
+                // r = now · spawn⁻¹.
+                let [ax, ay, az, aw] = [
+                    -s.rotation[0],
+                    -s.rotation[1],
+                    -s.rotation[2],
+                    s.rotation[3],
+                ];
+                let [bx, by, bz, bw] = now.rotation;
+                let rotation = [
+                    bw * ax + bx * aw + by * az - bz * ay,
+                    bw * ay - bx * az + by * aw + bz * ax,
+                    bw * az + bx * ay - by * ax + bz * aw,
+                    bw * aw - bx * ax - by * ay - bz * az,
+                ];
+                Some(BoxTilt {
+                    id,
+                    dz: now.centre[2] - s.centre[2],
+                    rotation,
+                })
+            })
+            .collect()
+    }
+
     /// The camera settings.
     pub fn camera_config(&self) -> CameraConfig {
         self.camera
@@ -529,7 +562,8 @@ impl SimRack {
         self.frames += 1;
         let camera = self.camera_for(seq);
         let boxes = self.current_boxes();
-        let (mut image, ids) = render(&self.scene.shelf, &boxes, &camera, self.seed);
+        let (mut image, ids) =
+            render_posed(&self.scene.shelf, &boxes, &self.tilts(), &camera, self.seed);
         sensor_response(&mut image, &self.camera, self.seed, seq);
         Frame {
             seq,
@@ -673,11 +707,24 @@ pub fn sensor_noise(img: &mut RgbImage, sigma: f64, seed: u64, seq: u64) {
 /// Renders the picture and the instance ids: shelf (back wall, floor, uprights), then every
 /// box's visible top and side faces far to near, then the front faces (which never overlap).
 pub fn render(shelf: &Shelf, boxes: &[BoxSpec], cam: &Camera, seed: u64) -> (RgbImage, Vec<u16>) {
+    render_posed(shelf, boxes, &[], cam, seed)
+}
+
+/// [`render`], the boxes in `tilts` drawn turned and out of the front plane as they stand
+/// (a rack's boxes after a pull: a box turned on a corner shows every edge tilted, one dragged
+/// towards the aisle stands in front of its neighbours).
+pub fn render_posed(
+    shelf: &Shelf,
+    boxes: &[BoxSpec],
+    tilts: &[BoxTilt],
+    cam: &Camera,
+    seed: u64,
+) -> (RgbImage, Vec<u16>) {
     let (w, h) = (cam.width, cam.height);
     let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
     let mut ids = vec![0u16; (w * h) as usize];
     let mut quads = bay_quads(shelf);
-    let (faces, fronts) = box_quads(boxes, cam, &|id| box_colour(seed, id));
+    let (faces, fronts) = box_quads(boxes, tilts, cam, &|id| box_colour(seed, id));
     quads.extend(faces);
     draw_all(&mut img, &mut ids, cam, quads, fronts);
     (img, ids)
@@ -692,6 +739,10 @@ fn draw_all(
     fronts: Vec<Quad>,
 ) {
     quads.sort_by(|a, b| b.depth.total_cmp(&a.depth));
+    // Front faces far to near too: all on the shelf plane (depth 0) but those of boxes that
+    // came out of it (the sort is stable: upright ones keep their order).
+    let mut fronts = fronts;
+    fronts.sort_by(|a, b| b.depth.total_cmp(&a.depth));
     quads.extend(fronts);
     for q in &quads {
         draw_quad(img, ids, cam, q);
@@ -760,9 +811,11 @@ fn bay_quads(shelf: &Shelf) -> Vec<Quad> {
     quads
 }
 
-/// The boxes' top and side faces the camera sees, and their front faces.
+/// The boxes' top and side faces the camera sees, and their front faces; the boxes in
+/// `tilts` posed as they stand ([`posed_quads`]).
 fn box_quads(
     boxes: &[BoxSpec],
+    tilts: &[BoxTilt],
     cam: &Camera,
     colour: &dyn Fn(u32) -> [f64; 3],
 ) -> (Vec<Quad>, Vec<Quad>) {
@@ -770,6 +823,12 @@ fn box_quads(
     let mut fronts = Vec::new();
     for b in boxes {
         let c = colour(b.id);
+        if let Some(t) = tilts.iter().find(|t| t.id == b.id) {
+            let (sides, front) = posed_quads(b, t, cam, c);
+            quads.extend(sides);
+            fronts.push(front);
+            continue;
+        }
         let (x0, x1, y0, y1, d) = (b.x, b.x + b.w, b.y, b.y + b.h, b.d);
         if cam.pos[1] > y1 {
             quads.push(Quad {
@@ -808,6 +867,105 @@ fn box_quads(
         });
     }
     (quads, fronts)
+}
+
+/// Rotates `v` by the unit quaternion `q` (`[x, y, z, w]`).
+fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let [x, y, z, w] = q;
+    // v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z).
+    let t = [
+        2.0 * (y * v[2] - z * v[1]),
+        2.0 * (z * v[0] - x * v[2]),
+        2.0 * (x * v[1] - y * v[0]),
+    ];
+    [
+        v[0] + w * t[0] + (y * t[2] - z * t[1]),
+        v[1] + w * t[1] + (z * t[0] - x * t[2]),
+        v[2] + w * t[2] + (x * t[1] - y * t[0]),
+    ]
+}
+
+/// The faces of box `b` posed by `t`: its upright corners turned about its centre by
+/// `t.rotation` and moved `t.dz` in depth; the top and the side faces whose outside faces the
+/// camera (as for an upright box: a top seen from above, a side from beside), and the front
+/// (drawn in front of its neighbours' when it came out of the shelf plane).
+fn posed_quads(b: &BoxSpec, t: &BoxTilt, cam: &Camera, colour: [f64; 3]) -> (Vec<Quad>, Quad) {
+    let centre = [b.x + b.w / 2.0, b.y + b.h / 2.0, b.d / 2.0];
+    let at = |p: [f64; 3]| {
+        let r = rotate(
+            t.rotation,
+            [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]],
+        );
+        [r[0] + centre[0], r[1] + centre[1], r[2] + centre[2] + t.dz]
+    };
+    let (x0, x1, y0, y1, d) = (b.x, b.x + b.w, b.y, b.y + b.h, b.d);
+    let quad = |corners: [[f64; 3]; 4], normal: [f64; 3], tape: bool, id: Option<u32>| {
+        // Drawn in the order of the upright box's faces (`box_quads`), which a turn of a few
+        // degrees does not change: two faces at nearly the same depth must not swap places
+        // between two frames because one of them moved a fraction of a millimetre.
+        let upright_mid = corners.iter().fold([0.0; 3], |m, c| {
+            [m[0] + c[0] / 4.0, m[1] + c[1] / 4.0, m[2] + c[2] / 4.0]
+        });
+        let order = if normal[1] > 0.0 {
+            d / 2.0 + (cam.pos[1] - y1) * 0.01
+        } else if normal[0] != 0.0 {
+            d / 2.0 + (cam.pos[0] - upright_mid[0]).abs() * 0.01
+        } else {
+            0.0
+        };
+        let corners = corners.map(at);
+        let mid = corners.iter().fold([0.0; 3], |m, c| {
+            [m[0] + c[0] / 4.0, m[1] + c[1] / 4.0, m[2] + c[2] / 4.0]
+        });
+        let normal = rotate(t.rotation, normal);
+        let towards = [
+            cam.pos[0] - mid[0],
+            cam.pos[1] - mid[1],
+            cam.pos[2] - mid[2],
+        ];
+        let facing = normal[0] * towards[0] + normal[1] * towards[1] + normal[2] * towards[2];
+        let q = Quad {
+            corners,
+            normal,
+            colour,
+            id,
+            tape,
+            // A front by how far it came out (fronts never overlap unless one stands in front
+            // of another); the others as upright, never by a depth that creeps.
+            depth: if id.is_some() { t.dz } else { order },
+        };
+        (q, facing > 0.0)
+    };
+    let mut sides = Vec::new();
+    for (corners, normal, tape) in [
+        (
+            [[x0, y1, 0.0], [x1, y1, 0.0], [x1, y1, d], [x0, y1, d]],
+            [0.0, 1.0, 0.0],
+            true,
+        ),
+        (
+            [[x0, y0, 0.0], [x0, y0, d], [x0, y1, d], [x0, y1, 0.0]],
+            [-1.0, 0.0, 0.0],
+            false,
+        ),
+        (
+            [[x1, y0, 0.0], [x1, y0, d], [x1, y1, d], [x1, y1, 0.0]],
+            [1.0, 0.0, 0.0],
+            false,
+        ),
+    ] {
+        let (q, seen) = quad(corners, normal, tape, None);
+        if seen {
+            sides.push(q);
+        }
+    }
+    let (front, _) = quad(
+        [[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]],
+        [0.0, 0.0, -1.0],
+        true,
+        Some(b.id),
+    );
+    (sides, front)
 }
 
 /// Draws one quad (and, for a front face, its box's instance id).
@@ -921,6 +1079,130 @@ pub fn read_dir_frames(dir: &Path, camera: Camera) -> Result<Vec<Frame>, Capture
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn one_box() -> (Shelf, BoxSpec, Camera) {
+        let shelf = Shelf {
+            width: 2.6,
+            height: 2.2,
+            depth: 0.6,
+            side_walls: true,
+        };
+        let b = BoxSpec {
+            id: 4,
+            x: 1.0,
+            y: 0.9,
+            w: 0.5,
+            h: 0.2,
+            d: 0.4,
+            mass: None,
+        };
+        (
+            shelf,
+            b,
+            Camera::facing(shelf.width, shelf.height, 1280, 720),
+        )
+    }
+
+    /// Pixels of box `id`'s front face in an instance buffer.
+    fn pixels_of(ids: &[u16], id: u32) -> Vec<(u32, u32)> {
+        ids.iter()
+            .enumerate()
+            .filter(|(_, v)| u32::from(**v) == id + 1)
+            .map(|(k, _)| ((k % 1280) as u32, (k / 1280) as u32))
+            .collect()
+    }
+
+    /// A box drawn posed with no turn and no depth is drawn as upright: the same front face,
+    /// pixel for pixel but for rounding on its outline.
+    #[test]
+    fn an_untilted_pose_draws_the_upright_box() {
+        let (shelf, b, cam) = one_box();
+        let (_, up) = render(&shelf, &[b], &cam, 3);
+        let still = BoxTilt {
+            id: b.id,
+            dz: 0.0,
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        };
+        let (_, posed) = render_posed(&shelf, &[b], &[still], &cam, 3);
+        let differ = up.iter().zip(&posed).filter(|(a, b)| a != b).count();
+        assert!(!pixels_of(&up, b.id).is_empty());
+        assert!(differ <= 2, "{differ} pixels differ");
+    }
+
+    /// A box turned by θ about the depth axis shows its front face turned by θ: the lowest
+    /// pixel of its outline under the corner that went down, and the outline's height grown
+    /// by w·sin θ (geometry of the turned rectangle through the camera).
+    #[test]
+    fn a_turned_box_is_drawn_turned() {
+        let (shelf, b, cam) = one_box();
+        let deg: f64 = 4.0;
+        let half = (deg.to_radians() / 2.0).sin_cos();
+        let turned = BoxTilt {
+            id: b.id,
+            dz: 0.0,
+            rotation: [0.0, 0.0, half.0, half.1],
+        };
+        let (_, ids) = render_posed(&shelf, &[b], &[turned], &cam, 3);
+        let px = pixels_of(&ids, b.id);
+        let (vmin, vmax) = px
+            .iter()
+            .fold((u32::MAX, 0), |m, p| (m.0.min(p.1), m.1.max(p.1)));
+        // The face's height on the image, upright and turned (counter-clockwise seen from
+        // the aisle: the right end up, the left end down).
+        let (_, v_top) = cam.project([b.x + b.w / 2.0, b.y + b.h, 0.0]).unwrap();
+        let (_, v_bottom) = cam.project([b.x + b.w / 2.0, b.y, 0.0]).unwrap();
+        let upright = v_bottom - v_top;
+        let (s, c) = deg.to_radians().sin_cos();
+        let expect = upright * c + (b.w * s) * (upright / b.h);
+        let seen = f64::from(vmax - vmin + 1);
+        assert!(
+            (seen - expect).abs() <= 2.0,
+            "seen {seen} px, expected {expect:.1}"
+        );
+        // The lowest pixels lie at the left end.
+        let low: Vec<u32> = px.iter().filter(|p| p.1 == vmax).map(|p| p.0).collect();
+        let (u_left, _) = cam.project([b.x, b.y, 0.0]).unwrap();
+        let (u_right, _) = cam.project([b.x + b.w, b.y, 0.0]).unwrap();
+        let mid = (u_left + u_right) / 2.0;
+        assert!(low.iter().all(|u| f64::from(*u) < mid), "{low:?}");
+    }
+
+    /// A box dragged towards the aisle stands in front of its neighbour's front face.
+    #[test]
+    fn a_box_out_of_the_front_plane_hides_what_is_behind_it() {
+        let (shelf, b, cam) = one_box();
+        // Its neighbour on the right, turned so that its corner reaches over the first box's
+        // front: drawn behind it when the first box came 5 cm out.
+        let n = BoxSpec {
+            id: 5,
+            x: b.x + b.w,
+            ..b
+        };
+        let half = (10f64.to_radians() / 2.0).sin_cos();
+        let tilts = [
+            BoxTilt {
+                id: b.id,
+                dz: -0.05,
+                rotation: [0.0, 0.0, 0.0, 1.0],
+            },
+            BoxTilt {
+                id: n.id,
+                dz: 0.0,
+                rotation: [0.0, 0.0, half.0, half.1],
+            },
+        ];
+        let (_, front) = render_posed(&shelf, &[n, b], &tilts, &cam, 3);
+        let (_, upright) = render(&shelf, &[b], &cam, 3);
+        // Every pixel of the first box's face (the one drawn alone) shows it still.
+        for (u, v) in pixels_of(&upright, b.id) {
+            let k = (v * 1280 + u) as usize;
+            if front[k] != (b.id + 1) as u16 {
+                // Only its outline may differ: it is nearer, so drawn a little larger.
+                let id = front[k];
+                assert!(id == 0 || id == (b.id + 1) as u16, "({u}, {v}) shows {id}");
+            }
+        }
+    }
 
     #[test]
     fn projection_and_unprojection_agree_on_the_front_plane() {

@@ -4,7 +4,7 @@ use stackpick_schemas::events::{Body, FrameSource, Order, StageId};
 use stackpick_schemas::msg::Shot;
 use stackpick_stage::{Ctx, Stage, StageError};
 
-use crate::{Camera, CameraConfig, Frame, camera_for, render};
+use crate::{Camera, CameraConfig, Frame, camera_for, render_posed};
 use stackpick_schemas::BoxSpec;
 
 /// `order` with its target ids replaced by the pixels where `cam` shows the centre of each
@@ -93,7 +93,8 @@ impl Stage for Capture {
                 })?;
                 let pose = shot.pose_frame.unwrap_or(shot.frame);
                 let cam = camera_for(&view.shelf, camera, *seed, pose);
-                let (mut image, ids) = render(&view.shelf, &view.boxes, &cam, *seed);
+                let (mut image, ids) =
+                    render_posed(&view.shelf, &view.boxes, &view.tilts, &cam, *seed);
                 crate::sensor_response(&mut image, camera, *seed, shot.frame);
                 if *point_targets {
                     order = point_at_targets(&order, &view.boxes, &cam, shot.frame)?;
@@ -154,7 +155,7 @@ mod tests {
         for k in 0..3 {
             let s = generate_scene(11, k, &[1, 2, 3, 4], &PhysicsConfig::default());
             let cam = camera_for(&s.shelf, &CameraConfig::default(), 5, k);
-            let (_, ids) = render(&s.shelf, &s.boxes, &cam, 5);
+            let (_, ids) = crate::render(&s.shelf, &s.boxes, &cam, 5);
             let order = Order {
                 id: 1,
                 targets: s.boxes.iter().map(|b| b.id).collect(),

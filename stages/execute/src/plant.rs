@@ -96,6 +96,7 @@ impl Plant {
         self.rack.as_ref().map(|r| View {
             shelf: r.truth().shelf,
             boxes: r.current_boxes(),
+            tilts: r.tilts(),
         })
     }
 

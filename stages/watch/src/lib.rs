@@ -8,6 +8,7 @@
 //! graph that does this between execute and the plant.
 
 pub mod stage;
+pub mod turn;
 
 use std::collections::{BTreeSet, HashMap};
 
@@ -636,7 +637,15 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     vacated_left_out: true,
     unexplained: Some(UNEXPLAINED),
     match_exposure: true,
+    turn_deg: None,
 };
+
+/// Turned edges that make a face moved (`PixelCheck::turn_deg`, [`turn`]): two edges of it
+/// turned the same way by more than this between the frames before and after a step. Chosen
+/// on development seeds 35 and 31 (`bench twin --orders 300`, README "Turned boxes"): under
+/// the 2° at which a turn is a surprise, over the turns the frames of boxes that did not
+/// turn measured.
+pub const TURN_DEG: f64 = 1.8;
 
 /// Change no face explains: kept where a 5 × 5 square changed (a slide under 2 cm, 5 px at
 /// the rack's distance, is thinner; a neighbour's creep flips a row of edge pixels), an alarm
@@ -718,11 +727,11 @@ pub fn unchanged_pixels_left_out(
     p: PixelCheck,
     taken: Taken<'_>,
 ) {
-    let matched = p
+    let gains = p
         .match_exposure
         .then(|| exposure_matched(before, after))
         .flatten();
-    let before = matched.as_ref().unwrap_or(before);
+    let before = gains.as_ref().unwrap_or(before);
     let p = PixelCheck {
         delta: noise_delta(before, after, p.delta),
         ..p
@@ -750,6 +759,23 @@ pub fn unchanged_pixels_left_out(
         })
     };
     unchanged_left_out(c, expected, seen, changed, p.at_most);
+    if let Some(min_deg) = p.turn_deg {
+        for e in expected {
+            if c.moved.contains(&e.id) || changed(e) <= p.at_most {
+                continue;
+            }
+            let Some(px) = cam.px_box(e) else {
+                continue;
+            };
+            let turns = turn::edge_turns_deg(before, after, px, &turn::EDGE_FIT);
+            let agreed = turn::agreed_turn_deg(&turns, min_deg);
+            tracing::debug!(face = e.id, ?turns, ?agreed, "edge turns");
+            if agreed.is_some() {
+                c.moved.push(e.id);
+            }
+        }
+        c.moved.sort_unstable();
+    }
 }
 
 /// Share of a face inside another above which it is taken for a piece of it.
@@ -771,22 +797,25 @@ pub fn restructured(c: &mut Compared, expected: &[FaceRect], seen: &[FaceRect]) 
     c.missing.retain(|id| {
         of(expected, *id).is_none_or(|e| !seen.iter().any(|s| inside_share(&e, s) >= PIECE_SHARE))
     });
-    c.moved.retain(|id| {
-        let Some(e) = of(expected, *id) else {
-            return true;
-        };
-        let merged = seen.iter().any(|s| {
-            inside_share(&e, s) >= PIECE_SHARE
-                && expected
-                    .iter()
-                    .any(|q| q.id != e.id && inside_share(q, s) >= PIECE_SHARE)
-        });
-        let pieces = seen
-            .iter()
-            .filter(|s| inside_share(s, &e) >= PIECE_SHARE)
-            .count();
-        !merged && pieces < 2
+    c.moved
+        .retain(|id| of(expected, *id).is_none_or(|e| !regrouped(&e, expected, seen)));
+}
+
+/// The expected face `e` is seen regrouped: inside a seen face that holds another expected
+/// face too (a merge), or holding two seen faces (pieces) — its edges then say nothing of
+/// where its box is.
+pub fn regrouped(e: &FaceRect, expected: &[FaceRect], seen: &[FaceRect]) -> bool {
+    let merged = seen.iter().any(|s| {
+        inside_share(e, s) >= PIECE_SHARE
+            && expected
+                .iter()
+                .any(|q| q.id != e.id && inside_share(q, s) >= PIECE_SHARE)
     });
+    let pieces = seen
+        .iter()
+        .filter(|s| inside_share(s, e) >= PIECE_SHARE)
+        .count();
+    merged || pieces >= 2
 }
 
 /// Share of `a`'s area inside `b`.
@@ -1048,6 +1077,84 @@ mod tests {
     /// face would change inside too), a box elsewhere sees nothing; one pixel of noise
     /// under `delta` is no change. So a face seen moved where nothing changed is left out of the
     /// check, and one whose pixels changed stays, as do missing and new faces alike.
+    /// A box that turned 3° on the rack, in frames of the simulated camera (one pose) whose
+    /// segmenter still gives its upright rectangle: the turn check finds every edge of it
+    /// turned and calls it moved; its neighbour, which slid 3 mm (its pixels changed, its
+    /// edges did not turn), and a box that did not move stay as the faces say. Without the
+    /// turn check nothing is moved.
+    #[test]
+    fn a_turned_box_is_moved_by_its_edges() {
+        use stackpick_capture::{Camera, render, render_posed};
+        use stackpick_schemas::BoxSpec;
+        use stackpick_schemas::msg::BoxTilt;
+        let shelf = Shelf {
+            width: 2.6,
+            height: 2.2,
+            depth: 0.6,
+            side_walls: true,
+        };
+        let b = |id, x: f64, y: f64, w: f64, h: f64| BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        };
+        let boxes = [
+            b(1, 0.8, 0.0, 0.5, 0.3),
+            b(2, 1.3, 0.0, 0.4, 0.3),
+            b(3, 0.9, 0.3, 0.6, 0.25),
+            b(4, 1.9, 0.0, 0.3, 0.4),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let (before, _) = render(&shelf, &boxes, &cam, 7);
+        let half = (3f64.to_radians() / 2.0).sin_cos();
+        let mut after_boxes = boxes;
+        after_boxes[1].x += 0.003;
+        let (after, _) = render_posed(
+            &shelf,
+            &after_boxes,
+            &[BoxTilt {
+                id: 3,
+                dz: 0.0,
+                rotation: [0.0, 0.0, half.0, half.1],
+            }],
+            &cam,
+            7,
+        );
+        let faces: Vec<FaceRect> = boxes.iter().map(|b| f(b.id, b.x, b.y, b.w, b.h)).collect();
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.3,
+        };
+        let check = |turn_deg| {
+            let mut c = compare(&faces, &faces, &tol);
+            assert!(c.clean());
+            unchanged_pixels_left_out(
+                &mut c,
+                &faces,
+                &faces,
+                &cam,
+                (&before, &after),
+                PixelCheck {
+                    unexplained: None,
+                    turn_deg,
+                    ..PIXEL_CHECK
+                },
+                Taken {
+                    vacated: None,
+                    at: None,
+                    depth_m: shelf.depth,
+                },
+            );
+            c.moved
+        };
+        assert_eq!(check(Some(TURN_DEG)), vec![3]);
+        assert_eq!(check(None), Vec::<u32>::new());
+    }
+
     #[test]
     fn unchanged_pixels_are_not_motion() {
         let mut a = image::RgbImage::from_pixel(200, 100, image::Rgb([90, 90, 90]));

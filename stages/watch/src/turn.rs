@@ -1,0 +1,282 @@
+//! A box that turned about the depth axis, seen in the frames before and after a step: the
+//! angle of each edge of its face measured on the image gradients of both frames.
+//!
+//! The rectangles a segmenter gives are upright; a box that turns a few degrees on a corner
+//! (its support pulled from under one end) keeps most of its rectangle — one edge grows by
+//! `w · sin θ`, under the tolerance a learned segmenter needs for one edge alone
+//! ([`crate::Tolerance`]) — but every edge of its face tilts by θ. The frames of one order
+//! come from one pose, so an edge whose pixels did not change measures the same angle in both
+//! to the last bit, and a neighbour that left does not tilt an edge.
+
+/// Measures of one edge that must hold for its angle to count.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeFit {
+    /// Half-height of the band searched on each side of the rectangle's edge (px): the
+    /// segmenter's edge error at the rack's distance, and the turn's own reach at the ends.
+    pub band_px: u32,
+    /// Least brightness step (0–255, the mean of the three channels) across the edge at a
+    /// column for the column to count.
+    pub min_step: f64,
+    /// Least share of an edge's columns that must show a step there, in both frames.
+    pub min_share: f64,
+    /// Least columns an edge needs (shorter edges say too little of an angle).
+    pub min_px: usize,
+    /// Most RMS distance (px) of the columns' edge points from the line fitted to them.
+    pub max_rms_px: f64,
+}
+
+/// The settings the twin uses.
+pub const EDGE_FIT: EdgeFit = EdgeFit {
+    band_px: 12,
+    min_step: 12.0,
+    min_share: 0.6,
+    min_px: 24,
+    max_rms_px: 0.8,
+};
+
+/// How many degrees each edge of the face at pixel box `px` (`[u0, v0, u1, v1]`) turned from
+/// `before` to `after` (counter-clockwise on the image positive), for the edges that could be
+/// measured in both frames: left, right, bottom, top (None where not).
+pub fn edge_turns_deg(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    px: [f64; 4],
+    fit: &EdgeFit,
+) -> [Option<f64>; 4] {
+    let edges = [
+        Edge::Vertical(px[0]),
+        Edge::Vertical(px[2]),
+        Edge::Horizontal(px[3]),
+        Edge::Horizontal(px[1]),
+    ];
+    edges.map(|e| {
+        let a = edge_angle_deg(before, px, e, fit)?;
+        let b = edge_angle_deg(after, px, e, fit)?;
+        Some(b - a)
+    })
+}
+
+/// The turn two or more edges agree on: each of at least two measured edges turned by more
+/// than `min_deg`, all of those the same way; the smallest of them (signed), else None.
+pub fn agreed_turn_deg(turns: &[Option<f64>; 4], min_deg: f64) -> Option<f64> {
+    let measured: Vec<f64> = turns.iter().flatten().copied().collect();
+    let beyond: Vec<f64> = measured
+        .iter()
+        .copied()
+        .filter(|t| t.abs() > min_deg)
+        .collect();
+    let same_way = beyond.iter().all(|t| *t > 0.0) || beyond.iter().all(|t| *t < 0.0);
+    (beyond.len() >= 2 && same_way)
+        .then(|| {
+            beyond
+                .into_iter()
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+        })
+        .flatten()
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Edge {
+    /// A horizontal edge near row `v`.
+    Horizontal(f64),
+    /// A vertical edge near column `u`.
+    Vertical(f64),
+}
+
+fn grey(img: &image::RgbImage, u: u32, v: u32) -> f64 {
+    let p = img.get_pixel(u, v).0;
+    (f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])) / 3.0
+}
+
+/// The angle (°, counter-clockwise on the image) of the edge `e` of the face at `px` in
+/// `img`: at each column along it (rows for a vertical edge), leaving out a tenth of its
+/// length at each end (the corners), the strongest brightness step within `band_px` of it,
+/// placed to a fraction of a pixel; a line fitted to those points, again without those more
+/// than 1.5 px off it. None when too few columns show a step or the points do not lie on a
+/// line.
+fn edge_angle_deg(img: &image::RgbImage, px: [f64; 4], e: Edge, fit: &EdgeFit) -> Option<f64> {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    // Along: the edge's own axis; across: the axis the step is searched on.
+    let (along0, along1, at, across_len, along_len) = match e {
+        Edge::Horizontal(v) => (px[0], px[2], v, h, w),
+        Edge::Vertical(u) => (px[1], px[3], u, w, h),
+    };
+    let len = along1 - along0;
+    let inset = (0.1 * len).max(2.0);
+    let (a0, a1) = (
+        ((along0 + inset).ceil() as i64).max(0),
+        ((along1 - inset).floor() as i64).min(along_len - 1),
+    );
+    if a1 - a0 + 1 < fit.min_px as i64 {
+        return None;
+    }
+    let c = at.round() as i64;
+    let band = i64::from(fit.band_px);
+    let (c0, c1) = ((c - band).max(0), (c + band).min(across_len - 2));
+    if c1 <= c0 + 1 {
+        return None;
+    }
+    let read = |a: i64, x: i64| -> f64 {
+        match e {
+            Edge::Horizontal(_) => grey(img, a as u32, x as u32),
+            Edge::Vertical(_) => grey(img, x as u32, a as u32),
+        }
+    };
+    let mut points: Vec<(f64, f64)> = Vec::new();
+    for a in a0..=a1 {
+        let steps: Vec<f64> = (c0..c1)
+            .map(|x| (read(a, x + 1) - read(a, x)).abs())
+            .collect();
+        let (k, best) = steps
+            .iter()
+            .copied()
+            .enumerate()
+            .fold((0, f64::MIN), |m, (k, s)| if s > m.1 { (k, s) } else { m });
+        if best < fit.min_step {
+            continue;
+        }
+        // Sub-pixel: the parabola through the step and its two neighbours.
+        let off = if k > 0 && k + 1 < steps.len() {
+            let (l, r) = (steps[k - 1], steps[k + 1]);
+            let d = l - 2.0 * best + r;
+            if d < 0.0 { 0.5 * (l - r) / d } else { 0.0 }
+        } else {
+            0.0
+        };
+        points.push((
+            a as f64,
+            (c0 + k as i64) as f64 + 0.5 + off.clamp(-0.5, 0.5),
+        ));
+    }
+    let columns = (a1 - a0 + 1) as f64;
+    let mut line = fit_line(&points)?;
+    points.retain(|(a, x)| (x - (line.0 + line.1 * a)).abs() <= 1.5);
+    if (points.len() as f64) < fit.min_share * columns {
+        return None;
+    }
+    line = fit_line(&points)?;
+    let rms = (points
+        .iter()
+        .map(|(a, x)| (x - (line.0 + line.1 * a)).powi(2))
+        .sum::<f64>()
+        / points.len() as f64)
+        .sqrt();
+    if rms > fit.max_rms_px {
+        return None;
+    }
+    // A horizontal edge v = c + b u turned counter-clockwise on the image (v down) by θ has
+    // b = −tan θ; a vertical one u = c + b v has b = tan θ.
+    Some(match e {
+        Edge::Horizontal(_) => -line.1.atan().to_degrees(),
+        Edge::Vertical(_) => line.1.atan().to_degrees(),
+    })
+}
+
+/// Least-squares line `x = c + b a` through the points: (c, b).
+fn fit_line(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+    if points.len() < 2 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (ma, mx) = (
+        points.iter().map(|p| p.0).sum::<f64>() / n,
+        points.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    let saa: f64 = points.iter().map(|p| (p.0 - ma).powi(2)).sum();
+    if saa <= 0.0 {
+        return None;
+    }
+    let sax: f64 = points.iter().map(|p| (p.0 - ma) * (p.1 - mx)).sum();
+    let b = sax / saa;
+    Some((mx - b * ma, b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame of a grey background with a lighter rectangle `w × h` px centred at (cu, cv),
+    /// turned by `deg` counter-clockwise on the image, drawn with 4 × 4 supersampling.
+    fn frame(cu: f64, cv: f64, w: f64, h: f64, deg: f64) -> image::RgbImage {
+        let (s, c) = deg.to_radians().sin_cos();
+        image::RgbImage::from_fn(320, 240, |u, v| {
+            let mut inside = 0;
+            for i in 0..4 {
+                for j in 0..4 {
+                    let (x, y) = (
+                        f64::from(u) + (f64::from(i) + 0.5) / 4.0 - cu,
+                        f64::from(v) + (f64::from(j) + 0.5) / 4.0 - cv,
+                    );
+                    // Into the box's frame: turn back by −deg (v down: x' = x c − y s …).
+                    let (bx, by) = (x * c - y * s, x * s + y * c);
+                    if bx.abs() <= w / 2.0 && by.abs() <= h / 2.0 {
+                        inside += 1;
+                    }
+                }
+            }
+            let g = (60.0 + 140.0 * f64::from(inside) / 16.0) as u8;
+            image::Rgb([g, g, g])
+        })
+    }
+
+    #[test]
+    fn an_unchanged_face_turned_nothing() {
+        let f = frame(160.0, 120.0, 140.0, 60.0, 0.0);
+        let px = [90.0, 90.0, 230.0, 150.0];
+        let t = edge_turns_deg(&f, &f, px, &EDGE_FIT);
+        assert_eq!(t, [Some(0.0); 4]);
+        assert_eq!(agreed_turn_deg(&t, 1.0), None);
+    }
+
+    #[test]
+    fn a_turned_face_shows_its_angle_on_every_edge() {
+        let before = frame(160.0, 120.0, 140.0, 60.0, 0.0);
+        // The segmenter's rectangle a few pixels off the true edges.
+        let px = [87.0, 93.0, 232.0, 148.0];
+        for deg in [-3.0, 2.5, 4.0] {
+            let after = frame(160.0, 120.0, 140.0, 60.0, deg);
+            let t = edge_turns_deg(&before, &after, px, &EDGE_FIT);
+            for e in t {
+                let e = e.expect("every edge measured");
+                assert!((e - deg).abs() < 0.25, "{deg}°: edge {e}");
+            }
+            let agreed = agreed_turn_deg(&t, 1.5).expect("a turn");
+            assert!((agreed - deg).abs() < 0.25);
+        }
+    }
+
+    #[test]
+    fn a_slide_is_no_turn() {
+        let before = frame(160.0, 120.0, 140.0, 60.0, 0.0);
+        let after = frame(164.0, 117.0, 140.0, 60.0, 0.0);
+        let t = edge_turns_deg(&before, &after, [90.0, 90.0, 230.0, 150.0], &EDGE_FIT);
+        for e in t.into_iter().flatten() {
+            assert!(e.abs() < 0.1, "edge {e}");
+        }
+        assert_eq!(agreed_turn_deg(&t, 1.0), None);
+    }
+
+    #[test]
+    fn a_face_with_no_edge_measures_nothing() {
+        let plain = image::RgbImage::from_pixel(320, 240, image::Rgb([120, 120, 120]));
+        let t = edge_turns_deg(&plain, &plain, [90.0, 90.0, 230.0, 150.0], &EDGE_FIT);
+        assert_eq!(t, [None; 4]);
+    }
+
+    #[test]
+    fn turns_must_agree() {
+        assert_eq!(agreed_turn_deg(&[Some(2.0), None, None, None], 1.0), None);
+        assert_eq!(
+            agreed_turn_deg(&[Some(2.0), Some(-2.0), None, None], 1.0),
+            None
+        );
+        assert_eq!(
+            agreed_turn_deg(&[Some(2.0), Some(3.0), Some(0.1), None], 1.0),
+            Some(2.0)
+        );
+        assert_eq!(
+            agreed_turn_deg(&[Some(-2.5), None, Some(-3.0), None], 1.0),
+            Some(-2.5)
+        );
+    }
+}
