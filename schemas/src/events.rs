@@ -459,6 +459,11 @@ pub enum Body {
         /// before it segmented them (absent: not, as in recordings made before session 20).
         #[serde(default, skip_serializing_if = "std::ops::Not::not")]
         plan_exposure: bool,
+        /// The front face (w, h, m) of the box the robot took, from the records of the box its
+        /// scanner read: what it explains of the faces gone and the change after the step is
+        /// no alarm (absent: not known, as in recordings made before session 27).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pulled_size: Option<[f64; 2]>,
     },
     /// The twin stops the order: after step `step` (`before: false`) the wall is not what it
     /// predicted, or before it (`before: true`) the wall is not the one the plan was made on.

@@ -126,6 +126,10 @@ pub struct RobotReply {
     pub status: AckStatus,
     /// The rack's box the robot found at the commanded face (its own numbering), if any.
     pub pulled: Option<u32>,
+    /// That box's front face, width and height (m), as the warehouse's records of the box the
+    /// scanner read give it (None: no box read, or no records, as in a dry run).
+    #[serde(default)]
+    pub pulled_size: Option<[f64; 2]>,
     /// Boxes still on the shelf that moved beyond the label thresholds.
     pub moved: Vec<u32>,
     /// The newest frame the plant has been shot (a plan from an older one is stale).

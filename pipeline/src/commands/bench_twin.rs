@@ -59,6 +59,10 @@ pub struct TwinArgs {
     /// (`[twin] match_exposure = false`).
     #[arg(long)]
     pub no_exposure_match: bool,
+    /// The twin does not leave out what the box the robot took explains by its recorded size
+    /// (`[twin] pulled_box = false`).
+    #[arg(long)]
+    pub no_pulled_box: bool,
     /// With the pixel check: turned edges are no move (`[twin] turn_check = false`).
     #[arg(long)]
     pub no_turn_check: bool,
@@ -335,6 +339,7 @@ struct Setting {
     veto: bool,
     pixel_check: Option<stackpick_watch::PixelCheck>,
     plan_exposure: bool,
+    pulled_box: bool,
     dump: Option<std::path::PathBuf>,
     face_height_check_m: Option<f64>,
 }
@@ -364,7 +369,8 @@ fn run_order(
     let mut watch = Watch::new(s.camera, rack_seed, seg, world, edge, check)
         .with_veto(s.veto)
         .with_pixel_check(s.pixel_check)
-        .with_plan_exposure(s.plan_exposure);
+        .with_plan_exposure(s.plan_exposure)
+        .with_pulled_box(s.pulled_box);
     let mut capture = Capture {
         pictures: Pictures::Sim {
             camera: s.camera,
@@ -575,6 +581,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         veto: !a.no_veto,
         pixel_check: pixel_check(&a),
         plan_exposure: a.plan_exposure,
+        pulled_box: !a.no_pulled_box,
         dump: staged.as_ref().map(|d| d.path().to_path_buf()),
         face_height_check_m: face_height_check_m(&a).context("--segmenter")?,
     };
@@ -749,6 +756,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "turn_deg": (!a.no_pixel_check && !a.no_turn_check)
                 .then(|| a.turn_deg.unwrap_or(stackpick_watch::TURN_DEG)),
             "plan_exposure": a.plan_exposure,
+            "pulled_box": !a.no_pulled_box,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
             "jobs": a.jobs, "drag_share": drag_share(a),
             "max_simulations": (a.max_simulations > 0).then_some(a.max_simulations),

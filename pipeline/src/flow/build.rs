@@ -334,7 +334,8 @@ pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::W
     )
     .with_veto(s.cfg.twin.veto)
     .with_pixel_check(s.cfg.twin.pixel_check())
-    .with_plan_exposure(s.cfg.twin.plan_exposure))
+    .with_plan_exposure(s.cfg.twin.plan_exposure)
+    .with_pulled_box(s.cfg.twin.pulled_box))
 }
 
 /// The frame source of a run.

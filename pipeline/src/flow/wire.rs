@@ -570,6 +570,7 @@ mod tests {
                 },
                 status: AckStatus::Stale,
                 pulled: Some(9),
+                pulled_size: Some([0.3, 0.2]),
                 moved: (0..400).collect(),
                 latest_frame: 5,
                 alarm: Some("why".into()),
@@ -669,6 +670,7 @@ mod tests {
                 },
                 status: AckStatus::Done,
                 pulled: Some(9),
+                pulled_size: Some([0.3, 0.2]),
                 moved: vec![],
                 latest_frame: 5,
                 alarm: None,
@@ -751,6 +753,7 @@ mod tests {
                 check_ms: 31.0,
                 pixel_check,
                 plan_exposure: pixel_check.is_some(),
+                pulled_size: pixel_check.map(|_| [0.3, 0.2]),
             };
             let with = Checked {
                 check: Some(check.clone()),

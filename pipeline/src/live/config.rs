@@ -171,6 +171,12 @@ pub struct TwinConfig {
     /// the image gradients) is moved; on by default (session 27).
     #[serde(default = "yes")]
     pub turn_check: bool,
+    /// What the box the robot took explains is no alarm: the faces gone and the pixels
+    /// changed that one rectangle of its recorded size holds (`stackpick_watch::
+    /// pulled_box_left_out`, from the size the plant's reply gives); on by default (session
+    /// 27).
+    #[serde(default = "yes")]
+    pub pulled_box: bool,
     /// Each of the twin's frames brought to the exposure of the plan's frame before it is
     /// segmented (`stackpick_watch::at_exposure_of`); off by default (session 20: on
     /// development seed 31 it cut the stale-plan refusals at ±15 % exposure, 10 → 4, and
@@ -224,6 +230,7 @@ impl Default for TwinConfig {
             unexplained: true,
             match_exposure: true,
             turn_check: true,
+            pulled_box: true,
             plan_exposure: false,
         }
     }

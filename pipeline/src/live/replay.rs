@@ -408,6 +408,7 @@ fn twin_checks(
             pixel_check,
             camera_frame,
             plan_exposure,
+            pulled_size,
             ..
         } = &e.body
         else {
@@ -483,6 +484,7 @@ fn twin_checks(
             at.as_ref(),
             pixels,
             world.shelf.depth,
+            *pulled_size,
         );
         let check = stackpick_watch::stage::Check {
             step: *step,
@@ -500,6 +502,7 @@ fn twin_checks(
             check_ms: *check_ms,
             pixel_check: *pixel_check,
             plan_exposure: *plan_exposure,
+            pulled_size: *pulled_size,
         };
         let now = stackpick_watch::stage::checked_event(&check);
         compare(report, id, "twin", Some(&e.body), Some(now));

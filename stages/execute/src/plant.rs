@@ -141,6 +141,7 @@ impl Stage for Plant {
             command: *c,
             status: AckStatus::Done,
             pulled: None,
+            pulled_size: None,
             moved: vec![],
             latest_frame: self.latest_frame,
             alarm: None,
@@ -170,6 +171,9 @@ impl Stage for Plant {
                 None => Some(c.box_id),
             };
             reply.pulled = found;
+            reply.pulled_size = found
+                .and_then(|id| boxes.iter().find(|b| b.id == id))
+                .map(|b| [b.w, b.h]);
             match found {
                 Some(id)
                     if c.kind == StepKind::Pick
@@ -307,13 +311,18 @@ mod tests {
             face(7, 0.22, 0.31, 0.4, 0.28),
         );
         assert_eq!((r.status, r.pulled), (AckStatus::Done, Some(2)));
+        // The records of the box read give its front face (the scene's 40 × 30 cm).
+        assert_eq!(r.pulled_size, Some([0.4, 0.3]));
         let r = step(
             &mut plant,
             StepKind::SetAside,
             3,
             face(3, 0.55, 0.05, 0.2, 0.2),
         );
-        assert_eq!((r.status, r.pulled), (AckStatus::NoSuchBox, None));
+        assert_eq!(
+            (r.status, r.pulled, r.pulled_size),
+            (AckStatus::NoSuchBox, None, None)
+        );
         let r = step(&mut plant, StepKind::Pick, 0, face(0, 0.2, 0.0, 0.4, 0.3));
         assert_eq!((r.status, r.pulled), (AckStatus::WrongBox, Some(0)));
         assert!(

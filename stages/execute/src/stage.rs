@@ -179,6 +179,7 @@ mod tests {
                 command: request.command,
                 status: AckStatus::FaceTooTall,
                 pulled: Some(12),
+                pulled_size: Some([0.3, 0.2]),
                 moved: vec![],
                 latest_frame: 0,
                 alarm: None,

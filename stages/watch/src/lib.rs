@@ -670,6 +670,10 @@ pub struct StepFrames<'a> {
 /// then, with a pixel check and the step's frames, [`unchanged_pixels_left_out`] (the pulled
 /// box and the commanded face with the pieces that left with it, [`commanded_box`], reaching
 /// `depth_m` into the shelf).
+///
+/// With `pulled_size`, the front face of the box the robot took (from the records of the box
+/// its scanner read), what that box explains is left out last ([`pulled_box_left_out`]).
+#[allow(clippy::too_many_arguments)]
 pub fn check_step(
     before: &[FaceRect],
     prediction: &Prediction,
@@ -678,8 +682,14 @@ pub fn check_step(
     at: Option<&FaceRect>,
     pixels: Option<(PixelCheck, StepFrames<'_>)>,
     depth_m: f64,
+    pulled_size: Option<[f64; 2]>,
 ) -> Compared {
     let (mut c, taken) = compared_and_taken(before, prediction, observed, tol, at);
+    let base = [taken.as_ref(), vacated(before, prediction)]
+        .into_iter()
+        .flatten()
+        .copied()
+        .reduce(|a, b| bounding(&a, &b));
     if let Some((p, f)) = pixels {
         unchanged_pixels_left_out(
             &mut c,
@@ -695,7 +705,126 @@ pub fn check_step(
             },
         );
     }
+    if let (Some(base), Some(size)) = (base, pulled_size) {
+        pulled_box_left_out(
+            &mut c,
+            &prediction.faces,
+            &base,
+            size,
+            pixels.map(|(_, f)| (f.cam, depth_m)),
+        );
+    }
     c
+}
+
+/// The rectangle around two rectangles.
+pub fn bounding(a: &FaceRect, b: &FaceRect) -> FaceRect {
+    let (x0, y0) = (a.x.min(b.x), a.y.min(b.y));
+    let (x1, y1) = ((a.x + a.w).max(b.x + b.w), (a.y + a.h).max(b.y + b.h));
+    FaceRect {
+        x: x0,
+        y: y0,
+        w: x1 - x0,
+        h: y1 - y0,
+        ..*a
+    }
+}
+
+/// How far the faces and pixels the pulled box explains may reach beyond its size (m): a
+/// centimetre of error in recorded sizes, the pixels a changed region is grown by, and the
+/// segmenter's typical edge error on the faces it left.
+pub const PULLED_SLACK_M: f64 = 0.03;
+
+/// Leaves out of `c` the faces gone (`missing`) and the change no face explains
+/// (`unexplained`, with the camera and the shelf's depth to place it) that the box the robot
+/// took explains: the robot's scanner read that box at the commanded face, and its records
+/// give its front face, `size` (w, h). A box is one rectangle of that size holding `base`
+/// (the commanded box and the face the twin pulled, [`bounding`]), standing on or above the
+/// shelf's floor; a segmenter that saw it in pieces, or merged a piece of it with a
+/// neighbour, leaves those pieces missing and their pixels changed after the pull. Each
+/// missing face and each changed region near `base` — within reach of any such rectangle —
+/// is left out only when one placement of the box holds all of them (faces on the shelf
+/// plane, regions in the frame with the box's top and sides, `capture::Camera::
+/// px_box_to_depth`, each within [`PULLED_SLACK_M`]); otherwise none is. A neighbour that
+/// fell too leaves change beyond the box, so nothing is left out and the twin alarms; what it
+/// cannot tell apart is a box wholly inside the pulled one's place, which no box can be.
+pub fn pulled_box_left_out(
+    c: &mut Compared,
+    expected: &[FaceRect],
+    base: &FaceRect,
+    size: [f64; 2],
+    cam: Option<(&stackpick_capture::Camera, f64)>,
+) {
+    let (w, h, t) = (size[0], size[1], PULLED_SLACK_M);
+    if base.w > w + t || base.h > h + t {
+        return;
+    }
+    // Lower-left corners of the placements: x0 in [xa, xb], y0 in [ya, yb].
+    let (xa, xb) = (base.x + base.w - w - t, base.x + t);
+    let (ya, yb) = ((base.y + base.h - h - t).max(-t), base.y + t);
+    if yb < ya {
+        return;
+    }
+    let grown = |x0: f64, y0: f64, ww: f64, hh: f64| FaceRect {
+        x: x0 - t,
+        y: y0 - t,
+        w: ww + 2.0 * t,
+        h: hh + 2.0 * t,
+        ..*base
+    };
+    let zone = grown(xa, ya, xb - xa + w, yb - ya + h);
+    let px_of = |r: &FaceRect| cam.and_then(|(cam, depth)| cam.px_box_to_depth(r, depth));
+    let faces: Vec<FaceRect> = c
+        .missing
+        .iter()
+        .filter_map(|id| expected.iter().find(|f| f.id == *id).copied())
+        .filter(|f| inside_share(f, &zone) > 0.0)
+        .collect();
+    let zone_px = px_of(&zone);
+    let regions: Vec<[f64; 4]> = c
+        .unexplained
+        .iter()
+        .map(|r| r.px.map(f64::from))
+        .filter(|r| {
+            zone_px.is_some_and(|z| r[0] < z[2] && r[2] > z[0] && r[1] < z[3] && r[3] > z[1])
+        })
+        .collect();
+    if faces.is_empty() && regions.is_empty() {
+        return;
+    }
+    let holds = |outer: &FaceRect, f: &FaceRect| {
+        f.x >= outer.x
+            && f.y >= outer.y
+            && f.x + f.w <= outer.x + outer.w
+            && f.y + f.h <= outer.y + outer.h
+    };
+    let within = |outer: &[f64; 4], r: &[f64; 4]| {
+        r[0] >= outer[0] && r[1] >= outer[1] && r[2] <= outer[2] && r[3] <= outer[3]
+    };
+    let step = 0.005;
+    let (nx, ny) = (
+        ((xb - xa) / step).ceil() as usize,
+        ((yb - ya) / step).ceil() as usize,
+    );
+    let fits = (0..=nx).any(|i| {
+        let x0 = (xa + i as f64 * step).min(xb);
+        (0..=ny).any(|j| {
+            let y0 = (ya + j as f64 * step).min(yb);
+            let p = grown(x0, y0, w, h);
+            faces.iter().all(|f| holds(&p, f))
+                && (regions.is_empty()
+                    || px_of(&p).is_some_and(|o| regions.iter().all(|r| within(&o, r))))
+        })
+    });
+    if !fits {
+        return;
+    }
+    let gone: Vec<u32> = faces.iter().map(|f| f.id).collect();
+    c.missing.retain(|id| !gone.contains(id));
+    c.unexplained.retain(|r| {
+        let r = r.px.map(f64::from);
+        !regions.contains(&r)
+    });
 }
 
 /// What a step took out, for the pixel check: the face of the wall before it that the twin
@@ -1077,6 +1206,52 @@ mod tests {
     /// face would change inside too), a box elsewhere sees nothing; one pixel of noise
     /// under `delta` is no change. So a face seen moved where nothing changed is left out of the
     /// check, and one whose pixels changed stays, as do missing and new faces alike.
+    /// The box the robot took, 16 × 57.4 cm by its records, seen as three faces: the commanded
+    /// one at its top (19 cm), two side by side under it, and its lowest part merged with a
+    /// neighbour (a face that stays, its pixels changed where the box was). After the pull the
+    /// two pieces are missing and the lowest part's pixels changed: one placement of the box
+    /// holds them all, so none of it is an alarm; a face far off stays missing. A box that
+    /// fell from on top of it too (a face gone above its top) is more than one box holds:
+    /// nothing is left out. A box smaller than the faces taken explains nothing.
+    #[test]
+    fn what_the_pulled_box_explains() {
+        let cam = stackpick_capture::Camera::facing(2.6, 2.2, 1280, 720);
+        let at = f(5, 0.951, 0.386, 0.16, 0.189);
+        let pieces = [
+            f(6, 0.951, 0.189, 0.07, 0.197),
+            f(7, 1.021, 0.205, 0.091, 0.181),
+        ];
+        let far = f(9, 2.0, 1.2, 0.3, 0.2);
+        let above = f(8, 0.951, 0.575, 0.16, 0.2);
+        let lowest = cam
+            .px_box(&f(0, 0.952, 0.0, 0.16, 0.19))
+            .map(|p| p.map(|v| v.round() as u32))
+            .unwrap();
+        let expected: Vec<FaceRect> = pieces.iter().copied().chain([far, above]).collect();
+        let gone = |missing: Vec<u32>| Compared {
+            missing,
+            unexplained: vec![ChangedRegion {
+                px: lowest,
+                area: 3000,
+            }],
+            ..Compared::default()
+        };
+        let size = [0.16, 0.574];
+        let mut c = gone(vec![6, 7, 9]);
+        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)));
+        assert_eq!((c.missing, c.unexplained.len()), (vec![9], 0));
+        let mut c = gone(vec![6, 7, 8]);
+        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)));
+        assert_eq!((c.missing, c.unexplained.len()), (vec![6, 7, 8], 1));
+        let mut c = gone(vec![6, 7]);
+        pulled_box_left_out(&mut c, &expected, &at, [0.1, 0.15], Some((&cam, 0.4)));
+        assert_eq!((c.missing, c.unexplained.len()), (vec![6, 7], 1));
+        // Without the frames the faces alone: the pieces left out, the region left as it is.
+        let mut c = gone(vec![6, 7]);
+        pulled_box_left_out(&mut c, &expected, &at, size, None);
+        assert_eq!(c.missing, Vec::<u32>::new());
+    }
+
     /// A box that turned 3° on the rack, in frames of the simulated camera (one pose) whose
     /// segmenter still gives its upright rectangle: the turn check finds every edge of it
     /// turned and calls it moved; its neighbour, which slid 3 mm (its pixels changed, its

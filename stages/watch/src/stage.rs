@@ -42,6 +42,9 @@ pub struct Check {
     /// The twin's frames were brought to the exposure of the plan's frame before it
     /// segmented them ([`crate::at_exposure_of`]).
     pub plan_exposure: bool,
+    /// The front face (w, h) of the box the robot took, from the records of the box its
+    /// scanner read ([`crate::pulled_box_left_out`]; None: not known).
+    pub pulled_size: Option<[f64; 2]>,
 }
 
 impl Check {
@@ -157,6 +160,9 @@ pub struct Watch {
     /// Bring each frame to the exposure of the plan's frame before segmenting it
     /// ([`crate::at_exposure_of`], from the plan's [`ExposureGrid`]).
     pub plan_exposure: bool,
+    /// Leave out what the box the robot took explains, by the size its records give
+    /// ([`crate::pulled_box_left_out`]; the reply's `pulled_size`).
+    pub pulled_box: bool,
     mirror: Option<Mirror>,
 }
 
@@ -184,8 +190,16 @@ impl Watch {
             veto: true,
             pixel_check: None,
             plan_exposure: false,
+            pulled_box: true,
             mirror: None,
         }
+    }
+
+    /// As built, leaving out (`true`) or not what the box the robot took explains by its
+    /// recorded size.
+    pub fn with_pulled_box(mut self, on: bool) -> Self {
+        self.pulled_box = on;
+        self
     }
 
     /// As built, with a face whose pixels did not change left out of the check's differences.
@@ -351,6 +365,7 @@ impl Stage for Watch {
                 command,
                 status: AckStatus::Done,
                 pulled: None,
+                pulled_size: None,
                 moved: vec![],
                 latest_frame: 0,
                 alarm: None,
@@ -427,6 +442,7 @@ impl Stage for Watch {
             at.as_ref(),
             self.step_pixels(key, &seen),
             self.world.shelf.depth,
+            out.reply.pulled_size.filter(|_| self.pulled_box),
         );
         let pixel_check = self.pixel_check;
         let check = Check {
@@ -445,6 +461,7 @@ impl Stage for Watch {
             check_ms: seg_ms + t.elapsed().as_secs_f64() * 1e3,
             pixel_check,
             plan_exposure: self.plan_exposure,
+            pulled_size: out.reply.pulled_size.filter(|_| self.pulled_box),
         };
         let image = self.pixel_check.map(|_| seen.image().clone());
         out.frames.push(seen.cap);
@@ -518,6 +535,7 @@ pub fn checked_event(k: &Check) -> Body {
         check_ms: k.check_ms,
         pixel_check: k.pixel_check,
         plan_exposure: k.plan_exposure,
+        pulled_size: k.pulled_size,
     }
 }
 
@@ -559,6 +577,7 @@ mod tests {
             check_ms: 0.0,
             pixel_check: None,
             plan_exposure: false,
+            pulled_size: None,
         }
     }
 
