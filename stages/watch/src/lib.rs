@@ -259,15 +259,7 @@ pub fn commanded_box(
         };
         let id = c.missing.remove(k);
         let f = expected.iter().find(|f| f.id == id).copied().unwrap_or(r);
-        let (x0, y0) = (r.x.min(f.x), r.y.min(f.y));
-        let (x1, y1) = ((r.x + r.w).max(f.x + f.w), (r.y + r.h).max(f.y + f.h));
-        r = FaceRect {
-            x: x0,
-            y: y0,
-            w: x1 - x0,
-            h: y1 - y0,
-            ..r
-        };
+        r = bounding(&r, &f);
     }
 }
 
