@@ -514,7 +514,7 @@ impl SimRack {
         camera_for(&self.scene.shelf, &self.camera, self.seed, seq)
     }
 
-    /// How every box on the shelf stands beyond its upright place ([`Rack::current_boxes`]):
+    /// How every box on the shelf stands beyond its upright place ([`SimRack::current_boxes`]):
     /// its depth and turn from where it was placed, for the camera to draw it as it stands.
     pub fn tilts(&self) -> Vec<BoxTilt> {
         let spawn: std::collections::HashMap<u32, BoxPose> = self.spawn.iter().copied().collect();
@@ -523,24 +523,10 @@ impl SimRack {
             .into_iter()
             .filter_map(|(id, now)| {
                 let s = spawn.get(&id)?;
-                // r = now · spawn⁻¹.
-                let [ax, ay, az, aw] = [
-                    -s.rotation[0],
-                    -s.rotation[1],
-                    -s.rotation[2],
-                    s.rotation[3],
-                ];
-                let [bx, by, bz, bw] = now.rotation;
-                let rotation = [
-                    bw * ax + bx * aw + by * az - bz * ay,
-                    bw * ay - bx * az + by * aw + bz * ax,
-                    bw * az + bx * ay - by * ax + bz * aw,
-                    bw * aw - bx * ax - by * ay - bz * az,
-                ];
                 Some(BoxTilt {
                     id,
                     dz: now.centre[2] - s.centre[2],
-                    rotation,
+                    rotation: rotation_between(s.rotation, now.rotation),
                 })
             })
             .collect()
@@ -577,11 +563,8 @@ impl SimRack {
 /// The turn from rotation `a` to rotation `b` about the z axis (degrees, counter-clockwise seen
 /// from the aisle), of unit quaternions `[x, y, z, w]`.
 fn turn_about_z_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
-    // r = b · a⁻¹; the z turn of r is 2·atan2(r_z, r_w) (exact for a turn about z alone).
-    let [ax, ay, az, aw] = [-a[0], -a[1], -a[2], a[3]];
-    let [bx, by, bz, bw] = b;
-    let rz = bw * az + bx * ay - by * ax + bz * aw;
-    let rw = bw * aw - bx * ax - by * ay - bz * az;
+    // The z turn of r = b · a⁻¹ is 2·atan2(r_z, r_w) (exact for a turn about z alone).
+    let [_, _, rz, rw] = rotation_between(a, b);
     let mut deg = 2.0 * rz.atan2(rw).to_degrees();
     if deg > 180.0 {
         deg -= 360.0;
@@ -589,6 +572,19 @@ fn turn_about_z_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
         deg += 360.0;
     }
     deg
+}
+
+/// The rotation `r = b · a⁻¹` that takes orientation `a` to orientation `b` (unit quaternions
+/// `[x, y, z, w]`).
+fn rotation_between(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = [-a[0], -a[1], -a[2], a[3]];
+    let [bx, by, bz, bw] = b;
+    [
+        bw * ax + bx * aw + by * az - bz * ay,
+        bw * ay - bx * az + by * aw + bz * ax,
+        bw * az + bx * ay - by * ax + bz * aw,
+        bw * aw - bx * ax - by * ay - bz * az,
+    ]
 }
 
 /// The camera of frame `seq`: the nominal pose for the shelf plus a seeded jitter.
@@ -1191,17 +1187,30 @@ mod tests {
                 rotation: [0.0, 0.0, half.0, half.1],
             },
         ];
-        let (_, front) = render_posed(&shelf, &[n, b], &tilts, &cam, 3);
+        // The neighbour listed after it, so drawn after it were order by depth not kept.
+        let (_, front) = render_posed(&shelf, &[b, n], &tilts, &cam, 3);
         let (_, upright) = render(&shelf, &[b], &cam, 3);
-        // Every pixel of the first box's face (the one drawn alone) shows it still.
-        for (u, v) in pixels_of(&upright, b.id) {
-            let k = (v * 1280 + u) as usize;
-            if front[k] != (b.id + 1) as u16 {
-                // Only its outline may differ: it is nearer, so drawn a little larger.
-                let id = front[k];
-                assert!(id == 0 || id == (b.id + 1) as u16, "({u}, {v}) shows {id}");
-            }
-        }
+        let shows_neighbour = |ids: &[u16]| {
+            pixels_of(&upright, b.id)
+                .into_iter()
+                .filter(|(u, v)| u32::from(ids[(v * 1280 + u) as usize]) == n.id + 1)
+                .count()
+        };
+        // With the first box on the shelf plane, the turned neighbour's corner lies over it.
+        let flat = [
+            BoxTilt {
+                dz: 0.0,
+                ..tilts[0]
+            },
+            tilts[1],
+        ];
+        let (_, level) = render_posed(&shelf, &[b, n], &flat, &cam, 3);
+        assert!(
+            shows_neighbour(&level) > 10,
+            "the corner must reach over the box"
+        );
+        // Come out 5 cm, it hides that corner: none of its pixels shows the neighbour.
+        assert_eq!(shows_neighbour(&front), 0);
     }
 
     #[test]

@@ -634,7 +634,7 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
 
 /// Turned edges that make a face moved (`PixelCheck::turn_deg`, [`turn`]): two edges of it
 /// turned the same way by more than this between the frames before and after a step. Chosen
-/// on development seeds 35 and 31 (`bench twin --orders 300`, README "Turned boxes"): under
+/// on development seeds 35 and 31 (`bench twin --orders 300`, README "Boxes drawn as they stand, and turned edges"): under
 /// the 2° at which a turn is a surprise, over the turns the frames of boxes that did not
 /// turn measured.
 pub const TURN_DEG: f64 = 1.8;
