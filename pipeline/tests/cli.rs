@@ -1003,6 +1003,14 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
             vec!["--only", "1", "--turn-deg", "0"],
             "--turn-deg 0: give a turn above 0 degrees",
         ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--creep-m", "0.005"],
+            "--no-creep-check / --creep-m: the creep check is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--creep-m", "0.05"],
+            "--creep-m 0.05: give a creep above 0 and under 0.05 m",
+        ),
     ] {
         let o = run(&[&base[..], &args[..]].concat());
         let err = String::from_utf8_lossy(&o.stderr);

@@ -230,7 +230,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
         &events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
             "unexplained": {"erode_px": 2, "min_px": 25}, "match_exposure": true,
-            "turn_deg": 1.8}),
+            "turn_deg": 1.8, "creep_m": 0.009}),
     );
     // The twin saw its frames at the plan's frame's exposure (replay redoes that from the
     // recorded plan frame).
@@ -260,7 +260,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
     fs::create_dir_all(&part).unwrap();
     let cfg_part = config(
         &part,
-        "[twin]\nunexplained = false\nmatch_exposure = false\nturn_check = false\n[[orders]]\nid = 1\ntargets = [13]\n",
+        "[twin]\nunexplained = false\nmatch_exposure = false\nturn_check = false\ncreep_check = false\n[[orders]]\nid = 1\ntargets = [13]\n",
     );
     ok(&["run", "--config", cfg_part.to_str().unwrap()]);
     let part_events = events_of(&part.join("run.mcap"));
@@ -272,7 +272,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
     all_made_with(
         &part_events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
-            "unexplained": null, "match_exposure": false, "turn_deg": null}),
+            "unexplained": null, "match_exposure": false, "turn_deg": null, "creep_m": null}),
     );
     let good = fs::read_to_string(&cfg).unwrap();
     for (line, key, value) in [

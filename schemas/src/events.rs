@@ -253,6 +253,13 @@ pub struct PixelCheck {
     /// field).
     #[serde(default)]
     pub turn_deg: Option<f64>,
+    /// A face whose pixels changed is still not counted moved, missing or new when the frame
+    /// before, shifted on the shelf plane by at most this many metres in all (the shift and
+    /// the half pixel each pixel may move beyond it), matches the frame after on it
+    /// (`stackpick_watch::creep`): a box that crept by less than this, which the segmenter
+    /// found differently (None: not looked for, as in recordings made before this field).
+    #[serde(default)]
+    pub creep_m: Option<f64>,
 }
 
 /// How the pixel check looks for change no face explains: the pixels that changed between

@@ -71,6 +71,13 @@ pub struct TwinArgs {
     /// seeds).
     #[arg(long, value_name = "DEG", conflicts_with = "no_turn_check")]
     pub turn_deg: Option<f64>,
+    /// With the pixel check: a box that crept is no move (`[twin] creep_check = false`).
+    #[arg(long)]
+    pub no_creep_check: bool,
+    /// With the pixel check and its creep check: the most a face may have crept, in all,
+    /// instead of `stackpick_watch::CREEP_M` (metres; for choosing it on development seeds).
+    #[arg(long, value_name = "M", conflicts_with = "no_creep_check")]
+    pub creep_m: Option<f64>,
     /// The twin brings its frames to the exposure of the plan's frame before it segments
     /// them (`[twin] plan_exposure = true`; off by default).
     #[arg(long)]
@@ -499,6 +506,16 @@ fn checked(a: &TwinArgs) -> Result<Variation> {
         !a.no_pixel_check || (!a.no_turn_check && a.turn_deg.is_none()),
         "--no-turn-check / --turn-deg: the turn check is part of the pixel check, which --no-pixel-check turns off"
     );
+    anyhow::ensure!(
+        !a.no_pixel_check || (!a.no_creep_check && a.creep_m.is_none()),
+        "--no-creep-check / --creep-m: the creep check is part of the pixel check, which --no-pixel-check turns off"
+    );
+    if let Some(m) = a.creep_m {
+        anyhow::ensure!(
+            m.is_finite() && m > 0.0 && m < 0.05,
+            "--creep-m {m}: give a creep above 0 and under 0.05 m"
+        );
+    }
     if let Some(d) = a.turn_deg {
         anyhow::ensure!(
             d.is_finite() && d > 0.0,
@@ -755,6 +772,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "match_exposure": !a.no_pixel_check && !a.no_exposure_match,
             "turn_deg": (!a.no_pixel_check && !a.no_turn_check)
                 .then(|| a.turn_deg.unwrap_or(stackpick_watch::TURN_DEG)),
+            "creep_m": pixel_check(a).and_then(|p| p.creep_m),
             "plan_exposure": a.plan_exposure,
             "pulled_box": !a.no_pulled_box,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
@@ -775,9 +793,11 @@ fn pixel_check(a: &TwinArgs) -> Option<stackpick_watch::PixelCheck> {
         !a.no_unexplained,
         !a.no_exposure_match,
         !a.no_turn_check,
+        !a.no_creep_check,
     )
     .map(|p| stackpick_watch::PixelCheck {
         turn_deg: p.turn_deg.map(|d| a.turn_deg.unwrap_or(d)),
+        creep_m: p.creep_m.map(|m| a.creep_m.unwrap_or(m)),
         ..p
     })
 }

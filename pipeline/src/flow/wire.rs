@@ -714,6 +714,7 @@ mod tests {
                     unexplained: None,
                     match_exposure: false,
                     turn_deg: None,
+                    creep_m: None,
                 }),
                 vec![],
             ),

@@ -171,6 +171,12 @@ pub struct TwinConfig {
     /// the image gradients) is moved; on by default (session 27).
     #[serde(default = "yes")]
     pub turn_check: bool,
+    /// With the pixel check: a face whose pixels changed is no move, loss or new box when the
+    /// frame before, shifted by up to `stackpick_watch::CREEP_M` in all, matches the frame
+    /// after on it (`stackpick_watch::creep`: a box that crept by less than a surprise, which
+    /// the segmenter found differently); on by default (session 28).
+    #[serde(default = "yes")]
+    pub creep_check: bool,
     /// What the box the robot took explains is no alarm: the faces gone and the pixels
     /// changed that one rectangle of its recorded size holds (`stackpick_watch::
     /// pulled_box_left_out`, from the size the plant's reply gives); on by default (session
@@ -193,22 +199,25 @@ impl TwinConfig {
             self.unexplained,
             self.match_exposure,
             self.turn_check,
+            self.creep_check,
         )
     }
 }
 
 /// The committed pixel check when `on`, with change no face explains an alarm or not, the
-/// frames' exposure matched or not, and turned edges a move or not.
+/// frames' exposure matched or not, turned edges a move or not, and a creep no move or not.
 pub fn pixel_check(
     on: bool,
     unexplained: bool,
     match_exposure: bool,
     turn_check: bool,
+    creep_check: bool,
 ) -> Option<stackpick_watch::PixelCheck> {
     on.then_some(stackpick_watch::PixelCheck {
         unexplained: unexplained.then_some(stackpick_watch::UNEXPLAINED),
         match_exposure,
         turn_deg: turn_check.then_some(stackpick_watch::TURN_DEG),
+        creep_m: creep_check.then_some(stackpick_watch::CREEP_M),
         ..stackpick_watch::PIXEL_CHECK
     })
 }
@@ -230,6 +239,7 @@ impl Default for TwinConfig {
             unexplained: true,
             match_exposure: true,
             turn_check: true,
+            creep_check: true,
             pulled_box: true,
             plan_exposure: false,
         }

@@ -7,6 +7,7 @@
 //! derived from the segmenter's measured error). [`stage::Watch`] is the node of the dataflow
 //! graph that does this between execute and the plant.
 
+pub mod creep;
 pub mod stage;
 pub mod turn;
 
@@ -630,6 +631,7 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     unexplained: Some(UNEXPLAINED),
     match_exposure: true,
     turn_deg: None,
+    creep_m: None,
 };
 
 /// Turned edges that make a face moved (`PixelCheck::turn_deg`, [`turn`]): two edges of it
@@ -638,6 +640,13 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
 /// the 2° at which a turn is a surprise, over the turns the frames of boxes that did not
 /// turn measured.
 pub const TURN_DEG: f64 = 1.8;
+
+/// The most a box may have crept in all (shift and slack, [`creep`]) for the pixel check to
+/// find it still where the segmenter sees it elsewhere (`PixelCheck::creep_m`). Chosen on
+/// development seeds 35 and 31 (`bench twin --orders 300 --creep-m M`, README "A box that
+/// crept"): under the 1 cm at which a move is a surprise, over the creeps of the boxes whose
+/// seen motion raised false alarms there (up to 1.5 px, 0.6 cm).
+pub const CREEP_M: f64 = 0.009;
 
 /// Change no face explains: kept where a 5 × 5 square changed (a slide under 2 cm, 5 px at
 /// the rack's distance, is thinner; a neighbour's creep flips a row of edge pixels), an alarm
@@ -879,7 +888,22 @@ pub fn unchanged_pixels_left_out(
             changed_rows_outside(before, after, px, p.delta, skip)
         })
     };
-    unchanged_left_out(c, expected, seen, changed, p.at_most);
+    // With a creep allowed: the face's pixels under the best shift of the frame before within
+    // it, less the half pixel each pixel may move beyond the shift (pixels a metre on the
+    // shelf plane read off the face's own pixel box).
+    let crept = |f: &FaceRect| {
+        let zero = changed(f);
+        match (p.creep_m, cam.px_box(f)) {
+            (Some(m), Some(px)) if zero > p.at_most && f.w > 0.0 => {
+                let reach = m * (px[2] - px[0]) / f.w - creep::SLACK_PX;
+                let s = creep::best_shift(before, after, px, p.delta, skip, reach, creep::SLACK_PX);
+                tracing::debug!(face = f.id, zero, ?s, reach, "creep");
+                s.map_or(zero, |s| s.rows)
+            }
+            _ => zero,
+        }
+    };
+    unchanged_left_out(c, expected, seen, crept, p.at_most);
     if let Some(min_deg) = p.turn_deg {
         for e in expected {
             if c.moved.contains(&e.id) || changed(e) <= p.at_most {
@@ -1242,6 +1266,77 @@ mod tests {
         let mut c = gone(vec![6, 7]);
         pulled_box_left_out(&mut c, &expected, &at, size, None);
         assert_eq!(c.missing, Vec::<u32>::new());
+    }
+
+    /// Frames of the simulated camera (one pose): box 2 crept 4 mm, box 4 slid 12 mm (a
+    /// surprise: over 1 cm). The segmenter is made to see box 2 3 cm off and a new face
+    /// inside it, box 4 where it now is. Without the creep check both boxes are moved and
+    /// the new face is new (their pixels changed); with it, box 2's pixels match under a shift
+    /// within `CREEP_M` and it is neither moved nor the new face new, while box 4's match under
+    /// none (12 mm is beyond 9 mm in all) and it stays moved.
+    #[test]
+    fn a_box_that_crept_is_not_moved() {
+        use stackpick_capture::{Camera, render};
+        use stackpick_schemas::BoxSpec;
+        let shelf = Shelf {
+            width: 2.6,
+            height: 2.2,
+            depth: 0.6,
+            side_walls: true,
+        };
+        let b = |id, x: f64, y: f64, w: f64, h: f64| BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        };
+        let boxes = [
+            b(1, 0.4, 0.0, 0.5, 0.3),
+            b(2, 1.0, 0.0, 0.4, 0.3),
+            b(3, 0.5, 0.3, 0.6, 0.25),
+            b(4, 1.8, 0.0, 0.3, 0.4),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let (before, _) = render(&shelf, &boxes, &cam, 7);
+        let mut after_boxes = boxes;
+        after_boxes[1].x += 0.004;
+        after_boxes[3].x += 0.012;
+        let (after, _) = render(&shelf, &after_boxes, &cam, 7);
+        let expected: Vec<FaceRect> = boxes.iter().map(|b| f(b.id, b.x, b.y, b.w, b.h)).collect();
+        let mut seen = expected.clone();
+        seen[1].x += 0.03;
+        seen[3].x += 0.012;
+        seen.push(f(9, 1.1, 0.1, 0.1, 0.1));
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.3,
+        };
+        let check = |creep_m| {
+            let mut c = compare(&expected, &seen, &tol);
+            unchanged_pixels_left_out(
+                &mut c,
+                &expected,
+                &seen,
+                &cam,
+                (&before, &after),
+                PixelCheck {
+                    unexplained: None,
+                    creep_m,
+                    ..PIXEL_CHECK
+                },
+                Taken {
+                    vacated: None,
+                    at: None,
+                    depth_m: shelf.depth,
+                },
+            );
+            (c.moved, c.unexpected)
+        };
+        assert_eq!(check(None), (vec![2, 4], vec![9]));
+        assert_eq!(check(Some(CREEP_M)), (vec![4], vec![]));
     }
 
     /// A box that turned 3° on the rack, in frames of the simulated camera (one pose) whose
