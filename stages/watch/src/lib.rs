@@ -691,8 +691,9 @@ pub fn check_step(
         .flatten()
         .copied()
         .reduce(|a, b| bounding(&a, &b));
+    let mut moved_pixels = Vec::new();
     if let Some((p, f)) = pixels {
-        unchanged_pixels_left_out(
+        moved_pixels = unchanged_pixels_left_out(
             &mut c,
             &prediction.faces,
             observed,
@@ -713,6 +714,7 @@ pub fn check_step(
             &base,
             size,
             pixels.map(|(_, f)| (f.cam, depth_m)),
+            &moved_pixels,
         );
     }
     c
@@ -736,17 +738,24 @@ pub fn bounding(a: &FaceRect, b: &FaceRect) -> FaceRect {
 /// segmenter's typical edge error on the faces it left.
 pub const PULLED_SLACK_M: f64 = 0.03;
 
+/// How far a moved face's changed pixels may lie beyond the pulled box's front face (m): the
+/// centimetre of error in recorded sizes.
+pub const PULLED_FRONT_SLACK_M: f64 = 0.01;
+
 /// Leaves out of `c` the faces gone (`missing`) and the change no face explains
 /// (`unexplained`, with the camera and the shelf's depth to place it) that the box the robot
 /// took explains: the robot's scanner read that box at the commanded face, and its records
 /// give its front face, `size` (w, h). A box is one rectangle of that size holding `base`
 /// (the commanded box and the face the twin pulled, [`bounding`]), standing on or above the
 /// shelf's floor; a segmenter that saw it in pieces, or merged a piece of it with a
-/// neighbour, leaves those pieces missing and their pixels changed after the pull. Each
-/// missing face and each changed region near `base` — within reach of any such rectangle —
-/// is left out only when one placement of the box holds all of them (faces on the shelf
-/// plane, regions in the frame with the box's top and sides, `capture::Camera::
-/// px_box_to_depth`, each within [`PULLED_SLACK_M`]); otherwise none is. A neighbour that
+/// neighbour, leaves those pieces missing and their pixels changed after the pull, and a
+/// face drawn over a piece of it and a neighbour is seen elsewhere once the piece left. Each
+/// missing face, each changed region and each moved face (`moved`: its changed pixels, from
+/// the pixel check) near `base` — within reach of any such rectangle — is left out only when
+/// one placement of the box holds all of them (faces on the shelf plane, regions in the frame
+/// with the box's top and sides, `capture::Camera::px_box_to_depth`, each within
+/// [`PULLED_SLACK_M`]; of a moved face, all its changed pixels but as many as the pixel check
+/// lets a still face change); otherwise none is. A neighbour that
 /// fell too leaves change beyond the box, so nothing is left out and the twin alarms; what it
 /// cannot tell apart is a box wholly inside the pulled one's place, which no box can be.
 pub fn pulled_box_left_out(
@@ -755,6 +764,7 @@ pub fn pulled_box_left_out(
     base: &FaceRect,
     size: [f64; 2],
     cam: Option<(&stackpick_capture::Camera, f64)>,
+    moved: &[FacePixels],
 ) {
     let (w, h, t) = (size[0], size[1], PULLED_SLACK_M);
     if base.w > w + t || base.h > h + t {
@@ -790,7 +800,20 @@ pub fn pulled_box_left_out(
             zone_px.is_some_and(|z| r[0] < z[2] && r[2] > z[0] && r[1] < z[3] && r[3] > z[1])
         })
         .collect();
-    if faces.is_empty() && regions.is_empty() {
+    // Moved faces near the box, with their changed pixels (none without the frames): a face
+    // the segmenter drew over a piece of the pulled box and a neighbour is seen elsewhere
+    // once the piece left, though only the pulled box's pixels changed.
+    let moved: Vec<&FacePixels> = moved
+        .iter()
+        .filter(|m| c.moved.contains(&m.id))
+        .filter(|m| {
+            expected
+                .iter()
+                .find(|f| f.id == m.id)
+                .is_some_and(|f| inside_share(f, &zone) > 0.0)
+        })
+        .collect();
+    if faces.is_empty() && regions.is_empty() && moved.is_empty() {
         return;
     }
     let holds = |outer: &FaceRect, f: &FaceRect| {
@@ -812,9 +835,29 @@ pub fn pulled_box_left_out(
         (0..=ny).any(|j| {
             let y0 = (ya + j as f64 * step).min(yb);
             let p = grown(x0, y0, w, h);
+            let o = px_of(&p);
+            // A moved face's change lies on the box's front face, within the centimetre of
+            // its recorded size: a neighbour's own slide changes pixels beside it too.
+            let front = cam.and_then(|(cam, _)| {
+                cam.px_box(&FaceRect {
+                    x: x0 - PULLED_FRONT_SLACK_M,
+                    y: y0 - PULLED_FRONT_SLACK_M,
+                    w: w + 2.0 * PULLED_FRONT_SLACK_M,
+                    h: h + 2.0 * PULLED_FRONT_SLACK_M,
+                    ..*base
+                })
+            });
             faces.iter().all(|f| holds(&p, f))
-                && (regions.is_empty()
-                    || px_of(&p).is_some_and(|o| regions.iter().all(|r| within(&o, r))))
+                && (regions.is_empty() || o.is_some_and(|o| regions.iter().all(|r| within(&o, r))))
+                && (moved.is_empty()
+                    || front.is_some_and(|o| {
+                        moved.iter().all(|m| {
+                            let outside = m.changed.iter().filter(|q| {
+                                !((o[0]..o[2]).contains(&q[0]) && (o[1]..o[3]).contains(&q[1]))
+                            });
+                            outside.count() <= m.most
+                        })
+                    }))
         })
     });
     if !fits {
@@ -822,6 +865,7 @@ pub fn pulled_box_left_out(
     }
     let gone: Vec<u32> = faces.iter().map(|f| f.id).collect();
     c.missing.retain(|id| !gone.contains(id));
+    c.moved.retain(|id| !moved.iter().any(|m| m.id == *id));
     c.unexplained.retain(|r| {
         let r = r.px.map(f64::from);
         !regions.contains(&r)
@@ -856,7 +900,7 @@ pub fn unchanged_pixels_left_out(
     (before, after): (&image::RgbImage, &image::RgbImage),
     p: PixelCheck,
     taken: Taken<'_>,
-) {
+) -> Vec<FacePixels> {
     let gains = p
         .match_exposure
         .then(|| exposure_matched(before, after))
@@ -921,6 +965,63 @@ pub fn unchanged_pixels_left_out(
         }
         c.moved.sort_unstable();
     }
+    // The changed pixels of the faces still moved, for what the pulled box explains.
+    c.moved
+        .iter()
+        .filter_map(|id| expected.iter().find(|e| e.id == *id))
+        .filter_map(|e| {
+            let px = cam.px_box(e)?;
+            let (changed, side) = changed_pixels(before, after, px, p.delta, skip);
+            Some(FacePixels {
+                id: e.id,
+                changed,
+                most: (p.at_most * side).floor() as usize,
+            })
+        })
+        .collect()
+}
+
+/// A face's changed pixels between the frames before and after a step (their centres, as
+/// [`changed_rows`] counts them) and how many of them may change for it to count unchanged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FacePixels {
+    pub id: u32,
+    pub changed: Vec<[f64; 2]>,
+    pub most: usize,
+}
+
+/// The centres of the pixels [`changed_rows_outside`] counts as changed, and the box's
+/// shorter side in pixels (0 for a box with no pixel in the frame).
+pub fn changed_pixels(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    px: [f64; 4],
+    delta: u8,
+    skip: Option<[f64; 4]>,
+) -> (Vec<[f64; 2]>, f64) {
+    let (w, h) = (
+        before.width().min(after.width()),
+        before.height().min(after.height()),
+    );
+    let u0 = (px[0] + 1.0).max(0.0).floor() as u32;
+    let v0 = (px[1] + 1.0).max(0.0).floor() as u32;
+    let u1 = ((px[2] - 1.0).ceil().max(0.0) as u32).min(w);
+    let v1 = ((px[3] - 1.0).ceil().max(0.0) as u32).min(h);
+    if u1 <= u0 || v1 <= v0 {
+        return (vec![], 0.0);
+    }
+    let mut out = Vec::new();
+    for v in v0..v1 {
+        for u in u0..u1 {
+            let c = [f64::from(u) + 0.5, f64::from(v) + 0.5];
+            let skipped =
+                skip.is_some_and(|s| (s[0]..s[2]).contains(&c[0]) && (s[1]..s[3]).contains(&c[1]));
+            if !skipped && pixel_changed(before, after, u, v, delta) {
+                out.push(c);
+            }
+        }
+    }
+    (out, f64::from((u1 - u0).min(v1 - v0)))
 }
 
 /// Share of a face inside another above which it is taken for a piece of it.
@@ -1254,18 +1355,102 @@ mod tests {
         };
         let size = [0.16, 0.574];
         let mut c = gone(vec![6, 7, 9]);
-        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)));
+        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)), &[]);
         assert_eq!((c.missing, c.unexplained.len()), (vec![9], 0));
         let mut c = gone(vec![6, 7, 8]);
-        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)));
+        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)), &[]);
         assert_eq!((c.missing, c.unexplained.len()), (vec![6, 7, 8], 1));
         let mut c = gone(vec![6, 7]);
-        pulled_box_left_out(&mut c, &expected, &at, [0.1, 0.15], Some((&cam, 0.4)));
+        pulled_box_left_out(&mut c, &expected, &at, [0.1, 0.15], Some((&cam, 0.4)), &[]);
         assert_eq!((c.missing, c.unexplained.len()), (vec![6, 7], 1));
         // Without the frames the faces alone: the pieces left out, the region left as it is.
         let mut c = gone(vec![6, 7]);
-        pulled_box_left_out(&mut c, &expected, &at, size, None);
+        pulled_box_left_out(&mut c, &expected, &at, size, None, &[]);
         assert_eq!(c.missing, Vec::<u32>::new());
+    }
+
+    /// Frames of the simulated camera (one pose): the robot pulls box 1 (0.3 × 0.5 m), which
+    /// the segmenter saw as its top part (the commanded face) and its lower part merged with
+    /// its neighbour, box 2, into one face. After the pull the merged face is seen as box 2
+    /// alone: moved, though only box 1's pixels changed. With the pulled box's recorded size
+    /// one placement of it holds every changed pixel of the merged face, and the step is clean;
+    /// without the size the face is moved. When box 2 also slid 2 cm (a surprise) its pixels
+    /// changed beyond any placement of box 1, and it stays moved.
+    #[test]
+    fn a_face_merged_with_the_pulled_box_is_no_alarm() {
+        use stackpick_capture::{Camera, render};
+        use stackpick_schemas::BoxSpec;
+        let shelf = Shelf {
+            width: 2.6,
+            height: 2.2,
+            depth: 0.6,
+            side_walls: true,
+        };
+        let b = |id, x: f64, y: f64, w: f64, h: f64| BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        };
+        let wall = [
+            b(1, 1.0, 0.0, 0.3, 0.5),
+            b(2, 1.3, 0.0, 0.4, 0.3),
+            b(3, 0.4, 0.0, 0.5, 0.4),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let (before_img, _) = render(&shelf, &wall, &cam, 7);
+        let top = f(10, 1.0, 0.3, 0.3, 0.2);
+        let merged = f(11, 1.0, 0.0, 0.7, 0.3);
+        let other = f(12, 0.4, 0.0, 0.5, 0.4);
+        let before = vec![top, merged, other];
+        let prediction = Prediction {
+            face: Some(10),
+            faces: vec![merged, other],
+            moved: vec![],
+            clear: vec![],
+            fallen: vec![],
+        };
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        let check = |shift_2: f64, size: Option<[f64; 2]>| {
+            let after_wall = [b(2, 1.3 + shift_2, 0.0, 0.4, 0.3), b(3, 0.4, 0.0, 0.5, 0.4)];
+            let (after_img, _) = render(&shelf, &after_wall, &cam, 7);
+            let observed = vec![
+                f(20, 1.3 + shift_2, 0.0, 0.4, 0.3),
+                f(21, 0.4, 0.0, 0.5, 0.4),
+            ];
+            let frames = StepFrames {
+                cam: &cam,
+                before: &before_img,
+                after: &after_img,
+            };
+            let c = check_step(
+                &before,
+                &prediction,
+                &observed,
+                &tol,
+                Some(&top),
+                Some((
+                    PixelCheck {
+                        creep_m: Some(CREEP_M),
+                        ..PIXEL_CHECK
+                    },
+                    frames,
+                )),
+                shelf.depth,
+                size,
+            );
+            (c.moved, c.missing, c.unexpected, c.unexplained.len())
+        };
+        let none = (vec![], vec![], vec![], 0);
+        assert_eq!(check(0.0, Some([0.3, 0.5])), none);
+        assert_eq!(check(0.0, None).0, vec![11]);
+        assert_eq!(check(0.02, Some([0.3, 0.5])).0, vec![11]);
     }
 
     /// Frames of the simulated camera (one pose): box 2 crept 4 mm, box 4 slid 12 mm (a
