@@ -51,13 +51,7 @@ pub fn best_shift(
         before.width().min(after.width()),
         before.height().min(after.height()),
     );
-    let u0 = (px[0] + 1.0).max(0.0).floor() as u32;
-    let v0 = (px[1] + 1.0).max(0.0).floor() as u32;
-    let u1 = ((px[2] - 1.0).ceil().max(0.0) as u32).min(w);
-    let v1 = ((px[3] - 1.0).ceil().max(0.0) as u32).min(h);
-    if u1 <= u0 || v1 <= v0 {
-        return None;
-    }
+    let [u0, v0, u1, v1] = crate::inner_px(before, after, px)?;
     let side = f64::from((u1 - u0).min(v1 - v0));
     let in_skip = |u: f64, v: f64| {
         skip.is_some_and(|s| (s[0]..s[2]).contains(&(u + 0.5)) && (s[1]..s[3]).contains(&(v + 0.5)))

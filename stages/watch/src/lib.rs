@@ -311,17 +311,9 @@ pub fn changed_rows_outside(
     delta: u8,
     skip: Option<[f64; 4]>,
 ) -> f64 {
-    let (w, h) = (
-        before.width().min(after.width()),
-        before.height().min(after.height()),
-    );
-    let u0 = (px[0] + 1.0).max(0.0).floor() as u32;
-    let v0 = (px[1] + 1.0).max(0.0).floor() as u32;
-    let u1 = ((px[2] - 1.0).ceil().max(0.0) as u32).min(w);
-    let v1 = ((px[3] - 1.0).ceil().max(0.0) as u32).min(h);
-    if u1 <= u0 || v1 <= v0 {
+    let Some([u0, v0, u1, v1]) = inner_px(before, after, px) else {
         return 0.0;
-    }
+    };
     let mut changed = 0usize;
     let skipped = |u: u32, v: u32| {
         skip.is_some_and(|s| {
@@ -338,6 +330,24 @@ pub fn changed_rows_outside(
         }
     }
     changed as f64 / f64::from((u1 - u0).min(v1 - v0))
+}
+
+/// The whole pixels `[u0, v0, u1, v1)` (ends excluded) of the pixel box `px` shrunk by a
+/// pixel on each side, within both frames; None when none is left.
+pub(crate) fn inner_px(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    px: [f64; 4],
+) -> Option<[u32; 4]> {
+    let (w, h) = (
+        before.width().min(after.width()),
+        before.height().min(after.height()),
+    );
+    let u0 = (px[0] + 1.0).max(0.0).floor() as u32;
+    let v0 = (px[1] + 1.0).max(0.0).floor() as u32;
+    let u1 = ((px[2] - 1.0).ceil().max(0.0) as u32).min(w);
+    let v1 = ((px[3] - 1.0).ceil().max(0.0) as u32).min(h);
+    (u1 > u0 && v1 > v0).then_some([u0, v0, u1, v1])
 }
 
 /// Pixel (u, v) differs by more than `delta` (0–255) in any channel between the two frames.
@@ -999,17 +1009,9 @@ pub fn changed_pixels(
     delta: u8,
     skip: Option<[f64; 4]>,
 ) -> (Vec<[f64; 2]>, f64) {
-    let (w, h) = (
-        before.width().min(after.width()),
-        before.height().min(after.height()),
-    );
-    let u0 = (px[0] + 1.0).max(0.0).floor() as u32;
-    let v0 = (px[1] + 1.0).max(0.0).floor() as u32;
-    let u1 = ((px[2] - 1.0).ceil().max(0.0) as u32).min(w);
-    let v1 = ((px[3] - 1.0).ceil().max(0.0) as u32).min(h);
-    if u1 <= u0 || v1 <= v0 {
+    let Some([u0, v0, u1, v1]) = inner_px(before, after, px) else {
         return (vec![], 0.0);
-    }
+    };
     let mut out = Vec::new();
     for v in v0..v1 {
         for u in u0..u1 {
