@@ -1371,6 +1371,29 @@ mod tests {
         assert_eq!(c.missing, Vec::<u32>::new());
     }
 
+    /// The shelf of the rendered tests: 2.6 × 2.2 m, 0.6 m deep.
+    fn rack_shelf() -> Shelf {
+        Shelf {
+            width: 2.6,
+            height: 2.2,
+            depth: 0.6,
+            side_walls: true,
+        }
+    }
+
+    /// A box 0.4 m deep of no recorded mass.
+    fn spec(id: u32, x: f64, y: f64, w: f64, h: f64) -> stackpick_schemas::BoxSpec {
+        stackpick_schemas::BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        }
+    }
+
     /// Frames of the simulated camera (one pose): the robot pulls box 1 (0.3 × 0.5 m), which
     /// the segmenter saw as its top part (the commanded face) and its lower part merged with
     /// its neighbour, box 2, into one face. After the pull the merged face is seen as box 2
@@ -1381,22 +1404,8 @@ mod tests {
     #[test]
     fn a_face_merged_with_the_pulled_box_is_no_alarm() {
         use stackpick_capture::{Camera, render};
-        use stackpick_schemas::BoxSpec;
-        let shelf = Shelf {
-            width: 2.6,
-            height: 2.2,
-            depth: 0.6,
-            side_walls: true,
-        };
-        let b = |id, x: f64, y: f64, w: f64, h: f64| BoxSpec {
-            id,
-            x,
-            y,
-            w,
-            h,
-            d: 0.4,
-            mass: None,
-        };
+        let shelf = rack_shelf();
+        let b = spec;
         let wall = [
             b(1, 1.0, 0.0, 0.3, 0.5),
             b(2, 1.3, 0.0, 0.4, 0.3),
@@ -1464,22 +1473,8 @@ mod tests {
     #[test]
     fn a_box_that_crept_is_not_moved() {
         use stackpick_capture::{Camera, render};
-        use stackpick_schemas::BoxSpec;
-        let shelf = Shelf {
-            width: 2.6,
-            height: 2.2,
-            depth: 0.6,
-            side_walls: true,
-        };
-        let b = |id, x: f64, y: f64, w: f64, h: f64| BoxSpec {
-            id,
-            x,
-            y,
-            w,
-            h,
-            d: 0.4,
-            mass: None,
-        };
+        let shelf = rack_shelf();
+        let b = spec;
         let boxes = [
             b(1, 0.4, 0.0, 0.5, 0.3),
             b(2, 1.0, 0.0, 0.4, 0.3),
@@ -1534,23 +1529,9 @@ mod tests {
     #[test]
     fn a_turned_box_is_moved_by_its_edges() {
         use stackpick_capture::{Camera, render, render_posed};
-        use stackpick_schemas::BoxSpec;
         use stackpick_schemas::msg::BoxTilt;
-        let shelf = Shelf {
-            width: 2.6,
-            height: 2.2,
-            depth: 0.6,
-            side_walls: true,
-        };
-        let b = |id, x: f64, y: f64, w: f64, h: f64| BoxSpec {
-            id,
-            x,
-            y,
-            w,
-            h,
-            d: 0.4,
-            mass: None,
-        };
+        let shelf = rack_shelf();
+        let b = spec;
         let boxes = [
             b(1, 0.8, 0.0, 0.5, 0.3),
             b(2, 1.3, 0.0, 0.4, 0.3),
