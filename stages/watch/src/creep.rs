@@ -32,9 +32,10 @@ const SUB_STEP: f64 = 0.25;
 /// The shift `(du, dv)` with `du² + dv² ≤ reach_px²` under which the pixels of the box `px`
 /// (`[u0, v0, u1, v1]`, shrunk by a pixel on each side, as [`crate::changed_rows`]) of
 /// `before` best match `after` at `(u + du, v + dv)`, a pixel matching when no channel
-/// differs by more than `delta` plus `slack_px` times the steepest step from the pixel to a
-/// neighbour in `before` (what the pixel shows may move by `slack_px` more, unevenly: a box
-/// that turned by a hair, an edge's blend); pixels inside `skip` in either frame are not counted, those
+/// differs by more than `delta` plus `slack_px` times the steepest step between neighbours in
+/// the 3 × 3 around the pixel in `before` (what the pixel shows may move by `slack_px` more,
+/// unevenly: a box that turned by a hair, an edge's blend); pixels inside `skip` in either
+/// frame are not counted, those
 /// whose shifted place leaves the frame count as changed. The zero shift is always tried, so
 /// `rows` is never above [`crate::changed_rows_outside`]'s. None for a box with no pixel in the
 /// frame.

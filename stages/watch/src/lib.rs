@@ -765,7 +765,8 @@ pub const PULLED_FRONT_SLACK_M: f64 = 0.01;
 /// one placement of the box holds all of them (faces on the shelf plane, regions in the frame
 /// with the box's top and sides, `capture::Camera::px_box_to_depth`, each within
 /// [`PULLED_SLACK_M`]; of a moved face, all its changed pixels but as many as the pixel check
-/// lets a still face change); otherwise none is. A neighbour that
+/// lets a still face change, on the box's front face within [`PULLED_FRONT_SLACK_M`]);
+/// otherwise none is. A neighbour that
 /// fell too leaves change beyond the box, so nothing is left out and the twin alarms; what it
 /// cannot tell apart is a box wholly inside the pulled one's place, which no box can be.
 pub fn pulled_box_left_out(
