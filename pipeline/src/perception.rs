@@ -110,6 +110,7 @@ impl Perception {
                     seq: 0,
                     image,
                     instance_ids: None,
+                    depth_mm: None,
                     camera: cam,
                 };
                 let seg = segmenter.segment(&frame)?;

@@ -899,6 +899,71 @@ fn plan_writes_the_sight_and_the_walls_its_rehearsals_are_drawn_on() {
     );
 }
 
+/// `bench twin` options that are refused, and what the refusal says.
+fn bench_twin_bad_flags() -> Vec<(Vec<&'static str>, &'static str)> {
+    vec![
+        (vec!["--only", "0"], "--only 0: the run has orders 1 to 2"),
+        (vec!["--only", "3"], "--only 3: the run has orders 1 to 2"),
+        (
+            vec!["--only", "1", "--camera-noise", "31"],
+            "--camera-noise 31: give a standard deviation from 0 to 30",
+        ),
+        (
+            vec!["--only", "1", "--camera-exposure", "0.4"],
+            "--camera-exposure 0.4: give a share of brightness from 0 to 0.3",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--no-unexplained"],
+            "--no-unexplained: change no face explains is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--no-exposure-match"],
+            "--no-exposure-match: matching the frames' exposure is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--pixel-check"],
+            "cannot be used with",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--no-turn-check"],
+            "--no-turn-check / --turn-deg: the turn check is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--turn-deg", "0"],
+            "--turn-deg 0: give a turn above 0 degrees",
+        ),
+        (
+            vec!["--only", "1", "--no-pixel-check", "--creep-m", "0.005"],
+            "--no-creep-check / --creep-m: the creep check is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--creep-m", "0.05"],
+            "--creep-m 0.05: give a creep above 0 and under 0.05 m",
+        ),
+        (
+            vec![
+                "--only",
+                "1",
+                "--no-pixel-check",
+                "--depth",
+                "--depth-m",
+                "0.005",
+            ],
+            "--no-depth-check / --depth-m: the depth check is part of the pixel check",
+        ),
+        (
+            vec!["--only", "1", "--depth", "--depth-m", "0"],
+            "--depth-m 0: give a move in depth above 0 and under 0.05 m",
+        ),
+        (
+            vec!["--only", "1", "--depth", "--depth-rms", "0.5"],
+            "--depth-rms 0.5: give an RMS error at 1 m above 0 and up to 0.02 m",
+        ),
+        // The depth camera's settings need one.
+        (vec!["--only", "1", "--depth-rms", "0.002"], "--depth"),
+    ]
+}
+
 /// `bench twin --only N --dump DIR` runs order N alone — the same wall as in the whole run, so
 /// the same steps and alarms as that order's lines of the whole run's `--alarms` — and writes
 /// each checked step's frames and a line for it; bad options are refused naming them, and a
@@ -968,50 +1033,11 @@ fn bench_twin_runs_one_order_and_dumps_its_checks() {
     }
     // Bad options.
     let before = fs::read(dir.join("steps.jsonl")).unwrap();
-    for (args, says) in [
-        (vec!["--only", "0"], "--only 0: the run has orders 1 to 2"),
-        (vec!["--only", "3"], "--only 3: the run has orders 1 to 2"),
-        (
-            vec!["--only", "1", "--dump", p(&dir)],
-            "the folder exists and is not empty",
-        ),
-        (
-            vec!["--only", "1", "--camera-noise", "31"],
-            "--camera-noise 31: give a standard deviation from 0 to 30",
-        ),
-        (
-            vec!["--only", "1", "--camera-exposure", "0.4"],
-            "--camera-exposure 0.4: give a share of brightness from 0 to 0.3",
-        ),
-        (
-            vec!["--only", "1", "--no-pixel-check", "--no-unexplained"],
-            "--no-unexplained: change no face explains is part of the pixel check",
-        ),
-        (
-            vec!["--only", "1", "--no-pixel-check", "--no-exposure-match"],
-            "--no-exposure-match: matching the frames' exposure is part of the pixel check",
-        ),
-        (
-            vec!["--only", "1", "--no-pixel-check", "--pixel-check"],
-            "cannot be used with",
-        ),
-        (
-            vec!["--only", "1", "--no-pixel-check", "--no-turn-check"],
-            "--no-turn-check / --turn-deg: the turn check is part of the pixel check",
-        ),
-        (
-            vec!["--only", "1", "--turn-deg", "0"],
-            "--turn-deg 0: give a turn above 0 degrees",
-        ),
-        (
-            vec!["--only", "1", "--no-pixel-check", "--creep-m", "0.005"],
-            "--no-creep-check / --creep-m: the creep check is part of the pixel check",
-        ),
-        (
-            vec!["--only", "1", "--creep-m", "0.05"],
-            "--creep-m 0.05: give a creep above 0 and under 0.05 m",
-        ),
-    ] {
+    let dump_again = (
+        vec!["--only", "1", "--dump", p(&dir)],
+        "the folder exists and is not empty",
+    );
+    for (args, says) in std::iter::once(dump_again).chain(bench_twin_bad_flags()) {
         let o = run(&[&base[..], &args[..]].concat());
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && err.contains(says), "{args:?}: {err}");

@@ -230,7 +230,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
         &events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
             "unexplained": {"erode_px": 2, "min_px": 25}, "match_exposure": true,
-            "turn_deg": 1.8, "creep_m": 0.009}),
+            "turn_deg": 1.8, "creep_m": 0.009, "depth_m": null}),
     );
     // The twin saw its frames at the plan's frame's exposure (replay redoes that from the
     // recorded plan frame).
@@ -272,7 +272,8 @@ fn the_pixel_check_is_recorded_and_replayed() {
     all_made_with(
         &part_events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
-            "unexplained": null, "match_exposure": false, "turn_deg": null, "creep_m": null}),
+            "unexplained": null, "match_exposure": false, "turn_deg": null, "creep_m": null,
+            "depth_m": null}),
     );
     let good = fs::read_to_string(&cfg).unwrap();
     for (line, key, value) in [
@@ -286,6 +287,103 @@ fn the_pixel_check_is_recorded_and_replayed() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(key) && err.contains(value), "{err}");
     }
+}
+
+/// An RGB-D camera (`[camera] depth = true`): every frame of the run is recorded with its
+/// depth image on `/rack/depth` (`16UC1`, millimetres, the frame's size, one per frame), every
+/// reading lies between the rack's front and its back wall (2.6–3.25 m from a camera 2.6 m
+/// out, give or take 6 × the noise there: 2.4–3.4 m),
+/// every `pick_checked` says the depth check it was made with, and `replay --check` redoes
+/// each check on the recorded frames and depth images — no difference. Depth settings without
+/// a depth camera, or out of range, are refused naming the key.
+#[test]
+fn an_rgbd_camera_records_its_depth_and_the_twin_reads_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(tmp.path(), "[[orders]]\nid = 1\ntargets = [13]\n");
+    let good = fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("height = 720\n", "height = 720\ndepth = true\n");
+    fs::write(&cfg, &good).unwrap();
+    ok(&["run", "--config", cfg.to_str().unwrap()]);
+    let rec = tmp.path().join("run.mcap");
+    let bytes = fs::read(&rec).unwrap();
+    let (mut frames, mut depths) = (Vec::new(), Vec::new());
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        match m.channel.topic.as_str() {
+            "/rack/frame" => frames.push(m.sequence),
+            "/rack/depth" => {
+                depths.push(m.sequence);
+                assert_eq!(m.channel.schema.as_ref().unwrap().name, "foxglove.RawImage");
+                // The protobuf's data field (number 6) holds the frame's 1280 × 720 u16
+                // readings, and only its frame_id (number 7, "camera") comes after it.
+                let data = &m.data[..];
+                assert!(data.len() > 1280 * 720 * 2 + 8);
+                let (rest, id) = data.split_at(data.len() - 8);
+                assert_eq!(id, b"\x3a\x06camera");
+                let tail = &rest[rest.len() - 1280 * 720 * 2..];
+                let mm: Vec<u16> = tail
+                    .chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                    .collect();
+                // Outside the bay nothing is drawn, and nothing reads there.
+                let read: Vec<u16> = mm.into_iter().filter(|&z| z > 0).collect();
+                assert!(read.len() > 1280 * 720 / 4, "{} readings", read.len());
+                let out = read
+                    .iter()
+                    .filter(|&&z| !(2400..=3400).contains(&z))
+                    .count();
+                assert_eq!(out, 0, "readings off the rack");
+            }
+            _ => {}
+        }
+    }
+    frames.sort_unstable();
+    depths.sort_unstable();
+    assert!(!frames.is_empty());
+    assert_eq!(frames, depths, "one depth image per frame");
+    let events = events_of(&rec);
+    let checks: Vec<&serde_json::Value> = events
+        .iter()
+        .filter(|e| e["body"]["type"] == "pick_checked")
+        .collect();
+    assert!(!checks.is_empty(), "the twin checked no step");
+    for c in checks {
+        assert_eq!(c["body"]["pixel_check"]["depth_m"], 0.006, "{c}");
+    }
+    let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
+    assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");
+    // rerun shows each depth image beside its frame.
+    let rrd = tmp.path().join("run.rrd");
+    let v = json_of(&ok(&[
+        "view",
+        rec.to_str().unwrap(),
+        "--rerun",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["depth_images"], v["frames"], "{v}");
+    assert!(rrd_entities(&rrd).contains_key("camera/depth"));
+    for (line, key, value) in [
+        ("depth_rms_at_1m = 0.5", "[camera] depth_rms_at_1m", "0.5"),
+        ("depth_dropout = 0.9", "[camera] depth_dropout", "0.9"),
+    ] {
+        let bad = good.replace("depth = true\n", &format!("depth = true\n{line}\n"));
+        fs::write(&cfg, bad).unwrap();
+        let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(key) && err.contains(value), "{err}");
+    }
+    let bad = good.replace("depth = true\n", "depth_rms_at_1m = 0.002\n");
+    fs::write(&cfg, bad).unwrap();
+    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("depth_rms_at_1m") && err.contains("depth = true"),
+        "{err}"
+    );
 }
 
 #[test]

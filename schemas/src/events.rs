@@ -260,6 +260,12 @@ pub struct PixelCheck {
     /// found differently (None: not looked for, as in recordings made before this field).
     #[serde(default)]
     pub creep_m: Option<f64>,
+    /// With depth images of the two frames (an RGB-D camera), a face whose front moved in
+    /// depth by more than this many metres, and beyond the noise of the frames' readings, is
+    /// moved (`stackpick_watch::depth`): a box dragged towards the aisle, which a front camera
+    /// barely sees (None: not looked for, as in recordings made before this field).
+    #[serde(default)]
+    pub depth_m: Option<f64>,
 }
 
 /// How the pixel check looks for change no face explains: the pixels that changed between

@@ -319,15 +319,15 @@ impl Twin {
         true
     }
 
-    /// Moves box `id` by `(dx, dy)` on the front plane at once (someone shoved it); false for
-    /// an unknown id.
-    pub fn shift(&mut self, id: u32, dx: f64, dy: f64) -> bool {
+    /// Moves box `id` by `(dx, dy)` on the front plane and `dz` in depth (positive: into the
+    /// shelf) at once (someone shoved it); false for an unknown id.
+    pub fn shift(&mut self, id: u32, dx: f64, dy: f64, dz: f64) -> bool {
         let Some(&i) = self.index.get(&id) else {
             return false;
         };
         let body = &mut self.world.bodies[self.bodies[i].1];
         let at = body.translation();
-        body.set_translation(at + Vector::new(dx as f32, dy as f32, 0.0), true);
+        body.set_translation(at + Vector::new(dx as f32, dy as f32, dz as f32), true);
         true
     }
 

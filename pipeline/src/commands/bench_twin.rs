@@ -78,6 +78,26 @@ pub struct TwinArgs {
     /// instead of `stackpick_watch::CREEP_M` (metres; for choosing it on development seeds).
     #[arg(long, value_name = "M", conflicts_with = "no_creep_check")]
     pub creep_m: Option<f64>,
+    /// The simulated camera is an RGB-D one (`[camera] depth = true`): a depth image beside
+    /// each frame, which the twin's depth check reads.
+    #[arg(long)]
+    pub depth: bool,
+    /// With `--depth`: the depth camera's per-pixel RMS error at 1 m (m; `[camera]
+    /// depth_rms_at_1m`; default: a RealSense D415's).
+    #[arg(long, value_name = "M", requires = "depth")]
+    pub depth_rms: Option<f64>,
+    /// With `--depth`: a move in depth is no move (`[twin] depth_check = false`).
+    #[arg(long, requires = "depth")]
+    pub no_depth_check: bool,
+    /// With `--depth` and the depth check: the least move in depth that makes a face moved,
+    /// instead of `stackpick_watch::DEPTH_M` (metres; for choosing it on development seeds).
+    #[arg(
+        long,
+        value_name = "M",
+        requires = "depth",
+        conflicts_with = "no_depth_check"
+    )]
+    pub depth_m: Option<f64>,
     /// The twin brings its frames to the exposure of the plan's frame before it segments
     /// them (`[twin] plan_exposure = true`; off by default).
     #[arg(long)]
@@ -157,6 +177,11 @@ struct StepStat {
     /// For each box the step moved (ground truth): how far on the front plane (cm) and how
     /// far it turned about the depth axis (°) — what a front camera can see of its motion.
     seen_motion: Vec<(u32, f64, f64)>,
+    /// For each box the step moved (ground truth): how far it moved in depth (cm, negative:
+    /// towards the aisle) — what a depth camera sees of it.
+    depth_motion: Vec<(u32, f64)>,
+    /// The box that moved most in depth during the step, and how far (cm; ground truth).
+    most_depth_motion: Option<(u32, f64)>,
 }
 
 /// One order's run.
@@ -226,6 +251,7 @@ impl RobotLink for Local<'_> {
         )
         .entered();
         let before = self.plant_boxes();
+        let depth_before = self.plant.depth_offsets().unwrap_or_default();
         let mut direct = Direct {
             plant: self.plant,
             order: self.order,
@@ -298,6 +324,29 @@ impl RobotLink for Local<'_> {
                         }
                     })
                     .collect(),
+                most_depth_motion: {
+                    let now = self.plant.depth_offsets().unwrap_or_default();
+                    now.iter()
+                        .filter_map(|(id, n)| {
+                            let b = depth_before.iter().find(|b| b.0 == *id)?;
+                            Some((*id, 100.0 * (n - b.1)))
+                        })
+                        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+                },
+                depth_motion: {
+                    let now = self.plant.depth_offsets().unwrap_or_default();
+                    c.reply
+                        .moved
+                        .iter()
+                        .map(|id| {
+                            let at = |v: &[(u32, f64)]| v.iter().find(|b| b.0 == *id).map(|b| b.1);
+                            match (at(&depth_before), at(&now)) {
+                                (Some(b), Some(n)) => (*id, 100.0 * (n - b)),
+                                _ => (*id, f64::INFINITY),
+                            }
+                        })
+                        .collect()
+                },
             });
         }
         Ok(c.reply)
@@ -323,8 +372,25 @@ fn dump_step(
             .save(&path)
             .with_context(|| format!("writing {}", path.display()))?;
         let k = cap.frame.camera;
+        // An RGB-D camera's depth image beside it: a 16-bit grey PNG in millimetres.
+        let depth = match &cap.frame.depth_mm {
+            Some(mm) => {
+                let dname = format!(
+                    "{order:04}-{attempt}-{:02}-{}-depth.png",
+                    c.step, cap.frame.seq
+                );
+                let dpath = dir.join(&dname);
+                image::ImageBuffer::<image::Luma<u16>, _>::from_raw(k.width, k.height, mm.clone())
+                    .context("a depth image of the frame's size")?
+                    .save(&dpath)
+                    .with_context(|| format!("writing {}", dpath.display()))?;
+                Some(dname)
+            }
+            None => None,
+        };
         frames.push(json!({
             "file": name,
+            "depth_mm_file": depth,
             "camera": {"width": k.width, "height": k.height, "f_px": k.f_px, "pos": k.pos,
                        "yaw": k.yaw, "pitch": k.pitch},
         }));
@@ -510,6 +576,23 @@ fn checked(a: &TwinArgs) -> Result<Variation> {
         !a.no_pixel_check || (!a.no_creep_check && a.creep_m.is_none()),
         "--no-creep-check / --creep-m: the creep check is part of the pixel check, which --no-pixel-check turns off"
     );
+    anyhow::ensure!(
+        !a.no_pixel_check || (!a.no_depth_check && a.depth_m.is_none()),
+        "--no-depth-check / --depth-m: the depth check is part of the pixel check, which --no-pixel-check turns off"
+    );
+    if let Some(m) = a.depth_m {
+        anyhow::ensure!(
+            m.is_finite() && m > 0.0 && m < 0.05,
+            "--depth-m {m}: give a move in depth above 0 and under 0.05 m"
+        );
+    }
+    if let Some(r) = a.depth_rms {
+        let most = crate::live::config::MAX_DEPTH_RMS_M;
+        anyhow::ensure!(
+            r.is_finite() && r > 0.0 && r <= most,
+            "--depth-rms {r}: give an RMS error at 1 m above 0 and up to {most} m"
+        );
+    }
     if let Some(m) = a.creep_m {
         anyhow::ensure!(
             m.is_finite() && m > 0.0 && m < 0.05,
@@ -587,6 +670,7 @@ pub fn run(a: TwinArgs) -> Result<()> {
         camera: CameraConfig {
             noise: a.camera_noise,
             exposure: a.camera_exposure,
+            depth: depth_sensor(&a),
             ..CameraConfig::default()
         },
         settings: RackSettings {
@@ -703,6 +787,8 @@ fn write_alarms(
                 lines.push(serde_json::to_string(&json!({
                     "order": k + 1, "step": i, "surprise": st.surprise,
                     "moved": st.moved, "alarm": st.reason, "seen_motion_cm_deg": seen,
+                    "depth_motion_cm": st.depth_motion.iter().map(|(id, cm)| if cm.is_finite() { json!([id, cm]) } else { json!([id, "off the shelf"]) }).collect::<Vec<_>>(),
+                    "most_depth_motion_cm": st.most_depth_motion,
                 }))?);
             }
         }
@@ -773,6 +859,8 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "turn_deg": (!a.no_pixel_check && !a.no_turn_check)
                 .then(|| a.turn_deg.unwrap_or(stackpick_watch::TURN_DEG)),
             "creep_m": pixel_check(a).and_then(|p| p.creep_m),
+            "depth_camera": depth_sensor(a).map(|d| json!({"rms_at_1m": d.rms_at_1m, "dropout": d.dropout, "block_px": d.block_px})),
+            "depth_m": pixel_check(a).and_then(|p| p.depth_m),
             "plan_exposure": a.plan_exposure,
             "pulled_box": !a.no_pulled_box,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
@@ -794,11 +882,22 @@ fn pixel_check(a: &TwinArgs) -> Option<stackpick_watch::PixelCheck> {
         !a.no_exposure_match,
         !a.no_turn_check,
         !a.no_creep_check,
+        a.depth && !a.no_depth_check,
     )
     .map(|p| stackpick_watch::PixelCheck {
         turn_deg: p.turn_deg.map(|d| a.turn_deg.unwrap_or(d)),
         creep_m: p.creep_m.map(|m| a.creep_m.unwrap_or(m)),
+        depth_m: p.depth_m.map(|m| a.depth_m.unwrap_or(m)),
         ..p
+    })
+}
+
+/// The depth camera the flags ask for (None: an RGB camera).
+fn depth_sensor(a: &TwinArgs) -> Option<stackpick_capture::DepthSensor> {
+    let d = stackpick_capture::DepthSensor::default();
+    a.depth.then(|| stackpick_capture::DepthSensor {
+        rms_at_1m: a.depth_rms.unwrap_or(d.rms_at_1m),
+        ..d
     })
 }
 

@@ -261,6 +261,7 @@ pub fn run(a: Args) -> Result<()> {
             seq: k,
             image: f.image.clone(),
             instance_ids: Some(f.ids.clone()),
+            depth_mm: None,
             camera: f.camera,
         };
         let started = Instant::now();

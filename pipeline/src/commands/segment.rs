@@ -142,6 +142,7 @@ pub fn run(a: Args) -> Result<()> {
                 seq: k as u64,
                 image,
                 instance_ids: None,
+                depth_mm: None,
                 camera: cam,
             };
             let seg = segmenter

@@ -41,13 +41,17 @@ pub fn run(a: Args) -> Result<()> {
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "recording".into());
     let mut v = Viewer::open(&target, &name)?;
-    let (mut frames, mut complements) = (0usize, 0usize);
+    let (mut frames, mut complements, mut depths) = (0usize, 0usize, 0usize);
     for e in &rec.events {
         match &e.body {
             Body::FrameCaptured { frame, .. } => {
                 if let Some(img) = rec.frames.get(frame) {
                     v.image(Topic::Frame, *frame, e.meta.stamp_ns, img)?;
                     frames += 1;
+                    if let Some(mm) = rec.depth.get(frame) {
+                        v.depth(*frame, e.meta.stamp_ns, img.width(), img.height(), mm)?;
+                        depths += 1;
+                    }
                 }
             }
             Body::ComplementMade { frame, .. } => {
@@ -66,6 +70,7 @@ pub fn run(a: Args) -> Result<()> {
         print_json(
             &json!({"recording": a.recording.display().to_string(), "rerun": target,
             "events": rec.events.len(), "frames": frames, "complements": complements,
+            "depth_images": depths,
             "logged": logged, "truncated": rec.truncated}),
         );
     } else {

@@ -68,6 +68,7 @@ impl Setup {
             jitter_rad: c.jitter_rad,
             noise: c.noise,
             exposure: c.exposure,
+            depth: c.depth_sensor(),
         }
     }
 
@@ -333,7 +334,7 @@ pub fn twin(s: &Setup, d: &DecisionSettings) -> Result<stackpick_watch::stage::W
         s.cfg.twin.check,
     )
     .with_veto(s.cfg.twin.veto)
-    .with_pixel_check(s.cfg.twin.pixel_check())
+    .with_pixel_check(s.cfg.twin.pixel_check(s.cfg.camera.depth))
     .with_plan_exposure(s.cfg.twin.plan_exposure)
     .with_pulled_box(s.cfg.twin.pulled_box))
 }

@@ -191,13 +191,17 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
         Ok(got)
     }
 
-    /// Records a frame's image and, for a simulated one, its instance ids.
+    /// Records a frame's image and, for a simulated one, its instance ids; an RGB-D camera's
+    /// depth image.
     fn record_frame(&mut self, f: &stackpick_capture::Frame, stamp_ns: u64) -> Result<()> {
         let seq = f.seq as u32;
         self.recorder.image(Topic::Frame, seq, stamp_ns, &f.image)?;
+        let (w, h) = (f.image.width(), f.image.height());
         if let Some(ids) = &f.instance_ids {
-            let (w, h) = (f.image.width(), f.image.height());
             self.recorder.ids(seq, stamp_ns, w, h, ids)?;
+        }
+        if let Some(mm) = &f.depth_mm {
+            self.recorder.depth(seq, stamp_ns, w, h, mm)?;
         }
         Ok(())
     }
@@ -275,9 +279,10 @@ impl<'a, T: Transport + 'static, N: Nodes> Supervisor<'a, T, N> {
             rack.disturb(&dist)
                 .map_err(|e| anyhow::anyhow!("[[disturb]] #{} after order {after}: {e}", k + 1))?;
             let what = match dist {
-                stackpick_capture::Disturbance::Shift { dx, dy, .. } => {
-                    format!("shift [{dx}, {dy}]")
-                }
+                stackpick_capture::Disturbance::Shift { dx, dy, dz, .. } => match dz {
+                    0.0 => format!("shift [{dx}, {dy}]"),
+                    _ => format!("shift [{dx}, {dy}, {dz}]"),
+                },
                 stackpick_capture::Disturbance::Remove { .. } => "remove".into(),
                 stackpick_capture::Disturbance::Add(_) => "add".into(),
             };

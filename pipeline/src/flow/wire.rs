@@ -198,11 +198,14 @@ struct CapturedFields<'a> {
     pitch: f64,
     /// u16 instance ids after the pixels.
     ids: bool,
+    /// u16 depth (mm) after the ids.
+    #[serde(default)]
+    depth: bool,
 }
 
 impl Wire for Captured {
     const TOPIC: Topic = Topic::Frames;
-    const TYPICAL_LEN: usize = 1280 * 720 * 5;
+    const TYPICAL_LEN: usize = 1280 * 720 * 7;
 
     fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
         let f = &self.frame;
@@ -220,11 +223,15 @@ impl Wire for Captured {
                 yaw: c.yaw,
                 pitch: c.pitch,
                 ids: f.instance_ids.is_some(),
+                depth: f.depth_mm.is_some(),
             },
         )?;
         let mut bulk = vec![f.image.as_raw().as_slice()];
         if let Some(ids) = &f.instance_ids {
             bulk.push(bytemuck::cast_slice(ids));
+        }
+        if let Some(d) = &f.depth_mm {
+            bulk.push(bytemuck::cast_slice(d));
         }
         Ok((meta, bulk))
     }
@@ -232,25 +239,34 @@ impl Wire for Captured {
     fn decode(meta: &[u8], bulk: &[u8]) -> Result<Self, WireError> {
         let m: CapturedFields = from_meta(Self::TOPIC, meta)?;
         let n = m.width as usize * m.height as usize;
-        let (rgb, ids) = bulk.split_at(bulk.len().min(n * 3));
+        let (rgb, rest) = bulk.split_at(bulk.len().min(n * 3));
         let image = image_of(Self::TOPIC, m.width, m.height, rgb)?;
-        let instance_ids = if m.ids {
-            if ids.len() != n * 2 {
-                return Err(err(
-                    Self::TOPIC,
-                    "instance ids",
-                    format!("{} bytes for {n} pixels ({} expected)", ids.len(), n * 2),
-                ));
-            }
-            Some(
-                ids.chunks_exact(2)
-                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                    .collect(),
-            )
-        } else {
-            no_bulk(Self::TOPIC, ids)?;
-            None
+        let planes = usize::from(m.ids) + usize::from(m.depth);
+        if rest.len() != planes * n * 2 {
+            let what = match (m.ids, m.depth) {
+                (true, true) => "instance ids and depth",
+                (true, false) => "instance ids",
+                (false, true) => "depth",
+                (false, false) => "nothing after the pixels",
+            };
+            return Err(err(
+                Self::TOPIC,
+                what,
+                format!(
+                    "{} bytes after the pixels for {n} pixels ({} expected)",
+                    rest.len(),
+                    planes * n * 2
+                ),
+            ));
+        }
+        let u16s = |b: &[u8]| -> Vec<u16> {
+            b.chunks_exact(2)
+                .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                .collect()
         };
+        let (ids, depth) = rest.split_at(if m.ids { n * 2 } else { 0 });
+        let instance_ids = m.ids.then(|| u16s(ids));
+        let depth_mm = m.depth.then(|| u16s(depth));
         Ok(Captured {
             order: m.order.into_owned(),
             source: m.source,
@@ -258,6 +274,7 @@ impl Wire for Captured {
                 seq: m.seq,
                 image,
                 instance_ids,
+                depth_mm,
                 camera: Camera {
                     width: m.width,
                     height: m.height,
@@ -360,7 +377,7 @@ struct CheckedFields<'a> {
 
 impl Wire for Checked {
     const TOPIC: Topic = Topic::RobotAck;
-    const TYPICAL_LEN: usize = 1280 * 720 * 5;
+    const TYPICAL_LEN: usize = 1280 * 720 * 7;
 
     fn encode(&self) -> Result<(Vec<u8>, Vec<&[u8]>), WireError> {
         let mut frames = Vec::with_capacity(self.frames.len());
@@ -660,6 +677,7 @@ mod tests {
             source: FrameSource::Sim,
             frame: rack.capture(),
         };
+
         let step = PlantStep {
             reply: RobotReply {
                 command: RobotCommand {
@@ -692,6 +710,7 @@ mod tests {
                 missing: vec![],
                 unexpected: vec![9],
                 unexplained: vec![],
+                depth_moved: vec![],
             }),
             frames: vec![c.clone(), c.clone()],
         };
@@ -715,6 +734,7 @@ mod tests {
                     match_exposure: false,
                     turn_deg: None,
                     creep_m: None,
+                    depth_m: Some(0.006),
                 }),
                 vec![],
             ),
@@ -766,6 +786,80 @@ mod tests {
     }
 
     /// A message whose bytes do not add up is refused, naming the topic and the field.
+    /// An RGB-D camera's frame crosses with its depth image after its ids, beside an RGB
+    /// camera's frame, in the twin's reply with a check that saw a box move in depth; a frame
+    /// whose depth image is cut short is refused naming both planes and the byte counts.
+    #[test]
+    fn an_rgbd_frame_crosses_with_its_depth() {
+        let scene = stackpick_twin::generate_scene(
+            5,
+            0,
+            &[1, 2, 3, 4],
+            &stackpick_twin::PhysicsConfig::default(),
+        );
+        let rgbd = CameraConfig {
+            depth: Some(stackpick_capture::DepthSensor::default()),
+            ..CameraConfig::default()
+        };
+        let shot = |camera| Captured {
+            order: Order {
+                id: 2,
+                targets: vec![],
+                pixels: vec![],
+            },
+            source: FrameSource::Sim,
+            frame: SimRack::new(&scene, camera, 7).capture(),
+        };
+        let (c, d) = (shot(CameraConfig::default()), shot(rgbd));
+        assert!(d.frame.depth_mm.is_some() && c.frame.depth_mm.is_none());
+        let back = round(&d);
+        assert_eq!(back.frame.depth_mm, d.frame.depth_mm);
+        assert_eq!(back.frame.instance_ids, d.frame.instance_ids);
+        let moved = Compared {
+            depth_moved: vec![stackpick_watch::depth::DepthMove {
+                id: 3,
+                dz_m: -0.012,
+                se_m: 0.001,
+                cells: 30,
+            }],
+            ..Compared::default()
+        };
+        let checked = Checked {
+            reply: RobotReply {
+                command: RobotCommand {
+                    frame: 3,
+                    kind: StepKind::Pick,
+                    box_id: 4,
+                    face: None,
+                },
+                status: AckStatus::Done,
+                pulled: Some(4),
+                pulled_size: None,
+                moved: vec![],
+                latest_frame: 5,
+                alarm: None,
+            },
+            step: 0,
+            check: None,
+            refused: None,
+            rack_changed: Some(moved),
+            frames: vec![c.clone(), d.clone()],
+        };
+        let back = round(&checked);
+        assert_eq!(back.rack_changed, checked.rack_changed);
+        assert_eq!(back.frames[0].frame.depth_mm, None);
+        assert_eq!(back.frames[1].frame.depth_mm, d.frame.depth_mm);
+        let (meta, bulk) = d.encode().unwrap();
+        let bulk = bulk.concat();
+        let e = Captured::decode(&meta, &bulk[..bulk.len() - 2])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("instance ids and depth") && e.contains("3686398 bytes"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn a_damaged_message_is_refused_naming_topic_and_field() {
         let comp = Complemented {

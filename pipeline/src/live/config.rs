@@ -12,6 +12,9 @@
 //! height = 720
 //! noise = 0.0                  # the simulated camera's sensor noise (standard deviation, 0–255 units; 0–30)
 //! exposure = 0.0               # its auto exposure: each frame's gain within 1 ± exposure (0–0.3)
+//! depth = false                # true: an RGB-D camera, a depth image beside each frame (the simulated rack)
+//! # depth_rms_at_1m = 0.00145  # its per-pixel RMS error at 1 m (m; grows with the square of the distance)
+//! # depth_dropout = 0.02       # its share of pixels without reading
 //! # f_px = 1067.0             # source = "dir": a calibrated camera (focal length in px,
 //! # pos = [1.3, 1.2, -2.6]    # centre of projection, z < 0; yaw and pitch in radians)
 //! [stages]
@@ -37,6 +40,7 @@
 //! pixel_check = true           # a face whose pixels did not change in a step is not moved, missing or new
 //! unexplained = true           # with the pixel check: change where no face explains it is an alarm
 //! match_exposure = true        # with the pixel check: the frames' exposure matched before they are compared
+//! depth_check = true           # with the pixel check and an RGB-D camera: a face whose front moved in depth is moved
 //! plan_exposure = false        # true: the twin's frames brought to the plan's frame's exposure before it segments them
 //! [record]
 //! path = "out/run.mcap"
@@ -80,7 +84,7 @@ pub struct RunConfig {
 }
 
 /// `[[disturb]]`: after order `after_order` (its id), box `box` is shoved by `shift = [dx, dy]`
-/// (m), taken away (`remove = true`), or a box is put down (`add = { x, y, w, h, d }`, with id
+/// or `[dx, dy, dz]` (m; dz positive into the shelf), taken away (`remove = true`), or a box is put down (`add = { x, y, w, h, d }`, with id
 /// `box`). Exactly one of the three.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -89,7 +93,7 @@ pub struct DisturbConfig {
     #[serde(rename = "box")]
     pub box_id: u32,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub shift: Option<[f64; 2]>,
+    pub shift: Option<Vec<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub remove: Option<bool>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -112,9 +116,14 @@ impl DisturbConfig {
     pub fn disturbance(&self, k: usize) -> Result<stackpick_capture::Disturbance> {
         use stackpick_capture::Disturbance;
         let id = self.box_id;
-        match (self.shift, self.remove, self.add) {
-            (Some([dx, dy]), None, None) if dx.is_finite() && dy.is_finite() => {
-                Ok(Disturbance::Shift { id, dx, dy })
+        match (self.shift.as_deref(), self.remove, self.add) {
+            (Some(s @ ([_, _] | [_, _, _])), None, None) if s.iter().all(|v| v.is_finite()) => {
+                Ok(Disturbance::Shift {
+                    id,
+                    dx: s[0],
+                    dy: s[1],
+                    dz: s.get(2).copied().unwrap_or(0.0),
+                })
             }
             (None, Some(true), None) => Ok(Disturbance::Remove { id }),
             (None, None, Some(a))
@@ -132,7 +141,7 @@ impl DisturbConfig {
                 }))
             }
             _ => bail!(
-                "[[disturb]] #{} (box {id}): give exactly one of shift = [dx, dy], remove = true, \
+                "[[disturb]] #{} (box {id}): give exactly one of shift = [dx, dy] or [dx, dy, dz], remove = true, \
                  add = {{ x, y, w, h, d }} (finite; sizes above 0)",
                 k + 1
             ),
@@ -177,6 +186,12 @@ pub struct TwinConfig {
     /// the segmenter found differently); on by default (session 28).
     #[serde(default = "yes")]
     pub creep_check: bool,
+    /// With the pixel check and an RGB-D camera (`[camera] depth = true`): a face whose front
+    /// moved in depth by more than `stackpick_watch::DEPTH_M` and beyond the readings' noise
+    /// is moved (`stackpick_watch::depth`: a box dragged towards the aisle); on by default
+    /// (session 29).
+    #[serde(default = "yes")]
+    pub depth_check: bool,
     /// What the box the robot took explains is no alarm: the faces gone and the pixels
     /// changed that one rectangle of its recorded size holds (`stackpick_watch::
     /// pulled_box_left_out`, from the size the plant's reply gives); on by default (session
@@ -192,32 +207,37 @@ pub struct TwinConfig {
 }
 
 impl TwinConfig {
-    /// The pixel check these settings ask for (None: off).
-    pub fn pixel_check(&self) -> Option<stackpick_watch::PixelCheck> {
+    /// The pixel check these settings ask for (None: off), for a camera with (`depth`) or
+    /// without depth images (the depth check only with them).
+    pub fn pixel_check(&self, depth: bool) -> Option<stackpick_watch::PixelCheck> {
         pixel_check(
             self.pixel_check,
             self.unexplained,
             self.match_exposure,
             self.turn_check,
             self.creep_check,
+            self.depth_check && depth,
         )
     }
 }
 
 /// The committed pixel check when `on`, with change no face explains an alarm or not, the
-/// frames' exposure matched or not, turned edges a move or not, and a creep no move or not.
+/// frames' exposure matched or not, turned edges a move or not, a creep no move or not, and
+/// (with depth images) a move in depth a move or not.
 pub fn pixel_check(
     on: bool,
     unexplained: bool,
     match_exposure: bool,
     turn_check: bool,
     creep_check: bool,
+    depth_check: bool,
 ) -> Option<stackpick_watch::PixelCheck> {
     on.then_some(stackpick_watch::PixelCheck {
         unexplained: unexplained.then_some(stackpick_watch::UNEXPLAINED),
         match_exposure,
         turn_deg: turn_check.then_some(stackpick_watch::TURN_DEG),
         creep_m: creep_check.then_some(stackpick_watch::CREEP_M),
+        depth_m: depth_check.then_some(stackpick_watch::DEPTH_M),
         ..stackpick_watch::PIXEL_CHECK
     })
 }
@@ -240,6 +260,7 @@ impl Default for TwinConfig {
             match_exposure: true,
             turn_check: true,
             creep_check: true,
+            depth_check: true,
             pulled_box: true,
             plan_exposure: false,
         }
@@ -368,6 +389,17 @@ pub struct CameraSection {
     /// from `[1 − exposure, 1 + exposure]` (0: none, the default).
     #[serde(default)]
     pub exposure: f64,
+    /// The simulated camera is an RGB-D one: a depth image beside each frame
+    /// (`stackpick_capture::depth`; false: an RGB camera, the default) …
+    #[serde(default)]
+    pub depth: bool,
+    /// … whose per-pixel RMS error at 1 m is this (m; default: a RealSense D415's,
+    /// `stackpick_capture::DepthSensor`) …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_rms_at_1m: Option<f64>,
+    /// … and whose share of pixels without reading is this (default 0.02).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_dropout: Option<f64>,
     /// A calibrated camera for frames from a folder (`[rack] source = "dir"`): focal length
     /// in pixels (square pixels, principal point at the image centre) …
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -383,6 +415,16 @@ pub struct CameraSection {
 }
 
 impl CameraSection {
+    /// The simulated depth camera these settings ask for (None: an RGB camera).
+    pub fn depth_sensor(&self) -> Option<stackpick_capture::DepthSensor> {
+        let d = stackpick_capture::DepthSensor::default();
+        self.depth.then(|| stackpick_capture::DepthSensor {
+            rms_at_1m: self.depth_rms_at_1m.unwrap_or(d.rms_at_1m),
+            dropout: self.depth_dropout.unwrap_or(d.dropout),
+            ..d
+        })
+    }
+
     /// The calibrated camera, when `f_px` and `pos` are given.
     pub fn calibrated(&self) -> Option<stackpick_capture::Camera> {
         Some(stackpick_capture::Camera {
@@ -434,6 +476,30 @@ impl CameraSection {
                 self.exposure
             );
         }
+        if (self.depth_rms_at_1m.is_some() || self.depth_dropout.is_some()) && !self.depth {
+            bail!(
+                "[camera] depth_rms_at_1m / depth_dropout: settings of a depth camera; set depth = true"
+            );
+        }
+        if self.depth && source != "sim" {
+            bail!(
+                "[camera] depth: the depth camera is the simulated rack's (source = \"sim\"); \
+                 frames from a folder or a recording bring their own"
+            );
+        }
+        if let Some(r) = self.depth_rms_at_1m
+            && !(r.is_finite() && r > 0.0 && r <= MAX_DEPTH_RMS_M)
+        {
+            bail!(
+                "[camera] depth_rms_at_1m: {r} must be a positive error in metres up to \
+                 {MAX_DEPTH_RMS_M} (a depth camera's RMS error at 1 m)"
+            );
+        }
+        if let Some(d) = self.depth_dropout
+            && !(d.is_finite() && (0.0..=0.5).contains(&d))
+        {
+            bail!("[camera] depth_dropout: {d} must be a share of pixels from 0 to 0.5");
+        }
         for (k, v) in [("yaw", self.yaw), ("pitch", self.pitch)] {
             if let Some(v) = v
                 && !(v.is_finite() && v.abs() < 0.5)
@@ -447,6 +513,9 @@ impl CameraSection {
 
 /// Most sensor noise the simulated camera takes (standard deviation, 0–255 units).
 pub const MAX_NOISE: f64 = 30.0;
+
+/// Most RMS error at 1 m the simulated depth camera takes (m).
+pub const MAX_DEPTH_RMS_M: f64 = 0.02;
 
 /// Most auto-exposure change the simulated camera takes (each frame's gain within 1 ± it).
 pub const MAX_EXPOSURE: f64 = 0.3;
@@ -467,6 +536,9 @@ impl Default for CameraSection {
             jitter_rad: default_jitter_rad(),
             noise: 0.0,
             exposure: 0.0,
+            depth: false,
+            depth_rms_at_1m: None,
+            depth_dropout: None,
             f_px: None,
             pos: None,
             yaw: None,

@@ -2,7 +2,8 @@
 //!
 //! Images are Foxglove `RawImage` (protobuf), so Foxglove and rerun show them: `/rack/frame`
 //! (rgb8), `/rack/instance_ids` (the simulator's instance ids, `16UC1`; the sim-truth
-//! segmenter's input), `/complement/image` (rgb8). Events are JSON with a JSON Schema, one
+//! segmenter's input), `/rack/depth` (an RGB-D camera's depth image, `16UC1` in millimetres, 0:
+//! no reading — the ROS depth convention), `/complement/image` (rgb8). Events are JSON with a JSON Schema, one
 //! channel per stage (`/events/<stage>`). Chunked (zstd) with small chunks, so a file cut off
 //! by a crash still reads up to its last complete chunk; finalised (summary, index) on close.
 
@@ -37,6 +38,7 @@ impl Topic {
 }
 
 pub const IDS_TOPIC: &str = "/rack/instance_ids";
+pub const DEPTH_TOPIC: &str = "/rack/depth";
 pub const EVENT_PREFIX: &str = "/events/";
 
 /// Writes an MCAP file as records arrive; the file appears under its name only when closed
@@ -177,6 +179,26 @@ impl Recorder {
     }
 
     pub fn ids(&mut self, seq: u32, ns: u64, width: u32, height: u32, ids: &[u16]) -> Result<()> {
+        self.plane(IDS_TOPIC, seq, ns, width, height, ids)
+    }
+
+    /// A frame's depth image (millimetres, 0: no reading).
+    pub fn depth(&mut self, seq: u32, ns: u64, width: u32, height: u32, mm: &[u16]) -> Result<()> {
+        self.plane(DEPTH_TOPIC, seq, ns, width, height, mm)?;
+        self.tee(|v| v.depth(u64::from(seq), ns, width, height, mm));
+        Ok(())
+    }
+
+    /// A `16UC1` image on `topic`.
+    fn plane(
+        &mut self,
+        topic: &str,
+        seq: u32,
+        ns: u64,
+        width: u32,
+        height: u32,
+        ids: &[u16],
+    ) -> Result<()> {
         let data: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
         let msg = RawImage {
             timestamp: Some(ts(ns)),
@@ -189,7 +211,7 @@ impl Recorder {
         };
         let mut buf = Vec::new();
         msg.encode(&mut buf)?;
-        self.write(IDS_TOPIC, true, seq, ns, &buf)
+        self.write(topic, true, seq, ns, &buf)
     }
 
     /// Where the finished recording goes.
@@ -218,6 +240,8 @@ pub struct Recording {
     /// Frames by frame number.
     pub frames: BTreeMap<u64, Arc<RgbImage>>,
     pub ids: BTreeMap<u64, Arc<Vec<u16>>>,
+    /// Depth images (mm) by frame number, of an RGB-D camera's frames.
+    pub depth: BTreeMap<u64, Arc<Vec<u16>>>,
     pub complements: BTreeMap<u64, Arc<RgbImage>>,
     /// Messages read; whether the file ended before its summary (cut off).
     pub messages: u64,
@@ -296,16 +320,18 @@ pub fn read(path: &Path) -> Result<Recording> {
                 &mut rec.complements
             };
             map.insert(m.sequence as u64, Arc::new(img));
-        } else if topic == IDS_TOPIC {
+        } else if topic == IDS_TOPIC || topic == DEPTH_TOPIC {
             let raw = decode_image(path, topic, m.sequence, &m.data)?;
-            if raw.data.len() != (raw.width * raw.height * 2) as usize {
+            if raw.encoding != "16UC1" || raw.data.len() != (raw.width * raw.height * 2) as usize {
                 bail!(
-                    "{}: {topic} message {}: field data: {} bytes for {}×{} ids",
+                    "{}: {topic} message {}: field data: {} bytes for a {}×{} {} image (16UC1 \
+                     expected)",
                     path.display(),
                     m.sequence,
                     raw.data.len(),
                     raw.width,
-                    raw.height
+                    raw.height,
+                    raw.encoding
                 );
             }
             let ids: Vec<u16> = raw
@@ -313,7 +339,12 @@ pub fn read(path: &Path) -> Result<Recording> {
                 .chunks_exact(2)
                 .map(|c| u16::from_le_bytes([c[0], c[1]]))
                 .collect();
-            rec.ids.insert(m.sequence as u64, Arc::new(ids));
+            let map = if topic == IDS_TOPIC {
+                &mut rec.ids
+            } else {
+                &mut rec.depth
+            };
+            map.insert(m.sequence as u64, Arc::new(ids));
         }
     }
     rec.events.sort_by_key(|e| e.meta.seq);

@@ -87,6 +87,7 @@ pub fn frames_of(rec: &Recording) -> Result<Vec<Frame>> {
             seq: frame,
             image: (**image).clone(),
             instance_ids: rec.ids.get(&frame).map(|v| (**v).clone()),
+            depth_mm: rec.depth.get(&frame).map(|v| (**v).clone()),
             camera,
         });
     }
@@ -341,6 +342,7 @@ fn replay_order(
             seq: frame_no,
             image: (**image).clone(),
             instance_ids: rec.ids.get(&frame_no).map(|v| (**v).clone()),
+            depth_mm: rec.depth.get(&frame_no).map(|v| (**v).clone()),
             camera: cam,
         },
     };
@@ -435,6 +437,7 @@ fn twin_checks(
                 seq: frame,
                 image: image.clone(),
                 instance_ids: rec.ids.get(&frame).map(|v| (**v).clone()),
+                depth_mm: None,
                 camera: cam,
             };
             let seg = d
@@ -473,6 +476,11 @@ fn twin_checks(
                     cam: &cam,
                     before: &seen_before,
                     after: &seen_after,
+                    depth: rec
+                        .depth
+                        .get(frame_before)
+                        .zip(rec.depth.get(frame_after))
+                        .map(|(a, b)| (a.as_slice(), b.as_slice())),
                 },
             )
         });

@@ -141,6 +141,22 @@ impl Viewer {
         self.log(path, &im)
     }
 
+    /// An RGB-D camera's depth image of a frame (mm, 0: no reading), beside the frame.
+    pub fn depth(
+        &mut self,
+        frame: u64,
+        ns: u64,
+        width: u32,
+        height: u32,
+        mm: &[u16],
+    ) -> Result<()> {
+        self.rec.set_time_sequence("frame", frame as i64);
+        self.rec.set_duration_secs("run_time", ns as f64 / 1e9);
+        let bytes: Vec<u8> = mm.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let im = rerun::DepthImage::from_gray16(bytes, [width, height]).with_meter(1000.0);
+        self.log("camera/depth", &im)
+    }
+
     pub fn event(&mut self, e: &Event) -> Result<()> {
         self.state.apply(e);
         self.times(e.meta.order, e.meta.stamp_ns);

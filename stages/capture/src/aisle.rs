@@ -260,7 +260,7 @@ pub fn render_aisle(
     let colours = box_colours(look, boxes);
     let (faces, fronts) = box_quads(boxes, &[], cam, &|id| colours[&id]);
     quads.extend(faces);
-    draw_all(&mut img, &mut ids, cam, quads, fronts);
+    draw_all(&mut img, &mut ids, None, cam, quads, fronts);
     draw_patches(&mut img, &ids, cam, boxes, &patches(look, boxes));
     finish(&mut img, look)?;
     Ok((img, ids))

@@ -14,7 +14,10 @@
 //! (the segmenter's training and test frames).
 
 pub mod aisle;
+pub mod depth;
 pub mod stage;
+
+pub use depth::{DepthSensor, depth_reading};
 
 use std::path::{Path, PathBuf};
 
@@ -146,6 +149,9 @@ pub struct Frame {
     pub image: RgbImage,
     /// Box id + 1 shown by each pixel's front face (0: none), row-major; simulated frames only.
     pub instance_ids: Option<Vec<u16>>,
+    /// An RGB-D camera's depth image: millimetres along the camera's axis per pixel,
+    /// row-major, 0 where the sensor has no reading ([`depth_reading`]); None: an RGB camera.
+    pub depth_mm: Option<Vec<u16>>,
     pub camera: Camera,
 }
 
@@ -188,6 +194,9 @@ pub struct CameraConfig {
     /// Auto exposure: each frame's brightness scaled by its own gain, drawn from
     /// `[1 − exposure, 1 + exposure]` (0: every frame as rendered).
     pub exposure: f64,
+    /// An RGB-D camera: a depth image beside each frame, read by this sensor (None: an RGB
+    /// camera, the default).
+    pub depth: Option<DepthSensor>,
 }
 
 impl Default for CameraConfig {
@@ -199,6 +208,7 @@ impl Default for CameraConfig {
             jitter_rad: 0.004,
             noise: 0.0,
             exposure: 0.0,
+            depth: None,
         }
     }
 }
@@ -257,8 +267,9 @@ pub fn draw_truth(
 /// A change made to the rack by a person, between orders.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Disturbance {
-    /// Box `id` shoved by `(dx, dy)` metres on the front plane.
-    Shift { id: u32, dx: f64, dy: f64 },
+    /// Box `id` shoved by `(dx, dy)` metres on the front plane and `dz` in depth (positive:
+    /// into the shelf).
+    Shift { id: u32, dx: f64, dy: f64, dz: f64 },
     /// Box `id` taken away.
     Remove { id: u32 },
     /// A box put down where its spec says.
@@ -388,8 +399,8 @@ impl SimRack {
     /// settles. Errors name the box.
     pub fn disturb(&mut self, d: &Disturbance) -> Result<(), String> {
         match d {
-            Disturbance::Shift { id, dx, dy } => {
-                if !self.twin.shift(*id, *dx, *dy) {
+            Disturbance::Shift { id, dx, dy, dz } => {
+                if !self.twin.shift(*id, *dx, *dy, *dz) {
                     return Err(format!("box {id} is not on the shelf"));
                 }
             }
@@ -548,13 +559,20 @@ impl SimRack {
         self.frames += 1;
         let camera = self.camera_for(seq);
         let boxes = self.current_boxes();
-        let (mut image, ids) =
-            render_posed(&self.scene.shelf, &boxes, &self.tilts(), &camera, self.seed);
+        let (mut image, ids, depth) = render_posed_depth(
+            &self.scene.shelf,
+            &boxes,
+            &self.tilts(),
+            &camera,
+            self.seed,
+            self.camera.depth.is_some(),
+        );
         sensor_response(&mut image, &self.camera, self.seed, seq);
         Frame {
             seq,
             image,
             instance_ids: Some(ids),
+            depth_mm: depth_image(depth.as_deref(), &self.camera, self.seed, seq),
             camera,
         }
     }
@@ -716,20 +734,50 @@ pub fn render_posed(
     cam: &Camera,
     seed: u64,
 ) -> (RgbImage, Vec<u16>) {
-    let (w, h) = (cam.width, cam.height);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
-    let mut ids = vec![0u16; (w * h) as usize];
-    let mut quads = bay_quads(shelf);
-    let (faces, fronts) = box_quads(boxes, tilts, cam, &|id| box_colour(seed, id));
-    quads.extend(faces);
-    draw_all(&mut img, &mut ids, cam, quads, fronts);
+    let (img, ids, _) = render_posed_depth(shelf, boxes, tilts, cam, seed, false);
     (img, ids)
 }
 
-/// Draws `quads` far to near (the faces that can overlap), then the front faces.
+/// [`render_posed`], with (`depth`) the exact depth of what each pixel shows: metres along
+/// the camera's axis to the face the picture shows there (row-major; 0: nothing, outside the
+/// bay).
+pub fn render_posed_depth(
+    shelf: &Shelf,
+    boxes: &[BoxSpec],
+    tilts: &[BoxTilt],
+    cam: &Camera,
+    seed: u64,
+    depth: bool,
+) -> (RgbImage, Vec<u16>, Option<Vec<f32>>) {
+    let (w, h) = (cam.width, cam.height);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([38, 40, 46]));
+    let mut ids = vec![0u16; (w * h) as usize];
+    let mut z = depth.then(|| vec![0f32; (w * h) as usize]);
+    let mut quads = bay_quads(shelf);
+    let (faces, fronts) = box_quads(boxes, tilts, cam, &|id| box_colour(seed, id));
+    quads.extend(faces);
+    draw_all(&mut img, &mut ids, z.as_deref_mut(), cam, quads, fronts);
+    (img, ids, z)
+}
+
+/// The depth sensor's reading of `truth` for frame `seq` (None without a depth sensor or
+/// without a depth rendered).
+pub fn depth_image(
+    truth: Option<&[f32]>,
+    cam: &CameraConfig,
+    seed: u64,
+    seq: u64,
+) -> Option<Vec<u16>> {
+    let (t, s) = (truth?, cam.depth?);
+    Some(depth_reading(t, cam.width, cam.height, &s, seed, seq))
+}
+
+/// Draws `quads` far to near (the faces that can overlap), then the front faces; with
+/// `depth`, each pixel's depth of the face drawn there last.
 fn draw_all(
     img: &mut RgbImage,
     ids: &mut [u16],
+    mut depth: Option<&mut [f32]>,
     cam: &Camera,
     mut quads: Vec<Quad>,
     fronts: Vec<Quad>,
@@ -741,7 +789,7 @@ fn draw_all(
     fronts.sort_by(|a, b| b.depth.total_cmp(&a.depth));
     quads.extend(fronts);
     for q in &quads {
-        draw_quad(img, ids, cam, q);
+        draw_quad(img, ids, depth.as_deref_mut(), cam, q);
     }
 }
 
@@ -964,8 +1012,15 @@ fn posed_quads(b: &BoxSpec, t: &BoxTilt, cam: &Camera, colour: [f64; 3]) -> (Vec
     (sides, front)
 }
 
-/// Draws one quad (and, for a front face, its box's instance id).
-fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad) {
+/// Draws one quad (and, for a front face, its box's instance id; with `depth`, the depth of
+/// its plane along each pixel's ray).
+fn draw_quad(
+    img: &mut RgbImage,
+    ids: &mut [u16],
+    depth: Option<&mut [f32]>,
+    cam: &Camera,
+    q: &Quad,
+) {
     let (w, h) = (cam.width, cam.height);
     let Some(px): Option<Vec<(f64, f64)>> = q.corners.iter().map(|c| cam.project(*c)).collect()
     else {
@@ -983,6 +1038,15 @@ fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad) {
     let v0 = vmin.floor().max(0.0) as u32;
     let v1 = (vmax.ceil().min(h as f64)).max(0.0) as u32;
     let id = q.id.map(|i| (i + 1).min(u16::MAX as u32) as u16);
+    // The plane n·p = n·c0: along the ray o + t·r(u, v), whose camera-axis component is 1, it
+    // is met at t = n·(c0 − o) / n·r, and t is the depth; n·r = rot(n)·[(u − w/2)/f, (v −
+    // h/2)/f, 1] (the rotation keeps dot products).
+    let c0 = q.corners[0];
+    let reach = q.normal[0] * (c0[0] - cam.pos[0])
+        + q.normal[1] * (c0[1] - cam.pos[1])
+        + q.normal[2] * (c0[2] - cam.pos[2]);
+    let nc = cam.rot(q.normal);
+    let mut depth = depth;
     for v in v0..v1 {
         for u in u0..u1 {
             let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
@@ -999,6 +1063,16 @@ fn draw_quad(img: &mut RgbImage, ids: &mut [u16], cam: &Camera, q: &Quad) {
             img.put_pixel(u, v, Rgb(rgb));
             let k = (v * w + u) as usize;
             ids[k] = id.unwrap_or(0);
+            if let Some(d) = depth.as_deref_mut() {
+                let along = nc[0] * (pu - w as f64 / 2.0) / cam.f_px
+                    + nc[1] * (pv - h as f64 / 2.0) / cam.f_px
+                    + nc[2];
+                d[k] = if along.abs() > 1e-12 {
+                    (reach / along).max(0.0) as f32
+                } else {
+                    0.0
+                };
+            }
         }
     }
 }
@@ -1066,6 +1140,7 @@ pub fn read_dir_frames(dir: &Path, camera: Camera) -> Result<Vec<Frame>, Capture
                 seq: i as u64,
                 image,
                 instance_ids: None,
+                depth_mm: None,
                 camera,
             })
         })
@@ -1164,6 +1239,60 @@ mod tests {
     }
 
     /// A box dragged towards the aisle stands in front of its neighbour's front face.
+    /// The depth drawn at a pixel is the camera-axis distance to the face the picture shows
+    /// there, as the projection places it: a box's front on the shelf plane (where the ray
+    /// through the pixel meets z = 0, `unproject_front`), the same box 2 cm out towards the
+    /// aisle 2 cm nearer, the back wall behind it where no box is — with the camera turned.
+    #[test]
+    fn the_depth_drawn_is_the_distance_along_the_camera_axis() {
+        let (shelf, b, cam) = one_box();
+        let cam = Camera {
+            yaw: 0.012,
+            pitch: -0.009,
+            ..cam
+        };
+        let axis =
+            |p: [f64; 3]| cam.rot([p[0] - cam.pos[0], p[1] - cam.pos[1], p[2] - cam.pos[2]])[2];
+        let (_, ids, z) = render_posed_depth(&shelf, &[b], &[], &cam, 3, true);
+        let z = z.expect("a depth asked for");
+        let on_box = pixels_of(&ids, b.id);
+        assert!(on_box.len() > 1000);
+        for &(u, v) in on_box.iter().step_by(97) {
+            let (x, y) = cam.unproject_front(u as f64 + 0.5, v as f64 + 0.5).unwrap();
+            let want = axis([x, y, 0.0]);
+            let got = f64::from(z[(v * cam.width + u) as usize]);
+            assert!((got - want).abs() < 1e-5, "({u}, {v}): {got} vs {want}");
+        }
+        let out = [BoxTilt {
+            id: b.id,
+            dz: -0.02,
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        }];
+        let (_, _, z_out) = render_posed_depth(&shelf, &[b], &out, &cam, 3, true);
+        let z_out = z_out.unwrap();
+        // The middle of the front: 2 cm nearer along a ray whose axis part is ~1.
+        let (mu, mv) = cam
+            .project([b.x + b.w / 2.0, b.y + b.h / 2.0, 0.0])
+            .unwrap();
+        let k = (mv as u32 * cam.width + mu as u32) as usize;
+        assert!(
+            (f64::from(z[k] - z_out[k]) - 0.02).abs() < 2e-4,
+            "{} {}",
+            z[k],
+            z_out[k]
+        );
+        // Beside the box, low on the back wall: the wall's depth.
+        let (wu, wv) = cam.project([0.3, 0.3, shelf.depth]).unwrap();
+        let k = (wv as u32 * cam.width + wu as u32) as usize;
+        assert_eq!(ids[k], 0);
+        let want = axis([0.3, 0.3, shelf.depth]);
+        assert!((f64::from(z[k]) - want).abs() < 0.01, "{} vs {want}", z[k]);
+        // The picture and the ids are those of `render_posed`.
+        let (img, ids2) = render_posed(&shelf, &[b], &[], &cam, 3);
+        let (img_d, _, _) = render_posed_depth(&shelf, &[b], &[], &cam, 3, true);
+        assert_eq!((img, ids2), (img_d, ids));
+    }
+
     #[test]
     fn a_box_out_of_the_front_plane_hides_what_is_behind_it() {
         let (shelf, b, cam) = one_box();

@@ -4,7 +4,7 @@ use stackpick_schemas::events::{Body, FrameSource, Order, StageId};
 use stackpick_schemas::msg::Shot;
 use stackpick_stage::{Ctx, Stage, StageError};
 
-use crate::{Camera, CameraConfig, Frame, camera_for, render_posed};
+use crate::{Camera, CameraConfig, Frame, camera_for, depth_image, render_posed_depth};
 use stackpick_schemas::BoxSpec;
 
 /// `order` with its target ids replaced by the pixels where `cam` shows the centre of each
@@ -93,8 +93,14 @@ impl Stage for Capture {
                 })?;
                 let pose = shot.pose_frame.unwrap_or(shot.frame);
                 let cam = camera_for(&view.shelf, camera, *seed, pose);
-                let (mut image, ids) =
-                    render_posed(&view.shelf, &view.boxes, &view.tilts, &cam, *seed);
+                let (mut image, ids, depth) = render_posed_depth(
+                    &view.shelf,
+                    &view.boxes,
+                    &view.tilts,
+                    &cam,
+                    *seed,
+                    camera.depth.is_some(),
+                );
                 crate::sensor_response(&mut image, camera, *seed, shot.frame);
                 if *point_targets {
                     order = point_at_targets(&order, &view.boxes, &cam, shot.frame)?;
@@ -103,6 +109,7 @@ impl Stage for Capture {
                     seq: shot.frame,
                     image,
                     instance_ids: Some(ids),
+                    depth_mm: depth_image(depth.as_deref(), camera, *seed, shot.frame),
                     camera: cam,
                 };
                 (FrameSource::Sim, frame)

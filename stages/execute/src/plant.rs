@@ -109,6 +109,14 @@ impl Plant {
     pub fn boxes(&self) -> Option<Vec<BoxState>> {
         self.rack.as_ref().map(SimRack::box_states)
     }
+
+    /// How far each box on the simulated rack's shelf came out of its place in depth (m,
+    /// negative: towards the aisle; the bench's ground truth).
+    pub fn depth_offsets(&self) -> Option<Vec<(u32, f64)>> {
+        self.rack
+            .as_ref()
+            .map(|r| r.tilts().into_iter().map(|t| (t.id, t.dz)).collect())
+    }
 }
 
 /// The box the robot finds at a commanded face: the one whose front face, where it is now,

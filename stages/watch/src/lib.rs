@@ -8,6 +8,7 @@
 //! graph that does this between execute and the plant.
 
 pub mod creep;
+pub mod depth;
 pub mod stage;
 pub mod turn;
 
@@ -79,6 +80,11 @@ pub struct Compared {
     /// which cannot skip a field.
     #[serde(default)]
     pub unexplained: Vec<ChangedRegion>,
+    /// Faces whose front moved in depth between the depth images before and after a step
+    /// ([`depth::depth_moves`]; the ids of the faces seen before it). Always written, as
+    /// `unexplained`.
+    #[serde(default)]
+    pub depth_moved: Vec<depth::DepthMove>,
 }
 
 impl Compared {
@@ -88,6 +94,7 @@ impl Compared {
             && self.missing.is_empty()
             && self.unexpected.is_empty()
             && self.unexplained.is_empty()
+            && self.depth_moved.is_empty()
     }
 
     /// One line for a log or an alarm.
@@ -113,6 +120,17 @@ impl Compared {
                 self.unexplained.len(),
                 r.area,
                 r.px
+            ));
+        }
+        if !self.depth_moved.is_empty() {
+            let each: Vec<String> = self
+                .depth_moved
+                .iter()
+                .map(|d| format!("{} by {:+.1} cm", d.id, d.dz_m * 100.0))
+                .collect();
+            parts.push(format!(
+                "moved in depth (− towards the aisle) {}",
+                each.join(", ")
             ));
         }
         if parts.is_empty() {
@@ -642,6 +660,7 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     match_exposure: true,
     turn_deg: None,
     creep_m: None,
+    depth_m: None,
 };
 
 /// Turned edges that make a face moved (`PixelCheck::turn_deg`, [`turn`]): two edges of it
@@ -657,6 +676,15 @@ pub const TURN_DEG: f64 = 1.8;
 /// crept"): under the 1 cm at which a move is a surprise, over the creeps of the boxes whose
 /// seen motion raised false alarms there (up to 1.5 px, 0.6 cm).
 pub const CREEP_M: f64 = 0.009;
+
+/// The least change in depth of a face's front that makes its box moved, with depth images
+/// (`PixelCheck::depth_m`, [`depth`]): under the 1 cm at which a move is a surprise.
+pub const DEPTH_M: f64 = 0.006;
+
+/// How far in from a face's edges its depth is read (m; at most a quarter of its side): the
+/// learned segmenter's edges are off by up to 2.8 cm (p95 on held-out frames), and a
+/// neighbour's front there would be read as this face's.
+pub const DEPTH_INSET_M: f64 = 0.02;
 
 /// Change no face explains: kept where a 5 × 5 square changed (a slide under 2 cm, 5 px at
 /// the rack's distance, is thinner; a neighbour's creep flips a row of edge pixels), an alarm
@@ -675,6 +703,8 @@ pub struct StepFrames<'a> {
     pub cam: &'a stackpick_capture::Camera,
     pub before: &'a image::RgbImage,
     pub after: &'a image::RgbImage,
+    /// The two frames' depth images (mm, 0: no reading), of an RGB-D camera.
+    pub depth: Option<(&'a [u16], &'a [u16])>,
 }
 
 /// A step's check as the twin node makes it and `replay --check` redoes it: [`compare_step`],
@@ -725,6 +755,30 @@ pub fn check_step(
             size,
             pixels.map(|(_, f)| (f.cam, depth_m)),
             &moved_pixels,
+        );
+    }
+    if let Some((p, f)) = pixels
+        && let (Some(min_move), Some((d0, d1))) = (p.depth_m, f.depth)
+    {
+        // The pulled box's pixels (its face and what went with it, to the shelf's depth,
+        // grown by a pixel) change by design.
+        let skip: Vec<[f64; 4]> = base
+            .iter()
+            .filter_map(|b| f.cam.px_box_to_depth(b, depth_m))
+            .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0])
+            .collect();
+        c.depth_moved = depth::depth_moves(
+            before,
+            f.cam,
+            depth::DepthFrames {
+                before: d0,
+                after: d1,
+                width: f.after.width(),
+                height: f.after.height(),
+            },
+            &skip,
+            DEPTH_INSET_M,
+            min_move,
         );
     }
     c
@@ -1440,6 +1494,7 @@ mod tests {
                 cam: &cam,
                 before: &before_img,
                 after: &after_img,
+                depth: None,
             };
             let c = check_step(
                 &before,
@@ -1520,6 +1575,80 @@ mod tests {
         };
         assert_eq!(check(None), (vec![2, 4], vec![9]));
         assert_eq!(check(Some(CREEP_M)), (vec![4], vec![]));
+    }
+
+    /// Frames and depth images of the simulated RGB-D camera (one pose; a RealSense D415's
+    /// reading, each frame its own noise): the robot pulls box 1 from under box 3, which also
+    /// rests on box 2, and friction drags box 3 1.5 cm towards the aisle. Its picture barely
+    /// changes (0.6 % larger) and the faces seen after the step are those expected: without
+    /// depth images the step is clean. With them the depth check finds box 3's front 1.5 cm
+    /// nearer and nothing else moved; when box 3 stays put the step is clean with them too.
+    #[test]
+    fn a_box_dragged_towards_the_aisle_is_seen_in_depth() {
+        use stackpick_capture::{Camera, DepthSensor, depth_reading, render_posed_depth};
+        use stackpick_schemas::msg::BoxTilt;
+        let shelf = rack_shelf();
+        let b = spec;
+        let boxes = [
+            b(1, 0.6, 0.0, 0.5, 0.3),
+            b(2, 1.1, 0.0, 0.4, 0.3),
+            b(3, 0.8, 0.3, 0.6, 0.25),
+            b(4, 1.9, 0.0, 0.3, 0.4),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let sensor = DepthSensor::default();
+        let shot = |bx: &[stackpick_schemas::BoxSpec], tilts: &[BoxTilt], seq: u64| {
+            let (img, _, z) = render_posed_depth(&shelf, bx, tilts, &cam, 7, true);
+            let mm = depth_reading(&z.unwrap(), cam.width, cam.height, &sensor, 7, seq);
+            (img, mm)
+        };
+        let (before_img, before_mm) = shot(&boxes, &[], 0);
+        let dragged = [BoxTilt {
+            id: 3,
+            dz: -0.015,
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        }];
+        let faces: Vec<FaceRect> = boxes.iter().map(|b| f(b.id, b.x, b.y, b.w, b.h)).collect();
+        let prediction = first_pulled(&faces);
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.3,
+        };
+        let p = PixelCheck {
+            turn_deg: Some(TURN_DEG),
+            creep_m: Some(CREEP_M),
+            depth_m: Some(DEPTH_M),
+            ..PIXEL_CHECK
+        };
+        let check = |tilts: &[BoxTilt], with_depth: bool| {
+            let (after_img, after_mm) = shot(&boxes[1..], tilts, 1);
+            let frames = StepFrames {
+                cam: &cam,
+                before: &before_img,
+                after: &after_img,
+                depth: with_depth.then_some((before_mm.as_slice(), after_mm.as_slice())),
+            };
+            check_step(
+                &faces,
+                &prediction,
+                &faces[1..],
+                &tol,
+                Some(&faces[0]),
+                Some((p, frames)),
+                shelf.depth,
+                Some([0.5, 0.3]),
+            )
+        };
+        let unseen = check(&dragged, false);
+        assert!(unseen.clean(), "{}", unseen.describe());
+        let seen = check(&dragged, true);
+        let ids: Vec<u32> = seen.depth_moved.iter().map(|d| d.id).collect();
+        assert_eq!(ids, vec![3], "{}", seen.describe());
+        let d = &seen.depth_moved[0];
+        assert!((d.dz_m + 0.015).abs() < 0.003, "{d:?}");
+        assert!(!seen.clean());
+        let still = check(&[], true);
+        assert!(still.clean(), "{}", still.describe());
     }
 
     /// A box that turned 3° on the rack, in frames of the simulated camera (one pose) whose

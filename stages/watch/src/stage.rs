@@ -124,6 +124,8 @@ struct Mirror {
     /// The frame's pixels as the twin saw them (at the plan's exposure, with
     /// `plan_exposure`), with `pixel_check`.
     image: Option<image::RgbImage>,
+    /// The frame's depth image (an RGB-D camera's), with `pixel_check`.
+    depth: Option<Vec<u16>>,
 }
 
 /// A frame the twin took (recorded as taken) and, when it was brought to the plan's
@@ -234,10 +236,12 @@ impl Watch {
             .as_ref()
             .filter(|m| m.key == key)
             .and_then(|m| m.image.as_ref())?;
+        let depth_before = self.mirror.as_ref().and_then(|m| m.depth.as_deref());
         let frames = crate::StepFrames {
             cam: &after.cap.frame.camera,
             before,
             after: after.image(),
+            depth: depth_before.zip(after.cap.frame.depth_mm.as_deref()),
         };
         self.pixel_check.map(|p| (p, frames))
     }
@@ -275,6 +279,7 @@ impl Watch {
                 seq: cap.frame.seq,
                 image: image.clone(),
                 instance_ids: cap.frame.instance_ids.clone(),
+                depth_mm: None,
                 camera: cap.frame.camera,
             }),
             None => self.segmenter.segment(&cap.frame),
@@ -319,6 +324,9 @@ impl Watch {
         let (seen, faces, tol, _) =
             self.observe(ctx, view, (look.frame, command.frame), &req.exposure)?;
         let image = self.pixel_check.map(|_| seen.image().clone());
+        let depth = self
+            .pixel_check
+            .and_then(|_| seen.cap.frame.depth_mm.clone());
         out.frames.push(seen.cap);
         if let Some(m) = &self.mirror {
             let c = compare(&m.faces, &faces, &tol);
@@ -337,6 +345,7 @@ impl Watch {
             frame: look.frame,
             tol,
             image,
+            depth,
         });
         if !stale.clean() {
             let why = format!(
@@ -464,6 +473,9 @@ impl Stage for Watch {
             pulled_size: out.reply.pulled_size.filter(|_| self.pulled_box),
         };
         let image = self.pixel_check.map(|_| seen.image().clone());
+        let depth = self
+            .pixel_check
+            .and_then(|_| seen.cap.frame.depth_mm.clone());
         out.frames.push(seen.cap);
         out.reply.alarm = check.alarm();
         out.check = Some(check);
@@ -473,6 +485,7 @@ impl Stage for Watch {
             frame: done.frame,
             tol,
             image,
+            depth,
         });
         Ok(out)
     }

@@ -287,6 +287,7 @@ fn a_box_shoved_during_a_step_alarms() {
         id: 3,
         dx: 0.04,
         dy: 0.0,
+        dz: 0.0,
     };
     let c = step(
         &mut w,
@@ -304,6 +305,77 @@ fn a_box_shoved_during_a_step_alarms() {
     assert!(c.reply.alarm.as_deref().unwrap().contains("moved [3]"));
 }
 
+/// A person pushes box 1 (40 × 30 cm, on box 0) 1.5 cm back into the shelf while the robot
+/// picks box 2. The rack's ground truth says box 1 went 1.5 cm deeper (beyond the 1 cm of a
+/// surprise) and nothing else moved in depth. Seen from the aisle its front shrinks towards
+/// the camera's axis: 0.65–1.1 m off it, its edges move by 0.65–1.1 m × 1.5 cm / 2.6 m = 0.4–
+/// 0.6 cm, under the twin's 2 px (0.8 cm). Through the RGB camera (with the pixel check) the
+/// twin sees nothing; through an RGB-D camera (a RealSense D415's reading) its depth check
+/// finds box 1's front 1.5 cm deeper, and it alarms naming box 1 alone.
+#[test]
+fn a_box_pushed_into_the_shelf_is_seen_by_the_depth_camera_only() {
+    let pixel_check = stackpick_watch::PixelCheck {
+        turn_deg: Some(stackpick_watch::TURN_DEG),
+        creep_m: Some(stackpick_watch::CREEP_M),
+        depth_m: Some(stackpick_watch::DEPTH_M),
+        ..stackpick_watch::PIXEL_CHECK
+    };
+    let push = Disturbance::Shift {
+        id: 1,
+        dx: 0.0,
+        dy: 0.0,
+        dz: 0.015,
+    };
+    let mut seen = Vec::new();
+    for depth in [None, Some(stackpick_capture::DepthSensor::default())] {
+        let cam = CameraConfig { depth, ..camera() };
+        let mut w = watch().with_pixel_check(Some(pixel_check));
+        w.capture = stackpick_capture::stage::Capture {
+            pictures: stackpick_capture::stage::Pictures::Sim {
+                camera: cam,
+                seed: SEED,
+                point_targets: false,
+            },
+        };
+        let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+        let z_before = plant.depth_offsets().unwrap();
+        let c = step(
+            &mut w,
+            &mut plant,
+            Some(push),
+            frame,
+            0,
+            (StepKind::Pick, 2),
+            &faces,
+        );
+        // The rack's truth: box 1 went 1.5 cm deeper (the push; it stays there), nothing else
+        // moved in depth.
+        let z_after = plant.depth_offsets().unwrap();
+        for (id, z) in &z_after {
+            let was = z_before.iter().find(|b| b.0 == *id).unwrap().1;
+            let want = if *id == 1 { 0.015 } else { 0.0 };
+            assert!((z - was - want).abs() < 0.002, "box {id}: {was} → {z}");
+        }
+        let k = c.check.unwrap();
+        let face_1 = faces
+            .iter()
+            .find(|f| (f.x - 0.2).abs() < 0.01 && (f.y - 0.3).abs() < 0.01)
+            .unwrap()
+            .id;
+        seen.push((k.ok(), k.compared.clone(), face_1));
+    }
+    let (rgb_ok, rgb, _) = &seen[0];
+    assert!(rgb_ok, "{}", rgb.describe());
+    let (rgbd_ok, rgbd, face_1) = &seen[1];
+    assert!(!rgbd_ok);
+    assert_eq!(rgbd.depth_moved.len(), 1, "{}", rgbd.describe());
+    let d = &rgbd.depth_moved[0];
+    assert_eq!(d.id, *face_1);
+    // Within 3 of its standard errors.
+    assert!((d.dz_m - 0.015).abs() < 3.0 * d.se_m, "{d:?}");
+    assert!(rgbd.moved.is_empty() && rgbd.missing.is_empty() && rgbd.unexplained.is_empty());
+}
+
 /// A plan made on the wall before a person shoved box 3 by 5 cm is refused before its first
 /// step (nothing is pulled); a plan made on the wall as it is now is carried out.
 #[test]
@@ -315,6 +387,7 @@ fn a_stale_plan_after_a_disturbance_is_refused() {
         id: 3,
         dx: 0.05,
         dy: 0.0,
+        dz: 0.0,
     })
     .unwrap();
     let c = step(

@@ -1,0 +1,232 @@
+//! The depth check: a box whose front came towards the aisle between the frames before and
+//! after a step, read off an RGB-D camera's depth images (`stackpick_capture::depth`).
+//!
+//! A front camera sees a box's motion on the front plane only: a box dragged a centimetre
+//! towards the aisle by the one pulled from under it moves less than a pixel in the picture.
+//! Its front's depth changes by that centimetre. Each face seen before the step is read over
+//! cells of [`CELL_PX`] inside it (an inset of the segmenter's edge error in from its
+//! edges, less the pixels of the box pulled out): a cell's change is the mean change of its
+//! pixels read in both frames, a face's change the 20 %-trimmed mean of its cells' less the
+//! frame's drift (the median of the faces' changes). A face moved when its change is beyond
+//! both `min_move_m` and [`SIGMAS`] standard errors; the standard error is measured on the
+//! step's own frames: the spread of the cells around their faces' changes over the square
+//! root of the face's cells, or, where neighbouring cells' errors are shared (a stereo
+//! matcher's are), twice the spread of 2 × 2 groups of cells. A face whose pixels went more than [`GONE_M`] deeper
+//! shows what stood behind it: its box left, which the comparison of faces judges (missing).
+
+use stackpick_schemas::FaceRect;
+
+/// Pixels on a side of the cells a face's change is read over.
+pub const CELL_PX: u32 = 8;
+
+/// Least cells (each with at least half its pixels read in both frames) for a verdict on a
+/// face.
+pub const MIN_CELLS: usize = 4;
+
+/// Standard errors a face's change must exceed to be a move: some 40 faces a step and
+/// a thousand steps a run ask for under one in 10⁵ by chance.
+pub const SIGMAS: f64 = 5.0;
+
+/// A face whose depth went deeper than this (m) shows what stood behind its box.
+pub const GONE_M: f64 = 0.05;
+
+/// Least spread of one cell's change (mm): the reading's rounding to the millimetre.
+const MIN_CELL_MM: f64 = 0.5;
+
+/// A face seen moved in depth.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DepthMove {
+    /// The face (as seen before the step).
+    pub id: u32,
+    /// Its change in depth (m; negative: towards the aisle).
+    pub dz_m: f64,
+    /// The standard error of that change (m).
+    pub se_m: f64,
+    /// Cells it was read over.
+    pub cells: u32,
+}
+
+/// Two depth images of one pose (mm, 0: no reading), `width` × `height`, row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct DepthFrames<'a> {
+    pub before: &'a [u16],
+    pub after: &'a [u16],
+    pub width: u32,
+    pub height: u32,
+}
+
+/// A face's cells' changes (mm), and those of its whole 2 × 2 groups of cells.
+struct FaceCells {
+    id: u32,
+    cells: Vec<f64>,
+    groups: Vec<f64>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// The mean of `v` less its lowest and highest 20 %.
+fn trimmed_mean(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let k = v.len() / 5;
+    let kept = &v[k..v.len() - k];
+    kept.iter().sum::<f64>() / kept.len() as f64
+}
+
+/// The cells of [`CELL_PX`] in the pixel box `inner` (`[u0, v0, u1, v1)`), row by row: for
+/// each with at least half its pixels read in both frames and outside `skip`, the mean
+/// change of those pixels (mm); and the number of cells in a row.
+fn cells_of(f: &DepthFrames<'_>, inner: [u32; 4], skip: &[[f64; 4]]) -> (Vec<Option<f64>>, usize) {
+    let w = f.width as usize;
+    let mut out = Vec::new();
+    let [u0, v0, u1, v1] = inner;
+    let per_row = ((u1 - u0) / CELL_PX) as usize;
+    let half = (CELL_PX * CELL_PX / 2) as usize;
+    let mut cv = v0;
+    while cv + CELL_PX <= v1 {
+        for i in 0..per_row as u32 {
+            let cu = u0 + i * CELL_PX;
+            let (mut sum, mut n) = (0i64, 0usize);
+            for v in cv..cv + CELL_PX {
+                for u in cu..cu + CELL_PX {
+                    let (pu, pv) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
+                    if skip
+                        .iter()
+                        .any(|s| pu >= s[0] && pu < s[2] && pv >= s[1] && pv < s[3])
+                    {
+                        continue;
+                    }
+                    let k = v as usize * w + u as usize;
+                    let (a, b) = (f.before[k], f.after[k]);
+                    if a > 0 && b > 0 {
+                        sum += i64::from(b) - i64::from(a);
+                        n += 1;
+                    }
+                }
+            }
+            out.push((n >= half).then(|| sum as f64 / n as f64));
+        }
+        cv += CELL_PX;
+    }
+    (out, per_row)
+}
+
+/// The means of the whole 2 × 2 groups of cells of a grid `per_row` wide (mm).
+fn groups_of(cells: &[Option<f64>], per_row: usize) -> Vec<f64> {
+    let rows = cells.len().checked_div(per_row).unwrap_or(0);
+    let mut out = Vec::new();
+    for r in (0..rows.saturating_sub(1)).step_by(2) {
+        for c in (0..per_row.saturating_sub(1)).step_by(2) {
+            let four = [
+                cells[r * per_row + c],
+                cells[r * per_row + c + 1],
+                cells[(r + 1) * per_row + c],
+                cells[(r + 1) * per_row + c + 1],
+            ];
+            if let [Some(a), Some(b), Some(c), Some(d)] = four {
+                out.push((a + b + c + d) / 4.0);
+            }
+        }
+    }
+    out
+}
+
+/// The faces of `faces` (seen before the step through `cam`) whose front moved in depth
+/// between the two depth images of `f` (module doc): read `inset_m` in from each edge (at
+/// most a quarter of the face's side), the pixels inside the boxes of `skip` (pixel boxes
+/// `[u0, v0, u1, v1]`: the box pulled out) left out; a move is beyond `min_move_m`.
+pub fn depth_moves(
+    faces: &[FaceRect],
+    cam: &stackpick_capture::Camera,
+    f: DepthFrames<'_>,
+    skip: &[[f64; 4]],
+    inset_m: f64,
+    min_move_m: f64,
+) -> Vec<DepthMove> {
+    let n = f.width as usize * f.height as usize;
+    if f.before.len() != n || f.after.len() != n {
+        return Vec::new();
+    }
+    let mut read: Vec<FaceCells> = Vec::new();
+    for face in faces {
+        let Some(px) = cam.px_box(face) else {
+            continue;
+        };
+        if face.w <= 0.0 {
+            continue;
+        }
+        let per_m = (px[2] - px[0]) / face.w;
+        let side = (px[2] - px[0]).min(px[3] - px[1]);
+        let inset = (inset_m * per_m).min(side / 4.0).max(1.0);
+        let u0 = (px[0] + inset).max(0.0).ceil() as u32;
+        let v0 = (px[1] + inset).max(0.0).ceil() as u32;
+        let u1 = ((px[2] - inset).floor().max(0.0) as u32).min(f.width);
+        let v1 = ((px[3] - inset).floor().max(0.0) as u32).min(f.height);
+        if u1 <= u0 || v1 <= v0 {
+            continue;
+        }
+        let (grid, per_row) = cells_of(&f, [u0, v0, u1, v1], skip);
+        let groups = groups_of(&grid, per_row);
+        let cells: Vec<f64> = grid.into_iter().flatten().collect();
+        if cells.len() >= MIN_CELLS {
+            read.push(FaceCells {
+                id: face.id,
+                cells,
+                groups,
+            });
+        }
+    }
+    if read.is_empty() {
+        return Vec::new();
+    }
+    // The frame's drift: the median of the faces' changes (most boxes did not move; one
+    // large face that moved must not shift it, as it would the median of every cell).
+    let raw: Vec<f64> = read
+        .iter()
+        .map(|r| trimmed_mean(&mut r.cells.clone()))
+        .collect();
+    let drift = median(&mut raw.clone());
+    let changes: Vec<f64> = raw.iter().map(|c| c - drift).collect();
+    // One cell's spread around its face's change (robust: 1.4826 × the median deviation),
+    // and twice that of the 2 × 2 groups of cells: the two agree when neighbouring cells'
+    // errors are apart, and the groups' is the larger where the sensor's errors are shared
+    // between neighbours (a face's change then errs by more than its cells' spread says).
+    let spread = |of: &dyn Fn(&FaceCells) -> &Vec<f64>| -> f64 {
+        let mut dev: Vec<f64> = read
+            .iter()
+            .zip(&changes)
+            .flat_map(|(r, c)| of(r).iter().map(move |x| (x - drift - c).abs()))
+            .collect();
+        if dev.is_empty() {
+            0.0
+        } else {
+            1.4826 * median(&mut dev)
+        }
+    };
+    let sd = spread(&|r| &r.cells)
+        .max(2.0 * spread(&|r| &r.groups))
+        .max(MIN_CELL_MM);
+    let mut out = Vec::new();
+    for (r, c) in read.iter().zip(&changes) {
+        let se_mm = sd / (r.cells.len() as f64).sqrt();
+        let tol_mm = (min_move_m * 1e3).max(SIGMAS * se_mm);
+        let dz_mm = *c;
+        tracing::debug!(face = r.id, dz_mm, se_mm, cells = r.cells.len(), "depth");
+        if dz_mm < -tol_mm || (dz_mm > tol_mm && dz_mm < GONE_M * 1e3) {
+            out.push(DepthMove {
+                id: r.id,
+                dz_m: dz_mm / 1e3,
+                se_m: se_mm / 1e3,
+                cells: r.cells.len() as u32,
+            });
+        }
+    }
+    out
+}
