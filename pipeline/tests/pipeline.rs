@@ -349,7 +349,7 @@ fn an_rgbd_camera_records_its_depth_and_the_twin_reads_it() {
         .collect();
     assert!(!checks.is_empty(), "the twin checked no step");
     for c in checks {
-        assert_eq!(c["body"]["pixel_check"]["depth_m"], 0.006, "{c}");
+        assert_eq!(c["body"]["pixel_check"]["depth_m"], 0.01, "{c}");
     }
     let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");

@@ -182,6 +182,8 @@ struct StepStat {
     depth_motion: Vec<(u32, f64)>,
     /// The box that moved most in depth during the step, and how far (cm; ground truth).
     most_depth_motion: Option<(u32, f64)>,
+    /// The faces the twin's depth check saw moved in depth.
+    depth_moved: Vec<stackpick_watch::depth::DepthMove>,
 }
 
 /// One order's run.
@@ -300,6 +302,11 @@ impl RobotLink for Local<'_> {
                 surprise: !c.reply.moved.is_empty(),
                 alarm: refused || c.check.as_ref().is_some_and(|k| !k.ok()),
                 refused,
+                depth_moved: c
+                    .check
+                    .as_ref()
+                    .map(|k| k.compared.depth_moved.clone())
+                    .unwrap_or_default(),
                 moved: c.reply.moved.clone(),
                 check_ms: c.check.as_ref().map(|k| k.check_ms),
                 reason: c.reply.alarm.clone(),
@@ -789,6 +796,7 @@ fn write_alarms(
                     "moved": st.moved, "alarm": st.reason, "seen_motion_cm_deg": seen,
                     "depth_motion_cm": st.depth_motion.iter().map(|(id, cm)| if cm.is_finite() { json!([id, cm]) } else { json!([id, "off the shelf"]) }).collect::<Vec<_>>(),
                     "most_depth_motion_cm": st.most_depth_motion,
+                    "depth_moved": st.depth_moved,
                 }))?);
             }
         }

@@ -40,6 +40,10 @@ pub struct Args {
     /// the live twin watching.
     #[arg(long)]
     pub plain: bool,
+    /// An RGB camera only, instead of the default RGB-D one (`[camera] depth = false`: no
+    /// depth image beside each frame, no depth check by the twin).
+    #[arg(long)]
+    pub rgb: bool,
     /// Print the outcomes as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -61,6 +65,7 @@ pub fn run(a: Args) -> Result<()> {
         c.rack.variation = "none".into();
         c.robot.pull_m_s = 0.0;
     }
+    c.camera.depth = !a.rgb;
     if let Some(speed) = a.robot_speed {
         c.robot.timed = true;
         c.robot.speed = speed;
@@ -120,7 +125,7 @@ pub fn run(a: Args) -> Result<()> {
         );
     } else {
         println!(
-            "simulated rack: wall {} ({} boxes, case {}; {}), camera {}×{}, segmenter {}, assessor ensemble (statics, cnn, twin), planner min, the live twin checking every step, stages as {}",
+            "simulated rack: wall {} ({} boxes, case {}; {}), camera {}×{}{}, segmenter {}, assessor ensemble (statics, cnn, twin), planner min, the live twin checking every step, stages as {}",
             scene.id,
             scene.boxes.len(),
             scene.case,
@@ -134,6 +139,11 @@ pub fn run(a: Args) -> Result<()> {
             },
             c.camera.width,
             c.camera.height,
+            if c.camera.depth {
+                " RGB-D (a RealSense D415's depth)"
+            } else {
+                " RGB"
+            },
             if c.stages.segmenter.starts_with("model") {
                 format!(
                     "{} (the learned one: pixels only; the rack points at id targets by pixel)",

@@ -6,7 +6,8 @@
 //! Its front's depth changes by that centimetre. Each face seen before the step is read over
 //! cells of [`CELL_PX`] inside it (an inset of the segmenter's edge error in from its
 //! edges, less the pixels of the box pulled out): a cell's change is the mean change of its
-//! pixels read in both frames, a face's change the 20 %-trimmed mean of its cells' less the
+//! pixels read in both frames (those that changed by more than [`GONE_M`] show another
+//! surface, and are left out), a face's change the 20 %-trimmed mean of its cells' less the
 //! frame's drift (the median of the faces' changes). A face moved when its change is beyond
 //! both `min_move_m` and [`SIGMAS`] standard errors; the standard error is measured on the
 //! step's own frames: the spread of the cells around their faces' changes over the square
@@ -23,12 +24,24 @@ pub const CELL_PX: u32 = 8;
 /// face.
 pub const MIN_CELLS: usize = 4;
 
-/// Standard errors a face's change must exceed to be a move: some 40 faces a step and
-/// a thousand steps a run ask for under one in 10⁵ by chance.
-pub const SIGMAS: f64 = 5.0;
+/// Standard errors a face's change must exceed to be a move. Some 40 faces a step and a
+/// thousand steps a run ask for five true standard errors (under one in 10⁵ by chance); the
+/// error measured on a step's cells is some 1.3 times too small (a RealSense-like sensor's
+/// errors are shared beyond a 2 × 2 group of cells: on one face seen over 20 pairs of frames
+/// the changes read spread by 2.2 mm where the measured error said 1.7). Chosen on
+/// development seeds 35 and 31 (`bench twin --depth`, README "A box dragged towards the
+/// aisle"): 5 left four false alarms of faces 5.1–5.9 errors out that 6.5 does not, and no
+/// surprise the depth check alone caught was under 7.8.
+pub const SIGMAS: f64 = 6.5;
 
-/// A face whose depth went deeper than this (m) shows what stood behind its box.
+/// A pixel whose depth changed by more than this (m) shows another surface than before: what
+/// stood behind a box that left, or a box that came in front (an edge that slid across a
+/// step in depth); it is not read as the face's front moving. A face whose change is deeper
+/// than this shows what stood behind its box.
 pub const GONE_M: f64 = 0.05;
+
+/// [`GONE_M`] in the readings' millimetres.
+const GONE_MM: i64 = 50;
 
 /// Least spread of one cell's change (mm): the reading's rounding to the millimetre.
 const MIN_CELL_MM: f64 = 0.5;
@@ -81,8 +94,9 @@ fn trimmed_mean(v: &mut [f64]) -> f64 {
 }
 
 /// The cells of [`CELL_PX`] in the pixel box `inner` (`[u0, v0, u1, v1)`), row by row: for
-/// each with at least half its pixels read in both frames and outside `skip`, the mean
-/// change of those pixels (mm); and the number of cells in a row.
+/// each with at least half its pixels read in both frames, outside `skip` and changed by no
+/// more than [`GONE_M`], the mean change of those pixels (mm); and the number of cells in a
+/// row.
 fn cells_of(f: &DepthFrames<'_>, inner: [u32; 4], skip: &[[f64; 4]]) -> (Vec<Option<f64>>, usize) {
     let w = f.width as usize;
     let mut out = Vec::new();
@@ -105,8 +119,9 @@ fn cells_of(f: &DepthFrames<'_>, inner: [u32; 4], skip: &[[f64; 4]]) -> (Vec<Opt
                     }
                     let k = v as usize * w + u as usize;
                     let (a, b) = (f.before[k], f.after[k]);
-                    if a > 0 && b > 0 {
-                        sum += i64::from(b) - i64::from(a);
+                    let d = i64::from(b) - i64::from(a);
+                    if a > 0 && b > 0 && d.abs() <= GONE_MM {
+                        sum += d;
                         n += 1;
                     }
                 }

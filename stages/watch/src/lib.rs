@@ -678,8 +678,12 @@ pub const TURN_DEG: f64 = 1.8;
 pub const CREEP_M: f64 = 0.009;
 
 /// The least change in depth of a face's front that makes its box moved, with depth images
-/// (`PixelCheck::depth_m`, [`depth`]): under the 1 cm at which a move is a surprise.
-pub const DEPTH_M: f64 = 0.006;
+/// (`PixelCheck::depth_m`, [`depth`]): the 1 cm at which a move is a surprise (the reading
+/// is unbiased: a face read 1.2 cm out moved by about that). Chosen on development seeds 35
+/// and 31 (`bench twin --depth --depth-m M`, README "A box dragged towards the aisle"): at
+/// 6 mm the boxes that moved 0.3–0.9 cm in depth raised six false alarms, while no surprise
+/// the depth check alone caught read under 1.26 cm.
+pub const DEPTH_M: f64 = 0.01;
 
 /// How far in from a face's edges its depth is read (m; at most a quarter of its side): the
 /// learned segmenter's edges are off by up to 2.8 cm (p95 on held-out frames), and a
