@@ -51,6 +51,16 @@ impl DepthSensor {
     }
 }
 
+/// A draw of mean 0 and variance 1 from four uniforms (Irwin–Hall, within ±3.46): a pixel's
+/// own error, a fifth of the cost of [`gauss`] over a million pixels a frame.
+fn quick_gauss(r: &mut Pcg64Mcg) -> f64 {
+    let x: u64 = r.random();
+    let sum: f64 = (0..4)
+        .map(|k| ((x >> (16 * k)) & 0xffff) as f64 / 65_536.0)
+        .sum();
+    (sum - 2.0) * 3f64.sqrt()
+}
+
 /// A standard normal draw (Box–Muller).
 fn gauss(r: &mut Pcg64Mcg) -> f64 {
     let u1: f64 = r.random::<f64>().max(1e-300);
@@ -87,6 +97,17 @@ pub fn depth_reading(
         if t.is_finite() { t } else { 0.0 }
     };
     let half = std::f64::consts::FRAC_1_SQRT_2;
+    // The interpolation's weights repeat every block: 1 / the norm of each, for a shared part
+    // of variance 1 wherever the pixel lies in its block.
+    let inv_norm: Vec<f64> = (0..b * b)
+        .map(|k| {
+            let (fx, fy) = ((k % b) as f64 / b as f64, (k / b) as f64 / b as f64);
+            let (a, c) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy));
+            let (d, e) = ((1.0 - fx) * fy, fx * fy);
+            1.0 / (a * a + c * c + d * d + e * e).sqrt()
+        })
+        .collect();
+    let drop_below = (s.dropout.clamp(0.0, 1.0) * f64::from(u32::MAX)) as u32;
     let mut out = vec![0u16; w * h];
     for v in 0..h {
         let gy = v as f64 / b as f64;
@@ -95,8 +116,8 @@ pub fn depth_reading(
             let z = at(u, v);
             // Draw every pixel's numbers whether it reads or not: one pixel's reading does not
             // depend on whether its neighbours read.
-            let white = gauss(&mut r);
-            let drop = r.random::<f64>() < s.dropout;
+            let white = quick_gauss(&mut r);
+            let drop = r.random::<u32>() < drop_below;
             if z <= 0.0 || drop {
                 continue;
             }
@@ -128,8 +149,8 @@ pub fn depth_reading(
                 grid[(y0 + 1) * gw + x0],
                 grid[(y0 + 1) * gw + x0 + 1],
             ];
-            let norm = wts.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let shared = wts.iter().zip(g).map(|(a, b)| a * b).sum::<f64>() / norm;
+            let shared =
+                wts.iter().zip(g).map(|(a, b)| a * b).sum::<f64>() * inv_norm[(v % b) * b + u % b];
             let e = s.rms_at(z) * half * (shared + white);
             let mm = ((z + offset + e) * 1000.0).round();
             out[v * w + u] = mm.clamp(1.0, f64::from(u16::MAX)) as u16;

@@ -685,10 +685,13 @@ pub const CREEP_M: f64 = 0.009;
 /// the depth check alone caught read under 1.26 cm.
 pub const DEPTH_M: f64 = 0.01;
 
-/// How far in from a face's edges its depth is read (m; at most a quarter of its side): the
-/// learned segmenter's edges are off by up to 2.8 cm (p95 on held-out frames), and a
-/// neighbour's front there would be read as this face's.
-pub const DEPTH_INSET_M: f64 = 0.02;
+/// How far in from a face's edges its depth is read (m; at most a quarter of its side): ten
+/// times the learned segmenter's p50 edge error (0.11 cm on held-out frames; its p95 is 2.8
+/// cm), where a neighbour's front, or what is behind it (the pixels that changed by more than
+/// [`depth::GONE_M`] are left out), could be read as this face's. Chosen on development seeds
+/// 35 and 31 (`bench twin --depth`, README "A box dragged towards the aisle"): against 2 cm
+/// (the p95 error) one more surprise caught on seed 31, the same false alarms.
+pub const DEPTH_INSET_M: f64 = 0.01;
 
 /// Change no face explains: kept where a 5 × 5 square changed (a slide under 2 cm, 5 px at
 /// the rack's distance, is thinner; a neighbour's creep flips a row of edge pixels), an alarm
