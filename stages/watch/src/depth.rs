@@ -26,12 +26,12 @@ pub const MIN_CELLS: usize = 4;
 
 /// Standard errors a face's change must exceed to be a move. Some 40 faces a step and a
 /// thousand steps a run ask for five true standard errors (under one in 10⁵ by chance); the
-/// error measured on a step's cells is some 1.3 times too small (a RealSense-like sensor's
-/// errors are shared beyond a 2 × 2 group of cells: on one face seen over 20 pairs of frames
-/// the changes read spread by 2.2 mm where the measured error said 1.7). Chosen on
-/// development seeds 35 and 31 (`bench twin --depth`, README "A box dragged towards the
-/// aisle"): 5 left four false alarms of faces 5.1–5.9 errors out that 6.5 does not, and no
-/// surprise the depth check alone caught was under 7.8.
+/// error measured on a step's cells is some 1.2–1.3 times too small (a RealSense-like
+/// sensor's errors are shared beyond a 2 × 2 group of cells: a 30 × 20 cm face moved 1.2 cm,
+/// over 20 pairs of frames, read with a spread of 2.0 mm where its measured error was 1.7).
+/// Chosen on development seeds 35 and 31 (`bench twin --depth`, README "A box dragged towards
+/// the aisle"): 5 left false alarms of faces 5.1–6.0 errors out, and no surprise the depth
+/// check alone caught was under 7.8.
 pub const SIGMAS: f64 = 6.5;
 
 /// A pixel whose depth changed by more than this (m) shows another surface than before: what

@@ -767,11 +767,13 @@ pub fn check_step(
     if let Some((p, f)) = pixels
         && let (Some(min_move), Some((d0, d1))) = (p.depth_m, f.depth)
     {
-        // The pulled box's pixels (its face and what went with it, to the shelf's depth,
-        // grown by a pixel) change by design.
+        // The pulled box's front (its face and what went with it, grown by a pixel) changes
+        // by design. Not its top and sides as the pixel check leaves them out: where the
+        // camera sees them they lie beside or behind other boxes' fronts (a box resting on it
+        // hides its top), and what they showed is now deeper by more than `GONE_M`.
         let skip: Vec<[f64; 4]> = base
             .iter()
-            .filter_map(|b| f.cam.px_box_to_depth(b, depth_m))
+            .filter_map(|b| f.cam.px_box(b))
             .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0])
             .collect();
         c.depth_moved = depth::depth_moves(
