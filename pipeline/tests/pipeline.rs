@@ -281,12 +281,17 @@ fn the_pixel_check_is_recorded_and_replayed() {
         ("exposure = 0.5", "[camera] exposure", "0.5"),
     ] {
         let bad = good.replace("height = 720\n", &format!("height = 720\n{line}\n"));
-        fs::write(&cfg, bad).unwrap();
-        let o = run(&["run", "--config", cfg.to_str().unwrap()]);
-        assert!(!o.status.success());
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains(key) && err.contains(value), "{err}");
+        refused_naming(&cfg, &bad, &[key, value]);
     }
+}
+
+/// `run --config CFG` with CFG holding `text` fails, and its error names each of `says`.
+fn refused_naming(cfg: &Path, text: &str, says: &[&str]) {
+    fs::write(cfg, text).unwrap();
+    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(says.iter().all(|s| err.contains(s)), "{says:?}: {err}");
 }
 
 /// An RGB-D camera (`[camera] depth = true`): every frame of the run is recorded with its
@@ -369,21 +374,10 @@ fn an_rgbd_camera_records_its_depth_and_the_twin_reads_it() {
         ("depth_dropout = 0.9", "[camera] depth_dropout", "0.9"),
     ] {
         let bad = good.replace("depth = true\n", &format!("depth = true\n{line}\n"));
-        fs::write(&cfg, bad).unwrap();
-        let o = run(&["run", "--config", cfg.to_str().unwrap()]);
-        assert!(!o.status.success());
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains(key) && err.contains(value), "{err}");
+        refused_naming(&cfg, &bad, &[key, value]);
     }
     let bad = good.replace("depth = true\n", "depth_rms_at_1m = 0.002\n");
-    fs::write(&cfg, bad).unwrap();
-    let o = run(&["run", "--config", cfg.to_str().unwrap()]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("depth_rms_at_1m") && err.contains("depth = true"),
-        "{err}"
-    );
+    refused_naming(&cfg, &bad, &["depth_rms_at_1m", "depth = true"]);
 }
 
 #[test]
