@@ -298,6 +298,15 @@ impl RobotLink for Local<'_> {
             );
         }
         if c.reply.status == AckStatus::Done || refused {
+            // Each box's motion in depth over the step (cm; infinite: it left the shelf).
+            let now = self.plant.depth_offsets().unwrap_or_default();
+            let depth_moves: Vec<(u32, f64)> = depth_before
+                .iter()
+                .map(|(id, b)| match now.iter().find(|n| n.0 == *id) {
+                    Some(n) => (*id, 100.0 * (n.1 - b)),
+                    None => (*id, f64::INFINITY),
+                })
+                .collect();
             self.steps.push(StepStat {
                 surprise: !c.reply.moved.is_empty(),
                 alarm: refused || c.check.as_ref().is_some_and(|k| !k.ok()),
@@ -331,29 +340,23 @@ impl RobotLink for Local<'_> {
                         }
                     })
                     .collect(),
-                most_depth_motion: {
-                    let now = self.plant.depth_offsets().unwrap_or_default();
-                    now.iter()
-                        .filter_map(|(id, n)| {
-                            let b = depth_before.iter().find(|b| b.0 == *id)?;
-                            Some((*id, 100.0 * (n - b.1)))
-                        })
-                        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
-                },
-                depth_motion: {
-                    let now = self.plant.depth_offsets().unwrap_or_default();
-                    c.reply
-                        .moved
-                        .iter()
-                        .map(|id| {
-                            let at = |v: &[(u32, f64)]| v.iter().find(|b| b.0 == *id).map(|b| b.1);
-                            match (at(&depth_before), at(&now)) {
-                                (Some(b), Some(n)) => (*id, 100.0 * (n - b)),
-                                _ => (*id, f64::INFINITY),
-                            }
-                        })
-                        .collect()
-                },
+                most_depth_motion: depth_moves
+                    .iter()
+                    .filter(|m| m.1.is_finite())
+                    .copied()
+                    .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs())),
+                depth_motion: depth_moves
+                    .iter()
+                    .filter(|m| c.reply.moved.contains(&m.0))
+                    .copied()
+                    .chain(
+                        c.reply
+                            .moved
+                            .iter()
+                            .filter(|id| !depth_moves.iter().any(|m| m.0 == **id))
+                            .map(|id| (*id, f64::INFINITY)),
+                    )
+                    .collect(),
             });
         }
         Ok(c.reply)

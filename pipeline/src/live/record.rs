@@ -347,6 +347,58 @@ pub fn read(path: &Path) -> Result<Recording> {
             map.insert(m.sequence as u64, Arc::new(ids));
         }
     }
+    // A depth image is its frame's: the twin's check reads the two pixel for pixel.
+    for (seq, d) in &rec.depth {
+        if let Some(img) = rec.frames.get(seq)
+            && d.len() != img.width() as usize * img.height() as usize
+        {
+            bail!(
+                "{}: {DEPTH_TOPIC} message {seq}: field data: {} readings for frame {seq} of {}×{}",
+                path.display(),
+                d.len(),
+                img.width(),
+                img.height()
+            );
+        }
+    }
     rec.events.sort_by_key(|e| e.meta.seq);
     Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame's depth image reads back with it; one of another size than its frame is
+    /// refused, naming the file, the topic, the message and both sizes.
+    #[test]
+    fn a_depth_image_must_be_its_frames_size() {
+        let tmp = tempfile::tempdir().unwrap();
+        for (name, (w, h), ok) in [("same.mcap", (4, 2), true), ("other.mcap", (2, 2), false)] {
+            let path = tmp.path().join(name);
+            let mut r = Recorder::create(&path).unwrap();
+            r.image(Topic::Frame, 3, 1, &RgbImage::new(4, 2)).unwrap();
+            let mm: Vec<u16> = (1..=(w * h) as u16).collect();
+            r.depth(3, 1, w, h, &mm).unwrap();
+            r.finish().unwrap();
+            match read(&path) {
+                Ok(rec) => {
+                    assert!(ok);
+                    assert_eq!(rec.depth[&3].as_slice(), mm.as_slice());
+                }
+                Err(e) => {
+                    assert!(!ok);
+                    let e = format!("{e:#}");
+                    assert!(
+                        e.contains(name)
+                            && e.contains(DEPTH_TOPIC)
+                            && e.contains("message 3")
+                            && e.contains("4 readings")
+                            && e.contains("4×2"),
+                        "{e}"
+                    );
+                }
+            }
+        }
+    }
 }

@@ -52,7 +52,8 @@ impl DepthSensor {
 }
 
 /// A draw of mean 0 and variance 1 from four uniforms (Irwin–Hall, within ±3.46): a pixel's
-/// own error, a fifth of the cost of [`gauss`] over a million pixels a frame.
+/// own error, cheaper than [`gauss`] (with it a 1280 × 720 reading took 21 ms where it took
+/// 35 with Box–Muller, beside two `bench twin` runs).
 fn quick_gauss(r: &mut Pcg64Mcg) -> f64 {
     let x: u64 = r.random();
     let sum: f64 = (0..4)
@@ -75,8 +76,8 @@ fn gauss(r: &mut Pcg64Mcg) -> f64 {
 /// Each reading is the truth plus one offset for the whole frame (the sensor's drift between
 /// frames, RMS `rms_at_1m` × 1 m), plus an error of RMS [`DepthSensor::rms_at`] made of a
 /// part shared over blocks of `block_px` (smoothly interpolated) and a part of its own, in
-/// equal shares; rounded to the millimetre. Pixels at a depth step and a random
-/// `dropout` share read nothing.
+/// equal shares; rounded to the millimetre (within the format's 1–65 535 mm). Pixels at a
+/// depth step and a random `dropout` share read nothing.
 pub fn depth_reading(
     truth: &[f32],
     width: u32,

@@ -12,8 +12,9 @@
 //! both `min_move_m` and [`SIGMAS`] standard errors; the standard error is measured on the
 //! step's own frames: the spread of the cells around their faces' changes over the square
 //! root of the face's cells, or, where neighbouring cells' errors are shared (a stereo
-//! matcher's are), twice the spread of 2 × 2 groups of cells. A face whose pixels went more than [`GONE_M`] deeper
-//! shows what stood behind it: its box left, which the comparison of faces judges (missing).
+//! matcher's are), twice the spread of 2 × 2 groups of cells. A face whose box left shows
+//! what stood behind it, deeper by more than [`GONE_M`]: its pixels are left out, it keeps too
+//! few cells for a verdict, and the comparison of faces judges it (missing).
 
 use stackpick_schemas::FaceRect;
 
@@ -26,9 +27,10 @@ pub const MIN_CELLS: usize = 4;
 
 /// Standard errors a face's change must exceed to be a move. Some 40 faces a step and a
 /// thousand steps a run ask for five true standard errors (under one in 10⁵ by chance); the
-/// error measured on a step's cells is some 1.2–1.3 times too small (a RealSense-like
-/// sensor's errors are shared beyond a 2 × 2 group of cells: a 30 × 20 cm face moved 1.2 cm,
-/// over 20 pairs of frames, read with a spread of 2.0 mm where its measured error was 1.7).
+/// error measured on a step's cells is some 1.25 times too small (a RealSense-like sensor's
+/// errors are shared beyond a 2 × 2 group of cells: a 30 × 20 cm face pushed 1.2 cm, over 20
+/// pairs of frames, reads with a spread of 1.61 mm where its measured error is 1.29;
+/// `tests::a_push_reads_true_and_its_error_is_measured`).
 /// Chosen on development seeds 35 and 31 (`bench twin --depth`, README "A box dragged towards
 /// the aisle"): 5 left false alarms of faces 5.1–6.0 errors out, and no surprise the depth
 /// check alone caught was under 7.8.
@@ -36,8 +38,7 @@ pub const SIGMAS: f64 = 6.5;
 
 /// A pixel whose depth changed by more than this (m) shows another surface than before: what
 /// stood behind a box that left, or a box that came in front (an edge that slid across a
-/// step in depth); it is not read as the face's front moving. A face whose change is deeper
-/// than this shows what stood behind its box.
+/// step in depth); it is not read as the face's front moving.
 pub const GONE_M: f64 = 0.05;
 
 /// [`GONE_M`] in the readings' millimetres.
@@ -156,7 +157,8 @@ fn groups_of(cells: &[Option<f64>], per_row: usize) -> Vec<f64> {
 /// The faces of `faces` (seen before the step through `cam`) whose front moved in depth
 /// between the two depth images of `f` (module doc): read `inset_m` in from each edge (at
 /// most a quarter of the face's side), the pixels inside the boxes of `skip` (pixel boxes
-/// `[u0, v0, u1, v1]`: the box pulled out) left out; a move is beyond `min_move_m`.
+/// `[u0, v0, u1, v1]`: the box pulled out) left out; a move is beyond `min_move_m`. The two
+/// images must be the frame's size (the node and replay check it).
 pub fn depth_moves(
     faces: &[FaceRect],
     cam: &stackpick_capture::Camera,
@@ -166,9 +168,14 @@ pub fn depth_moves(
     min_move_m: f64,
 ) -> Vec<DepthMove> {
     let n = f.width as usize * f.height as usize;
-    if f.before.len() != n || f.after.len() != n {
-        return Vec::new();
-    }
+    assert!(
+        f.before.len() == n && f.after.len() == n,
+        "depth images of {} and {} pixels for a {} × {} frame (the callers check their sizes)",
+        f.before.len(),
+        f.after.len(),
+        f.width,
+        f.height
+    );
     let mut read: Vec<FaceCells> = Vec::new();
     for face in faces {
         let Some(px) = cam.px_box(face) else {
@@ -234,7 +241,8 @@ pub fn depth_moves(
         let tol_mm = (min_move_m * 1e3).max(SIGMAS * se_mm);
         let dz_mm = *c;
         tracing::debug!(face = r.id, dz_mm, se_mm, cells = r.cells.len(), "depth");
-        if dz_mm < -tol_mm || (dz_mm > tol_mm && dz_mm < GONE_M * 1e3) {
+        // (A change is within ±GONE_M: no pixel beyond it is read.)
+        if dz_mm.abs() > tol_mm {
             out.push(DepthMove {
                 id: r.id,
                 dz_m: dz_mm / 1e3,
@@ -244,4 +252,111 @@ pub fn depth_moves(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_capture::{Camera, DepthSensor, depth_reading, render_posed_depth};
+    use stackpick_schemas::msg::BoxTilt;
+    use stackpick_schemas::{BoxSpec, Shelf};
+
+    /// A 30 × 20 cm box pushed 1.2 cm back among three that stay, seen through the simulated
+    /// RGB-D camera over 20 pairs of frames (each sensor draw its own). Without noise the
+    /// check reads 12.0 mm; with a D415's noise its readings centre on 12 mm, and their spread
+    /// against the error the check measured on each pair is what `SIGMAS` allows for (printed:
+    /// `cargo test --release -p stackpick-watch depth::tests -- --nocapture`).
+    #[test]
+    fn a_push_reads_true_and_its_error_is_measured() {
+        let shelf = Shelf {
+            width: 2.6,
+            height: 2.2,
+            depth: 0.6,
+            side_walls: true,
+        };
+        let b = |id, x, y, w, h| BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        };
+        let boxes = [
+            b(0, 0.2, 0.0, 0.4, 0.3),
+            b(1, 0.2, 0.3, 0.4, 0.3),
+            b(3, 1.8, 0.0, 0.3, 0.2),
+            b(4, 1.0, 0.5, 0.3, 0.3),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let faces: Vec<FaceRect> = boxes
+            .iter()
+            .map(|b| FaceRect {
+                id: b.id,
+                x: b.x,
+                y: b.y,
+                w: b.w,
+                h: b.h,
+            })
+            .collect();
+        let pushed = [BoxTilt {
+            id: 3,
+            dz: 0.012,
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        }];
+        let z0 = render_posed_depth(&shelf, &boxes, &[], &cam, 7, true)
+            .2
+            .unwrap();
+        let z1 = render_posed_depth(&shelf, &boxes, &pushed, &cam, 7, true)
+            .2
+            .unwrap();
+        let read = |s: &DepthSensor, seed: u64| {
+            let d0 = depth_reading(&z0, 1280, 720, s, seed, 0);
+            let d1 = depth_reading(&z1, 1280, 720, s, seed, 1);
+            let f = DepthFrames {
+                before: &d0,
+                after: &d1,
+                width: 1280,
+                height: 720,
+            };
+            // A gate of 1 mm and the committed errors: every face past 6.5 of them.
+            let m = depth_moves(&faces, &cam, f, &[], 0.01, 0.001);
+            m.into_iter().find(|d| d.id == 3)
+        };
+        let exact = DepthSensor {
+            rms_at_1m: 1e-9,
+            dropout: 0.0,
+            ..DepthSensor::default()
+        };
+        let d = read(&exact, 0).expect("the push read");
+        assert!((d.dz_m - 0.012).abs() < 1e-4, "{d:?}");
+        let noisy: Vec<DepthMove> = (0..20)
+            .filter_map(|seed| read(&DepthSensor::default(), seed))
+            .collect();
+        assert!(noisy.len() >= 15, "{} of 20 past the gate", noisy.len());
+        let n = noisy.len() as f64;
+        let mean = noisy.iter().map(|d| d.dz_m).sum::<f64>() / n;
+        let spread =
+            (noisy.iter().map(|d| (d.dz_m - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let se = noisy.iter().map(|d| d.se_m).sum::<f64>() / n;
+        eprintln!(
+            "{} of 20 read: mean {:.2} mm, spread {:.2} mm, measured error {:.2} mm (ratio {:.2})",
+            noisy.len(),
+            mean * 1e3,
+            spread * 1e3,
+            se * 1e3,
+            spread / se
+        );
+        assert!(
+            (mean - 0.012).abs() < 3.0 * spread / n.sqrt() + 1e-3,
+            "mean {mean}"
+        );
+        // The measured error is of the right size, and short by less than SIGMAS / 4: the gate
+        // stays over four true errors.
+        assert!(
+            (0.7..SIGMAS / 4.0).contains(&(spread / se)),
+            "{spread} vs {se}"
+        );
+    }
 }
