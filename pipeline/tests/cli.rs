@@ -959,8 +959,23 @@ fn bench_twin_bad_flags() -> Vec<(Vec<&'static str>, &'static str)> {
             vec!["--only", "1", "--depth", "--depth-rms", "0.5"],
             "--depth-rms 0.5: give an RMS error at 1 m above 0 and up to 0.02 m",
         ),
+        (
+            vec!["--only", "1", "--depth", "--combined-sigmas", "11"],
+            "--combined-sigmas 11: give from 0 to 10 standard errors",
+        ),
+        (
+            vec![
+                "--only",
+                "1",
+                "--no-pixel-check",
+                "--depth",
+                "--no-combined-check",
+            ],
+            "--no-combined-check / --combined-sigmas: the combined check is part of the pixel check",
+        ),
         // The depth camera's settings need one.
         (vec!["--only", "1", "--depth-rms", "0.002"], "--depth"),
+        (vec!["--only", "1", "--combined-sigmas", "2"], "--depth"),
     ]
 }
 

@@ -230,7 +230,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
         &events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
             "unexplained": {"erode_px": 2, "min_px": 25}, "match_exposure": true,
-            "turn_deg": 1.8, "creep_m": 0.009, "depth_m": null}),
+            "turn_deg": 1.8, "creep_m": 0.009, "depth_m": null, "combined_sigmas": null}),
     );
     // The twin saw its frames at the plan's frame's exposure (replay redoes that from the
     // recorded plan frame).
@@ -273,7 +273,7 @@ fn the_pixel_check_is_recorded_and_replayed() {
         &part_events,
         serde_json::json!({"delta": 8, "at_most": 0.5, "vacated_left_out": true,
             "unexplained": null, "match_exposure": false, "turn_deg": null, "creep_m": null,
-            "depth_m": null}),
+            "depth_m": null, "combined_sigmas": null}),
     );
     let good = fs::read_to_string(&cfg).unwrap();
     for (line, key, value) in [
@@ -355,6 +355,7 @@ fn an_rgbd_camera_records_its_depth_and_the_twin_reads_it() {
     assert!(!checks.is_empty(), "the twin checked no step");
     for c in checks {
         assert_eq!(c["body"]["pixel_check"]["depth_m"], 0.01, "{c}");
+        assert_eq!(c["body"]["pixel_check"]["combined_sigmas"], 2.0, "{c}");
     }
     let r = json_of(&ok(&["replay", rec.to_str().unwrap(), "--check", "--json"]));
     assert_eq!(r["diffs"].as_array().unwrap().len(), 0, "{r}");

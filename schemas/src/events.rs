@@ -266,6 +266,14 @@ pub struct PixelCheck {
     /// barely sees (None: not looked for, as in recordings made before this field).
     #[serde(default)]
     pub depth_m: Option<f64>,
+    /// With `depth_m`: a face whose change in depth and slide on the front plane (its edges'
+    /// shifts in the frames, `stackpick_watch::turn::edge_shifts_px`) are each under the gates
+    /// that judge them alone, but together beyond `depth_m`, is moved
+    /// (`stackpick_watch::combined_moves`): a box dragged 8 mm sideways and 8 mm towards the
+    /// aisle moved 1.1 cm. The change in depth counts less this many of its standard errors
+    /// (None: not looked for, as in recordings made before this field).
+    #[serde(default)]
+    pub combined_sigmas: Option<f64>,
 }
 
 /// How the pixel check looks for change no face explains: the pixels that changed between

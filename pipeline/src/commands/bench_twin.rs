@@ -98,6 +98,19 @@ pub struct TwinArgs {
         conflicts_with = "no_depth_check"
     )]
     pub depth_m: Option<f64>,
+    /// With `--depth` and the depth check: a slide and a move in depth, each under its
+    /// gate, are no move together (`[twin] combined_check = false`).
+    #[arg(long, requires = "depth", conflicts_with = "no_depth_check")]
+    pub no_combined_check: bool,
+    /// With the combined check: the standard errors its change in depth counts less, instead
+    /// of `stackpick_watch::COMBINED_SIGMAS` (for choosing it on development seeds).
+    #[arg(
+        long,
+        value_name = "K",
+        requires = "depth",
+        conflicts_with = "no_combined_check"
+    )]
+    pub combined_sigmas: Option<f64>,
     /// The twin brings its frames to the exposure of the plan's frame before it segments
     /// them (`[twin] plan_exposure = true`; off by default).
     #[arg(long)]
@@ -590,6 +603,16 @@ fn checked(a: &TwinArgs) -> Result<Variation> {
         !a.no_pixel_check || (!a.no_depth_check && a.depth_m.is_none()),
         "--no-depth-check / --depth-m: the depth check is part of the pixel check, which --no-pixel-check turns off"
     );
+    anyhow::ensure!(
+        !a.no_pixel_check || (!a.no_combined_check && a.combined_sigmas.is_none()),
+        "--no-combined-check / --combined-sigmas: the combined check is part of the pixel check, which --no-pixel-check turns off"
+    );
+    if let Some(k) = a.combined_sigmas {
+        anyhow::ensure!(
+            k.is_finite() && (0.0..=10.0).contains(&k),
+            "--combined-sigmas {k}: give from 0 to 10 standard errors"
+        );
+    }
     if let Some(m) = a.depth_m {
         anyhow::ensure!(
             m.is_finite() && m > 0.0 && m < 0.05,
@@ -872,6 +895,7 @@ fn figures(a: &TwinArgs, runs: &[(OrderRun, Option<OrderRun>)], secs: f64) -> se
             "creep_m": pixel_check(a).and_then(|p| p.creep_m),
             "depth_camera": depth_sensor(a).map(|d| json!({"rms_at_1m": d.rms_at_1m, "dropout": d.dropout, "block_px": d.block_px})),
             "depth_m": pixel_check(a).and_then(|p| p.depth_m),
+            "combined_sigmas": pixel_check(a).and_then(|p| p.combined_sigmas),
             "plan_exposure": a.plan_exposure,
             "pulled_box": !a.no_pulled_box,
             "camera_noise": a.camera_noise, "camera_exposure": a.camera_exposure, "seconds": secs,
@@ -894,11 +918,13 @@ fn pixel_check(a: &TwinArgs) -> Option<stackpick_watch::PixelCheck> {
         !a.no_turn_check,
         !a.no_creep_check,
         a.depth && !a.no_depth_check,
+        !a.no_combined_check,
     )
     .map(|p| stackpick_watch::PixelCheck {
         turn_deg: p.turn_deg.map(|d| a.turn_deg.unwrap_or(d)),
         creep_m: p.creep_m.map(|m| a.creep_m.unwrap_or(m)),
         depth_m: p.depth_m.map(|m| a.depth_m.unwrap_or(m)),
+        combined_sigmas: p.combined_sigmas.map(|k| a.combined_sigmas.unwrap_or(k)),
         ..p
     })
 }

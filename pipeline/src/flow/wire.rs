@@ -735,6 +735,7 @@ mod tests {
                     turn_deg: None,
                     creep_m: None,
                     depth_m: Some(0.006),
+                    combined_sigmas: Some(1.5),
                 }),
                 vec![],
             ),
@@ -821,6 +822,7 @@ mod tests {
                 dz_m: -0.012,
                 se_m: 0.001,
                 cells: 30,
+                across_m: Some(0.004),
             }],
             ..Compared::default()
         };

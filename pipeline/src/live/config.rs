@@ -41,6 +41,7 @@
 //! unexplained = true           # with the pixel check: change where no face explains it is an alarm
 //! match_exposure = true        # with the pixel check: the frames' exposure matched before they are compared
 //! depth_check = true           # with the pixel check and an RGB-D camera: a face whose front moved in depth is moved
+//! combined_check = true        # with the depth check: a slide and a move in depth, each under its gate, together a move
 //! plan_exposure = false        # true: the twin's frames brought to the plan's frame's exposure before it segments them
 //! [record]
 //! path = "out/run.mcap"
@@ -192,6 +193,12 @@ pub struct TwinConfig {
     /// (session 29).
     #[serde(default = "yes")]
     pub depth_check: bool,
+    /// With the depth check: a face whose slide on the front plane (its edges' shifts) and
+    /// change in depth are each under the gates that judge them alone, but together move it
+    /// beyond `stackpick_watch::DEPTH_M`, is moved (`stackpick_watch::combined_moves`); on by
+    /// default (session 30).
+    #[serde(default = "yes")]
+    pub combined_check: bool,
     /// What the box the robot took explains is no alarm: the faces gone and the pixels
     /// changed that one rectangle of its recorded size holds (`stackpick_watch::
     /// pulled_box_left_out`, from the size the plant's reply gives); on by default (session
@@ -217,13 +224,15 @@ impl TwinConfig {
             self.turn_check,
             self.creep_check,
             self.depth_check && depth,
+            self.combined_check,
         )
     }
 }
 
 /// The committed pixel check when `on`, with change no face explains an alarm or not, the
 /// frames' exposure matched or not, turned edges a move or not, a creep no move or not, and
-/// (with depth images) a move in depth a move or not.
+/// (with depth images) a move in depth a move or not, and with it a slide and a move in depth
+/// that together are one.
 pub fn pixel_check(
     on: bool,
     unexplained: bool,
@@ -231,6 +240,7 @@ pub fn pixel_check(
     turn_check: bool,
     creep_check: bool,
     depth_check: bool,
+    combined_check: bool,
 ) -> Option<stackpick_watch::PixelCheck> {
     on.then_some(stackpick_watch::PixelCheck {
         unexplained: unexplained.then_some(stackpick_watch::UNEXPLAINED),
@@ -238,6 +248,8 @@ pub fn pixel_check(
         turn_deg: turn_check.then_some(stackpick_watch::TURN_DEG),
         creep_m: creep_check.then_some(stackpick_watch::CREEP_M),
         depth_m: depth_check.then_some(stackpick_watch::DEPTH_M),
+        combined_sigmas: (depth_check && combined_check)
+            .then_some(stackpick_watch::COMBINED_SIGMAS),
         ..stackpick_watch::PIXEL_CHECK
     })
 }
@@ -261,6 +273,7 @@ impl Default for TwinConfig {
             turn_check: true,
             creep_check: true,
             depth_check: true,
+            combined_check: true,
             pulled_box: true,
             plan_exposure: false,
         }

@@ -58,6 +58,17 @@ pub struct DepthMove {
     pub se_m: f64,
     /// Cells it was read over.
     pub cells: u32,
+    /// With a change in depth under the gate: how far its face slid on the front plane (m),
+    /// the two together a move ([`crate::combined_moves`]). None for a move in depth alone.
+    #[serde(default)]
+    pub across_m: Option<f64>,
+}
+
+impl DepthMove {
+    /// Beyond `min_move_m` and [`SIGMAS`] standard errors: a move in depth alone.
+    pub fn beyond(&self, min_move_m: f64) -> bool {
+        self.dz_m.abs() > min_move_m.max(SIGMAS * self.se_m)
+    }
 }
 
 /// Two depth images of one pose (mm, 0: no reading), `width` × `height`, row-major.
@@ -155,10 +166,8 @@ fn groups_of(cells: &[Option<f64>], per_row: usize) -> Vec<f64> {
 }
 
 /// The faces of `faces` (seen before the step through `cam`) whose front moved in depth
-/// between the two depth images of `f` (module doc): read `inset_m` in from each edge (at
-/// most a quarter of the face's side), the pixels inside the boxes of `skip` (pixel boxes
-/// `[u0, v0, u1, v1]`: the box pulled out) left out; a move is beyond `min_move_m`. The two
-/// images must be the frame's size (the node and replay check it).
+/// between the two depth images of `f` (module doc): [`depth_changes`] beyond `min_move_m`
+/// and [`SIGMAS`] standard errors ([`DepthMove::beyond`]).
 pub fn depth_moves(
     faces: &[FaceRect],
     cam: &stackpick_capture::Camera,
@@ -166,6 +175,25 @@ pub fn depth_moves(
     skip: &[[f64; 4]],
     inset_m: f64,
     min_move_m: f64,
+) -> Vec<DepthMove> {
+    depth_changes(faces, cam, f, skip, inset_m)
+        .into_iter()
+        .filter(|d| d.beyond(min_move_m))
+        .collect()
+}
+
+/// Every face of `faces` (seen before the step through `cam`) read in both depth images of
+/// `f`, with its change in depth less the frame's drift and that change's standard error
+/// (module doc): read `inset_m` in from each edge (at most a quarter of the face's side), the
+/// pixels inside the boxes of `skip` (pixel boxes `[u0, v0, u1, v1]`: the box pulled out)
+/// left out. Faces with fewer than [`MIN_CELLS`] cells read are not in it. The two images
+/// must be the frame's size (the node and replay check it).
+pub fn depth_changes(
+    faces: &[FaceRect],
+    cam: &stackpick_capture::Camera,
+    f: DepthFrames<'_>,
+    skip: &[[f64; 4]],
+    inset_m: f64,
 ) -> Vec<DepthMove> {
     let n = f.width as usize * f.height as usize;
     assert!(
@@ -235,23 +263,21 @@ pub fn depth_moves(
     let sd = spread(&|r| &r.cells)
         .max(2.0 * spread(&|r| &r.groups))
         .max(MIN_CELL_MM);
-    let mut out = Vec::new();
-    for (r, c) in read.iter().zip(&changes) {
-        let se_mm = sd / (r.cells.len() as f64).sqrt();
-        let tol_mm = (min_move_m * 1e3).max(SIGMAS * se_mm);
-        let dz_mm = *c;
-        tracing::debug!(face = r.id, dz_mm, se_mm, cells = r.cells.len(), "depth");
-        // (A change is within ±GONE_M: no pixel beyond it is read.)
-        if dz_mm.abs() > tol_mm {
-            out.push(DepthMove {
+    // (A change is within ±GONE_M: no pixel beyond it is read.)
+    read.iter()
+        .zip(&changes)
+        .map(|(r, &dz_mm)| {
+            let se_mm = sd / (r.cells.len() as f64).sqrt();
+            tracing::debug!(face = r.id, dz_mm, se_mm, cells = r.cells.len(), "depth");
+            DepthMove {
                 id: r.id,
                 dz_m: dz_mm / 1e3,
                 se_m: se_mm / 1e3,
                 cells: r.cells.len() as u32,
-            });
-        }
-    }
-    out
+                across_m: None,
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

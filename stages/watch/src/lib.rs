@@ -126,7 +126,15 @@ impl Compared {
             let each: Vec<String> = self
                 .depth_moved
                 .iter()
-                .map(|d| format!("{} by {:+.1} cm", d.id, d.dz_m * 100.0))
+                .map(|d| match d.across_m {
+                    Some(a) => format!(
+                        "{} by {:+.1} cm and {:.1} cm across",
+                        d.id,
+                        d.dz_m * 100.0,
+                        a * 100.0
+                    ),
+                    None => format!("{} by {:+.1} cm", d.id, d.dz_m * 100.0),
+                })
                 .collect();
             parts.push(format!(
                 "moved in depth (− towards the aisle) {}",
@@ -661,6 +669,7 @@ pub const PIXEL_CHECK: PixelCheck = PixelCheck {
     turn_deg: None,
     creep_m: None,
     depth_m: None,
+    combined_sigmas: None,
 };
 
 /// Turned edges that make a face moved (`PixelCheck::turn_deg`, [`turn`]): two edges of it
@@ -776,7 +785,7 @@ pub fn check_step(
             .filter_map(|b| f.cam.px_box(b))
             .map(|s| [s[0] - 1.0, s[1] - 1.0, s[2] + 1.0, s[3] + 1.0])
             .collect();
-        c.depth_moved = depth::depth_moves(
+        let changes = depth::depth_changes(
             before,
             f.cam,
             depth::DepthFrames {
@@ -787,10 +796,142 @@ pub fn check_step(
             },
             &skip,
             DEPTH_INSET_M,
-            min_move,
         );
+        c.depth_moved = changes
+            .iter()
+            .filter(|d| d.beyond(min_move))
+            .cloned()
+            .collect();
+        if let Some(k) = p.combined_sigmas {
+            combined_moves(
+                &mut c,
+                &changes,
+                before,
+                f.cam,
+                (f.before, f.after),
+                (min_move, k),
+            );
+        }
     }
     c
+}
+
+/// Standard errors taken off a face's change in depth before it is added to its slide on the
+/// front plane ([`combined_moves`]): its change in depth is at least this much (2 of the
+/// standard errors the check measures are about 1.6 true ones). Chosen on development seeds
+/// 35 and 31 (`bench twin --depth --combined-sigmas K`, README "A box moved under a
+/// centimetre each way"): at 1.5 a box that moved 0.98 cm in depth, read 1.34 cm at 6.2
+/// errors with a slide of 0.13 cm, was a false alarm; at 2 it is not, and no surprise caught
+/// at 1.5 is missed.
+pub const COMBINED_SIGMAS: f64 = 2.0;
+
+/// The error allowed each edge's shift between two frames ([`turn::edge_shifts_px`]; px):
+/// the sub-pixel step of an edge drawn blended over a pixel is placed to about a tenth of a
+/// pixel, and an edge beside a surface the move uncovers (a box pushed back shows the top of
+/// the one it rests on) by a quarter.
+pub const EDGE_SHIFT_PX: f64 = 0.25;
+
+/// The most two opposite edges' moves may differ (px, their parallax taken out) for them to
+/// be one slide ([`combined_moves`]): the rack's camera draws an edge on the pixel its centre
+/// falls in, so two edges of one face that slid by the same amount can read a pixel apart.
+/// Chosen on development seed 35 (`bench twin --depth --combined-sigmas 0`): with every edge
+/// taken alone, edges that found another step than before read slides of 1–3.6 cm on faces
+/// that did not move, 43 false alarms.
+pub const EDGE_AGREE_PX: f64 = 1.0;
+
+/// Faces that moved beyond `min_move_m` in all while their change in depth and their slide on
+/// the front plane are each under the gates that judge them alone (a box dragged 8 mm
+/// sideways and 8 mm towards the aisle moved 1.1 cm; the segmenter sees the slide within its
+/// tolerance, the creep check lets it pass, and the depth check reads under 1 cm): added to
+/// `c.depth_moved`, with their slide in `across_m`.
+///
+/// For each face of `faces` (seen before the step through `cam`) in `changes`
+/// ([`depth::depth_changes`]) not already moved, missing or moved in depth: its change in
+/// depth less `sigmas` (the committed [`COMBINED_SIGMAS`]) of its standard errors, and its
+/// slide on the front plane from its edges' shifts between the frames `before` and `after`
+/// ([`turn::edge_shifts_px`], each less [`EDGE_SHIFT_PX`]): along x the mean of its left and
+/// right edges' where both were measured and agree within [`EDGE_AGREE_PX`] (else no slide
+/// along x), along y of its bottom and top edges', each edge's less the parallax of the change in depth (a point `dz` behind
+/// the front plane is seen on it at `C + (P − C) · D / (D + dz)`, C the camera's place on the
+/// plane, D its distance from it: a face pushed back looks drawn towards the camera's axis).
+/// Both together beyond `min_move_m` make it moved; a face with no slide beyond its edges'
+/// error is left to the depth check alone. (Where an axis has no two such edges, the face's
+/// pixels' registration, as the creep check's, was tried and is not taken: on development
+/// seed 35 it read slides of 0.5–0.9 cm on faces that had not slid, three false alarms.)
+pub fn combined_moves(
+    c: &mut Compared,
+    changes: &[depth::DepthMove],
+    faces: &[FaceRect],
+    cam: &stackpick_capture::Camera,
+    (before, after): (&image::RgbImage, &image::RgbImage),
+    (min_move_m, sigmas): (f64, f64),
+) {
+    let dist = -cam.pos[2];
+    if dist <= 0.0 {
+        return;
+    }
+    for d in changes {
+        if c.moved.contains(&d.id)
+            || c.missing.contains(&d.id)
+            || c.depth_moved.iter().any(|m| m.id == d.id)
+        {
+            continue;
+        }
+        let dz_low = d.dz_m.abs() - sigmas * d.se_m;
+        let Some(f) = faces
+            .iter()
+            .find(|f| f.id == d.id && f.w > 0.0 && f.h > 0.0)
+        else {
+            continue;
+        };
+        let Some(px) = cam.px_box(f) else {
+            continue;
+        };
+        if dz_low <= 0.0 {
+            continue;
+        }
+        let (per_u, per_v) = ((px[2] - px[0]) / f.w, (px[3] - px[1]) / f.h);
+        let shifts = turn::edge_shifts_px(before, after, px, &turn::EDGE_FIT);
+        // Each edge's move on the front plane (m; u right is +x, v down is −y), its parallax
+        // taken out, shrunk by its error towards none.
+        let true_move = |seen_px: f64, per_m: f64, sign: f64, at: f64, cam_at: f64| {
+            let seen = sign * seen_px / per_m;
+            let m = seen * (dist + d.dz_m) / dist + (at - cam_at) * d.dz_m / dist;
+            m.signum() * (m.abs() - EDGE_SHIFT_PX / per_m).max(0.0)
+        };
+        // A slide along an axis moves both of its edges alike: one edge alone, or two that
+        // disagree by more than `EDGE_AGREE_PX` (one found a neighbour's step, or what the
+        // move uncovered), say nothing of it.
+        let agreed = |a: Option<f64>, b: Option<f64>, per_m: f64| match (a, b) {
+            (Some(a), Some(b)) if (a - b).abs() <= EDGE_AGREE_PX / per_m => (a + b) / 2.0,
+            _ => 0.0,
+        };
+        let sx = agreed(
+            shifts[0].map(|s| true_move(s, per_u, 1.0, f.x, cam.pos[0])),
+            shifts[1].map(|s| true_move(s, per_u, 1.0, f.x + f.w, cam.pos[0])),
+            per_u,
+        );
+        let sy = agreed(
+            shifts[2].map(|s| true_move(s, per_v, -1.0, f.y, cam.pos[1])),
+            shifts[3].map(|s| true_move(s, per_v, -1.0, f.y + f.h, cam.pos[1])),
+            per_v,
+        );
+        let slide = sx.hypot(sy);
+        tracing::debug!(
+            face = d.id,
+            ?shifts,
+            slide_cm = slide * 100.0,
+            dz_low_cm = dz_low * 100.0,
+            "combined"
+        );
+        // No slide beyond the edges' error: the depth check alone judges it.
+        if slide > 0.0 && slide.hypot(dz_low) > min_move_m {
+            c.depth_moved.push(depth::DepthMove {
+                across_m: Some(slide),
+                ..d.clone()
+            });
+        }
+    }
 }
 
 /// The rectangle around two rectangles.

@@ -43,17 +43,21 @@ pub fn edge_turns_deg(
     px: [f64; 4],
     fit: &EdgeFit,
 ) -> [Option<f64>; 4] {
-    let edges = [
-        Edge::Vertical(px[0]),
-        Edge::Vertical(px[2]),
-        Edge::Horizontal(px[3]),
-        Edge::Horizontal(px[1]),
-    ];
-    edges.map(|e| {
+    edges(px).map(|e| {
         let a = edge_angle_deg(before, px, e, fit)?;
         let b = edge_angle_deg(after, px, e, fit)?;
         Some(b - a)
     })
+}
+
+/// The edges of the face at pixel box `px`: left, right, bottom, top.
+fn edges(px: [f64; 4]) -> [Edge; 4] {
+    [
+        Edge::Vertical(px[0]),
+        Edge::Vertical(px[2]),
+        Edge::Horizontal(px[3]),
+        Edge::Horizontal(px[1]),
+    ]
 }
 
 /// The turn two or more edges agree on: each of at least two measured edges turned by more
@@ -88,13 +92,55 @@ fn grey(img: &image::RgbImage, u: u32, v: u32) -> f64 {
     (f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])) / 3.0
 }
 
+/// How far (px) each edge of the face at pixel box `px` moved from `before` to `after`, at
+/// the middle of its length, for the edges that could be measured in both frames ([`EdgeFit`]
+/// as for their angles): left and right along u (right positive), bottom and top along v
+/// (down positive); None where not.
+pub fn edge_shifts_px(
+    before: &image::RgbImage,
+    after: &image::RgbImage,
+    px: [f64; 4],
+    fit: &EdgeFit,
+) -> [Option<f64>; 4] {
+    edges(px).map(|e| {
+        let mid = match e {
+            Edge::Horizontal(_) => (px[0] + px[2]) / 2.0,
+            Edge::Vertical(_) => (px[1] + px[3]) / 2.0,
+        };
+        let a = edge_line(before, px, e, fit, true)?;
+        let b = edge_line(after, px, e, fit, true)?;
+        Some((b.0 + b.1 * mid) - (a.0 + a.1 * mid))
+    })
+}
+
 /// The angle (°, counter-clockwise on the image) of the edge `e` of the face at `px` in
-/// `img`: at each column along it (rows for a vertical edge), leaving out a tenth of its
-/// length at each end (the corners), the strongest brightness step within `band_px` of it,
-/// placed to a fraction of a pixel; a line fitted to those points, again without those more
-/// than 1.5 px off it. None when too few columns show a step or the points do not lie on a
-/// line.
+/// `img` ([`edge_line`]).
 fn edge_angle_deg(img: &image::RgbImage, px: [f64; 4], e: Edge, fit: &EdgeFit) -> Option<f64> {
+    let line = edge_line(img, px, e, fit, false)?;
+    // A horizontal edge v = c + b u turned counter-clockwise on the image (v down) by θ has
+    // b = −tan θ; a vertical one u = c + b v has b = tan θ.
+    Some(match e {
+        Edge::Horizontal(_) => -line.1.atan().to_degrees(),
+        Edge::Vertical(_) => line.1.atan().to_degrees(),
+    })
+}
+
+/// The line `x = c + b a` (x across the edge, a along it, in pixels: `(c, b)`) of the edge `e`
+/// of the face at `px` in `img`: at each column along it (rows for a vertical edge), leaving
+/// out a tenth of its length at each end (the corners), the strongest brightness step within
+/// `band_px` of it, placed to a fraction of a pixel (with `centroid`, at the centroid of the
+/// step and its neighbours, unbiased where an edge is blended over a pixel; else at the peak
+/// of the parabola through them, as the committed turn check was chosen with); a line fitted
+/// to those points, again
+/// without those more than 1.5 px off it. None when too few columns show a step or the points
+/// do not lie on a line.
+fn edge_line(
+    img: &image::RgbImage,
+    px: [f64; 4],
+    e: Edge,
+    fit: &EdgeFit,
+    centroid: bool,
+) -> Option<(f64, f64)> {
     let (w, h) = (img.width() as i64, img.height() as i64);
     // Along: the edge's own axis; across: the axis the step is searched on.
     let (along0, along1, at, across_len, along_len) = match e {
@@ -135,11 +181,17 @@ fn edge_angle_deg(img: &image::RgbImage, px: [f64; 4], e: Edge, fit: &EdgeFit) -
         if best < fit.min_step {
             continue;
         }
-        // Sub-pixel: the parabola through the step and its two neighbours.
         let off = if k > 0 && k + 1 < steps.len() {
             let (l, r) = (steps[k - 1], steps[k + 1]);
-            let d = l - 2.0 * best + r;
-            if d < 0.0 { 0.5 * (l - r) / d } else { 0.0 }
+            if centroid {
+                // The centroid of the step and its two neighbours: an edge blended over a
+                // pixel splits its step between two pixel pairs in proportion to where it lies.
+                (r - l) / (l + best + r)
+            } else {
+                // The parabola through the step and its two neighbours.
+                let d = l - 2.0 * best + r;
+                if d < 0.0 { 0.5 * (l - r) / d } else { 0.0 }
+            }
         } else {
             0.0
         };
@@ -161,15 +213,7 @@ fn edge_angle_deg(img: &image::RgbImage, px: [f64; 4], e: Edge, fit: &EdgeFit) -
         .sum::<f64>()
         / points.len() as f64)
         .sqrt();
-    if rms > fit.max_rms_px {
-        return None;
-    }
-    // A horizontal edge v = c + b u turned counter-clockwise on the image (v down) by θ has
-    // b = −tan θ; a vertical one u = c + b v has b = tan θ.
-    Some(match e {
-        Edge::Horizontal(_) => -line.1.atan().to_degrees(),
-        Edge::Vertical(_) => line.1.atan().to_degrees(),
-    })
+    (rms <= fit.max_rms_px).then_some(line)
 }
 
 /// Least-squares line `x = c + b a` through the points: (c, b).
@@ -254,6 +298,29 @@ mod tests {
             assert!(e.abs() < 0.1, "edge {e}");
         }
         assert_eq!(agreed_turn_deg(&t, 1.0), None);
+    }
+
+    /// A face drawn slid by a fraction of a pixel and more: each edge moves by the slide along
+    /// its normal, placed to a tenth of a pixel on the supersampled edges (the segmenter's
+    /// rectangle off the true edges by a few pixels), and a turn leaves the edges' middles
+    /// where they were.
+    #[test]
+    fn a_slide_moves_each_edge_by_itself() {
+        let before = frame(160.0, 120.0, 140.0, 60.0, 0.0);
+        let px = [88.0, 92.0, 231.0, 149.0];
+        for (du, dv) in [(1.3, 0.0), (-0.6, 2.25), (3.5, -1.75)] {
+            let after = frame(160.0 + du, 120.0 + dv, 140.0, 60.0, 0.0);
+            let s = edge_shifts_px(&before, &after, px, &EDGE_FIT);
+            let want = [du, du, dv, dv];
+            for (got, want) in s.into_iter().zip(want) {
+                let got = got.expect("every edge measured");
+                assert!((got - want).abs() < 0.1, "({du}, {dv}): {s:?}");
+            }
+        }
+        let turned = frame(160.0, 120.0, 140.0, 60.0, 2.0);
+        for got in edge_shifts_px(&before, &turned, px, &EDGE_FIT) {
+            assert!(got.expect("every edge measured").abs() < 0.1);
+        }
     }
 
     #[test]

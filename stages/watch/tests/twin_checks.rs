@@ -87,6 +87,22 @@ fn watch() -> Watch {
     Watch::new(camera(), SEED, Segmenter::SimTruth, world, edge, true)
 }
 
+/// [`watch`] with a pixel check, its frames from the rack's camera with a depth sensor or none.
+fn watch_with(
+    pixel_check: stackpick_watch::PixelCheck,
+    depth: Option<stackpick_capture::DepthSensor>,
+) -> Watch {
+    let mut w = watch().with_pixel_check(Some(pixel_check));
+    w.capture = stackpick_capture::stage::Capture {
+        pictures: stackpick_capture::stage::Pictures::Sim {
+            camera: CameraConfig { depth, ..camera() },
+            seed: SEED,
+            point_targets: false,
+        },
+    };
+    w
+}
+
 /// The plant reached directly (as the pipeline's link does over a transport), with what a
 /// person does to the rack while a step is under way.
 struct Direct<'a> {
@@ -328,15 +344,7 @@ fn a_box_pushed_into_the_shelf_is_seen_by_the_depth_camera_only() {
     };
     let mut seen = Vec::new();
     for depth in [None, Some(stackpick_capture::DepthSensor::default())] {
-        let cam = CameraConfig { depth, ..camera() };
-        let mut w = watch().with_pixel_check(Some(pixel_check));
-        w.capture = stackpick_capture::stage::Capture {
-            pictures: stackpick_capture::stage::Pictures::Sim {
-                camera: cam,
-                seed: SEED,
-                point_targets: false,
-            },
-        };
+        let mut w = watch_with(pixel_check, depth);
         let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
         let z_before = plant.depth_offsets().unwrap();
         let c = step(
@@ -374,6 +382,73 @@ fn a_box_pushed_into_the_shelf_is_seen_by_the_depth_camera_only() {
     // Within 3 of its standard errors.
     assert!((d.dz_m - 0.015).abs() < 3.0 * d.se_m, "{d:?}");
     assert!(rgbd.moved.is_empty() && rgbd.missing.is_empty() && rgbd.unexplained.is_empty());
+}
+
+/// Box 1 shoved during a step 11 mm sideways and 8.5 mm back, 1.39 cm in all: a surprise.
+/// Seen through the camera the push draws its face 3–4 mm back towards the camera's axis, so
+/// its front looks slid by 7–9 mm, under the segmenter's tolerance and the creep check's
+/// 0.9 cm, and its depth reads under 1 cm: every check of one part passes it (the step passes
+/// without the combined check). The combined check takes the parallax out of its edges'
+/// shifts and catches it, its slide and depth read near the truth. A shove of 5 mm and 5 mm
+/// (0.7 cm in all) raises nothing.
+#[test]
+fn a_box_moved_under_a_centimetre_each_way_but_over_in_all_is_caught() {
+    let check = |combined: bool, dx: f64, dz: f64| {
+        let combined = combined.then_some(stackpick_watch::COMBINED_SIGMAS);
+        let pixel_check = stackpick_watch::PixelCheck {
+            turn_deg: Some(stackpick_watch::TURN_DEG),
+            creep_m: Some(stackpick_watch::CREEP_M),
+            depth_m: Some(stackpick_watch::DEPTH_M),
+            combined_sigmas: combined,
+            ..stackpick_watch::PIXEL_CHECK
+        };
+        let mut w = watch_with(pixel_check, Some(stackpick_capture::DepthSensor::default()));
+        let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
+        let shove = Disturbance::Shift {
+            id: 1,
+            dx,
+            dy: 0.0,
+            dz,
+        };
+        let c = step(
+            &mut w,
+            &mut plant,
+            Some(shove),
+            frame,
+            0,
+            (StepKind::Pick, 2),
+            &faces,
+        );
+        let face_1 = faces
+            .iter()
+            .find(|f| (f.x - 0.2).abs() < 0.01 && (f.y - 0.3).abs() < 0.01)
+            .unwrap()
+            .id;
+        let k = c.check.unwrap();
+        (k.ok(), k.compared.clone(), face_1)
+    };
+    let (ok, c, face_1) = check(true, -0.011, 0.0085);
+    assert!(!ok);
+    assert_eq!(c.depth_moved.len(), 1, "{}", c.describe());
+    let d = &c.depth_moved[0];
+    assert_eq!(d.id, face_1);
+    let across = d
+        .across_m
+        .unwrap_or_else(|| panic!("a slide with the move in depth: {d:?}"));
+    eprintln!("read: {d:?}");
+    // The camera draws each edge on the pixel its centre falls in (4 mm here), and each
+    // edge's move is shrunk by a quarter pixel (1 mm); the depth within 3 of its errors.
+    assert!((across - 0.011).abs() < 0.003, "{d:?}");
+    assert!((d.dz_m - 0.0085).abs() < 3.0 * d.se_m, "{d:?}");
+    assert!(
+        c.moved.is_empty() && c.missing.is_empty(),
+        "{}",
+        c.describe()
+    );
+    let (ok, c, _) = check(false, -0.011, 0.0085);
+    assert!(ok, "each part alone passes: {}", c.describe());
+    let (ok, c, _) = check(true, -0.005, 0.005);
+    assert!(ok, "0.7 cm in all: {}", c.describe());
 }
 
 /// A plan made on the wall before a person shoved box 3 by 5 cm is refused before its first
