@@ -269,8 +269,8 @@ pub struct PixelCheck {
     /// With `depth_m`: a face whose change in depth and slide on the front plane (its edges'
     /// shifts in the frames, `stackpick_watch::turn::edge_shifts_px`) are each under the gates
     /// that judge them alone, but together beyond `depth_m`, is moved
-    /// (`stackpick_watch::combined_moves`): a box dragged 8 mm sideways and 8 mm towards the
-    /// aisle moved 1.1 cm. The change in depth counts less this many of its standard errors
+    /// (`stackpick_watch::combined_moves`): a box shoved 11 mm sideways and 8.5 mm back moved
+    /// 1.4 cm. The change in depth counts less this many of its standard errors
     /// (None: not looked for, as in recordings made before this field).
     #[serde(default)]
     pub combined_sigmas: Option<f64>,

@@ -27,10 +27,11 @@ pub const MIN_CELLS: usize = 4;
 
 /// Standard errors a face's change must exceed to be a move. Some 40 faces a step and a
 /// thousand steps a run ask for five true standard errors (under one in 10⁵ by chance); the
-/// error measured on a step's cells is some 1.25 times too small (a RealSense-like sensor's
+/// error measured on a step's cells is some 1.5 times too small (a RealSense-like sensor's
 /// errors are shared beyond a 2 × 2 group of cells: a 30 × 20 cm face pushed 1.2 cm, over 20
-/// pairs of frames, reads with a spread of 1.61 mm where its measured error is 1.29;
-/// `tests::a_push_reads_true_and_its_error_is_measured`).
+/// pairs of frames, reads with a spread of 1.95 mm where its measured error is 1.31;
+/// `tests::a_push_reads_true_and_its_error_is_measured`), so 6.5 of them are some 4.4 true
+/// ones, short of the five.
 /// Chosen on development seeds 35 and 31 (`bench twin --depth`, README "A box dragged towards
 /// the aisle"): 5 left false alarms of faces 5.1–6.0 errors out, and no surprise the depth
 /// check alone caught was under 7.8.
@@ -283,37 +284,27 @@ pub fn depth_changes(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tests::{rack_shelf, spec};
     use stackpick_capture::{Camera, DepthSensor, depth_reading, render_posed_depth};
     use stackpick_schemas::msg::BoxTilt;
-    use stackpick_schemas::{BoxSpec, Shelf};
+
+    /// A gate of 1 mm: the push is judged by its errors alone.
+    const DEPTH_M_OF_TEST: f64 = 0.001;
 
     /// A 30 × 20 cm box pushed 1.2 cm back among three that stay, seen through the simulated
     /// RGB-D camera over 20 pairs of frames (each sensor draw its own). Without noise the
-    /// check reads 12.0 mm; with a D415's noise its readings centre on 12 mm, and their spread
-    /// against the error the check measured on each pair is what `SIGMAS` allows for (printed:
-    /// `cargo test --release -p stackpick-watch depth::tests -- --nocapture`).
+    /// check reads 12.0 mm; with a D415's noise its readings (all 20, not only those past the
+    /// gate) centre on 12 mm, and their spread against the error the check measured on each
+    /// pair is what `SIGMAS` allows for (printed: `cargo test --release -p stackpick-watch
+    /// depth::tests -- --nocapture`).
     #[test]
     fn a_push_reads_true_and_its_error_is_measured() {
-        let shelf = Shelf {
-            width: 2.6,
-            height: 2.2,
-            depth: 0.6,
-            side_walls: true,
-        };
-        let b = |id, x, y, w, h| BoxSpec {
-            id,
-            x,
-            y,
-            w,
-            h,
-            d: 0.4,
-            mass: None,
-        };
+        let shelf = rack_shelf();
         let boxes = [
-            b(0, 0.2, 0.0, 0.4, 0.3),
-            b(1, 0.2, 0.3, 0.4, 0.3),
-            b(3, 1.8, 0.0, 0.3, 0.2),
-            b(4, 1.0, 0.5, 0.3, 0.3),
+            spec(0, 0.2, 0.0, 0.4, 0.3),
+            spec(1, 0.2, 0.3, 0.4, 0.3),
+            spec(3, 1.8, 0.0, 0.3, 0.2),
+            spec(4, 1.0, 0.5, 0.3, 0.3),
         ];
         let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
         let faces: Vec<FaceRect> = boxes
@@ -346,9 +337,9 @@ mod tests {
                 width: 1280,
                 height: 720,
             };
-            // A gate of 1 mm and the committed errors: every face past 6.5 of them.
-            let m = depth_moves(&faces, &cam, f, &[], 0.01, 0.001);
-            m.into_iter().find(|d| d.id == 3)
+            depth_changes(&faces, &cam, f, &[], 0.01)
+                .into_iter()
+                .find(|d| d.id == 3)
         };
         let exact = DepthSensor {
             rms_at_1m: 1e-9,
@@ -358,24 +349,24 @@ mod tests {
         let d = read(&exact, 0).expect("the push read");
         assert!((d.dz_m - 0.012).abs() < 1e-4, "{d:?}");
         let noisy: Vec<DepthMove> = (0..20)
-            .filter_map(|seed| read(&DepthSensor::default(), seed))
+            .map(|seed| read(&DepthSensor::default(), seed).expect("the push read"))
             .collect();
-        assert!(noisy.len() >= 15, "{} of 20 past the gate", noisy.len());
+        let past = noisy.iter().filter(|d| d.beyond(DEPTH_M_OF_TEST)).count();
         let n = noisy.len() as f64;
         let mean = noisy.iter().map(|d| d.dz_m).sum::<f64>() / n;
         let spread =
             (noisy.iter().map(|d| (d.dz_m - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
         let se = noisy.iter().map(|d| d.se_m).sum::<f64>() / n;
         eprintln!(
-            "{} of 20 read: mean {:.2} mm, spread {:.2} mm, measured error {:.2} mm (ratio {:.2})",
-            noisy.len(),
+            "20 read ({past} past a 1 mm gate and {SIGMAS} errors): mean {:.2} mm, spread {:.2} \
+             mm, measured error {:.2} mm (ratio {:.2})",
             mean * 1e3,
             spread * 1e3,
             se * 1e3,
             spread / se
         );
         assert!(
-            (mean - 0.012).abs() < 3.0 * spread / n.sqrt() + 1e-3,
+            (mean - 0.012).abs() < 3.0 * spread / n.sqrt(),
             "mean {mean}"
         );
         // The measured error is of the right size, and short by less than SIGMAS / 4: the gate

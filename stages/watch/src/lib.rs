@@ -825,24 +825,27 @@ pub fn check_step(
 /// at 1.5 is missed.
 pub const COMBINED_SIGMAS: f64 = 2.0;
 
-/// The error allowed each edge's shift between two frames ([`turn::edge_shifts_px`]; px):
-/// the sub-pixel step of an edge drawn blended over a pixel is placed to about a tenth of a
-/// pixel, and an edge beside a surface the move uncovers (a box pushed back shows the top of
-/// the one it rests on) by a quarter.
+/// The margin each edge's shift between two frames is shrunk by ([`turn::edge_shifts_px`];
+/// px): a blended edge's shift is read to a tenth of a pixel
+/// (`turn::tests::a_slide_moves_each_edge_by_itself`), and a quarter leaves room for an
+/// edge beside a surface the move uncovers (a box pushed back shows the top of the one it
+/// rests on). Not measured beyond that. The rack's camera draws each edge on the pixel its
+/// centre falls in, so there an edge's shift reads in whole pixels, up to a pixel short, which
+/// this margin does not cover (README "A box moved under a centimetre each way").
 pub const EDGE_SHIFT_PX: f64 = 0.25;
 
 /// The most two opposite edges' moves may differ (px, their parallax taken out) for them to
 /// be one slide ([`combined_moves`]): the rack's camera draws an edge on the pixel its centre
 /// falls in, so two edges of one face that slid by the same amount can read a pixel apart.
-/// Chosen on development seed 35 (`bench twin --depth --combined-sigmas 0`): with every edge
-/// taken alone, edges that found another step than before read slides of 1–3.6 cm on faces
-/// that did not move, 43 false alarms.
+/// Asked for by development seeds 35 and 31 (`bench twin --depth --combined-sigmas 0`): with
+/// one edge enough for an axis, edges that found another step than before read slides of
+/// 1–3.6 cm on faces that did not move, 49 and 63 false alarms where there had been 1 and 6.
 pub const EDGE_AGREE_PX: f64 = 1.0;
 
 /// Faces that moved beyond `min_move_m` in all while their change in depth and their slide on
-/// the front plane are each under the gates that judge them alone (a box dragged 8 mm
-/// sideways and 8 mm towards the aisle moved 1.1 cm; the segmenter sees the slide within its
-/// tolerance, the creep check lets it pass, and the depth check reads under 1 cm): added to
+/// the front plane are each under the gates that judge them alone (a box shoved 11 mm
+/// sideways and 8.5 mm back moved 1.4 cm; through the push's parallax the segmenter and the
+/// creep check see it slid by 7–9 mm, and the depth check reads under 1 cm): added to
 /// `c.depth_moved`, with their slide in `across_m`.
 ///
 /// For each face of `faces` (seen before the step through `cam`) in `changes`
@@ -851,9 +854,10 @@ pub const EDGE_AGREE_PX: f64 = 1.0;
 /// slide on the front plane from its edges' shifts between the frames `before` and `after`
 /// ([`turn::edge_shifts_px`], each less [`EDGE_SHIFT_PX`]): along x the mean of its left and
 /// right edges' where both were measured and agree within [`EDGE_AGREE_PX`] (else no slide
-/// along x), along y of its bottom and top edges', each edge's less the parallax of the change in depth (a point `dz` behind
-/// the front plane is seen on it at `C + (P − C) · D / (D + dz)`, C the camera's place on the
-/// plane, D its distance from it: a face pushed back looks drawn towards the camera's axis).
+/// along x), along y of its bottom and top edges', each edge's less the parallax of the
+/// change in depth (a point `dz` behind the front plane is seen on it at
+/// `C + (P − C) · D / (D + dz)`, C the camera's place on the plane, D its distance from it: a
+/// face pushed back looks drawn towards the camera's axis).
 /// Both together beyond `min_move_m` make it moved; a face with no slide beyond its edges'
 /// error is left to the depth check alone. (Where an axis has no two such edges, the face's
 /// pixels' registration, as the creep check's, was tried and is not taken: on development
@@ -878,6 +882,9 @@ pub fn combined_moves(
             continue;
         }
         let dz_low = d.dz_m.abs() - sigmas * d.se_m;
+        if dz_low <= 0.0 {
+            continue;
+        }
         let Some(f) = faces
             .iter()
             .find(|f| f.id == d.id && f.w > 0.0 && f.h > 0.0)
@@ -887,14 +894,11 @@ pub fn combined_moves(
         let Some(px) = cam.px_box(f) else {
             continue;
         };
-        if dz_low <= 0.0 {
-            continue;
-        }
         let (per_u, per_v) = ((px[2] - px[0]) / f.w, (px[3] - px[1]) / f.h);
         let shifts = turn::edge_shifts_px(before, after, px, &turn::EDGE_FIT);
         // Each edge's move on the front plane (m; u right is +x, v down is −y), its parallax
         // taken out, shrunk by its error towards none.
-        let true_move = |seen_px: f64, per_m: f64, sign: f64, at: f64, cam_at: f64| {
+        let edge_slide = |seen_px: f64, per_m: f64, sign: f64, at: f64, cam_at: f64| {
             let seen = sign * seen_px / per_m;
             let m = seen * (dist + d.dz_m) / dist + (at - cam_at) * d.dz_m / dist;
             m.signum() * (m.abs() - EDGE_SHIFT_PX / per_m).max(0.0)
@@ -907,13 +911,13 @@ pub fn combined_moves(
             _ => 0.0,
         };
         let sx = agreed(
-            shifts[0].map(|s| true_move(s, per_u, 1.0, f.x, cam.pos[0])),
-            shifts[1].map(|s| true_move(s, per_u, 1.0, f.x + f.w, cam.pos[0])),
+            shifts[0].map(|s| edge_slide(s, per_u, 1.0, f.x, cam.pos[0])),
+            shifts[1].map(|s| edge_slide(s, per_u, 1.0, f.x + f.w, cam.pos[0])),
             per_u,
         );
         let sy = agreed(
-            shifts[2].map(|s| true_move(s, per_v, -1.0, f.y, cam.pos[1])),
-            shifts[3].map(|s| true_move(s, per_v, -1.0, f.y + f.h, cam.pos[1])),
+            shifts[2].map(|s| edge_slide(s, per_v, -1.0, f.y, cam.pos[1])),
+            shifts[3].map(|s| edge_slide(s, per_v, -1.0, f.y + f.h, cam.pos[1])),
             per_v,
         );
         let slide = sx.hypot(sy);
@@ -1577,7 +1581,7 @@ mod tests {
     }
 
     /// The shelf of the rendered tests: 2.6 × 2.2 m, 0.6 m deep.
-    fn rack_shelf() -> Shelf {
+    pub(crate) fn rack_shelf() -> Shelf {
         Shelf {
             width: 2.6,
             height: 2.2,
@@ -1587,7 +1591,7 @@ mod tests {
     }
 
     /// A box 0.4 m deep of no recorded mass.
-    fn spec(id: u32, x: f64, y: f64, w: f64, h: f64) -> stackpick_schemas::BoxSpec {
+    pub(crate) fn spec(id: u32, x: f64, y: f64, w: f64, h: f64) -> stackpick_schemas::BoxSpec {
         stackpick_schemas::BoxSpec {
             id,
             x,

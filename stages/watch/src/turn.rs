@@ -131,9 +131,8 @@ fn edge_angle_deg(img: &image::RgbImage, px: [f64; 4], e: Edge, fit: &EdgeFit) -
 /// `band_px` of it, placed to a fraction of a pixel (with `centroid`, at the centroid of the
 /// step and its neighbours, unbiased where an edge is blended over a pixel; else at the peak
 /// of the parabola through them, as the committed turn check was chosen with); a line fitted
-/// to those points, again
-/// without those more than 1.5 px off it. None when too few columns show a step or the points
-/// do not lie on a line.
+/// to those points, again without those more than 1.5 px off it. None when too few columns
+/// show a step or the points do not lie on a line.
 fn edge_line(
     img: &image::RgbImage,
     px: [f64; 4],

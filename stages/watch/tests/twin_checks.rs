@@ -87,6 +87,18 @@ fn watch() -> Watch {
     Watch::new(camera(), SEED, Segmenter::SimTruth, world, edge, true)
 }
 
+/// The committed pixel check with its turn, creep and depth checks, and the combined check
+/// at `combined_sigmas` (None: off).
+fn depth_pixel_check(combined_sigmas: Option<f64>) -> stackpick_watch::PixelCheck {
+    stackpick_watch::PixelCheck {
+        turn_deg: Some(stackpick_watch::TURN_DEG),
+        creep_m: Some(stackpick_watch::CREEP_M),
+        depth_m: Some(stackpick_watch::DEPTH_M),
+        combined_sigmas,
+        ..stackpick_watch::PIXEL_CHECK
+    }
+}
+
 /// [`watch`] with a pixel check, its frames from the rack's camera with a depth sensor or none.
 fn watch_with(
     pixel_check: stackpick_watch::PixelCheck,
@@ -330,12 +342,7 @@ fn a_box_shoved_during_a_step_alarms() {
 /// finds box 1's front 1.5 cm deeper, and it alarms naming box 1 alone.
 #[test]
 fn a_box_pushed_into_the_shelf_is_seen_by_the_depth_camera_only() {
-    let pixel_check = stackpick_watch::PixelCheck {
-        turn_deg: Some(stackpick_watch::TURN_DEG),
-        creep_m: Some(stackpick_watch::CREEP_M),
-        depth_m: Some(stackpick_watch::DEPTH_M),
-        ..stackpick_watch::PIXEL_CHECK
-    };
+    let pixel_check = depth_pixel_check(None);
     let push = Disturbance::Shift {
         id: 1,
         dx: 0.0,
@@ -395,14 +402,10 @@ fn a_box_pushed_into_the_shelf_is_seen_by_the_depth_camera_only() {
 fn a_box_moved_under_a_centimetre_each_way_but_over_in_all_is_caught() {
     let check = |combined: bool, dx: f64, dz: f64| {
         let combined = combined.then_some(stackpick_watch::COMBINED_SIGMAS);
-        let pixel_check = stackpick_watch::PixelCheck {
-            turn_deg: Some(stackpick_watch::TURN_DEG),
-            creep_m: Some(stackpick_watch::CREEP_M),
-            depth_m: Some(stackpick_watch::DEPTH_M),
-            combined_sigmas: combined,
-            ..stackpick_watch::PIXEL_CHECK
-        };
-        let mut w = watch_with(pixel_check, Some(stackpick_capture::DepthSensor::default()));
+        let mut w = watch_with(
+            depth_pixel_check(combined),
+            Some(stackpick_capture::DepthSensor::default()),
+        );
         let (mut plant, frame, faces) = plant_with_plan(rack(), &mut w);
         let shove = Disturbance::Shift {
             id: 1,
