@@ -29,6 +29,10 @@ pub const SLACK_PX: f64 = 0.5;
 /// Quarter-pixel steps around the best integer shift.
 const SUB_STEP: f64 = 0.25;
 
+/// Quarter-pixel steps tried each way around the best integer shift: up to half a pixel, so
+/// every quarter pixel between integers is reached from one of them.
+const SUB_REACH: i32 = 2;
+
 /// The shift `(du, dv)` with `du² + dv² ≤ reach_px²` under which the pixels of the box `px`
 /// (`[u0, v0, u1, v1]`, shrunk by a pixel on each side, as [`crate::changed_rows`]) of
 /// `before` best match `after` at `(u + du, v + dv)`, a pixel matching when no channel
@@ -109,8 +113,8 @@ pub fn best_shift(
         }
     }
     let (cu, cv) = best.0;
-    for j in -1..=1 {
-        for i in -1..=1 {
+    for j in -SUB_REACH..=SUB_REACH {
+        for i in -SUB_REACH..=SUB_REACH {
             if (i, j) != (0, 0) {
                 let (du, dv) = (cu + f64::from(i) * SUB_STEP, cv + f64::from(j) * SUB_STEP);
                 try_shift(&mut best, du, dv);
@@ -236,6 +240,48 @@ mod tests {
                 "slide {slide}: matched under its slide: {s:?}"
             );
         }
+    }
+
+    /// [`face_at`] drawn `width` px wide as a camera that samples each pixel at its centre
+    /// draws it (the simulated rack's): every pixel wholly the face or the ground.
+    fn hard_face_at(u0: f64, width: f64) -> image::RgbImage {
+        let mut img = image::RgbImage::from_pixel(160, 120, image::Rgb([120, 120, 120]));
+        for v in 40..70u32 {
+            for u in 0..160u32 {
+                let c = f64::from(u) + 0.5;
+                if c < u0 || c >= u0 + width {
+                    continue;
+                }
+                let tone = if (c - u0).rem_euclid(7.0) < 2.0 {
+                    150.0
+                } else {
+                    200.0
+                };
+                img.put_pixel(
+                    u,
+                    v,
+                    image::Rgb([tone as u8, (tone * 0.8) as u8, (tone * 0.6) as u8]),
+                );
+            }
+        }
+        img
+    }
+
+    /// A box that crept by a third of a pixel on a camera drawing whole pixels flips its
+    /// right edge's column and some stripes' (0.3 px from 90.4: the column at 90.5 is now the
+    /// face) but not its left edge's: no whole-pixel shift matches, a half-pixel one does
+    /// within the half pixel's slack (the frame after read between the two columns).
+    #[test]
+    fn a_hair_of_a_slide_on_whole_pixels_matches_at_half_a_pixel() {
+        let before = hard_face_at(50.0, 40.4);
+        let after = hard_face_at(50.3, 40.4);
+        // The face's pixel box grown by the pixel the check shrinks it by.
+        let px = [49.0, 39.0, 92.0, 71.0];
+        let zero = crate::changed_rows(&before, &after, px, 8);
+        assert!(zero > 0.5, "the edge's column flipped ({zero} rows)");
+        let s = best_shift(&before, &after, px, 8, None, 1.6, SLACK_PX).expect("in the frame");
+        assert!(s.rows <= 0.5, "matched between whole pixels: {s:?}");
+        assert!(s.du > 0.0 && s.du < 1.0 && s.dv.abs() <= 0.25, "{s:?}");
     }
 
     #[test]

@@ -764,11 +764,21 @@ pub fn check_step(
         );
     }
     if let (Some(base), Some(size)) = (base, pulled_size) {
+        // How the pulled box stood in the frame before: a box a pull left turned shows its
+        // angle on its edges (under a degree it is taken as upright).
+        let turned = pixels
+            .and_then(|(_, f)| {
+                let px = f.cam.px_box(&base)?;
+                turn::face_angle_deg(f.before, px, &turn::EDGE_FIT)
+            })
+            .filter(|deg| deg.abs() >= PULLED_TURN_DEG);
+        tracing::debug!(?turned, ?size, "pulled box");
         pulled_box_left_out(
             &mut c,
             &prediction.faces,
             &base,
             size,
+            turned,
             pixels.map(|(_, f)| (f.cam, depth_m)),
             &moved_pixels,
         );
@@ -956,6 +966,11 @@ pub fn bounding(a: &FaceRect, b: &FaceRect) -> FaceRect {
 /// segmenter's typical edge error on the faces it left.
 pub const PULLED_SLACK_M: f64 = 0.03;
 
+/// The least angle (°) the pulled box's face must show in the frame before for
+/// [`pulled_box_left_out`] to place it turned: over the spread of an upright face's edge
+/// angles ([`turn::FACE_ANGLE_AGREE_DEG`]).
+pub const PULLED_TURN_DEG: f64 = 1.0;
+
 /// How far a moved face's changed pixels may lie beyond the pulled box's front face (m): the
 /// centimetre of error in recorded sizes.
 pub const PULLED_FRONT_SLACK_M: f64 = 0.01;
@@ -974,7 +989,10 @@ pub const PULLED_FRONT_SLACK_M: f64 = 0.01;
 /// with the box's top and sides, `capture::Camera::px_box_to_depth`, each within
 /// [`PULLED_SLACK_M`]; of a moved face, all its changed pixels but as many as the pixel check
 /// lets a still face change, on the box's front face within [`PULLED_FRONT_SLACK_M`]);
-/// otherwise none is. A neighbour that
+/// otherwise none is. A box that stood turned (`turned_deg`: the angle its face's edges
+/// showed in the frame before, [`turn::face_angle_deg`]) is placed as the upright rectangle
+/// around its turned front (`w cos θ + h sin θ` by `w sin θ + h cos θ`), which holds what it
+/// covered and the corners beside it. A neighbour that
 /// fell too leaves change beyond the box, so nothing is left out and the twin alarms; what it
 /// cannot tell apart is a box wholly inside the pulled one's place, which no box can be.
 pub fn pulled_box_left_out(
@@ -982,10 +1000,19 @@ pub fn pulled_box_left_out(
     expected: &[FaceRect],
     base: &FaceRect,
     size: [f64; 2],
+    turned_deg: Option<f64>,
     cam: Option<(&stackpick_capture::Camera, f64)>,
     moved: &[FacePixels],
 ) {
-    let (w, h, t) = (size[0], size[1], PULLED_SLACK_M);
+    let t = PULLED_SLACK_M;
+    // A box that stands turned by θ covers the upright rectangle around its turned front.
+    let (w, h) = match turned_deg {
+        Some(deg) => {
+            let (sin, cos) = deg.to_radians().abs().sin_cos();
+            (size[0] * cos + size[1] * sin, size[0] * sin + size[1] * cos)
+        }
+        None => (size[0], size[1]),
+    };
     if base.w > w + t || base.h > h + t {
         return;
     }
@@ -1079,6 +1106,13 @@ pub fn pulled_box_left_out(
                     }))
         })
     });
+    tracing::debug!(
+        fits,
+        ?faces,
+        ?regions,
+        moved = moved.len(),
+        "pulled box placed"
+    );
     if !fits {
         return;
     }
@@ -1566,18 +1600,57 @@ mod tests {
         };
         let size = [0.16, 0.574];
         let mut c = gone(vec![6, 7, 9]);
-        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)), &[]);
+        pulled_box_left_out(&mut c, &expected, &at, size, None, Some((&cam, 0.4)), &[]);
         assert_eq!((c.missing, c.unexplained.len()), (vec![9], 0));
         let mut c = gone(vec![6, 7, 8]);
-        pulled_box_left_out(&mut c, &expected, &at, size, Some((&cam, 0.4)), &[]);
+        pulled_box_left_out(&mut c, &expected, &at, size, None, Some((&cam, 0.4)), &[]);
         assert_eq!((c.missing, c.unexplained.len()), (vec![6, 7, 8], 1));
         let mut c = gone(vec![6, 7]);
-        pulled_box_left_out(&mut c, &expected, &at, [0.1, 0.15], Some((&cam, 0.4)), &[]);
+        pulled_box_left_out(
+            &mut c,
+            &expected,
+            &at,
+            [0.1, 0.15],
+            None,
+            Some((&cam, 0.4)),
+            &[],
+        );
         assert_eq!((c.missing, c.unexplained.len()), (vec![6, 7], 1));
         // Without the frames the faces alone: the pieces left out, the region left as it is.
         let mut c = gone(vec![6, 7]);
-        pulled_box_left_out(&mut c, &expected, &at, size, None, &[]);
+        pulled_box_left_out(&mut c, &expected, &at, size, None, None, &[]);
         assert_eq!(c.missing, Vec::<u32>::new());
+    }
+
+    /// A box that stood turned: 0.6 × 0.16 m, turned 8° about its centre (1.3, 0.6), its
+    /// ends at 0.48 and 0.72 m — more than its upright height and slack (0.22 m) apart. The
+    /// pieces of its two ends gone are what it explains only as it stood (its upright
+    /// rectangle around the turned front is 0.616 × 0.242 m); a face beyond that is not.
+    #[test]
+    fn what_a_pulled_box_that_stood_turned_explains() {
+        let at = f(5, 1.1, 0.52, 0.4, 0.16);
+        let ends = [f(6, 1.5, 0.62, 0.09, 0.09), f(7, 1.0, 0.48, 0.09, 0.09)];
+        let above = f(8, 1.2, 0.75, 0.2, 0.2);
+        let far = f(9, 2.0, 1.2, 0.3, 0.2);
+        let expected: Vec<FaceRect> = ends.iter().copied().chain([above, far]).collect();
+        let gone = |missing: Vec<u32>| Compared {
+            missing,
+            ..Compared::default()
+        };
+        let size = [0.6, 0.16];
+        let mut c = gone(vec![6, 7, 9]);
+        pulled_box_left_out(&mut c, &expected, &at, size, None, None, &[]);
+        assert_eq!(c.missing, vec![6, 7, 9], "upright it cannot hold both ends");
+        let mut c = gone(vec![6, 7, 9]);
+        pulled_box_left_out(&mut c, &expected, &at, size, Some(8.0), None, &[]);
+        assert_eq!(c.missing, vec![9], "turned as it stood it holds them");
+        let mut c = gone(vec![6, 7, 8]);
+        pulled_box_left_out(&mut c, &expected, &at, size, Some(-8.0), None, &[]);
+        assert_eq!(
+            c.missing,
+            vec![6, 7, 8],
+            "a face above it is more than it holds"
+        );
     }
 
     /// The shelf of the rendered tests: 2.6 × 2.2 m, 0.6 m deep.

@@ -79,6 +79,49 @@ pub fn agreed_turn_deg(turns: &[Option<f64>; 4], min_deg: f64) -> Option<f64> {
         .flatten()
 }
 
+/// How far two edges' angles may differ (°) for [`face_angle_deg`] to take them for one
+/// box's: the spread of the angles one frame's edge fits read off a box standing upright
+/// (`tests::a_turned_face_reads_its_angle_in_one_frame`: under 0.3°), with room.
+pub const FACE_ANGLE_AGREE_DEG: f64 = 1.0;
+
+/// The angle (°, counter-clockwise on the image) the face at pixel box `px` stands at in one
+/// frame: of its edges' angles ([`EdgeFit`], as for their turns), the largest group lying
+/// within [`FACE_ANGLE_AGREE_DEG`] of one another, when no other group is as large: their
+/// mean. One edge will do (a segmenter's rectangle of a turned box often lies along one of
+/// its edges only, the others crossing it); None when no edge shows a step along its line,
+/// or edges disagree with none in the majority (a neighbour's edge read for one of them).
+pub fn face_angle_deg(img: &image::RgbImage, px: [f64; 4], fit: &EdgeFit) -> Option<f64> {
+    let a: Vec<f64> = edges(px)
+        .into_iter()
+        .filter_map(|e| edge_angle_deg(img, px, e, fit))
+        .collect();
+    tracing::debug!(?px, angles = ?a, "face angle");
+    // Each edge's group: the edges within the agreement of it (every pair of them too).
+    let groups: Vec<Vec<f64>> = a
+        .iter()
+        .map(|x| {
+            a.iter()
+                .copied()
+                .filter(|y| (y - x).abs() <= FACE_ANGLE_AGREE_DEG)
+                .collect::<Vec<f64>>()
+        })
+        .filter(|g| {
+            let (lo, hi) = g
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+            hi - lo <= FACE_ANGLE_AGREE_DEG
+        })
+        .collect();
+    let most = groups.iter().map(Vec::len).max()?;
+    let mut best: Vec<&Vec<f64>> = Vec::new();
+    for g in groups.iter().filter(|g| g.len() == most) {
+        if !best.contains(&g) {
+            best.push(g);
+        }
+    }
+    (best.len() == 1).then(|| best[0].iter().sum::<f64>() / most as f64)
+}
+
 #[derive(Debug, Clone, Copy)]
 enum Edge {
     /// A horizontal edge near row `v`.
@@ -320,6 +363,26 @@ mod tests {
         for got in edge_shifts_px(&before, &turned, px, &EDGE_FIT) {
             assert!(got.expect("every edge measured").abs() < 0.1);
         }
+    }
+
+    /// A box standing turned shows its angle on its edges in one frame, and an upright one
+    /// reads level (the geometry of the drawn rectangle: its turn, nothing fitted before).
+    #[test]
+    fn a_turned_face_reads_its_angle_in_one_frame() {
+        let px = [86.0, 94.0, 233.0, 147.0];
+        for deg in [0.0, -3.0, 2.5, 8.0] {
+            let f = frame(160.0, 120.0, 140.0, 60.0, deg);
+            let got = face_angle_deg(&f, px, &EDGE_FIT).expect("its edges measured");
+            assert!((got - deg).abs() < 0.3, "{deg}°: read {got}°");
+        }
+        let plain = image::RgbImage::from_pixel(320, 240, image::Rgb([120, 120, 120]));
+        assert_eq!(face_angle_deg(&plain, px, &EDGE_FIT), None);
+        // A rectangle along the turned box's top edge only (its other edges cross the box's
+        // front, where no step lies along them): the one edge says the angle.
+        let f = frame(160.0, 120.0, 140.0, 60.0, 8.0);
+        let top_only = [120.0, 84.0, 200.0, 140.0];
+        let got = face_angle_deg(&f, top_only, &EDGE_FIT).expect("the top edge measured");
+        assert!((got - 8.0).abs() < 0.3, "read {got}°");
     }
 
     #[test]
