@@ -268,8 +268,8 @@ mod tests {
     }
 
     /// A box that crept by a third of a pixel on a camera drawing whole pixels flips its
-    /// right edge's column and some stripes' (0.3 px from 90.4: the column at 90.5 is now the
-    /// face) but not its left edge's: no whole-pixel shift matches, a half-pixel one does
+    /// right edge's column (0.3 px from 90.4: the column at 90.5 is now the face) but not its
+    /// left edge's, nor any stripe's: no whole-pixel shift matches, a half-pixel one does
     /// within the half pixel's slack (the frame after read between the two columns).
     #[test]
     fn a_hair_of_a_slide_on_whole_pixels_matches_at_half_a_pixel() {

@@ -80,8 +80,8 @@ pub fn agreed_turn_deg(turns: &[Option<f64>; 4], min_deg: f64) -> Option<f64> {
 }
 
 /// How far two edges' angles may differ (°) for [`face_angle_deg`] to take them for one
-/// box's: the spread of the angles one frame's edge fits read off a box standing upright
-/// (`tests::a_turned_face_reads_its_angle_in_one_frame`: under 0.3°), with room.
+/// box's: over three times the error of one frame's edge fits on a drawn turned rectangle
+/// (`tests::a_turned_face_reads_its_angle_in_one_frame`: within 0.3°).
 pub const FACE_ANGLE_AGREE_DEG: f64 = 1.0;
 
 /// The angle (°, counter-clockwise on the image) the face at pixel box `px` stands at in one
