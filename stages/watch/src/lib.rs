@@ -174,10 +174,31 @@ pub fn edge_deviations(a: &FaceRect, b: &FaceRect) -> [f64; 4] {
 }
 
 /// A box seen off where it was expected, by the [`Tolerance`] rule: two edges of its face
-/// beyond `edge_m`, or one beyond `single_edge_m`.
+/// beyond `edge_m`, or one beyond `single_edge_m`, or its face slid beyond `edge_m`
+/// ([`slide_m`]: a face seen 0.84 cm left and 0.42 cm lower slid 0.94 cm, beyond an
+/// `edge_m` of 0.841 cm that none of its edges passed).
 pub fn moved_beyond(a: &FaceRect, b: &FaceRect, tol: &Tolerance) -> bool {
     let d = edge_deviations(a, b);
-    d.iter().filter(|d| **d > tol.edge_m).count() >= 2 || d.iter().any(|d| *d > tol.single_edge_m)
+    d.iter().filter(|d| **d > tol.edge_m).count() >= 2
+        || d.iter().any(|d| *d > tol.single_edge_m)
+        || slide_m(a, b) > tol.edge_m
+}
+
+/// How far face `b` lies slid from face `a` on the front plane (m): along each axis the
+/// smaller move of its two edges where both moved the same way (a rigid slide moves both
+/// alike; edges that moved apart or together are a face seen wider or narrower, not a
+/// slide), the two axes together.
+pub fn slide_m(a: &FaceRect, b: &FaceRect) -> f64 {
+    let along = |lo: f64, hi: f64| {
+        if lo * hi > 0.0 {
+            lo.abs().min(hi.abs())
+        } else {
+            0.0
+        }
+    };
+    let sx = along(b.x - a.x, (b.x + b.w) - (a.x + a.w));
+    let sy = along(b.y - a.y, (b.y + b.h) - (a.y + a.h));
+    sx.hypot(sy)
 }
 
 /// Least overlap at which an expected and a seen face are taken for the same box (a box that
@@ -2422,5 +2443,45 @@ mod tests {
         assert!((Tolerance::rule(e(0.002, 0.003), 0.0024).edge_m - 0.006).abs() < 1e-12);
         let m = Tolerance::rule(e(0.04, 0.59), 0.0024);
         assert_eq!((m.edge_m, m.single_edge_m), (Tolerance::CEILING_M, 0.59));
+    }
+
+    /// A face moved by (dx, dy) without changing size slid hypot(dx, dy): 7 mm right and
+    /// 7 mm down is 9.9 mm, beyond an 8 mm tolerance though no edge moved 8 mm; 5 mm each
+    /// way (7.1 mm) is not. A face seen 7 mm wider on each side and 7 mm taller on each
+    /// side moved no edge the same way as its opposite: no slide, and with no edge beyond
+    /// the tolerance, not moved. One edge moved alone is no slide either.
+    #[test]
+    fn a_face_slid_on_a_diagonal_moved_as_far_as_the_diagonal() {
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        let a = FaceRect {
+            id: 0,
+            x: 1.0,
+            y: 0.5,
+            w: 0.3,
+            h: 0.2,
+        };
+        let slid = |dx: f64, dy: f64| FaceRect {
+            x: a.x + dx,
+            y: a.y + dy,
+            ..a
+        };
+        assert!((slide_m(&a, &slid(0.007, -0.007)) - 0.007 * 2f64.sqrt()).abs() < 1e-12);
+        assert!(moved_beyond(&a, &slid(0.007, -0.007), &tol));
+        assert!(!moved_beyond(&a, &slid(0.005, 0.005), &tol));
+        let grown = FaceRect {
+            x: a.x - 0.007,
+            y: a.y - 0.007,
+            w: a.w + 0.014,
+            h: a.h + 0.014,
+            ..a
+        };
+        assert_eq!(slide_m(&a, &grown), 0.0);
+        assert!(!moved_beyond(&a, &grown, &tol));
+        let one_edge = FaceRect { w: a.w + 0.03, ..a };
+        assert_eq!(slide_m(&a, &one_edge), 0.0);
+        assert!(!moved_beyond(&a, &one_edge, &tol));
     }
 }
