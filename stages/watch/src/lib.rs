@@ -163,14 +163,20 @@ pub fn edge_deviation(a: &FaceRect, b: &FaceRect) -> f64 {
     edge_deviations(a, b).into_iter().fold(0.0, f64::max)
 }
 
+/// How far the left, right, bottom and top edges of `b` lie from those of `a` (m, signed:
+/// `b`'s less `a`'s).
+pub fn edge_moves(a: &FaceRect, b: &FaceRect) -> [f64; 4] {
+    [
+        b.x - a.x,
+        (b.x + b.w) - (a.x + a.w),
+        b.y - a.y,
+        (b.y + b.h) - (a.y + a.h),
+    ]
+}
+
 /// Deviations of the left, right, bottom and top edges of two rectangles (m).
 pub fn edge_deviations(a: &FaceRect, b: &FaceRect) -> [f64; 4] {
-    [
-        (a.x - b.x).abs(),
-        ((a.x + a.w) - (b.x + b.w)).abs(),
-        (a.y - b.y).abs(),
-        ((a.y + a.h) - (b.y + b.h)).abs(),
-    ]
+    edge_moves(a, b).map(f64::abs)
 }
 
 /// A box seen off where it was expected, by the [`Tolerance`] rule: two edges of its face
@@ -196,9 +202,8 @@ pub fn slide_m(a: &FaceRect, b: &FaceRect) -> f64 {
             0.0
         }
     };
-    let sx = along(b.x - a.x, (b.x + b.w) - (a.x + a.w));
-    let sy = along(b.y - a.y, (b.y + b.h) - (a.y + a.h));
-    sx.hypot(sy)
+    let [left, right, bottom, top] = edge_moves(a, b);
+    along(left, right).hypot(along(bottom, top))
 }
 
 /// Least overlap at which an expected and a seen face are taken for the same box (a box that
