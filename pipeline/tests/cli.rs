@@ -544,6 +544,11 @@ fn plan_bench_reports_every_method_and_its_ratios() {
         ] {
             assert!(!m[name][key].is_null(), "{name}.{key} missing: {v}");
         }
+        // Faces within 1 cm of their boxes: the robot, going to each face's centre, takes the
+        // boxes the plans name and none of its checks stops an order.
+        for why in ["face_too_tall", "wrong_box"] {
+            assert_eq!(m[name]["stopped_by_robot"][why], 0, "{name}: {v}");
+        }
     }
     let (g, mi) = (
         m["graph-g"]["removed"].as_f64().unwrap(),
@@ -561,6 +566,9 @@ fn plan_bench_reports_every_method_and_its_ratios() {
     assert_eq!(lines.lines().count(), 8);
     let first: serde_json::Value = serde_json::from_str(lines.lines().next().unwrap()).unwrap();
     assert_eq!(first["plans"].as_array().unwrap().len(), 3);
+    // The faces the planners were given, one per box (true faces ± the noise), none missed.
+    assert!(first["missed"].as_array().unwrap().is_empty(), "{first}");
+    assert!(!first["seen"].as_array().unwrap().is_empty(), "{first}");
 }
 
 #[test]

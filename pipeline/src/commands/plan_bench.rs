@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde_json::json;
 use stackpick_plan::{MinConfig, Planner, VariantDraw, Wall, forced_set_asides, planners};
-use stackpick_schemas::{Plan, Scene, StepKind};
+use stackpick_schemas::{FaceRect, Plan, Scene, StepKind};
 use stackpick_twin::generate::mix_seed;
 use stackpick_twin::perceive::perturb_faces;
 use stackpick_twin::{Execution, PhysicsConfig, complement_faces, execute_removals};
@@ -56,7 +56,6 @@ pub struct Args {
     pub min: MinArgs,
     #[command(flatten)]
     pub cycle: CycleTime,
-    /// Write every structure's plans and executions (JSON Lines) here.
     /// Execute the plans in a world that differs from the scene: `warehouse` (hidden mass,
     /// centre of mass and friction per box, as the simulated rack's `[rack] variation`) or
     /// `none`. The planners still assume the scene.
@@ -66,6 +65,20 @@ pub struct Args {
     /// the label protocol's removal).
     #[arg(long, default_value_t = 0.0)]
     pub pull_m_s: f64,
+    /// How the robot carries out a plan's steps: `faces` (the simulated rack's robot: each step
+    /// goes to its face's centre and takes the box there, a face with no box there is a wasted
+    /// move, and the order stops, to a person, at a face taller than the box scanned there by
+    /// more than the face-height check's tolerance or a pick that reads a box not ordered) or
+    /// `ids` (each step removes the box its face was matched to; a phantom face's step removes
+    /// nothing — how this bench executed plans before session 33). From true faces ± noise both
+    /// remove the same boxes.
+    #[arg(long, value_enum, default_value = "faces")]
+    pub robot: RobotModel,
+    /// The robot's face-height check off (`--robot faces`: `[robot] face_height_check =
+    /// false`).
+    #[arg(long)]
+    pub no_face_height_check: bool,
+    /// Write every structure's plans and executions (JSON Lines) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print the result as JSON on stdout.
@@ -304,6 +317,62 @@ pub fn removal_order(plan: &Plan) -> Vec<u32> {
     plan.steps.iter().map(|s| s.box_id).collect()
 }
 
+/// `--robot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotModel {
+    /// Each step at its face's centre, as the simulated rack's robot; its checks stop an order.
+    Faces,
+    /// Each step removes the box its face was matched to (phantoms: nothing).
+    Ids,
+}
+
+/// Why the robot stopped an order before a step (it goes to a person; nothing more moves).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotStop {
+    /// The commanded face is taller than the box the scanner read at its centre by more than
+    /// the face-height check's tolerance (a box standing on another seen as one face).
+    FaceTooTall,
+    /// A pick's face holds a box that was not ordered.
+    WrongBox,
+}
+
+/// What the robot of the simulated rack takes for each step of `plan`, whose faces are `seen`
+/// (by id), on the wall of `boxes` (the true front faces, where the boxes stand before the
+/// plan): the box whose face holds the step's face centre among those not yet taken
+/// (`execute::plant::box_at_face`, where the gripper goes); a face with no box there is a
+/// wasted move. The order stops before a step whose face is taller than the box there by more
+/// than `too_tall_m` (`plant::face_too_tall`; None: no check) or whose pick reads a box not in
+/// `targets`. The boxes are taken where they stood before the plan: a box a step moved is
+/// found at its old place (a step that moves one is already a collapse).
+pub fn robot_removals(
+    plan: &Plan,
+    seen: &[FaceRect],
+    boxes: &[stackpick_schemas::BoxSpec],
+    targets: &[u32],
+    too_tall_m: Option<f64>,
+) -> (Vec<u32>, Option<(usize, RobotStop)>) {
+    let mut left: Vec<stackpick_schemas::BoxSpec> = boxes.to_vec();
+    let mut order = Vec::with_capacity(plan.steps.len());
+    for (k, step) in plan.steps.iter().enumerate() {
+        let Some(face) = seen.iter().find(|f| f.id == step.box_id) else {
+            continue;
+        };
+        let Some(found) = stackpick_execute::plant::box_at_face(&left, face) else {
+            continue;
+        };
+        if stackpick_execute::plant::face_too_tall(face, &left, found, too_tall_m) {
+            return (order, Some((k, RobotStop::FaceTooTall)));
+        }
+        if step.kind == StepKind::Pick && !targets.contains(&found) {
+            return (order, Some((k, RobotStop::WrongBox)));
+        }
+        left.retain(|b| b.id != found);
+        order.push(found);
+    }
+    (order, None)
+}
+
 fn set_asides(plan: &Plan) -> usize {
     plan.steps
         .iter()
@@ -335,6 +404,12 @@ struct Row {
     forced: usize,
     plans: Vec<(Plan, f64)>,
     executions: Vec<Execution>,
+    /// Per plan, where and why the robot stopped it (`--robot faces`).
+    stops: Vec<Option<(usize, RobotStop)>>,
+    /// The faces the planners were given (perception's, with the ids of the boxes they were
+    /// matched to; phantoms from `PHANTOM_ID0`) and the boxes no face was matched to.
+    seen: Vec<FaceRect>,
+    missed: Vec<u32>,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -393,6 +468,7 @@ fn plan_all(
     let mut rows = Vec::with_capacity(scenes.len());
     let mut unseen = Vec::new();
     for (i, scene) in scenes.into_iter().enumerate() {
+        let mut missed = Vec::new();
         let wall = match perception {
             crate::perception::Perception::Noise(n) => wall_for(&scene, a.seed, i as u64, *n),
             crate::perception::Perception::Model { .. } => {
@@ -404,6 +480,7 @@ fn plan_all(
                     pb.inc(1);
                     continue;
                 }
+                missed = seen.missed;
                 Wall {
                     faces: seen.faces,
                     shelf: scene.shelf,
@@ -430,6 +507,9 @@ fn plan_all(
             scene,
             plans,
             executions: Vec::new(),
+            stops: Vec::new(),
+            seen: wall.faces,
+            missed,
         });
         pb.inc(1);
     }
@@ -442,6 +522,9 @@ struct ExecWorld {
     variation: stackpick_capture::Variation,
     seed: u64,
     pull: Option<stackpick_twin::Pull>,
+    /// `--robot faces`: the face-height check's tolerance (None: off); `--robot ids`: None.
+    robot: RobotModel,
+    too_tall_m: Option<f64>,
     /// Walls for which no drawn hidden truth stood (the last draw was used).
     unstanding: std::sync::atomic::AtomicUsize,
 }
@@ -462,6 +545,20 @@ impl ExecWorld {
             variation,
             seed: a.seed,
             pull: (a.pull_m_s > 0.0).then(|| stackpick_twin::Pull::picking(a.pull_m_s)),
+            robot: a.robot,
+            too_tall_m: if a.no_face_height_check {
+                None
+            } else if a.perception == crate::perception::PerceptionKind::Noise {
+                // Faces off by at most the noise on each edge: the check's rule with the
+                // noise as the p95 error.
+                Some(crate::flow::build::FACE_HEIGHT_CHECK_FLOOR_M.max(2.0 * a.noise))
+            } else {
+                Some(crate::flow::build::face_height_check(
+                    &a.perception.name(),
+                    a.segmenter_model.as_deref(),
+                    a.noise,
+                )?)
+            },
             unstanding: Default::default(),
         })
     }
@@ -485,22 +582,39 @@ fn execute_all(mut rows: Vec<Row>, world: &ExecWorld) -> Vec<Row> {
                 .unstanding
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         }
-        r.executions = r
+        let (executions, stops) = r
             .plans
             .iter()
             .map(|(p, _)| {
-                // A phantom face's set-aside finds nothing to lift: a wasted move, no removal.
-                let order: Vec<u32> = removal_order(p)
-                    .into_iter()
-                    .filter(|id| *id < crate::perception::PHANTOM_ID0)
-                    .collect();
-                if world.variation == stackpick_capture::Variation::None && world.pull.is_none() {
+                let (order, stop) = match world.robot {
+                    RobotModel::Faces => robot_removals(
+                        p,
+                        &r.seen,
+                        &r.scene.boxes,
+                        &r.scene.targets,
+                        world.too_tall_m,
+                    ),
+                    // A phantom face's set-aside finds nothing to lift: a wasted move.
+                    RobotModel::Ids => (
+                        removal_order(p)
+                            .into_iter()
+                            .filter(|id| *id < crate::perception::PHANTOM_ID0)
+                            .collect(),
+                        None,
+                    ),
+                };
+                let e = if world.variation == stackpick_capture::Variation::None
+                    && world.pull.is_none()
+                {
                     execute_removals(&r.scene, &order, &cfg)
                 } else {
                     stackpick_twin::execute_removals_in(&r.scene, &order, &cfg, &truth, world.pull)
-                }
+                };
+                (e, stop)
             })
-            .collect();
+            .unzip();
+        r.executions = executions;
+        r.stops = stops;
         pb.inc(1);
     });
     pb.finish_and_clear();
@@ -527,6 +641,11 @@ fn method_figures(a: &Args, rows: &[Row], m: usize) -> serde_json::Value {
         .count();
     let fallbacks = rows.iter().filter(|r| r.plans[m].0.fallback).count();
     let refused = rows.iter().filter(|r| r.plans[m].0.refused).count();
+    let stopped = |why: RobotStop| {
+        rows.iter()
+            .filter(|r| r.stops[m].is_some_and(|(_, w)| w == why))
+            .count()
+    };
     let direct = rows
         .iter()
         .filter(|r| !r.plans[m].0.refused && set_asides(&r.plans[m].0) == 0)
@@ -548,6 +667,7 @@ fn method_figures(a: &Args, rows: &[Row], m: usize) -> serde_json::Value {
         "direct_picks": direct,
         "fallbacks": fallbacks,
         "refused": refused,
+        "stopped_by_robot": {"face_too_tall": stopped(RobotStop::FaceTooTall), "wrong_box": stopped(RobotStop::WrongBox)},
         "assessments_mean": assessments as f64 / rows.len() as f64,
         "plan_ms_p50": percentile(&ms, 0.5),
         "plan_ms_p95": percentile(&ms, 0.95),
@@ -616,9 +736,12 @@ fn write_rows(path: &std::path::Path, rows: &[Row]) -> Result<()> {
             json!({
                 "id": r.scene.id, "case": r.scene.case, "targets": r.scene.targets,
                 "forced_set_asides": r.forced,
-                "plans": r.plans.iter().zip(&r.executions).map(|((p, ms), e)| json!({
+                "seen": r.seen, "missed": r.missed,
+                "plans": r.plans.iter().zip(&r.executions).zip(&r.stops).map(|(((p, ms), e), stop)| json!({
                     "plan": p, "plan_ms": ms,
+                    "stopped_by_robot": stop.map(|(k, why)| json!({"step": k, "why": why})),
                     "collapsed_at": e.collapsed_at,
+                    "removed": e.steps.iter().map(|s| s.removed).collect::<Vec<_>>(),
                     "drifted_at": e.drifted_at,
                     "moved": e.steps.last().map(|s| s.moved.clone()).unwrap_or_default(),
                 })).collect::<Vec<_>>(),
@@ -662,4 +785,139 @@ fn print_table(a: &Args, rows: &[Row], names: &[String], out: &serde_json::Value
         out["ratio_pick_time_total"].as_f64().unwrap_or(f64::NAN),
         out["ratio_pick_time_mean"].as_f64().unwrap_or(f64::NAN)
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stackpick_schemas::{BoxSpec, PlanStep};
+
+    fn b(id: u32, x: f64, y: f64, w: f64, h: f64) -> BoxSpec {
+        BoxSpec {
+            id,
+            x,
+            y,
+            w,
+            h,
+            d: 0.4,
+            mass: None,
+        }
+    }
+
+    fn face(id: u32, x: f64, y: f64, w: f64, h: f64) -> FaceRect {
+        FaceRect { id, x, y, w, h }
+    }
+
+    fn plan(steps: &[(StepKind, u32)]) -> Plan {
+        Plan {
+            planner: "min".into(),
+            targets: vec![0],
+            steps: steps
+                .iter()
+                .map(|&(kind, box_id)| PlanStep {
+                    kind,
+                    box_id,
+                    reason: String::new(),
+                })
+                .collect(),
+            explanation: String::new(),
+            fallback: false,
+            refused: false,
+            assessments: 0,
+        }
+    }
+
+    /// Target 0 on the floor; 1 and 2 side by side on it; 3 standing on 1; 4 beside 0.
+    fn wall() -> Vec<BoxSpec> {
+        vec![
+            b(0, 0.0, 0.0, 0.6, 0.3),
+            b(1, 0.0, 0.3, 0.3, 0.3),
+            b(2, 0.3, 0.3, 0.3, 0.3),
+            b(3, 0.0, 0.6, 0.3, 0.3),
+            b(4, 0.6, 0.0, 0.4, 0.3),
+        ]
+    }
+
+    const P: u32 = crate::perception::PHANTOM_ID0;
+
+    #[test]
+    fn the_robot_takes_the_box_at_each_faces_centre_and_stops_where_its_checks_say() {
+        use StepKind::{Pick, SetAside};
+        let boxes = wall();
+        // Faces seen within a few millimetres of their boxes: the boxes they were matched to.
+        let seen = vec![
+            face(0, 0.004, 0.0, 0.59, 0.302),
+            face(3, 0.0, 0.6, 0.3, 0.3),
+            face(1, 0.002, 0.3, 0.3, 0.3),
+            face(2, 0.3, 0.3, 0.3, 0.3),
+        ];
+        let p = plan(&[(SetAside, 3), (SetAside, 1), (SetAside, 2), (Pick, 0)]);
+        assert_eq!(
+            robot_removals(&p, &seen, &boxes, &[0], Some(0.056)),
+            (vec![3, 1, 2, 0], None)
+        );
+        // 1 and 2 seen as one face 0.6 wide (a phantom): the gripper, at its centre x = 0.3,
+        // takes 2 (the half-open faces give the point to the box on the right); 1 stays.
+        let merged = vec![
+            face(0, 0.0, 0.0, 0.6, 0.3),
+            face(3, 0.0, 0.6, 0.3, 0.3),
+            face(P, 0.0, 0.3, 0.6, 0.3),
+        ];
+        let p = plan(&[(SetAside, 3), (SetAside, P), (Pick, 0)]);
+        assert_eq!(
+            robot_removals(&p, &merged, &boxes, &[0], Some(0.056)),
+            (vec![3, 2, 0], None)
+        );
+        // 3 standing on 1 seen as one face 0.6 tall: taller than the box at its centre (3, at
+        // y = 0.6) by 0.3 m, far beyond the tolerance, so the order stops before that step.
+        let stacked = vec![
+            face(0, 0.0, 0.0, 0.6, 0.3),
+            face(P, 0.0, 0.3, 0.3, 0.6),
+            face(2, 0.3, 0.3, 0.3, 0.3),
+        ];
+        let p = plan(&[(SetAside, 2), (SetAside, P), (Pick, 0)]);
+        assert_eq!(
+            robot_removals(&p, &stacked, &boxes, &[0], Some(0.056)),
+            (vec![2], Some((1, RobotStop::FaceTooTall)))
+        );
+        // Without the check the robot takes the box at the centre (3); 1 stays on the target.
+        assert_eq!(
+            robot_removals(&p, &stacked, &boxes, &[0], None),
+            (vec![2, 3, 0], None)
+        );
+        // A face where no box is: a wasted move. A pick whose face holds box 4: the wrong box.
+        let odd = vec![face(P, 1.5, 1.5, 0.2, 0.2), face(0, 0.55, 0.0, 0.4, 0.3)];
+        let p = plan(&[(SetAside, P), (Pick, 0)]);
+        assert_eq!(
+            robot_removals(&p, &odd, &boxes, &[0], Some(0.056)),
+            (vec![], Some((1, RobotStop::WrongBox)))
+        );
+    }
+
+    #[test]
+    fn from_true_faces_within_a_centimetre_the_robot_takes_the_boxes_the_plan_names() {
+        // A face whose edges are each within 1 cm of its box has its centre within 1 cm of the
+        // box's, inside a box at least 2 cm on a side, and is at most 2 cm taller: the robot
+        // takes exactly the plan's boxes and never stops (so `--robot faces` and `--robot ids`
+        // execute the same removals for `--perception noise`).
+        let boxes = wall();
+        let truth: Vec<FaceRect> = boxes
+            .iter()
+            .map(|b| face(b.id, b.x, b.y, b.w, b.h))
+            .collect();
+        let p = plan(&[
+            (StepKind::SetAside, 3),
+            (StepKind::SetAside, 1),
+            (StepKind::SetAside, 2),
+            (StepKind::Pick, 0),
+        ]);
+        for seed in 0..200 {
+            let seen = perturb_faces(&truth, 0.01, seed);
+            assert_eq!(
+                robot_removals(&p, &seen, &boxes, &[0], Some(0.03)),
+                (removal_order(&p), None),
+                "seed {seed}"
+            );
+        }
+    }
 }
