@@ -74,6 +74,13 @@ pub struct Args {
     /// remove the same boxes.
     #[arg(long, value_enum, default_value = "faces")]
     pub robot: RobotModel,
+    /// How an order names its targets to the planners when faces come from the segmenter:
+    /// `pixel` (as the pipeline's orders do: each target is the face seen at its box's front
+    /// face centre, `segment::box_at`; none there: refused by perception) or `matched` (the
+    /// face matched to the target box at IoU ≥ 0.5; none: refused by perception — how this
+    /// bench named them before session 33).
+    #[arg(long, value_enum, default_value = "pixel")]
+    pub targets: TargetsBy,
     /// The robot's face-height check off (`--robot faces`: `[robot] face_height_check =
     /// false`).
     #[arg(long)]
@@ -326,6 +333,34 @@ pub enum RobotModel {
     Ids,
 }
 
+/// `--targets`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetsBy {
+    /// The face seen at each target box's front face centre.
+    Pixel,
+    /// The face matched to each target box (IoU ≥ 0.5).
+    Matched,
+}
+
+/// The faces `seen` at the centres of `scene`'s target boxes' front faces, as an order that
+/// points at its boxes by pixel names them (the first face holding the point, as
+/// `segment::box_at` takes the first detection holding the pixel); two targets in one face
+/// name it once. None when a centre shows no face.
+pub fn targets_at_centres(scene: &Scene, seen: &[FaceRect]) -> Option<Vec<u32>> {
+    let mut out = Vec::new();
+    for t in &scene.targets {
+        let b = scene.boxes.iter().find(|b| b.id == *t)?;
+        let (cx, cy) = (b.x + b.w / 2.0, b.y + b.h / 2.0);
+        let f = seen
+            .iter()
+            .find(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))?;
+        if !out.contains(&f.id) {
+            out.push(f.id);
+        }
+    }
+    Some(out)
+}
+
 /// Why the robot stopped an order before a step (it goes to a person; nothing more moves).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -469,17 +504,23 @@ fn plan_all(
     let mut unseen = Vec::new();
     for (i, scene) in scenes.into_iter().enumerate() {
         let mut missed = Vec::new();
+        let mut planned_targets = scene.targets.clone();
         let wall = match perception {
             crate::perception::Perception::Noise(n) => wall_for(&scene, a.seed, i as u64, *n),
             crate::perception::Perception::Model { .. } => {
                 let seen = perception
                     .see(&scene, mix_seed(a.seed ^ 0x5e6, i as u64))
                     .with_context(|| format!("segmenting {}", scene.id))?;
-                if !seen.sees(&scene.targets) {
+                let ordered = match a.targets {
+                    TargetsBy::Matched => seen.sees(&scene.targets).then(|| scene.targets.clone()),
+                    TargetsBy::Pixel => targets_at_centres(&scene, &seen.faces),
+                };
+                let Some(ordered) = ordered else {
                     unseen.push(scene.id.clone());
                     pb.inc(1);
                     continue;
-                }
+                };
+                planned_targets = ordered;
                 missed = seen.missed;
                 Wall {
                     faces: seen.faces,
@@ -493,7 +534,7 @@ fn plan_all(
         for p in planners {
             let t = Instant::now();
             let plan = p
-                .plan(&wall, &scene.targets)
+                .plan(&wall, &planned_targets)
                 .with_context(|| format!("planning {} with {}", scene.id, p.name()))?;
             plans.push((plan, t.elapsed().as_secs_f64() * 1e3));
         }
@@ -641,6 +682,22 @@ fn method_figures(a: &Args, rows: &[Row], m: usize) -> serde_json::Value {
         .count();
     let fallbacks = rows.iter().filter(|r| r.plans[m].0.fallback).count();
     let refused = rows.iter().filter(|r| r.plans[m].0.refused).count();
+    // Orders carried out to the end, without a collapse, that did not take every target (two
+    // targets seen as one face: the robot takes one box there).
+    let targets_left = rows
+        .iter()
+        .zip(rows.iter().map(|r| &r.executions[m]))
+        .filter(|(r, e)| {
+            !r.plans[m].0.refused
+                && r.stops[m].is_none()
+                && e.collapsed_at.is_none()
+                && !r
+                    .scene
+                    .targets
+                    .iter()
+                    .all(|t| e.steps.iter().any(|s| s.removed == *t))
+        })
+        .count();
     let stopped = |why: RobotStop| {
         rows.iter()
             .filter(|r| r.stops[m].is_some_and(|(_, w)| w == why))
@@ -668,6 +725,7 @@ fn method_figures(a: &Args, rows: &[Row], m: usize) -> serde_json::Value {
         "fallbacks": fallbacks,
         "refused": refused,
         "stopped_by_robot": {"face_too_tall": stopped(RobotStop::FaceTooTall), "wrong_box": stopped(RobotStop::WrongBox)},
+        "targets_left": targets_left,
         "assessments_mean": assessments as f64 / rows.len() as f64,
         "plan_ms_p50": percentile(&ms, 0.5),
         "plan_ms_p95": percentile(&ms, 0.95),
@@ -892,6 +950,34 @@ mod tests {
             robot_removals(&p, &odd, &boxes, &[0], Some(0.056)),
             (vec![], Some((1, RobotStop::WrongBox)))
         );
+    }
+
+    #[test]
+    fn an_order_names_the_faces_seen_at_its_boxes_centres() {
+        let scene = Scene {
+            format: stackpick_schemas::SCENE_FORMAT_V1.into(),
+            id: "t".into(),
+            case: 1,
+            shelf: stackpick_schemas::Shelf {
+                width: 2.0,
+                height: 2.0,
+                depth: 0.6,
+                side_walls: true,
+            },
+            friction: 0.5,
+            boxes: wall(),
+            targets: vec![1, 2],
+            envelope: None,
+        };
+        // 1 and 2 (centres (0.15, 0.45) and (0.45, 0.45)) seen as one face: named once.
+        let merged = vec![face(0, 0.0, 0.0, 0.6, 0.3), face(P, 0.0, 0.3, 0.6, 0.3)];
+        assert_eq!(targets_at_centres(&scene, &merged), Some(vec![P]));
+        // Seen apart, a face each, in the order's order.
+        let apart = vec![face(2, 0.3, 0.3, 0.3, 0.3), face(1, 0.0, 0.3, 0.3, 0.3)];
+        assert_eq!(targets_at_centres(&scene, &apart), Some(vec![1, 2]));
+        // A face seen over the left half of box 2 only misses its centre: refused.
+        let part = vec![face(1, 0.0, 0.3, 0.3, 0.3), face(P, 0.3, 0.3, 0.14, 0.3)];
+        assert_eq!(targets_at_centres(&scene, &part), None);
     }
 
     #[test]
