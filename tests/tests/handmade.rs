@@ -158,11 +158,18 @@ fn support_graph_matches_the_settled_contacts() {
 /// thresholds when it stopped, in a wall still falling.) The walls are of seeds not used to choose the factors (31 and 101 were).
 #[test]
 fn stopping_once_decided_gives_the_whole_runs_answers() {
-    let whole = PhysicsConfig::default();
     let early = PhysicsConfig::labelling();
-    assert!(early.stop_when_decided && !whole.stop_when_decided);
+    let whole = PhysicsConfig {
+        stop_when_decided: false,
+        ..early
+    };
+    assert!(early.stop_when_decided && early.refine_unsettled);
     let mut scenes: Vec<_> = handmade().into_iter().map(|h| h.scene).collect();
-    scenes.extend((0..24).map(|i| stackpick_twin::generate_scene(57, i, &[1, 2, 3, 4], &whole)));
+    scenes.extend(
+        (0..24).map(|i| {
+            stackpick_twin::generate_scene(57, i, &[1, 2, 3, 4], &PhysicsConfig::default())
+        }),
+    );
     scenes.extend((0..40).map(|i| stackpick_twin::generate_skyline(57, i)));
     let (mut unstable, mut fell) = (0, 0);
     for s in &scenes {
@@ -218,5 +225,63 @@ fn a_decided_run_stops_early_and_a_standing_wall_runs_to_the_end() {
     assert!(
         !decided && n == full,
         "decided {decided} after {n} of {full} steps"
+    );
+}
+
+/// The labeller makes a label again with the finer solver only when the wall rocked while
+/// settling (a box beyond the thresholds, none beyond 3 × / 5 × them): hand-built walls that
+/// stand get the label the labeller's solver gives, bit for bit and unrefined; of the skyline
+/// walls of seed 57 (not used to choose anything) those that fell while settling keep their
+/// label, those that rocked get the finer solver's, whole.
+#[test]
+fn only_a_wall_that_moves_while_settling_is_labelled_again_with_the_finer_solver() {
+    let refine = PhysicsConfig::labelling();
+    let once = PhysicsConfig {
+        refine_unsettled: false,
+        ..refine
+    };
+    let finer = refine.finer();
+    assert_eq!(
+        (
+            finer.solver_iterations,
+            finer.contact_hz,
+            finer.refine_unsettled
+        ),
+        (2 * refine.solver_iterations, 2.0 * refine.contact_hz, false)
+    );
+    for h in handmade() {
+        let (a, b) = (label_scene(&h.scene, &refine), label_scene(&h.scene, &once));
+        assert!(!a.refined, "{}", h.scene.id);
+        assert_eq!(a, b, "{}", h.scene.id);
+    }
+    let mut refined = 0;
+    for i in 0..40 {
+        let s = stackpick_twin::generate_skyline(57, i);
+        let (a, b) = (label_scene(&s, &refine), label_scene(&s, &once));
+        // Fell: decided while settling (a box 3 × / 5 × the thresholds from its spawn; the
+        // label then names no box and gives that motion). Rocked: moved beyond the
+        // thresholds while settling without falling.
+        let fell = b.moved.is_empty()
+            && (b.max_displacement_m >= 3.0 * refine.displacement_threshold_m
+                || b.max_rotation_deg >= 5.0 * refine.rotation_threshold_deg);
+        let rocked = !b.base_stable && !fell;
+        assert_eq!(a.refined, rocked, "{}: {b:?}", s.id);
+        if !a.refined {
+            assert_eq!(a, b, "{}", s.id);
+        } else {
+            refined += 1;
+            // Made again from the spawn with the finer solver: what that gives, whole.
+            let f = label_scene(&s, &finer);
+            assert_eq!(
+                a,
+                stackpick_schemas::Label { refined: true, ..f },
+                "{}",
+                s.id
+            );
+        }
+    }
+    assert!(
+        refined >= 1,
+        "{refined} skyline walls rocked while settling"
     );
 }

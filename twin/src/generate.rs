@@ -374,9 +374,12 @@ fn settle_and_repair(scene: &mut Scene, cfg: &PhysicsConfig) -> bool {
     // Settle in physics with nothing removed; take out what moves; discard if that fails.
     // Acceptance is stricter than a label (half the thresholds), so a generated wall is
     // clearly stable, not just under the line, and stays so under other solver settings.
+    // The walls a seed makes do not depend on the labeller's refinement of walls that move
+    // while settling: a wall that moves with the generator's solver is repaired or dropped.
     let check = PhysicsConfig {
         displacement_threshold_m: cfg.displacement_threshold_m * ACCEPT_FRACTION,
         rotation_threshold_deg: cfg.rotation_threshold_deg * ACCEPT_FRACTION,
+        refine_unsettled: false,
         ..*cfg
     };
     let mut stable = false;

@@ -65,6 +65,16 @@ pub struct PhysicsConfig {
     /// moment and the largest motion is the one at that moment. Off by default: the generator,
     /// the twin assessor and the planner's rehearsal need the whole run's `moved`.
     pub stop_when_decided: bool,
+    /// A label whose wall moves a box beyond the thresholds while settling with every box
+    /// present, but none as far as [`DECIDED_FACTOR_M`] / [`DECIDED_FACTOR_DEG`] times them
+    /// (it rocks or sinks; it does not fall), is made again with [`PhysicsConfig::finer`]
+    /// (twice the substeps and twice the contact frequency: contacts half as soft under the
+    /// same load, the same ω·dt per substep), and that label is the answer
+    /// ([`Label::refined`]). A stack's contacts compress under what they carry, and a slender
+    /// box or one balanced near its support's edge can rock past the thresholds in the softer
+    /// world while a stiffer one (MuJoCo's) holds it. Only such walls pay for it. Off by
+    /// default: the generator, the twin assessor and the planner's rehearsal keep one solver.
+    pub refine_unsettled: bool,
 }
 
 /// A box that moved this many times the displacement threshold decides a label (3 cm at 1 cm).
@@ -90,6 +100,7 @@ impl Default for PhysicsConfig {
             rotation_threshold_deg: 2.0,
             gravity_m_s2: 9.81,
             stop_when_decided: false,
+            refine_unsettled: false,
         }
     }
 }
@@ -107,7 +118,20 @@ impl PhysicsConfig {
     pub fn labelling() -> Self {
         Self {
             stop_when_decided: true,
+            refine_unsettled: true,
             ..Self::default()
+        }
+    }
+
+    /// The solver a label is made again with when its wall moved while settling
+    /// ([`PhysicsConfig::refine_unsettled`]): twice the substeps and twice the contact
+    /// frequency, everything else as it was (no further refinement).
+    pub fn finer(&self) -> Self {
+        Self {
+            solver_iterations: 2 * self.solver_iterations,
+            contact_hz: 2.0 * self.contact_hz,
+            refine_unsettled: false,
+            ..*self
         }
     }
 
@@ -128,6 +152,7 @@ impl PhysicsConfig {
             density_kg_m3: DENSITY_KG_M3,
             gravity_m_s2: self.gravity_m_s2,
             stop_when_decided: self.stop_when_decided,
+            refine_unsettled: self.refine_unsettled,
         }
     }
 
@@ -572,6 +597,16 @@ pub fn label_removal_pinned(
         twin.simulate_until_decided(cfg.simulate_s, &settled);
         judge(&twin.motions_since(&settled), cfg)
     };
+    // Rocking or sinking, not falling: every box within the factors that decide a label (a
+    // box that went that far never came back under the thresholds on the development walls).
+    let rocked = d0 < DECIDED_FACTOR_M * cfg.displacement_threshold_m
+        && r0 < DECIDED_FACTOR_DEG * cfg.rotation_threshold_deg;
+    if !base_stable && rocked && cfg.refine_unsettled {
+        return Label {
+            refined: true,
+            ..label_removal_pinned(scene, removed, &cfg.finer(), pinned)
+        };
+    }
     Label {
         id: scene.id.clone(),
         case: scene.case,
@@ -581,6 +616,7 @@ pub fn label_removal_pinned(
         moved,
         base_stable,
         moved_in_settle,
+        refined: false,
     }
 }
 

@@ -273,6 +273,7 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
     let light = PhysicsConfig {
         solver_iterations: 4,
         contact_hz: 60.0,
+        refine_unsettled: false,
         ..whole
     };
     let light_multi = throughput(&all, &mixed, repeats, &light);

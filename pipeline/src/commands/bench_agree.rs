@@ -129,7 +129,7 @@ pub struct PhysicsOverrides {
     /// Solver iterations (substeps).
     #[arg(long)]
     pub iterations: Option<usize>,
-    /// Box–box contact natural frequency (Hz; fixed contacts twice this).
+    /// Contact natural frequency (Hz; box–box and with the floor and uprights alike).
     #[arg(long)]
     pub contact_hz: Option<f64>,
     /// Contact damping ratio.
@@ -148,6 +148,10 @@ pub struct PhysicsOverrides {
     /// the same stable / unstable answers, slower).
     #[arg(long)]
     pub whole_run: bool,
+    /// Keep the label of a wall that moved while settling as the labeller's solver made it
+    /// (by default it is made again with twice the substeps and the contact frequency).
+    #[arg(long)]
+    pub no_refine: bool,
 }
 
 impl PhysicsOverrides {
@@ -185,6 +189,9 @@ impl PhysicsOverrides {
         }
         if self.whole_run {
             cfg.stop_when_decided = false;
+        }
+        if self.no_refine {
+            cfg.refine_unsettled = false;
         }
         Ok(cfg)
     }
@@ -241,6 +248,7 @@ pub fn run(
         "clear": t.clear, "clear_agreement": pct(t.clear_agree, t.clear), "clear_agree": t.clear_agree,
         "false_stable_clear": t.false_stable_clear, "false_unstable_clear": t.false_unstable_clear,
         "moved_in_settle": t.moved_in_settle,
+        "refined": labels.iter().filter(|l| l.refined).count(),
         "rapier_scenes_per_s": scenes.len() as f64 / secs.max(1e-9),
     });
     if json {

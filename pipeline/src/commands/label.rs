@@ -66,6 +66,7 @@ pub fn run(a: Args) -> Result<()> {
     let summary = json!({
         "count": labels.len(), "stable": stable, "unstable": labels.len() - stable,
         "base_unstable": base_unstable, "seconds": secs,
+        "refined": labels.iter().filter(|l| l.refined).count(),
         "scenes_per_s": labels.len() as f64 / secs.max(1e-9),
         "out": a.out.display().to_string(),
     });
