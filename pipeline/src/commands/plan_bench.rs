@@ -112,6 +112,10 @@ pub struct MinArgs {
     /// Simulated seconds after each removal in a rehearsal.
     #[arg(long, value_parser = positive, default_value_t = MinConfig::default().rehearsal_step_s)]
     pub rehearsal_step_s: f64,
+    /// A rehearsal whose wall only rocks where the plan works is made again with twice the
+    /// substeps and contact frequency (as the labeller does; off by default).
+    #[arg(long)]
+    pub rehearsal_refine: bool,
     /// The rehearsal's motion thresholds as a fraction of the label's.
     #[arg(long, value_parser = positive, default_value_t = MinConfig::default().rehearsal_strictness)]
     pub rehearsal_strictness: f64,
@@ -259,6 +263,7 @@ impl MinArgs {
             max_simulations: (self.max_simulations > 0).then_some(self.max_simulations),
             rehearsal_strictness: self.rehearsal_strictness,
             rehearsal_step_s: self.rehearsal_step_s,
+            rehearsal_refine: self.rehearsal_refine,
             fallback_repairs: self.fallback_repairs,
             fallback_wider: !self.no_fallback_wider,
             fallback_strictness: self.fallback_strictness,

@@ -77,6 +77,11 @@ pub struct MinConfig {
     pub fallback_strictness: f64,
     /// Simulated time after each removal in a rehearsal (s); the label's is 2 s.
     pub rehearsal_step_s: f64,
+    /// A rehearsal whose wall does not stand where the plan works, but only rocks there (no
+    /// box beyond 3 × / 5 × the label's thresholds), is made again with the finer solver, as
+    /// the labeller makes such labels again (`PhysicsConfig::refine_unsettled`). Off by
+    /// default (tried in session 33, README "Walls that rock while settling").
+    pub rehearsal_refine: bool,
     /// Seen with noise, a plan is first searched for whose rehearsals also pass on the wall
     /// with side neighbours as seen (not pushed together where their faces are within the
     /// noise of each other); when that search refuses the order, it is searched again without.
@@ -128,6 +133,7 @@ impl Default for MinConfig {
             fallback_wider: true,
             fallback_strictness: 0.5,
             rehearsal_step_s: 1.0,
+            rehearsal_refine: false,
             sides_as_seen: true,
             search_on_variants: false,
             variant_draw: VariantDraw::Redraw,
@@ -332,6 +338,7 @@ impl Min {
             displacement_threshold_m: x.displacement_threshold_m * strictness,
             rotation_threshold_deg: x.rotation_threshold_deg * strictness,
             simulate_s: self.cfg.rehearsal_step_s,
+            refine_unsettled: self.cfg.rehearsal_refine,
             ..x
         }
     }

@@ -651,6 +651,21 @@ pub(super) fn rehearse_standing(
     fallen.sort_unstable();
     fallen.dedup();
     let stands = fallen.is_empty();
+    if !stands && physics.refine_unsettled {
+        // Rocked, not fell: no box the plan removes or comes near went as far as the factors
+        // that decide a label.
+        let fell = in_settle.iter().chain(&after).any(|m| {
+            (near.contains(&m.id) || all.contains(&m.id))
+                && beyond(
+                    m,
+                    stackpick_twin::DECIDED_FACTOR_M * label.displacement_threshold_m,
+                    stackpick_twin::DECIDED_FACTOR_DEG * label.rotation_threshold_deg,
+                )
+        });
+        if !fell {
+            return rehearse_standing(scene, order, &physics.finer(), noise_m, execute_fallen);
+        }
+    }
     if !stands {
         tracing::trace!(
             ?order,
