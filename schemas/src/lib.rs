@@ -140,8 +140,9 @@ pub struct Label {
     /// Boxes that moved during settling (before removal), ascending.
     #[serde(default)]
     pub moved_in_settle: Vec<u32>,
-    /// The label was made again with the finer solver because the wall moved while settling
-    /// with the labeller's (`PhysicsSettings::refine_unsettled`); absent: it was not.
+    /// The label was made again with the finer solver because the wall rocked while settling
+    /// with the labeller's: a box beyond the thresholds, none far enough to decide the label
+    /// (`PhysicsSettings::refine_unsettled`); absent: it was not.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub refined: bool,
 }
@@ -228,8 +229,9 @@ pub struct PhysicsSettings {
     /// displacement threshold or 5 × the rotation threshold); absent in older summaries.
     #[serde(default)]
     pub stop_when_decided: bool,
-    /// A label whose wall moved while settling was made again with twice the substeps and
-    /// twice the contact frequency (`Label::refined`); absent in older summaries.
+    /// A label whose wall rocked while settling (a box beyond the thresholds, none beyond
+    /// 3 × / 5 × them) was made again with twice the substeps and twice the contact frequency
+    /// (`Label::refined`); absent in older summaries.
     #[serde(default)]
     pub refine_unsettled: bool,
 }

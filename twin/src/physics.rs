@@ -123,7 +123,15 @@ impl PhysicsConfig {
         }
     }
 
-    /// The solver a label is made again with when its wall moved while settling
+    /// Whether a box that moved this far (m) or turned this far (degrees) decides a label
+    /// "unstable": beyond [`DECIDED_FACTOR_M`] × the displacement threshold or
+    /// [`DECIDED_FACTOR_DEG`] × the rotation threshold.
+    pub fn decides(&self, displacement_m: f64, rotation_deg: f64) -> bool {
+        displacement_m > DECIDED_FACTOR_M * self.displacement_threshold_m
+            || rotation_deg > DECIDED_FACTOR_DEG * self.rotation_threshold_deg
+    }
+
+    /// The solver a label is made again with when its wall rocked while settling
     /// ([`PhysicsConfig::refine_unsettled`]): twice the substeps and twice the contact
     /// frequency, everything else as it was (no further refinement).
     pub fn finer(&self) -> Self {
@@ -372,15 +380,13 @@ impl Twin {
             self.simulate(seconds);
             return false;
         }
-        let far_m = DECIDED_FACTOR_M * self.cfg.displacement_threshold_m;
-        let far_deg = DECIDED_FACTOR_DEG * self.cfg.rotation_threshold_deg;
         for _ in 0..self.cfg.steps(seconds) {
             self.world.step();
             self.steps_done += 1;
             if self
                 .motions_since(reference)
                 .iter()
-                .any(|m| m.displacement_m > far_m || m.rotation_deg > far_deg)
+                .any(|m| self.cfg.decides(m.displacement_m, m.rotation_deg))
             {
                 return true;
             }
@@ -588,6 +594,14 @@ pub fn label_removal_pinned(
     let fell = twin.simulate_until_decided(cfg.settle_s, &spawn);
     let (d0, r0, moved_in_settle) = judge(&twin.motions_since(&spawn), cfg);
     let base_stable = moved_in_settle.is_empty();
+    // Rocked or sank, did not fall (no box went as far as decides a label: such a box never
+    // came back under the thresholds on the development walls): the finer solver answers.
+    if !base_stable && cfg.refine_unsettled && !cfg.decides(d0, r0) {
+        return Label {
+            refined: true,
+            ..label_removal_pinned(scene, removed, &cfg.finer(), pinned)
+        };
+    }
     let (max_d, max_r, moved) = if fell {
         // Decided while settling: the wall does not stand even with every box present.
         (d0, r0, Vec::new())
@@ -597,16 +611,6 @@ pub fn label_removal_pinned(
         twin.simulate_until_decided(cfg.simulate_s, &settled);
         judge(&twin.motions_since(&settled), cfg)
     };
-    // Rocking or sinking, not falling: every box within the factors that decide a label (a
-    // box that went that far never came back under the thresholds on the development walls).
-    let rocked = d0 < DECIDED_FACTOR_M * cfg.displacement_threshold_m
-        && r0 < DECIDED_FACTOR_DEG * cfg.rotation_threshold_deg;
-    if !base_stable && rocked && cfg.refine_unsettled {
-        return Label {
-            refined: true,
-            ..label_removal_pinned(scene, removed, &cfg.finer(), pinned)
-        };
-    }
     Label {
         id: scene.id.clone(),
         case: scene.case,

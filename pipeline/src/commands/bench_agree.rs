@@ -148,7 +148,7 @@ pub struct PhysicsOverrides {
     /// the same stable / unstable answers, slower).
     #[arg(long)]
     pub whole_run: bool,
-    /// Keep the label of a wall that moved while settling as the labeller's solver made it
+    /// Keep the label of a wall that rocked while settling as the labeller's solver made it
     /// (by default it is made again with twice the substeps and the contact frequency).
     #[arg(long)]
     pub no_refine: bool,

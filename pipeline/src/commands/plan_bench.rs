@@ -568,8 +568,8 @@ struct ExecWorld {
     variation: stackpick_capture::Variation,
     seed: u64,
     pull: Option<stackpick_twin::Pull>,
-    /// `--robot faces`: the face-height check's tolerance (None: off); `--robot ids`: None.
     robot: RobotModel,
+    /// The face-height check's tolerance (m) of `--robot faces`; None: off, or `--robot ids`.
     too_tall_m: Option<f64>,
     /// Walls for which no drawn hidden truth stood (the last draw was used).
     unstanding: std::sync::atomic::AtomicUsize,
@@ -592,7 +592,7 @@ impl ExecWorld {
             seed: a.seed,
             pull: (a.pull_m_s > 0.0).then(|| stackpick_twin::Pull::picking(a.pull_m_s)),
             robot: a.robot,
-            too_tall_m: if a.no_face_height_check {
+            too_tall_m: if a.no_face_height_check || a.robot == RobotModel::Ids {
                 None
             } else if a.perception == crate::perception::PerceptionKind::Noise {
                 // Faces off by at most the noise on each edge: the check's rule with the

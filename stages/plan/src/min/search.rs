@@ -656,11 +656,7 @@ pub(super) fn rehearse_standing(
         // that decide a label.
         let fell = in_settle.iter().chain(&after).any(|m| {
             (near.contains(&m.id) || all.contains(&m.id))
-                && beyond(
-                    m,
-                    stackpick_twin::DECIDED_FACTOR_M * label.displacement_threshold_m,
-                    stackpick_twin::DECIDED_FACTOR_DEG * label.rotation_threshold_deg,
-                )
+                && label.decides(m.displacement_m, m.rotation_deg)
         });
         if !fell {
             return rehearse_standing(scene, order, &physics.finer(), noise_m, execute_fallen);
