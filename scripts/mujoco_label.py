@@ -25,7 +25,11 @@ Output: one JSON line per scene, `{"id","stable","max_displacement_m","max_rotat
 "moved","base_stable","moved_in_settle","settle_displacement_m","settle_rotation_deg",
 "still_displacement_m","still_rotation_deg","engine"}`.
 
-usage: mujoco_label.py --scenes S.jsonl --out labels.jsonl [--workers 2]
+`--noslip N` adds MuJoCo's noslip post-processing (N iterations): friction without the soft
+constraints' creep under a sustained load. Not the reference (its labels say `noslip N` in
+`engine`); a sensitivity check of walls held by friction alone.
+
+usage: mujoco_label.py --scenes S.jsonl --out labels.jsonl [--workers 2] [--noslip N]
 """
 
 import argparse
@@ -46,6 +50,8 @@ SETTLE_S = 0.5
 SIMULATE_S = 2.0
 D_THR = 0.01
 R_THR = 2.0
+# MuJoCo's noslip iterations (0: off, the reference); set by --noslip before the pool forks.
+NOSLIP = 0
 
 
 # A wall MuJoCo "holds still": every box within these over the settle and the 2 s after it
@@ -95,7 +101,8 @@ def mjcf(scene):
     w, h, d = sh["width"], sh["height"], sh["depth"]
     parts = [
         '<mujoco model="scene">',
-        f'<option timestep="{DT}" gravity="0 -9.81 0" integrator="implicitfast" cone="elliptic"/>',
+        f'<option timestep="{DT}" gravity="0 -9.81 0" integrator="implicitfast" cone="elliptic"'
+        f' noslip_iterations="{NOSLIP}"/>',
         '<default><geom condim="3" solref="0.005 1" solimp="0.95 0.99 0.001" '
         f'friction="{mu} 0.005 0.0001"/></default>',
         "<worldbody>",
@@ -200,7 +207,7 @@ def label(scene):
         "settle_rotation_deg": sr,
         "still_displacement_m": td,
         "still_rotation_deg": tr,
-        "engine": f"mujoco {mujoco.__version__}",
+        "engine": f"mujoco {mujoco.__version__}" + (f" noslip {NOSLIP}" if NOSLIP else ""),
     }
 
 
@@ -230,7 +237,12 @@ def main():
     ap.add_argument("--scenes", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--noslip", type=int, default=0, help="MuJoCo noslip iterations (0: off)")
     a = ap.parse_args()
+    if a.noslip < 0:
+        die(f"--noslip {a.noslip}: must be 0 or more")
+    global NOSLIP
+    NOSLIP = a.noslip
     scenes = read_scenes(a.scenes)
     labels = map_in_pool(label, scenes, a.workers, "mujoco")
     write_lines(a.out, labels)

@@ -234,6 +234,10 @@ pub struct PhysicsSettings {
     /// (`Label::refined`); absent in older summaries.
     #[serde(default)]
     pub refine_unsettled: bool,
+    /// Two boxes meeting only along an edge or at a corner (extents overlapping by under half
+    /// a millimetre both across and up the wall) had no contact; absent in older summaries.
+    #[serde(default)]
+    pub drop_corner_contacts: bool,
 }
 
 fn default_one() -> usize {

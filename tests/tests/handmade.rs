@@ -6,10 +6,15 @@ use stackpick_twin::{PhysicsConfig, SupportGraph, label_scene};
 
 #[test]
 fn every_handmade_scene_gets_the_answer_geometry_gives() {
-    let cfg = PhysicsConfig::default();
+    let plain = PhysicsConfig::default();
+    // The labeller's corner filter (run to the end, as here) gives the same answers.
+    let corners = PhysicsConfig {
+        drop_corner_contacts: true,
+        ..plain
+    };
     let all = handmade();
     assert!(all.len() >= 12);
-    for h in all {
+    for (h, cfg) in all.iter().flat_map(|h| [(h, plain), (h, corners)]) {
         let l = label_scene(&h.scene, &cfg);
         assert!(
             l.base_stable,
@@ -171,6 +176,11 @@ fn stopping_once_decided_gives_the_whole_runs_answers() {
         }),
     );
     scenes.extend((0..40).map(|i| stackpick_twin::generate_skyline(57, i)));
+    // A wall whose 5 × 8 cm box 31 rocks on its edge to 10.9° while settling, its centre
+    // 6.6 mm away, and comes back: a turn alone must not decide it.
+    let rocks = stackpick_twin::generate_skyline(204, 16);
+    assert!(label_scene(&rocks, &whole).base_stable);
+    scenes.push(rocks);
     let (mut unstable, mut fell) = (0, 0);
     for s in &scenes {
         let a = label_scene(s, &whole);
@@ -199,6 +209,19 @@ fn stopping_once_decided_gives_the_whole_runs_answers() {
         unstable >= 20 && fell >= 3,
         "{unstable} unstable, {fell} fell while settling"
     );
+}
+
+/// What decides a label early: 3 cm alone, or 10° with the centre past 1 cm (a box that
+/// turned in place is rocking on an edge and may come back; one that falls takes its centre
+/// with it).
+#[test]
+fn a_turn_decides_a_label_only_with_the_centre_gone_a_centimetre() {
+    let cfg = PhysicsConfig::labelling();
+    assert!(cfg.decides(0.031, 0.0));
+    assert!(!cfg.decides(0.029, 9.9));
+    assert!(!cfg.decides(0.0066, 10.9));
+    assert!(cfg.decides(0.011, 10.1));
+    assert!(!cfg.decides(0.011, 9.9));
 }
 
 /// A run that is decided stops at once: pulling the only support from under a box decides it

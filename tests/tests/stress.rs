@@ -4,7 +4,7 @@
 //! force), so physics must hold them still — here with the definition the MuJoCo
 //! cross-check uses for "holds still": every box within 5 mm and 1° of its spawn pose over the
 //! label protocol's 2.5 s with nothing removed, and no box beyond the label thresholds while
-//! settling. Both under the labeller's settings and under the execution settings.
+//! settling. Under the default and execution settings and the labeller's (corner filter on).
 
 use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
 use stackpick_twin::physics::motion;
@@ -103,6 +103,8 @@ fn a_grid_of_400_small_boxes_stands_still() {
     assert_eq!(g.boxes.len(), 400);
     assert_still(&g, &PhysicsConfig::default());
     assert_still(&g, &PhysicsConfig::execution());
+    // Every box meets four others at a corner: the labeller's corner filter is on them all.
+    assert_still(&g, &PhysicsConfig::labelling());
 }
 
 #[test]
@@ -110,4 +112,5 @@ fn a_tower_of_ten_15_cm_cubes_stands_still() {
     let t = tower(10, 0.15);
     assert_still(&t, &PhysicsConfig::default());
     assert_still(&t, &PhysicsConfig::execution());
+    assert_still(&t, &PhysicsConfig::labelling());
 }

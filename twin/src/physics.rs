@@ -75,13 +75,31 @@ pub struct PhysicsConfig {
     /// world while a stiffer one (MuJoCo's) holds it. Only such walls pay for it. Off by
     /// default: the generator, the twin assessor and the planner's rehearsal keep one solver.
     pub refine_unsettled: bool,
+    /// Two boxes whose faces meet only along an edge or a corner — their extents overlap by
+    /// less than [`CORNER_OVERLAP_M`] both across the wall (x) and up it (y) — get no contact.
+    /// rapier's box–box contacts are computed from a separating axis, and where two boxes
+    /// meet edge to edge (a box beside another's top corner, pushed together with nothing
+    /// between them) the vertical axis can win, so a box pulled down past a neighbour's
+    /// top edge comes to rest on a support of no width and hangs there (a jam MuJoCo does not
+    /// make). Off by default (rapier's contacts); on for labels.
+    pub drop_corner_contacts: bool,
 }
+
+/// Two boxes whose extents overlap by less than this both across and up the wall meet at an
+/// edge only ([`PhysicsConfig::drop_corner_contacts`]): half the scene format's millimetre, so
+/// the narrowest contact a scene can state (1 mm) is kept and a touch (0 mm) is not.
+pub const CORNER_OVERLAP_M: f32 = 0.0005;
+
+/// Boxes whose extents are within this of touching are near one another for the corner filter
+/// (a box spawned a millimetre above a neighbour's top, as the scene format rounds, is).
+pub const CORNER_NEAR_M: f32 = 0.002;
 
 /// A box that moved this many times the displacement threshold decides a label (3 cm at 1 cm).
 /// On the development walls (Table-1 seed 31, skyline seed 101) no box of a wall labelled
 /// stable by the whole run ever moved more than 2 cm or turned more than 4°.
 pub const DECIDED_FACTOR_M: f64 = 3.0;
-/// A box that turned this many times the rotation threshold decides a label (10° at 2°).
+/// A box that turned this many times the rotation threshold decides a label (10° at 2°), once
+/// its centre is past the displacement threshold too ([`PhysicsConfig::decides`]).
 pub const DECIDED_FACTOR_DEG: f64 = 5.0;
 
 impl Default for PhysicsConfig {
@@ -101,6 +119,7 @@ impl Default for PhysicsConfig {
             gravity_m_s2: 9.81,
             stop_when_decided: false,
             refine_unsettled: false,
+            drop_corner_contacts: false,
         }
     }
 }
@@ -119,16 +138,22 @@ impl PhysicsConfig {
         Self {
             stop_when_decided: true,
             refine_unsettled: true,
+            drop_corner_contacts: true,
             ..Self::default()
         }
     }
 
-    /// Whether a box that moved this far (m) or turned this far (degrees) decides a label
-    /// "unstable": beyond [`DECIDED_FACTOR_M`] × the displacement threshold or
-    /// [`DECIDED_FACTOR_DEG`] × the rotation threshold.
+    /// Whether a box that moved this far (m) and turned this far (degrees) decides a label
+    /// "unstable": beyond [`DECIDED_FACTOR_M`] × the displacement threshold, or beyond
+    /// [`DECIDED_FACTOR_DEG`] × the rotation threshold with its centre past the displacement
+    /// threshold too. A box that turned without its centre going a centimetre is rocking on
+    /// an edge where it stands (a box that falls takes its centre with it), and it can come
+    /// back: a 5 × 8 cm box of skyline wall k204-000016 rocked to 10.9° with its centre 6.6 mm
+    /// away while settling and came back to 0.1°.
     pub fn decides(&self, displacement_m: f64, rotation_deg: f64) -> bool {
         displacement_m > DECIDED_FACTOR_M * self.displacement_threshold_m
-            || rotation_deg > DECIDED_FACTOR_DEG * self.rotation_threshold_deg
+            || (rotation_deg > DECIDED_FACTOR_DEG * self.rotation_threshold_deg
+                && displacement_m > self.displacement_threshold_m)
     }
 
     /// The solver a label is made again with when its wall rocked while settling
@@ -161,11 +186,30 @@ impl PhysicsConfig {
             gravity_m_s2: self.gravity_m_s2,
             stop_when_decided: self.stop_when_decided,
             refine_unsettled: self.refine_unsettled,
+            drop_corner_contacts: self.drop_corner_contacts,
         }
     }
 
     fn steps(&self, seconds: f64) -> usize {
         (seconds / self.dt).round() as usize
+    }
+}
+
+/// The contact filter of [`PhysicsConfig::drop_corner_contacts`]: no contact between two
+/// colliders whose extents (as they stand now) overlap by less than [`CORNER_OVERLAP_M`] both
+/// across (x) and up (y) the wall.
+struct CornerFilter;
+
+impl PhysicsHooks for CornerFilter {
+    fn filter_contact_pair(&self, context: &PairFilterContext) -> Option<SolverFlags> {
+        let a = context.colliders[context.collider1].compute_aabb();
+        let b = context.colliders[context.collider2].compute_aabb();
+        let overlap = |i: usize| a.maxs[i].min(b.maxs[i]) - a.mins[i].max(b.mins[i]);
+        if overlap(0) < CORNER_OVERLAP_M && overlap(1) < CORNER_OVERLAP_M {
+            None
+        } else {
+            Some(SolverFlags::default())
+        }
     }
 }
 
@@ -367,7 +411,7 @@ impl Twin {
     /// Advances the world by `seconds` (rounded to whole steps).
     pub fn simulate(&mut self, seconds: f64) {
         for _ in 0..self.cfg.steps(seconds) {
-            self.world.step();
+            self.step_world();
             self.steps_done += 1;
         }
     }
@@ -381,7 +425,7 @@ impl Twin {
             return false;
         }
         for _ in 0..self.cfg.steps(seconds) {
-            self.world.step();
+            self.step_world();
             self.steps_done += 1;
             if self
                 .motions_since(reference)
@@ -397,6 +441,65 @@ impl Twin {
     /// Steps taken so far.
     pub fn steps_done(&self) -> usize {
         self.steps_done
+    }
+
+    /// One step of the world, with the corner filter where the config asks for it.
+    fn step_world(&mut self) {
+        if self.cfg.drop_corner_contacts {
+            self.mark_corner_pairs();
+            self.world.step_with_events(&CornerFilter, &());
+        } else {
+            self.world.step();
+        }
+    }
+
+    /// Puts the corner filter on exactly the boxes that meet another box at a corner now
+    /// (extents within [`CORNER_NEAR_M`] of touching, and overlapping by less than
+    /// [`CORNER_OVERLAP_M`], both across and up the wall) where fewer than four boxes meet;
+    /// a box keeps it for the rest of the run (a pair on the edge of "near" would otherwise
+    /// switch it on and off from step to step, and a box whose contacts are switched between
+    /// the two ways of solving them was seen to jump 1.7 cm). rapier keeps a resting pair's contacts from step to step
+    /// ("contact recycling") only for colliders without a hook, and solving a wall without it
+    /// moves boxes more (a grid of 400 small boxes then drifts 6.5 mm in 2.5 s), so the filter
+    /// is put only where a box can catch on a corner: at a joint of four boxes, as in a grid,
+    /// each rests on or beside a neighbour with its whole face, and the corners carry nothing.
+    fn mark_corner_pairs(&mut self) {
+        let boxes: Vec<(ColliderHandle, Aabb)> = self
+            .colliders
+            .iter()
+            .filter(|(_, s)| matches!(s, Support::Box(_)))
+            .filter_map(|(&h, _)| Some((h, self.world.colliders.get(h)?.compute_aabb())))
+            .collect();
+        let mut near = vec![false; boxes.len()];
+        let touching = |o: f32| o > -CORNER_NEAR_M && o < CORNER_OVERLAP_M;
+        let contains = |b: &Aabb, p: [f32; 2]| {
+            (0..2).all(|k| p[k] > b.mins[k] - CORNER_NEAR_M && p[k] < b.maxs[k] + CORNER_NEAR_M)
+        };
+        for i in 0..boxes.len() {
+            for j in i + 1..boxes.len() {
+                let (a, b) = (&boxes[i].1, &boxes[j].1);
+                let lo = |k: usize| a.mins[k].max(b.mins[k]);
+                let hi = |k: usize| a.maxs[k].min(b.maxs[k]);
+                if !(touching(hi(0) - lo(0)) && touching(hi(1) - lo(1))) {
+                    continue;
+                }
+                // Where they meet; a joint of four boxes (a grid's) has two more there.
+                let p = [(lo(0) + hi(0)) / 2.0, (lo(1) + hi(1)) / 2.0];
+                let others = (0..boxes.len())
+                    .filter(|&k| k != i && k != j && contains(&boxes[k].1, p))
+                    .count();
+                if others < 2 {
+                    near[i] = true;
+                    near[j] = true;
+                }
+            }
+        }
+        for (k, (h, _)) in boxes.iter().enumerate() {
+            let c = &mut self.world.colliders[*h];
+            if near[k] && c.active_hooks().is_empty() {
+                c.set_active_hooks(ActiveHooks::FILTER_CONTACT_PAIRS);
+            }
+        }
     }
 
     /// Removes boxes from the world (as a robot pulling them out instantly would). Unknown ids
@@ -448,7 +551,7 @@ impl Twin {
             let body = &mut self.world.bodies[handle];
             let at = body.translation();
             body.set_next_kinematic_translation(at + Vector::new(0.0, dy, 0.0));
-            self.world.step();
+            self.step_world();
             self.steps_done += 1;
             t += self.cfg.dt;
         }
@@ -463,7 +566,7 @@ impl Twin {
                 break;
             }
             body.set_next_kinematic_translation(at - Vector::new(0.0, 0.0, step));
-            self.world.step();
+            self.step_world();
             self.steps_done += 1;
             t += self.cfg.dt;
         }

@@ -274,9 +274,16 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
         solver_iterations: 4,
         contact_hz: 60.0,
         refine_unsettled: false,
+        drop_corner_contacts: false,
         ..whole
     };
     let light_multi = throughput(&all, &mixed, repeats, &light);
+    // The labeller with rapier's own contacts at corners (what the corner filter costs).
+    let corners_kept = PhysicsConfig {
+        drop_corner_contacts: false,
+        ..cfg
+    };
+    let kept_multi = throughput(&all, &mixed, repeats, &corners_kept);
     // Stopping once decided must not change an answer: count the labels that differ.
     let answers = |c: &PhysicsConfig| -> Vec<bool> {
         all.install(|| mixed.par_iter().map(|s| label_scene(s, c).stable).collect())
@@ -288,6 +295,11 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
         .filter(|(a, b)| **a != *b)
         .count();
     let stable = decided.iter().filter(|s| **s).count();
+    let corner_changed = decided
+        .iter()
+        .zip(answers(&corners_kept))
+        .filter(|(a, b)| **a != *b)
+        .count();
     let result = json!({
         "bench": "label", "threads": threads, "repeats": repeats, "seed": seed,
         "physics": serde_json::to_value(cfg.settings())?,
@@ -298,6 +310,8 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
                       "labels_changed": changed},
         "light_solver": {"solver_iterations": 4, "contact_hz": 60.0, "stop_when_decided": false,
                          "scenes_per_s": light_multi, "cost_ratio": light_multi / whole_multi},
+        "corner_contacts_kept": {"scenes_per_s": kept_multi, "cost_ratio": multi / kept_multi,
+                                 "labels_changed": corner_changed},
     });
     if json {
         print_json(&result);
@@ -321,6 +335,11 @@ fn label(count: u64, seed: u64, repeats: usize, json: bool) -> Result<()> {
         println!(
             "  ... and with 4 substeps and 60 Hz contacts: {light_multi:7.1} /s ({:.2}× the whole run's speed)",
             light_multi / whole_multi
+        );
+        println!(
+            "  the labeller with rapier's contacts at corners: {kept_multi:7.1} /s (the corner filter costs {:.2}×; {corner_changed} of {} labels differ)",
+            multi / kept_multi,
+            mixed.len()
         );
     }
     Ok(())

@@ -152,6 +152,10 @@ pub struct PhysicsOverrides {
     /// (by default it is made again with twice the substeps and the contact frequency).
     #[arg(long)]
     pub no_refine: bool,
+    /// Keep rapier's contacts between boxes that meet only along an edge or at a corner (by
+    /// default the labeller gives them none: `PhysicsConfig::drop_corner_contacts`).
+    #[arg(long)]
+    pub keep_corner_contacts: bool,
 }
 
 impl PhysicsOverrides {
@@ -192,6 +196,9 @@ impl PhysicsOverrides {
         }
         if self.no_refine {
             cfg.refine_unsettled = false;
+        }
+        if self.keep_corner_contacts {
+            cfg.drop_corner_contacts = false;
         }
         Ok(cfg)
     }
