@@ -47,6 +47,22 @@ fn quota(count: usize, ncases: usize, case_idx: usize) -> usize {
 /// `cases`, taken in index order from scenes 0, 1, 2, … of `seed` (generated and labelled in
 /// parallel batches, accepted in order, so the result does not depend on the thread count).
 /// Returns the scenes with their labels and the number of candidates labelled.
+/// A short key of the physics a balanced set is made with (the generator's and the
+/// labeller's settings), so a set cached under one labeller is not read back under another.
+pub fn balanced_physics_key() -> String {
+    physics_key(&PhysicsConfig::default(), &PhysicsConfig::labelling())
+}
+
+fn physics_key(generator: &PhysicsConfig, labeller: &PhysicsConfig) -> String {
+    let text = serde_json::to_string(&(generator.settings(), labeller.settings()))
+        .expect("settings serialise");
+    // FNV-1a, 64 bits: stable across builds and toolchains (std's hasher is not).
+    let hash = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    });
+    format!("{hash:016x}")
+}
+
 pub fn balanced(
     count: usize,
     seed: u64,
@@ -250,5 +266,29 @@ pub fn report(built: &Built, out: &Path, json: bool) {
             s.physics.displacement_threshold_m,
             s.physics.rotation_threshold_deg
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A test set cached under one labeller is not read back under another: the cache key
+    /// follows every physics setting (here the corner filter), and is the same run to run.
+    #[test]
+    fn the_cache_key_follows_the_physics() {
+        let generator = PhysicsConfig::default();
+        let lab = PhysicsConfig::labelling();
+        let other = PhysicsConfig {
+            drop_corner_contacts: !lab.drop_corner_contacts,
+            ..lab
+        };
+        assert_ne!(
+            physics_key(&generator, &lab),
+            physics_key(&generator, &other)
+        );
+        assert_ne!(physics_key(&generator, &lab), physics_key(&lab, &lab));
+        assert_eq!(balanced_physics_key(), physics_key(&generator, &lab));
+        assert_eq!(balanced_physics_key().len(), 16);
     }
 }

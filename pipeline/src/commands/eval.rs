@@ -85,7 +85,8 @@ impl AssessorOpts {
     }
 }
 
-/// The balanced test set of `seed`, from the cache or generated (and cached).
+/// The balanced test set of `seed`, from the cache or generated (and cached); the cache's
+/// file name carries the physics it was made with ([`super::dataset::balanced_physics_key`]).
 pub fn test_set(
     cache: &Path,
     count: usize,
@@ -93,7 +94,11 @@ pub fn test_set(
     cases: &[u8],
 ) -> Result<Vec<(Scene, Label)>> {
     let tag: Vec<String> = cases.iter().map(|c| c.to_string()).collect();
-    let path = cache.join(format!("balanced-s{seed}-n{count}-c{}.jsonl", tag.join("")));
+    let path = cache.join(format!(
+        "balanced-s{seed}-n{count}-c{}-p{}.jsonl",
+        tag.join(""),
+        super::dataset::balanced_physics_key()
+    ));
     if let Ok(text) = std::fs::read_to_string(&path) {
         let parsed: Result<Vec<(Scene, Label)>, _> = text
             .lines()
