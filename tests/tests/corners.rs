@@ -99,14 +99,22 @@ fn a_box_lowered_past_a_neighbours_top_edge_falls_to_the_floor() {
     assert!(slipped.max_displacement_m < 0.02, "{slipped:?}");
 }
 
-/// A Table-1 wall of development seed 31 the generator accepted (its check has rapier's own
-/// contacts): box 4's centre of mass is 15 cm beyond the edge of its only support (box 2), and
-/// its upper right corner meets box 8's lower left corner. It tips, with boxes 7 and 10 that
-/// rest on it, while settling with every box present; MuJoCo moves the same three (21 cm).
+/// A Table-1 wall of development seed 31 the generator accepted while its check had rapier's
+/// own contacts (until session 34): box 4's centre of mass is 15 cm beyond the edge of its only
+/// support (box 2), and its upper right corner meets box 8's lower left corner. It tips, with
+/// boxes 7 and 10 that rest on it, while settling with every box present; MuJoCo moves the same
+/// three (21 cm). The generator no longer makes it.
 #[test]
 fn a_wall_that_stood_on_a_corner_falls_while_settling() {
-    let s = generate_scene(31, 52, &[1, 2, 3, 4], &PhysicsConfig::default());
+    let rapier = PhysicsConfig {
+        drop_corner_contacts: false,
+        ..PhysicsConfig::default()
+    };
+    let s = generate_scene(31, 52, &[1, 2, 3, 4], &rapier);
     assert_eq!(s.id, "s31-000052");
+    let today = generate_scene(31, 52, &[1, 2, 3, 4], &PhysicsConfig::default());
+    assert_ne!(today, s);
+    assert!(label_removal(&today, &[], &labeller()).base_stable);
     let b = |id: u32| s.boxes.iter().find(|b| b.id == id).expect("box");
     let (b2, b4, b8) = (b(2), b(4), b(8));
     // The geometry the test is about, as generated.

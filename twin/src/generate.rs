@@ -376,12 +376,10 @@ fn settle_and_repair(scene: &mut Scene, cfg: &PhysicsConfig) -> bool {
     // clearly stable, not just under the line, and stays so under other solver settings.
     // The walls a seed makes do not depend on the labeller's refinement of walls that move
     // while settling: a wall that moves with the generator's solver is repaired or dropped.
-    // Nor on the labeller's corner filter: the generator's contacts are rapier's own.
     let check = PhysicsConfig {
         displacement_threshold_m: cfg.displacement_threshold_m * ACCEPT_FRACTION,
         rotation_threshold_deg: cfg.rotation_threshold_deg * ACCEPT_FRACTION,
         refine_unsettled: false,
-        drop_corner_contacts: false,
         ..*cfg
     };
     let mut stable = false;

@@ -81,7 +81,9 @@ pub struct PhysicsConfig {
     /// meet edge to edge (a box beside another's top corner, pushed together with nothing
     /// between them) the vertical axis can win, so a box pulled down past a neighbour's
     /// top edge comes to rest on a support of no width and hangs there (a jam MuJoCo does not
-    /// make). Off by default (rapier's contacts); on for labels.
+    /// make). On everywhere since session 34: labels, the generator's check, the twin
+    /// assessor, the rehearsal, execution and the simulated rack (`false`: rapier's contacts,
+    /// `bench agree --keep-corner-contacts`).
     pub drop_corner_contacts: bool,
 }
 
@@ -119,7 +121,7 @@ impl Default for PhysicsConfig {
             gravity_m_s2: 9.81,
             stop_when_decided: false,
             refine_unsettled: false,
-            drop_corner_contacts: false,
+            drop_corner_contacts: true,
         }
     }
 }
