@@ -1,9 +1,9 @@
-//! Boxes that meet only along an edge or at a corner carry nothing: the labeller's corner filter
-//! (`PhysicsConfig::drop_corner_contacts`). rapier's box–box contacts come from a separating
-//! axis, and where two boxes meet edge to edge the vertical axis can win: a box lowered past a
-//! neighbour's top edge then rests on a support of no width. The expected answers follow from
-//! geometry (nothing is under the box), and MuJoCo 4.0.1 (`scripts/mujoco_label.py`) gives the
-//! same on each wall.
+//! Boxes that meet only along an edge or at a corner carry nothing: the corner filter
+//! (`PhysicsConfig::drop_corner_contacts`, on in every rapier world). rapier's box–box
+//! contacts come from a separating axis, and where two boxes meet edge to edge the vertical
+//! axis can win: a box lowered past a neighbour's top edge then rests on a support of no
+//! width. The expected answers follow from geometry (nothing is under the box), and MuJoCo
+//! 4.0.1 (`scripts/mujoco_label.py`) gives the same on each wall.
 
 use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
 use stackpick_twin::{PhysicsConfig, generate_scene, label_removal, validate};

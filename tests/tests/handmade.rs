@@ -7,14 +7,16 @@ use stackpick_twin::{PhysicsConfig, SupportGraph, label_scene};
 #[test]
 fn every_handmade_scene_gets_the_answer_geometry_gives() {
     let plain = PhysicsConfig::default();
-    // The labeller's corner filter (run to the end, as here) gives the same answers.
-    let corners = PhysicsConfig {
-        drop_corner_contacts: true,
+    // With rapier's own contacts at corners (no corner filter) the answers are geometry's too:
+    // no hand-built wall stands or falls by a corner.
+    let rapier = PhysicsConfig {
+        drop_corner_contacts: false,
         ..plain
     };
+    assert!(plain.drop_corner_contacts);
     let all = handmade();
     assert!(all.len() >= 12);
-    for (h, cfg) in all.iter().flat_map(|h| [(h, plain), (h, corners)]) {
+    for (h, cfg) in all.iter().flat_map(|h| [(h, plain), (h, rapier)]) {
         let l = label_scene(&h.scene, &cfg);
         assert!(
             l.base_stable,

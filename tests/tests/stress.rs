@@ -4,7 +4,7 @@
 //! force), so physics must hold them still — here with the definition the MuJoCo
 //! cross-check uses for "holds still": every box within 5 mm and 1° of its spawn pose over the
 //! label protocol's 2.5 s with nothing removed, and no box beyond the label thresholds while
-//! settling. Under the default and execution settings and the labeller's (corner filter on).
+//! settling. Under the default, the execution and the labeller's settings.
 
 use stackpick_schemas::{BoxSpec, SCENE_FORMAT_V1, Scene, Shelf};
 use stackpick_twin::physics::motion;
@@ -103,7 +103,8 @@ fn a_grid_of_400_small_boxes_stands_still() {
     assert_eq!(g.boxes.len(), 400);
     assert_still(&g, &PhysicsConfig::default());
     assert_still(&g, &PhysicsConfig::execution());
-    // Every box meets four others at a corner: the labeller's corner filter is on them all.
+    // Every corner is a joint of four boxes, where the corner filter is not put; the labeller
+    // (stopping once decided, refining a wall that rocks) holds it still too.
     assert_still(&g, &PhysicsConfig::labelling());
 }
 

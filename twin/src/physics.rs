@@ -140,7 +140,6 @@ impl PhysicsConfig {
         Self {
             stop_when_decided: true,
             refine_unsettled: true,
-            drop_corner_contacts: true,
             ..Self::default()
         }
     }
@@ -202,12 +201,16 @@ impl PhysicsConfig {
 /// across (x) and up (y) the wall.
 struct CornerFilter;
 
+/// How far two extents overlap along axis `k` (negative: the gap between them).
+fn overlap(a: &Aabb, b: &Aabb, k: usize) -> f32 {
+    a.maxs[k].min(b.maxs[k]) - a.mins[k].max(b.mins[k])
+}
+
 impl PhysicsHooks for CornerFilter {
     fn filter_contact_pair(&self, context: &PairFilterContext) -> Option<SolverFlags> {
         let a = context.colliders[context.collider1].compute_aabb();
         let b = context.colliders[context.collider2].compute_aabb();
-        let overlap = |i: usize| a.maxs[i].min(b.maxs[i]) - a.mins[i].max(b.mins[i]);
-        if overlap(0) < CORNER_OVERLAP_M && overlap(1) < CORNER_OVERLAP_M {
+        if overlap(&a, &b, 0) < CORNER_OVERLAP_M && overlap(&a, &b, 1) < CORNER_OVERLAP_M {
             None
         } else {
             Some(SolverFlags::default())
@@ -460,11 +463,12 @@ impl Twin {
     /// [`CORNER_OVERLAP_M`], both across and up the wall) where fewer than four boxes meet;
     /// a box keeps it for the rest of the run (a pair on the edge of "near" would otherwise
     /// switch it on and off from step to step, and a box whose contacts are switched between
-    /// the two ways of solving them was seen to jump 1.7 cm). rapier keeps a resting pair's contacts from step to step
-    /// ("contact recycling") only for colliders without a hook, and solving a wall without it
-    /// moves boxes more (a grid of 400 small boxes then drifts 6.5 mm in 2.5 s), so the filter
-    /// is put only where a box can catch on a corner: at a joint of four boxes, as in a grid,
-    /// each rests on or beside a neighbour with its whole face, and the corners carry nothing.
+    /// the two ways of solving them was seen to jump 1.7 cm). rapier keeps a resting pair's
+    /// contacts from step to step ("contact recycling") only for colliders without a hook, and
+    /// solving a wall without it moves boxes more (a grid of 400 small boxes then drifts 6.5 mm
+    /// in 2.5 s), so the filter is put only where a box can catch on a corner: at a joint of
+    /// four boxes, as in a grid, each rests on or beside a neighbour with its whole face, and
+    /// the corners carry nothing.
     fn mark_corner_pairs(&mut self) {
         let boxes: Vec<(ColliderHandle, Aabb)> = self
             .colliders
@@ -480,13 +484,12 @@ impl Twin {
         for i in 0..boxes.len() {
             for j in i + 1..boxes.len() {
                 let (a, b) = (&boxes[i].1, &boxes[j].1);
-                let lo = |k: usize| a.mins[k].max(b.mins[k]);
-                let hi = |k: usize| a.maxs[k].min(b.maxs[k]);
-                if !(touching(hi(0) - lo(0)) && touching(hi(1) - lo(1))) {
+                if !(touching(overlap(a, b, 0)) && touching(overlap(a, b, 1))) {
                     continue;
                 }
                 // Where they meet; a joint of four boxes (a grid's) has two more there.
-                let p = [(lo(0) + hi(0)) / 2.0, (lo(1) + hi(1)) / 2.0];
+                let mid = |k: usize| (a.mins[k].max(b.mins[k]) + a.maxs[k].min(b.maxs[k])) / 2.0;
+                let p = [mid(0), mid(1)];
                 let others = (0..boxes.len())
                     .filter(|&k| k != i && k != j && contains(&boxes[k].1, p))
                     .count();

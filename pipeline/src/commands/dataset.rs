@@ -43,10 +43,6 @@ fn quota(count: usize, ncases: usize, case_idx: usize) -> usize {
     half / ncases + usize::from(case_idx < half % ncases)
 }
 
-/// A balanced set: `count / 2` stable and `count / 2` unstable scenes, spread evenly over
-/// `cases`, taken in index order from scenes 0, 1, 2, … of `seed` (generated and labelled in
-/// parallel batches, accepted in order, so the result does not depend on the thread count).
-/// Returns the scenes with their labels and the number of candidates labelled.
 /// A short key of the physics a balanced set is made with (the generator's and the
 /// labeller's settings), so a set cached under one labeller is not read back under another.
 pub fn balanced_physics_key() -> String {
@@ -63,6 +59,10 @@ fn physics_key(generator: &PhysicsConfig, labeller: &PhysicsConfig) -> String {
     format!("{hash:016x}")
 }
 
+/// A balanced set: `count / 2` stable and `count / 2` unstable scenes, spread evenly over
+/// `cases`, taken in index order from scenes 0, 1, 2, … of `seed` (generated and labelled in
+/// parallel batches, accepted in order, so the result does not depend on the thread count).
+/// Returns the scenes with their labels and the number of candidates labelled.
 pub fn balanced(
     count: usize,
     seed: u64,
