@@ -1388,12 +1388,22 @@ pub fn compare(expected: &[FaceRect], seen: &[FaceRect], tol: &Tolerance) -> Com
     out
 }
 
-/// The face of `faces` whose rectangle holds the centre of `at` (where the gripper goes).
+/// The face of `faces` whose rectangle holds the centre of `at` (where the gripper goes);
+/// where the segmenter drew more than one face over that point (a face merged over several
+/// boxes beside one of the box alone), the one most like `at` ([`iou`]; the first of equals):
+/// the gripper takes the box the plan saw as `at`. Taking the first of them made the twin pull
+/// a merged face a metre wide on reporting seed 51 (`bench twin --only 49`, session 35), so the
+/// pixel check left that whole face's pixels out as the pulled box's and a box carried off
+/// the shelf from on top of the pulled one raised no alarm.
 pub fn face_at<'a>(faces: &'a [FaceRect], at: &FaceRect) -> Option<&'a FaceRect> {
     let (cx, cy) = (at.x + at.w / 2.0, at.y + at.h / 2.0);
     faces
         .iter()
-        .find(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))
+        .filter(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))
+        .fold(None, |best: Option<&FaceRect>, f| match best {
+            Some(b) if iou(b, at) >= iou(f, at) => Some(b),
+            _ => Some(f),
+        })
 }
 
 /// What the twin knows of the world besides the faces: the shelf and friction the decisions
@@ -1771,6 +1781,82 @@ mod tests {
         assert_eq!(check(0.0, Some([0.3, 0.5])), none);
         assert_eq!(check(0.0, None).0, vec![11]);
         assert_eq!(check(0.02, Some([0.3, 0.5])).0, vec![11]);
+    }
+
+    /// The segmenter drew one face over a box and the lower part of the box beside it and
+    /// another over the pulled box alone, both holding the point the gripper goes to (reporting
+    /// seed 51, order 49, in small). The pulled face is the one most like the commanded face,
+    /// whichever comes first. Frames of the simulated camera (one pose): box 1 is pulled and
+    /// box 2, resting on it, leaves the shelf with it. Pulling the right face, the pixels box 2
+    /// left are change no face explains, and the twin alarms; had it pulled the merged face
+    /// instead, their pixels would be the pulled box's and the step would read clean. A pull
+    /// that leaves box 2 on the shelf (here: drawn where it was) is no alarm.
+    #[test]
+    fn the_pulled_face_is_the_one_most_like_the_commanded_face() {
+        use stackpick_capture::{Camera, render};
+        let shelf = rack_shelf();
+        let b = spec;
+        let wall = [
+            b(1, 1.0, 0.0, 0.4, 0.3),
+            b(2, 0.95, 0.3, 0.45, 0.3),
+            b(3, 0.3, 0.0, 0.6, 0.6),
+            b(4, 1.8, 0.0, 0.3, 0.3),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let (before_img, _) = render(&shelf, &wall, &cam, 7);
+        let merged = f(10, 0.3, 0.1, 1.1, 0.5);
+        let pulled = f(11, 1.0, 0.0, 0.4, 0.3);
+        let other = f(12, 1.8, 0.0, 0.3, 0.3);
+        let before = vec![merged, pulled, other];
+        let at = f(30, 1.003, 0.002, 0.395, 0.297);
+        assert_eq!(face_at(&before, &at).map(|f| f.id), Some(11));
+        assert_eq!(face_at(&[merged], &at).map(|f| f.id), Some(10));
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        let check = |face: u32, after_wall: &[stackpick_schemas::BoxSpec]| {
+            let (after_img, _) = render(&shelf, after_wall, &cam, 7);
+            let prediction = Prediction {
+                face: Some(face),
+                faces: before.iter().filter(|f| f.id != face).copied().collect(),
+                moved: vec![],
+                clear: vec![],
+                fallen: vec![],
+            };
+            // The segmenter after the step: what it saw before, less the face pulled.
+            let observed: Vec<FaceRect> = before
+                .iter()
+                .filter(|f| f.id != face)
+                .map(|f| FaceRect {
+                    id: f.id + 10,
+                    ..*f
+                })
+                .collect();
+            let frames = StepFrames {
+                cam: &cam,
+                before: &before_img,
+                after: &after_img,
+                depth: None,
+            };
+            check_step(
+                &before,
+                &prediction,
+                &observed,
+                &tol,
+                Some(&at),
+                Some((PIXEL_CHECK, frames)),
+                shelf.depth,
+                Some([0.4, 0.3]),
+            )
+        };
+        let carried_off = [wall[2], wall[3]];
+        let right = check(11, &carried_off);
+        assert!(!right.unexplained.is_empty(), "{right:?}");
+        let wrong = check(10, &carried_off);
+        assert!(wrong.unexplained.is_empty(), "{wrong:?}");
+        let stays = check(11, &[wall[1], wall[2], wall[3]]);
+        assert!(stays.unexplained.is_empty(), "{stays:?}");
     }
 
     /// Frames of the simulated camera (one pose): box 2 crept 4 mm, box 4 slid 12 mm (a
