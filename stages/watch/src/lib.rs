@@ -1400,10 +1400,7 @@ pub fn face_at<'a>(faces: &'a [FaceRect], at: &FaceRect) -> Option<&'a FaceRect>
     faces
         .iter()
         .filter(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))
-        .fold(None, |best: Option<&FaceRect>, f| match best {
-            Some(b) if iou(b, at) >= iou(f, at) => Some(b),
-            _ => Some(f),
-        })
+        .reduce(|best, f| if iou(f, at) > iou(best, at) { f } else { best })
 }
 
 /// What the twin knows of the world besides the faces: the shelf and friction the decisions
