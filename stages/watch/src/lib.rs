@@ -755,7 +755,10 @@ pub struct StepFrames<'a> {
 /// `depth_m` into the shelf).
 ///
 /// With `pulled_size`, the front face of the box the robot took (from the records of the box
-/// its scanner read), what that box explains is left out last ([`pulled_box_left_out`]).
+/// its scanner read), the pulled face's pixels are left out only where that box can have
+/// stood ([`pulled_zone`], [`pulled_part`]: the rest of a face drawn over it and its
+/// neighbours must not change), and what that box explains is left out last
+/// ([`pulled_box_left_out`]).
 #[allow(clippy::too_many_arguments)]
 pub fn check_step(
     before: &[FaceRect],
@@ -768,7 +771,17 @@ pub fn check_step(
     pulled_size: Option<[f64; 2]>,
 ) -> Compared {
     let (mut c, taken) = compared_and_taken(before, prediction, observed, tol, at);
-    let base = [taken.as_ref(), vacated(before, prediction)]
+    // Where the pulled box's pixels change: the face the twin pulled, but no farther than the
+    // box the scanner read can reach from the commanded face; the rest of that face must
+    // not change.
+    let (vacated_px, beyond) = match (
+        vacated(before, prediction),
+        at.zip(pulled_size).map(|(at, size)| pulled_zone(at, size)),
+    ) {
+        (Some(v), Some(zone)) => pulled_part(v, &zone),
+        (v, _) => (v.copied(), vec![]),
+    };
+    let base = [taken.as_ref(), vacated_px.as_ref()]
         .into_iter()
         .flatten()
         .copied()
@@ -783,7 +796,8 @@ pub fn check_step(
             (f.before, f.after),
             p,
             Taken {
-                vacated: vacated(before, prediction),
+                vacated: vacated_px.as_ref(),
+                beyond: &beyond,
                 at: taken.as_ref(),
                 depth_m,
             },
@@ -987,6 +1001,87 @@ pub fn bounding(a: &FaceRect, b: &FaceRect) -> FaceRect {
     }
 }
 
+/// The rectangle two rectangles share, if they overlap.
+pub fn intersection(a: &FaceRect, b: &FaceRect) -> Option<FaceRect> {
+    let (x0, y0) = (a.x.max(b.x), a.y.max(b.y));
+    let (x1, y1) = ((a.x + a.w).min(b.x + b.w), (a.y + a.h).min(b.y + b.h));
+    (x1 > x0 && y1 > y0).then_some(FaceRect {
+        x: x0,
+        y: y0,
+        w: x1 - x0,
+        h: y1 - y0,
+        ..*a
+    })
+}
+
+/// Where the box the robot took can have stood (on the shelf plane): the rectangle around
+/// every placement of its front face, `size` (w, h) from the records of the box its scanner
+/// read, that holds the commanded face `at` within [`PULLED_SLACK_M`] — or, where `at` is
+/// wider or taller than the box (a face the plan's segmenter drew over it and a neighbour),
+/// `at`'s centre, where the gripper went. A face the segmenter drew over the pulled box and
+/// its neighbours is pulled whole in the twin's world ([`face_at`]), but only the pulled box's
+/// pixels change by design: a neighbour under that face that moved changes pixels outside
+/// this rectangle. On fresh reporting seed 53 (`bench twin --orders 300 --depth`, order 215)
+/// the twin pulled a face 81 cm wide for a box of 25 cm and left out the pixels of a
+/// neighbour that moved 1.3 cm and came upright.
+pub fn pulled_zone(at: &FaceRect, size: [f64; 2]) -> FaceRect {
+    let t = PULLED_SLACK_M;
+    // The extent of the box's places along one side, `t` beyond the box's own reach.
+    let span = |lo: f64, len: f64, box_len: f64| {
+        if len <= box_len + t {
+            (lo + len - box_len - t, lo + box_len + t)
+        } else {
+            let c = lo + len / 2.0;
+            (c - box_len - t, c + box_len + t)
+        }
+    };
+    let (x0, x1) = span(at.x, at.w, size[0]);
+    let (y0, y1) = span(at.y, at.h, size[1]);
+    // It stands on or above the shelf's floor.
+    let y0 = y0.max(-t);
+    FaceRect {
+        x: x0,
+        y: y0,
+        w: x1 - x0,
+        h: y1 - y0,
+        ..*at
+    }
+}
+
+/// The least width and height (m) of a piece of the pulled face beyond the pulled box's reach
+/// ([`pulled_part`]) that the pixel check reads: 8 pixels at the rack's distance.
+pub const BEYOND_MIN_M: f64 = 0.03;
+
+/// Splits the face the twin pulled, `vacated`, at `zone` (where the pulled box can have
+/// stood, [`pulled_zone`]): the part inside it, whose pixels change by design (None where the
+/// two do not meet), and the pieces outside it of at least [`BEYOND_MIN_M`] each way — the
+/// parts of a face the segmenter drew over the pulled box and its neighbours that are the
+/// neighbours', which the pixel check holds to "unchanged" ([`unchanged_pixels_left_out`]).
+pub fn pulled_part(vacated: &FaceRect, zone: &FaceRect) -> (Option<FaceRect>, Vec<FaceRect>) {
+    let Some(i) = intersection(vacated, zone) else {
+        return (None, vec![*vacated]);
+    };
+    let v = vacated;
+    let rect = |x0: f64, x1: f64, y0: f64, y1: f64| FaceRect {
+        x: x0,
+        y: y0,
+        w: x1 - x0,
+        h: y1 - y0,
+        ..*v
+    };
+    let pieces = [
+        rect(v.x, i.x, v.y, v.y + v.h),
+        rect(i.x + i.w, v.x + v.w, v.y, v.y + v.h),
+        rect(i.x, i.x + i.w, v.y, i.y),
+        rect(i.x, i.x + i.w, i.y + i.h, v.y + v.h),
+    ];
+    let beyond = pieces
+        .into_iter()
+        .filter(|p| p.w >= BEYOND_MIN_M && p.h >= BEYOND_MIN_M)
+        .collect();
+    (Some(i), beyond)
+}
+
 /// How far the faces and pixels the pulled box explains may reach beyond its size (m): a
 /// centimetre of error in recorded sizes, the pixels a changed region is grown by, and the
 /// segmenter's typical edge error on the faces it left.
@@ -1152,12 +1247,16 @@ pub fn pulled_box_left_out(
 }
 
 /// What a step took out, for the pixel check: the face of the wall before it that the twin
-/// pulled in its world ([`vacated`]), the commanded face (the plan's, where the gripper
+/// pulled in its world ([`vacated`]; in [`check_step`] as far as the pulled box can reach,
+/// [`pulled_part`], with the pieces beyond it in `beyond`), the commanded face (the plan's, where the gripper
 /// went; in [`check_step`] joined with the pieces of it that left, [`commanded_box`]), and how
 /// deep a box may reach into the shelf (its depth).
 #[derive(Debug, Clone, Copy)]
 pub struct Taken<'a> {
     pub vacated: Option<&'a FaceRect>,
+    /// The pieces of the face the twin pulled beyond the pulled box's reach ([`pulled_part`]):
+    /// their pixels count as any face's, and a piece that changed goes into `unexplained`.
+    pub beyond: &'a [FaceRect],
     pub at: Option<&'a FaceRect>,
     pub depth_m: f64,
 }
@@ -1226,6 +1325,37 @@ pub fn unchanged_pixels_left_out(
             _ => zero,
         }
     };
+    // A piece of the pulled face beyond the pulled box changed as a face changes (a creep
+    // allowed): a neighbour under a face drawn over both moved. Its changed pixels, for the
+    // pulled box to explain if it can.
+    for b in taken.beyond {
+        let Some(px) = cam.px_box(b) else {
+            continue;
+        };
+        let rows = crept(b);
+        let (changed, side) = changed_pixels(before, after, px, p.delta, skip);
+        if rows > p.at_most && !changed.is_empty() {
+            let (u0, v0, u1, v1) = changed.iter().fold(
+                (f64::MAX, f64::MAX, f64::MIN, f64::MIN),
+                |(a, b, c, d), q| (a.min(q[0]), b.min(q[1]), c.max(q[0]), d.max(q[1])),
+            );
+            tracing::debug!(
+                ?b,
+                n = changed.len(),
+                side,
+                "pulled face changed beyond the box"
+            );
+            c.unexplained.push(ChangedRegion {
+                px: [
+                    u0.floor() as u32,
+                    v0.floor() as u32,
+                    u1.floor() as u32 + 1,
+                    v1.floor() as u32 + 1,
+                ],
+                area: changed.len() as u32,
+            });
+        }
+    }
     unchanged_left_out(c, expected, seen, crept, p.at_most);
     if let Some(min_deg) = p.turn_deg {
         for e in expected {
@@ -1812,24 +1942,146 @@ mod tests {
             edge_m: 0.008,
             single_edge_m: 0.05,
         };
-        let check = |face: u32, after_wall: &[stackpick_schemas::BoxSpec]| {
-            let (after_img, _) = render(&shelf, after_wall, &cam, 7);
-            let prediction = Prediction {
-                face: Some(face),
-                faces: before.iter().filter(|f| f.id != face).copied().collect(),
-                moved: vec![],
-                clear: vec![],
-                fallen: vec![],
+        let check =
+            |face: u32, after_wall: &[stackpick_schemas::BoxSpec], size: Option<[f64; 2]>| {
+                let (after_img, _) = render(&shelf, after_wall, &cam, 7);
+                let prediction = Prediction {
+                    face: Some(face),
+                    faces: before.iter().filter(|f| f.id != face).copied().collect(),
+                    moved: vec![],
+                    clear: vec![],
+                    fallen: vec![],
+                };
+                // The segmenter after the step: what it saw before, less the face pulled.
+                let observed: Vec<FaceRect> = before
+                    .iter()
+                    .filter(|f| f.id != face)
+                    .map(|f| FaceRect {
+                        id: f.id + 10,
+                        ..*f
+                    })
+                    .collect();
+                let frames = StepFrames {
+                    cam: &cam,
+                    before: &before_img,
+                    after: &after_img,
+                    depth: None,
+                };
+                check_step(
+                    &before,
+                    &prediction,
+                    &observed,
+                    &tol,
+                    Some(&at),
+                    Some((PIXEL_CHECK, frames)),
+                    shelf.depth,
+                    size,
+                )
             };
-            // The segmenter after the step: what it saw before, less the face pulled.
-            let observed: Vec<FaceRect> = before
-                .iter()
-                .filter(|f| f.id != face)
-                .map(|f| FaceRect {
-                    id: f.id + 10,
-                    ..*f
-                })
-                .collect();
+        let carried_off = [wall[2], wall[3]];
+        let size = Some([0.4, 0.3]);
+        let right = check(11, &carried_off, size);
+        assert!(!right.unexplained.is_empty(), "{right:?}");
+        // Pulling the merged face with no size of the pulled box known leaves its whole place
+        // out: the box carried off goes unseen (the defect). With the scanner's size, the part
+        // of the merged face beyond the pulled box's reach changed ([`pulled_part`]).
+        let wrong = check(10, &carried_off, None);
+        assert!(wrong.unexplained.is_empty(), "{wrong:?}");
+        let wrong = check(10, &carried_off, size);
+        assert!(!wrong.unexplained.is_empty(), "{wrong:?}");
+        for face in [11, 10] {
+            let stays = check(face, &[wall[1], wall[2], wall[3]], size);
+            assert!(stays.clean(), "{face}: {stays:?}");
+        }
+    }
+
+    /// Where the pulled box can have stood: placements of its recorded size holding the
+    /// commanded face within the slack, or, for a commanded face wider than the box, its centre.
+    #[test]
+    fn the_pulled_zone_is_the_box_size_around_the_commanded_face() {
+        let t = PULLED_SLACK_M;
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        // The commanded face is the box: it reaches the slack beyond it each way (not below
+        // the shelf's floor by more than the slack).
+        let z = pulled_zone(&f(1, 1.0, 0.0, 0.25, 0.3), [0.25, 0.3]);
+        assert!(near(z.x, 1.0 - t) && near(z.x + z.w, 1.25 + t), "{z:?}");
+        assert!(near(z.y, -t) && near(z.y + z.h, 0.3 + t), "{z:?}");
+        // A piece of the box (10 cm of its 25): the box may reach 15 cm either way.
+        let z = pulled_zone(&f(1, 1.0, 0.5, 0.1, 0.3), [0.25, 0.3]);
+        assert!(
+            near(z.x, 1.1 - 0.25 - t) && near(z.x + z.w, 1.0 + 0.25 + t),
+            "{z:?}"
+        );
+        assert!(near(z.y, 0.5 - t) && near(z.y + z.h, 0.8 + t), "{z:?}");
+        // A commanded face 80 cm wide over a 25 cm box: the box holds its centre (1.4).
+        let z = pulled_zone(&f(1, 1.0, 0.0, 0.8, 0.3), [0.25, 0.3]);
+        assert!(
+            near(z.x, 1.4 - 0.25 - t) && near(z.x + z.w, 1.4 + 0.25 + t),
+            "{z:?}"
+        );
+        // Splitting a face 81 cm wide at the zone of a 25 cm box at its left: one piece
+        // beyond, to the right, from the zone's edge to the face's.
+        let v = f(2, 0.98, 0.0, 0.81, 0.33);
+        let zone = pulled_zone(&f(6, 1.0, 0.0, 0.25, 0.33), [0.25, 0.33]);
+        let (inside, beyond) = pulled_part(&v, &zone);
+        let inside = inside.unwrap();
+        assert!(
+            near(inside.x, 0.98) && near(inside.x + inside.w, 1.25 + t),
+            "{inside:?}"
+        );
+        assert_eq!(beyond.len(), 1, "{beyond:?}");
+        assert!(near(beyond[0].x, 1.25 + t) && near(beyond[0].x + beyond[0].w, 1.79));
+        assert!(near(beyond[0].y, 0.0) && near(beyond[0].h, 0.33));
+        // A face the zone holds has nothing beyond; one apart from it is all beyond.
+        assert!(pulled_part(&f(3, 1.0, 0.0, 0.25, 0.33), &zone).1.is_empty());
+        let far = f(4, 2.0, 0.0, 0.3, 0.3);
+        assert_eq!(pulled_part(&far, &zone), (None, vec![far]));
+    }
+
+    /// Seed 53's order 215 drawn: the segmenter drew one face over the pulled box (25 cm) and
+    /// the neighbour beside it, and the twin pulled that face. The neighbour, standing turned,
+    /// slid 1.3 cm and came upright with the pull: its pixels beyond the pulled box's reach
+    /// changed, and the twin alarms. A pull that leaves the neighbour where it was is clean.
+    #[test]
+    fn a_neighbour_under_the_pulled_face_that_moved_alarms() {
+        use stackpick_capture::{Camera, render_posed};
+        use stackpick_schemas::msg::BoxTilt;
+        let shelf = rack_shelf();
+        let b = spec;
+        let wall = [
+            b(1, 1.0, 0.0, 0.25, 0.33),
+            b(2, 1.25, 0.0, 0.25, 0.33),
+            b(3, 0.3, 0.0, 0.6, 0.4),
+            b(4, 1.8, 0.0, 0.3, 0.3),
+        ];
+        let half = (1.2f64.to_radians() / 2.0).sin_cos();
+        let turned = [BoxTilt {
+            id: 2,
+            dz: 0.0,
+            rotation: [0.0, 0.0, half.0, half.1],
+        }];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let (before_img, _) = render_posed(&shelf, &wall, &turned, &cam, 7);
+        let merged = f(10, 1.0, 0.0, 0.5, 0.33);
+        let before = vec![merged, f(11, 0.3, 0.0, 0.6, 0.4), f(12, 1.8, 0.0, 0.3, 0.3)];
+        let at = f(30, 1.002, 0.001, 0.247, 0.328);
+        assert_eq!(face_at(&before, &at).map(|f| f.id), Some(10));
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        let prediction = Prediction {
+            face: Some(10),
+            faces: before[1..].to_vec(),
+            moved: vec![],
+            clear: vec![],
+            fallen: vec![],
+        };
+        let check = |n: stackpick_schemas::BoxSpec, tilts: &[BoxTilt], creep_m: Option<f64>| {
+            let (after_img, _) = render_posed(&shelf, &[n, wall[2], wall[3]], tilts, &cam, 7);
+            // After the step the segmenter sees the neighbour on its own.
+            let mut observed: Vec<FaceRect> = before[1..].to_vec();
+            observed.push(f(20, n.x, n.y, n.w, n.h));
             let frames = StepFrames {
                 cam: &cam,
                 before: &before_img,
@@ -1842,18 +2094,31 @@ mod tests {
                 &observed,
                 &tol,
                 Some(&at),
-                Some((PIXEL_CHECK, frames)),
+                Some((
+                    PixelCheck {
+                        creep_m,
+                        ..PIXEL_CHECK
+                    },
+                    frames,
+                )),
                 shelf.depth,
-                Some([0.4, 0.3]),
+                Some([0.25, 0.33]),
             )
         };
-        let carried_off = [wall[2], wall[3]];
-        let right = check(11, &carried_off);
-        assert!(!right.unexplained.is_empty(), "{right:?}");
-        let wrong = check(10, &carried_off);
-        assert!(wrong.unexplained.is_empty(), "{wrong:?}");
-        let stays = check(11, &[wall[1], wall[2], wall[3]]);
-        assert!(stays.unexplained.is_empty(), "{stays:?}");
+        let mut slid = wall[1];
+        slid.x += 0.013;
+        for creep_m in [None, Some(CREEP_M)] {
+            let c = check(slid, &[], creep_m);
+            assert!(!c.unexplained.is_empty(), "{creep_m:?}: {c:?}");
+            let c = check(wall[1], &turned, creep_m);
+            assert!(c.clean(), "{creep_m:?}: {c:?}");
+        }
+        // A neighbour that crept 2 mm (still turned) changes a column of pixels or so along
+        // its edges: read as a face is, with a creep allowed, that is no alarm.
+        let mut crept = wall[1];
+        crept.x += 0.002;
+        let c = check(crept, &turned, Some(CREEP_M));
+        assert!(c.clean(), "{c:?}");
     }
 
     /// Frames of the simulated camera (one pose): box 2 crept 4 mm, box 4 slid 12 mm (a
@@ -1903,6 +2168,7 @@ mod tests {
                 },
                 Taken {
                     vacated: None,
+                    beyond: &[],
                     at: None,
                     depth_m: shelf.depth,
                 },
@@ -2041,6 +2307,7 @@ mod tests {
                 },
                 Taken {
                     vacated: None,
+                    beyond: &[],
                     at: None,
                     depth_m: shelf.depth,
                 },
