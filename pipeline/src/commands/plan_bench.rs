@@ -348,9 +348,9 @@ pub enum TargetsBy {
 }
 
 /// The faces `seen` at the centres of `scene`'s target boxes' front faces, as an order that
-/// points at its boxes by pixel names them (the first face holding the point, as
-/// `segment::box_at` takes the first detection holding the pixel); two targets in one face
-/// name it once. None when a centre shows no face.
+/// points at its boxes by pixel names them (the smallest face holding the point, first of
+/// equals, as `segment::box_at` takes the smallest detection holding the pixel); two targets
+/// in one face name it once. None when a centre shows no face.
 pub fn targets_at_centres(scene: &Scene, seen: &[FaceRect]) -> Option<Vec<u32>> {
     let mut out = Vec::new();
     for t in &scene.targets {
@@ -358,7 +358,8 @@ pub fn targets_at_centres(scene: &Scene, seen: &[FaceRect]) -> Option<Vec<u32>> 
         let (cx, cy) = (b.x + b.w / 2.0, b.y + b.h / 2.0);
         let f = seen
             .iter()
-            .find(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))?;
+            .filter(|f| (f.x..f.x + f.w).contains(&cx) && (f.y..f.y + f.h).contains(&cy))
+            .reduce(|a, b| if b.w * b.h < a.w * a.h { b } else { a })?;
         if !out.contains(&f.id) {
             out.push(f.id);
         }
@@ -983,6 +984,10 @@ mod tests {
         // A face seen over the left half of box 2 only misses its centre: refused.
         let part = vec![face(1, 0.0, 0.3, 0.3, 0.3), face(P, 0.3, 0.3, 0.14, 0.3)];
         assert_eq!(targets_at_centres(&scene, &part), None);
+        // A face drawn over both beside box 1's own face: box 1's centre lies in both and
+        // names the smaller, its own; box 2's only in the merged face, which it names.
+        let both = vec![face(P, 0.0, 0.3, 0.6, 0.3), face(1, 0.0, 0.3, 0.3, 0.3)];
+        assert_eq!(targets_at_centres(&scene, &both), Some(vec![1, P]));
     }
 
     #[test]

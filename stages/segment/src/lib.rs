@@ -206,11 +206,15 @@ pub fn pixel_boxes(ids: &[u16], w: u32) -> std::collections::BTreeMap<u16, [u32;
     boxes
 }
 
-/// The box whose face contains pixel (u, v) — the paper's "direct teaching" selection.
+/// The box whose face contains pixel (u, v) — the paper's "direct teaching" selection. Where
+/// several faces hold it (a learned segmenter may draw one face over a box and its neighbours
+/// beside the box's own), the smallest of them (the first of equals): a face over several
+/// boxes holds each of their faces' pixels, a box's own face only its own.
 pub fn box_at(seg: &Segmentation, u: u32, v: u32) -> Option<u32> {
     seg.detections
         .iter()
-        .find(|d| u >= d.px[0] && u < d.px[2] && v >= d.px[1] && v < d.px[3])
+        .filter(|d| u >= d.px[0] && u < d.px[2] && v >= d.px[1] && v < d.px[3])
+        .reduce(|a, b| if b.area_px < a.area_px { b } else { a })
         .map(|d| d.face.id)
 }
 
@@ -219,6 +223,38 @@ mod tests {
     use super::*;
     use stackpick_capture::{CameraConfig, SimRack};
     use stackpick_twin::{PhysicsConfig, generate_scene};
+
+    /// Where a face drawn over two boxes overlaps a box's own face, a pixel of that box names
+    /// its own face (the smaller), whichever comes first; a pixel only the merged face holds
+    /// names it.
+    #[test]
+    fn a_pixel_names_the_smallest_face_that_holds_it() {
+        let det = |id: u32, px: [u32; 4]| Detection {
+            px,
+            face: FaceRect {
+                id,
+                x: 0.0,
+                y: 0.0,
+                w: 0.1,
+                h: 0.1,
+            },
+            area_px: (px[2] - px[0]) * (px[3] - px[1]),
+            score: 0.9,
+        };
+        let merged = det(7, [100, 100, 300, 200]);
+        let own = det(3, [100, 100, 200, 200]);
+        for detections in [vec![merged, own], vec![own, merged]] {
+            let seg = Segmentation {
+                frame_seq: 0,
+                segmenter: "test",
+                oracle: false,
+                detections,
+            };
+            assert_eq!(box_at(&seg, 150, 150), Some(3));
+            assert_eq!(box_at(&seg, 250, 150), Some(7));
+            assert_eq!(box_at(&seg, 350, 150), None);
+        }
+    }
 
     #[test]
     fn sim_truth_faces_are_the_true_faces_within_about_a_pixel() {
