@@ -1248,9 +1248,9 @@ pub fn pulled_box_left_out(
 
 /// What a step took out, for the pixel check: the face of the wall before it that the twin
 /// pulled in its world ([`vacated`]; in [`check_step`] as far as the pulled box can reach,
-/// [`pulled_part`], with the pieces beyond it in `beyond`), the commanded face (the plan's, where the gripper
-/// went; in [`check_step`] joined with the pieces of it that left, [`commanded_box`]), and how
-/// deep a box may reach into the shelf (its depth).
+/// [`pulled_part`], with the pieces beyond it in `beyond`), the commanded face (the plan's,
+/// where the gripper went; in [`check_step`] joined with the pieces of it that left,
+/// [`commanded_box`]), and how deep a box may reach into the shelf (its depth).
 #[derive(Debug, Clone, Copy)]
 pub struct Taken<'a> {
     pub vacated: Option<&'a FaceRect>,
@@ -1333,16 +1333,19 @@ pub fn unchanged_pixels_left_out(
             continue;
         };
         let rows = crept(b);
-        let (changed, side) = changed_pixels(before, after, px, p.delta, skip);
-        if rows > p.at_most && !changed.is_empty() {
+        if rows <= p.at_most {
+            continue;
+        }
+        let (changed, _) = changed_pixels(before, after, px, p.delta, skip);
+        if !changed.is_empty() {
             let (u0, v0, u1, v1) = changed.iter().fold(
                 (f64::MAX, f64::MAX, f64::MIN, f64::MIN),
                 |(a, b, c, d), q| (a.min(q[0]), b.min(q[1]), c.max(q[0]), d.max(q[1])),
             );
             tracing::debug!(
                 ?b,
+                rows,
                 n = changed.len(),
-                side,
                 "pulled face changed beyond the box"
             );
             c.unexplained.push(ChangedRegion {
@@ -1716,13 +1719,54 @@ mod tests {
 
     /// The twin's prediction for pulling `before[0]`: the others where they are.
     fn first_pulled(before: &[FaceRect]) -> Prediction {
+        pulled(before, before[0].id)
+    }
+
+    /// The twin's prediction for pulling face `id` of `before`: the others where they are.
+    fn pulled(before: &[FaceRect], id: u32) -> Prediction {
         Prediction {
-            face: Some(before[0].id),
-            faces: before[1..].to_vec(),
+            face: Some(id),
+            faces: before.iter().filter(|f| f.id != id).copied().collect(),
             moved: vec![],
             clear: vec![],
             fallen: vec![],
         }
+    }
+
+    /// [`check_step`] for pulling face `id` of `before` at the commanded face `at`, on two
+    /// drawn frames of the rack camera `cam` (one pose), with the pixel check `p` and the
+    /// pulled box's recorded size; an 8 mm tolerance (5 cm for one edge), the rack's depth.
+    #[allow(clippy::too_many_arguments)]
+    fn check_drawn(
+        before: &[FaceRect],
+        id: u32,
+        observed: &[FaceRect],
+        at: &FaceRect,
+        cam: &stackpick_capture::Camera,
+        (before_img, after_img): (&image::RgbImage, &image::RgbImage),
+        p: PixelCheck,
+        size: Option<[f64; 2]>,
+    ) -> Compared {
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        let frames = StepFrames {
+            cam,
+            before: before_img,
+            after: after_img,
+            depth: None,
+        };
+        check_step(
+            before,
+            &pulled(before, id),
+            observed,
+            &tol,
+            Some(at),
+            Some((p, frames)),
+            rack_shelf().depth,
+            size,
+        )
     }
 
     /// Two frames of one pose: a grey wall with a 40 × 40 px box that slides 3 px to the right
@@ -1938,20 +1982,9 @@ mod tests {
         let at = f(30, 1.003, 0.002, 0.395, 0.297);
         assert_eq!(face_at(&before, &at).map(|f| f.id), Some(11));
         assert_eq!(face_at(&[merged], &at).map(|f| f.id), Some(10));
-        let tol = Tolerance {
-            edge_m: 0.008,
-            single_edge_m: 0.05,
-        };
         let check =
             |face: u32, after_wall: &[stackpick_schemas::BoxSpec], size: Option<[f64; 2]>| {
                 let (after_img, _) = render(&shelf, after_wall, &cam, 7);
-                let prediction = Prediction {
-                    face: Some(face),
-                    faces: before.iter().filter(|f| f.id != face).copied().collect(),
-                    moved: vec![],
-                    clear: vec![],
-                    fallen: vec![],
-                };
                 // The segmenter after the step: what it saw before, less the face pulled.
                 let observed: Vec<FaceRect> = before
                     .iter()
@@ -1961,20 +1994,15 @@ mod tests {
                         ..*f
                     })
                     .collect();
-                let frames = StepFrames {
-                    cam: &cam,
-                    before: &before_img,
-                    after: &after_img,
-                    depth: None,
-                };
-                check_step(
+                let frames = (&before_img, &after_img);
+                check_drawn(
                     &before,
-                    &prediction,
+                    face,
                     &observed,
-                    &tol,
-                    Some(&at),
-                    Some((PIXEL_CHECK, frames)),
-                    shelf.depth,
+                    &at,
+                    &cam,
+                    frames,
+                    PIXEL_CHECK,
                     size,
                 )
             };
@@ -2066,42 +2094,24 @@ mod tests {
         let before = vec![merged, f(11, 0.3, 0.0, 0.6, 0.4), f(12, 1.8, 0.0, 0.3, 0.3)];
         let at = f(30, 1.002, 0.001, 0.247, 0.328);
         assert_eq!(face_at(&before, &at).map(|f| f.id), Some(10));
-        let tol = Tolerance {
-            edge_m: 0.008,
-            single_edge_m: 0.05,
-        };
-        let prediction = Prediction {
-            face: Some(10),
-            faces: before[1..].to_vec(),
-            moved: vec![],
-            clear: vec![],
-            fallen: vec![],
-        };
         let check = |n: stackpick_schemas::BoxSpec, tilts: &[BoxTilt], creep_m: Option<f64>| {
             let (after_img, _) = render_posed(&shelf, &[n, wall[2], wall[3]], tilts, &cam, 7);
             // After the step the segmenter sees the neighbour on its own.
             let mut observed: Vec<FaceRect> = before[1..].to_vec();
             observed.push(f(20, n.x, n.y, n.w, n.h));
-            let frames = StepFrames {
-                cam: &cam,
-                before: &before_img,
-                after: &after_img,
-                depth: None,
+            let p = PixelCheck {
+                creep_m,
+                ..PIXEL_CHECK
             };
-            check_step(
+            let frames = (&before_img, &after_img);
+            check_drawn(
                 &before,
-                &prediction,
+                10,
                 &observed,
-                &tol,
-                Some(&at),
-                Some((
-                    PixelCheck {
-                        creep_m,
-                        ..PIXEL_CHECK
-                    },
-                    frames,
-                )),
-                shelf.depth,
+                &at,
+                &cam,
+                frames,
+                p,
                 Some([0.25, 0.33]),
             )
         };
