@@ -15,6 +15,14 @@
 //! matcher's are), twice the spread of 2 × 2 groups of cells. A face whose box left shows
 //! what stood behind it, deeper by more than [`GONE_M`]: its pixels are left out, it keeps too
 //! few cells for a verdict, and the comparison of faces judges it (missing).
+//!
+//! What came nearer by more than [`GONE_M`] is never what stood behind a box that left: the
+//! boxes' fronts stand on the shelf's front plane, the pulled box's pixels are left out, and
+//! only a box brought forward, or one that slid across a gap the face's pixels showed, puts
+//! a nearer surface in a face. A face with [`MIN_CELLS`] cells or more that came nearer so
+//! (each with at least half its pixels) moved by their mean change, whatever its other cells
+//! read: one box of a face the segmenter drew over two, dragged 5.5 cm towards the aisle,
+//! leaves the rest of the face where it was (`tests::a_box_dragged_far_under_a_merged_face_moved`).
 
 use stackpick_schemas::FaceRect;
 
@@ -86,6 +94,8 @@ struct FaceCells {
     id: u32,
     cells: Vec<f64>,
     groups: Vec<f64>,
+    /// Cells come nearer by more than [`GONE_M`] (module doc).
+    nearer: Vec<f64>,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -108,19 +118,28 @@ fn trimmed_mean(v: &mut [f64]) -> f64 {
 
 /// The cells of [`CELL_PX`] in the pixel box `inner` (`[u0, v0, u1, v1)`), row by row: for
 /// each with at least half its pixels read in both frames, outside `skip` and changed by no
-/// more than [`GONE_M`], the mean change of those pixels (mm); and the number of cells in a
-/// row.
-fn cells_of(f: &DepthFrames<'_>, inner: [u32; 4], skip: &[[f64; 4]]) -> (Vec<Option<f64>>, usize) {
+/// more than [`GONE_M`], the mean change of those pixels (mm); the number of cells in a row;
+/// and the changes of the cells with at least half their pixels come nearer by more than
+/// [`GONE_M`] (mm; the median of each one's pixels read in both frames).
+fn cells_of(
+    f: &DepthFrames<'_>,
+    inner: [u32; 4],
+    skip: &[[f64; 4]],
+) -> (Vec<Option<f64>>, usize, Vec<f64>) {
     let w = f.width as usize;
     let mut out = Vec::new();
+    let mut nearer = Vec::new();
     let [u0, v0, u1, v1] = inner;
     let per_row = ((u1 - u0) / CELL_PX) as usize;
     let half = (CELL_PX * CELL_PX / 2) as usize;
+    let mut all: Vec<f64> = Vec::with_capacity((CELL_PX * CELL_PX) as usize);
     let mut cv = v0;
     while cv + CELL_PX <= v1 {
         for i in 0..per_row as u32 {
             let cu = u0 + i * CELL_PX;
             let (mut sum, mut n) = (0i64, 0usize);
+            let mut near_n = 0usize;
+            all.clear();
             for v in cv..cv + CELL_PX {
                 for u in cu..cu + CELL_PX {
                     let (pu, pv) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
@@ -132,18 +151,29 @@ fn cells_of(f: &DepthFrames<'_>, inner: [u32; 4], skip: &[[f64; 4]]) -> (Vec<Opt
                     }
                     let k = v as usize * w + u as usize;
                     let (a, b) = (f.before[k], f.after[k]);
+                    if a == 0 || b == 0 {
+                        continue;
+                    }
                     let d = i64::from(b) - i64::from(a);
-                    if a > 0 && b > 0 && d.abs() <= GONE_MM {
+                    all.push(d as f64);
+                    if d.abs() <= GONE_MM {
                         sum += d;
                         n += 1;
+                    } else if d < 0 {
+                        near_n += 1;
                     }
                 }
             }
             out.push((n >= half).then(|| sum as f64 / n as f64));
+            if near_n >= half {
+                // The median of every pixel read: the mean of those past GONE_M alone would
+                // be drawn past it by the noise they were chosen by.
+                nearer.push(median(&mut all));
+            }
         }
         cv += CELL_PX;
     }
-    (out, per_row)
+    (out, per_row, nearer)
 }
 
 /// The means of the whole 2 × 2 groups of cells of a grid `per_row` wide (mm).
@@ -223,27 +253,33 @@ pub fn depth_changes(
         if u1 <= u0 || v1 <= v0 {
             continue;
         }
-        let (grid, per_row) = cells_of(&f, [u0, v0, u1, v1], skip);
+        let (grid, per_row, nearer) = cells_of(&f, [u0, v0, u1, v1], skip);
         let groups = groups_of(&grid, per_row);
         let cells: Vec<f64> = grid.into_iter().flatten().collect();
-        if cells.len() >= MIN_CELLS {
+        if cells.len() >= MIN_CELLS || nearer.len() >= MIN_CELLS {
             read.push(FaceCells {
                 id: face.id,
                 cells,
                 groups,
+                nearer,
             });
         }
     }
-    if read.is_empty() {
-        return Vec::new();
-    }
+    // Faces come nearer by more than GONE_M are judged by those cells (module doc); the rest
+    // as every face is.
+    let (came, read): (Vec<FaceCells>, Vec<FaceCells>) =
+        read.into_iter().partition(|r| r.nearer.len() >= MIN_CELLS);
     // The frame's drift: the median of the faces' changes (most boxes did not move; one
     // large face that moved must not shift it, as it would the median of every cell).
     let raw: Vec<f64> = read
         .iter()
         .map(|r| trimmed_mean(&mut r.cells.clone()))
         .collect();
-    let drift = median(&mut raw.clone());
+    let drift = if raw.is_empty() {
+        0.0
+    } else {
+        median(&mut raw.clone())
+    };
     let changes: Vec<f64> = raw.iter().map(|c| c - drift).collect();
     // One cell's spread around its face's change (robust: 1.4826 × the median deviation),
     // and twice that of the 2 × 2 groups of cells: the two agree when neighbouring cells'
@@ -264,21 +300,35 @@ pub fn depth_changes(
     let sd = spread(&|r| &r.cells)
         .max(2.0 * spread(&|r| &r.groups))
         .max(MIN_CELL_MM);
-    // (A change is within ±GONE_M: no pixel beyond it is read.)
-    read.iter()
-        .zip(&changes)
-        .map(|(r, &dz_mm)| {
-            let se_mm = sd / (r.cells.len() as f64).sqrt();
-            tracing::debug!(face = r.id, dz_mm, se_mm, cells = r.cells.len(), "depth");
-            DepthMove {
-                id: r.id,
-                dz_m: dz_mm / 1e3,
-                se_m: se_mm / 1e3,
-                cells: r.cells.len() as u32,
-                across_m: None,
-            }
-        })
-        .collect()
+    let mut out: Vec<DepthMove> = Vec::with_capacity(came.len() + read.len());
+    // A face come nearer: its nearer cells' mean change, with the error of a mean of that
+    // many cells (each is beyond GONE_M, so beyond any gate of a few errors).
+    out.extend(came.iter().map(|r| {
+        let n = r.nearer.len();
+        let dz_mm = r.nearer.iter().sum::<f64>() / n as f64 - drift;
+        let se_mm = sd / (n as f64).sqrt();
+        tracing::debug!(face = r.id, dz_mm, se_mm, cells = n, "depth: nearer");
+        DepthMove {
+            id: r.id,
+            dz_m: dz_mm / 1e3,
+            se_m: se_mm / 1e3,
+            cells: n as u32,
+            across_m: None,
+        }
+    }));
+    // (Else a change is within ±GONE_M: no pixel beyond it is read.)
+    out.extend(read.iter().zip(&changes).map(|(r, &dz_mm)| {
+        let se_mm = sd / (r.cells.len() as f64).sqrt();
+        tracing::debug!(face = r.id, dz_mm, se_mm, cells = r.cells.len(), "depth");
+        DepthMove {
+            id: r.id,
+            dz_m: dz_mm / 1e3,
+            se_m: se_mm / 1e3,
+            cells: r.cells.len() as u32,
+            across_m: None,
+        }
+    }));
+    out
 }
 
 #[cfg(test)]
@@ -375,5 +425,69 @@ mod tests {
             (0.7..SIGMAS / 4.0).contains(&(spread / se)),
             "{spread} vs {se}"
         );
+    }
+
+    /// Two boxes stacked, seen as one face (the segmenter drew one rectangle over both), and
+    /// a box beside them with its own face: the upper box of the pair dragged 5.5 cm towards
+    /// the aisle (its front 5.5 cm nearer: beyond `GONE_M`, so its pixels are not read as the
+    /// face's own change), the box beside dragged 6 cm. The pair's face moved by its upper
+    /// half's change though its lower half stays, the box beside by its own; seen unmoved
+    /// nothing moved; and a box pushed 6 cm back (its pixels farther by more than `GONE_M`,
+    /// what a box that left shows) is no nearer surface.
+    #[test]
+    fn a_box_dragged_far_under_a_merged_face_moved() {
+        let shelf = rack_shelf();
+        let boxes = [
+            spec(0, 0.5, 0.0, 0.4, 0.3),
+            spec(1, 0.5, 0.3, 0.4, 0.3),
+            spec(2, 1.3, 0.0, 0.3, 0.3),
+            spec(3, 1.9, 0.0, 0.4, 0.4),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let face = |id, x, y, w, h| FaceRect { id, x, y, w, h };
+        let faces = [
+            face(10, 0.5, 0.0, 0.4, 0.6),
+            face(2, 1.3, 0.0, 0.3, 0.3),
+            face(3, 1.9, 0.0, 0.4, 0.4),
+        ];
+        let push = |id, dz| BoxTilt {
+            id,
+            dz,
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        };
+        let sensor = DepthSensor::default();
+        let z0 = render_posed_depth(&shelf, &boxes, &[], &cam, 7, true)
+            .2
+            .unwrap();
+        let read = |tilts: &[BoxTilt]| {
+            let z1 = render_posed_depth(&shelf, &boxes, tilts, &cam, 7, true)
+                .2
+                .unwrap();
+            let d0 = depth_reading(&z0, 1280, 720, &sensor, 3, 0);
+            let d1 = depth_reading(&z1, 1280, 720, &sensor, 3, 1);
+            let f = DepthFrames {
+                before: &d0,
+                after: &d1,
+                width: 1280,
+                height: 720,
+            };
+            depth_changes(&faces, &cam, f, &[], 0.01)
+        };
+        let of = |moves: &[DepthMove], id| moves.iter().find(|d| d.id == id).cloned();
+        let dragged = read(&[push(1, -0.055), push(2, -0.06)]);
+        let pair = of(&dragged, 10).expect("the pair's face read");
+        assert!(pair.beyond(0.01), "{pair:?}");
+        // Along the camera's axis, where the rays meet the box's front off its centre.
+        assert!((pair.dz_m + 0.055).abs() < 0.01, "{pair:?}");
+        let beside = of(&dragged, 2).expect("the box beside read");
+        assert!(
+            beside.beyond(0.01) && (beside.dz_m + 0.06).abs() < 0.01,
+            "{beside:?}"
+        );
+        assert!(!of(&dragged, 3).expect("the still box read").beyond(0.01));
+        let still = read(&[]);
+        assert!(still.iter().all(|d| !d.beyond(0.01)), "{still:?}");
+        let back = read(&[push(1, 0.06)]);
+        assert!(back.iter().all(|d| !d.beyond(0.01)), "{back:?}");
     }
 }
