@@ -1365,13 +1365,24 @@ pub fn unchanged_pixels_left_out(
             if c.moved.contains(&e.id) || changed(e) <= p.at_most {
                 continue;
             }
-            let Some(px) = cam.px_box(e) else {
-                continue;
-            };
-            let turns = turn::edge_turns_deg(before, after, px, &turn::EDGE_FIT);
-            let agreed = turn::agreed_turn_deg(&turns, min_deg);
-            tracing::debug!(face = e.id, ?turns, ?agreed, "edge turns");
-            if agreed.is_some() {
+            // A face seen after the step in pieces (two or more seen faces inside it) was
+            // drawn over boxes of their own: its edges are theirs in part (one box's top
+            // beside another's, higher), so each piece's edges are read instead.
+            let pieces: Vec<&FaceRect> = seen
+                .iter()
+                .filter(|s| inside_share(s, e) >= PIECE_SHARE)
+                .collect();
+            let read = if pieces.len() >= 2 { pieces } else { vec![e] };
+            let turned = read.iter().any(|r| {
+                let Some(px) = cam.px_box(r) else {
+                    return false;
+                };
+                let turns = turn::edge_turns_deg(before, after, px, &turn::EDGE_FIT);
+                let agreed = turn::agreed_turn_deg(&turns, min_deg);
+                tracing::debug!(face = e.id, read = r.id, ?turns, ?agreed, "edge turns");
+                agreed.is_some()
+            });
+            if turned {
                 c.moved.push(e.id);
             }
         }
@@ -1536,6 +1547,48 @@ pub fn face_at<'a>(faces: &'a [FaceRect], at: &FaceRect) -> Option<&'a FaceRect>
         .reduce(|best, f| if iou(f, at) > iou(best, at) { f } else { best })
 }
 
+/// The least width and height (m) of a piece of the pulled face beyond the commanded one
+/// that the twin's world takes for a box of its own ([`split_pulled`]). The generator's
+/// smallest face is 15 cm each way; on development seeds 35 and 31 (`bench twin --depth`,
+/// session 37) every piece split off at 3 cm (as [`BEYOND_MIN_M`]) that changed a decision was
+/// a sliver of 3.0–6.3 cm along the top of the pulled face — the frame before drew the face
+/// taller than the plan's frame did — which the twin's world then dropped off the pulled
+/// box: six steps refused before them, five of which were taken cleanly without the split.
+pub const SPLIT_MIN_M: f64 = 0.10;
+
+/// The wall `before` as the twin's world holds it for pulling its face `id` at the commanded
+/// face `at`: that face cut to the commanded one (the box the plan saw there, as the twin
+/// holds every face: as seen), and each piece of it beyond, at least [`SPLIT_MIN_M`] each
+/// way ([`pulled_part`]), a face of its own, numbered on from the wall's highest id (thinner
+/// pieces are left out, as gaps). A face the segmenter drew over the pulled box and its
+/// neighbours is then not pulled whole: the neighbours stay in the world, and one resting
+/// on the pulled box is dragged there as on the rack. Where no such piece is the wall is as
+/// seen.
+pub fn split_pulled(before: &[FaceRect], id: u32, at: &FaceRect) -> Vec<FaceRect> {
+    let Some(pulled) = before.iter().find(|f| f.id == id) else {
+        return before.to_vec();
+    };
+    let (Some(part), mut pieces) = pulled_part(pulled, at) else {
+        return before.to_vec();
+    };
+    pieces.retain(|p| p.w >= SPLIT_MIN_M && p.h >= SPLIT_MIN_M);
+    if pieces.is_empty() {
+        return before.to_vec();
+    }
+    tracing::debug!(?pulled, ?at, ?pieces, "pulled face split");
+    let next = before.iter().map(|f| f.id).max().unwrap_or(0) + 1;
+    before
+        .iter()
+        .map(|f| if f.id == id { part } else { *f })
+        .chain(
+            pieces
+                .into_iter()
+                .zip(next..)
+                .map(|(p, id)| FaceRect { id, ..p }),
+        )
+        .collect()
+}
+
 /// What the twin knows of the world besides the faces: the shelf and friction the decisions
 /// assume, the edge error faces are rebuilt for, and how the robot takes a box out (a pull at
 /// that speed, or at once when None).
@@ -1571,7 +1624,8 @@ pub const CLEAR_DISPLACEMENT_M: f64 = 0.03;
 pub const CLEAR_ROTATION_DEG: f64 = 5.0;
 
 /// Predicts the wall after the robot takes out the box at `at` from the wall seen as `before`:
-/// the faces rebuilt into a scene ([`rebuild_scene`], as the physics assessors do) and run
+/// the faces, the pulled one split at `at` ([`split_pulled`]), rebuilt into a scene
+/// ([`rebuild_scene`], as the physics assessors do) and run
 /// twice in rapier for as long as the step takes — once as it is (the null run) and once with
 /// the box pulled ([`Twin::pull`]) or removed. What the step does is the difference between the
 /// two: each face moves by its box's displacement from the null run where that is a clear
@@ -1599,9 +1653,12 @@ pub fn predict(
             fallen: vec![],
         };
     };
+    // The twin's world: the wall seen, the pulled face split at the commanded face (the box
+    // the plan saw there, [`split_pulled`]).
+    let world_faces = split_pulled(before, id, at);
     let cfg = PhysicsConfig::execution();
     let rebuild = RebuildConfig::for_noise(world.noise_m);
-    let scene = rebuild_scene("twin", before, world.shelf, world.friction, &rebuild);
+    let scene = rebuild_scene("twin", &world_faces, world.shelf, world.friction, &rebuild);
     let touch = touch_tol(world.noise_m);
     let removed: BTreeSet<u32> = [id].into();
     let near = near_removal(&scene, &removed, touch);
@@ -1649,7 +1706,7 @@ pub fn predict(
     let off_shelf = |p: &BoxPose| p.centre[2] < 0.0 || p.centre[1] < 0.0;
     // What the step changes beyond the tolerance (or drops), then what of it the removal explains.
     let mut beyond = Vec::new();
-    for f in before.iter().filter(|f| f.id != id) {
+    for f in world_faces.iter().filter(|f| f.id != id) {
         let Some(then) = null.get(&f.id) else {
             continue;
         };
@@ -1670,12 +1727,17 @@ pub fn predict(
     let traced = traced_to_removal(&scene, &removed, &beyond, touch);
     let (mut faces, mut moved, mut clear, mut fallen) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for f in before.iter().filter(|f| f.id != id) {
+    for f in world_faces.iter().filter(|f| f.id != id) {
+        // A piece of the pulled face beyond the commanded one is in the twin's world, not
+        // among the faces expected (the pixel check holds it unchanged, [`pulled_part`]).
+        let seen = before.iter().any(|b| b.id == f.id);
         let then = null.get(&f.id);
         let (Some(then), true) = (then, traced.contains(&f.id)) else {
             // Not changed, not in the rebuilt world (clipped away), or changed on the model's
             // own account: expected where it was seen.
-            faces.push(*f);
+            if seen {
+                faces.push(*f);
+            }
             continue;
         };
         match now.get(&f.id) {
@@ -1685,12 +1747,14 @@ pub fn predict(
                 moved.push(f.id);
                 if m.displacement_m > CLEAR_DISPLACEMENT_M || m.rotation_deg > CLEAR_ROTATION_DEG {
                     clear.push(f.id);
-                    faces.push(FaceRect {
-                        x: f.x + dx,
-                        y: f.y + dy,
-                        ..*f
-                    });
-                } else {
+                    if seen {
+                        faces.push(FaceRect {
+                            x: f.x + dx,
+                            y: f.y + dy,
+                            ..*f
+                        });
+                    }
+                } else if seen {
                     faces.push(*f);
                 }
             }
@@ -2129,6 +2193,73 @@ mod tests {
         crept.x += 0.002;
         let c = check(crept, &turned, Some(CREEP_M));
         assert!(c.clean(), "{c:?}");
+    }
+
+    /// Frames of the simulated camera (one pose): boxes 2 (17 cm tall) and 3 (20 cm) stand
+    /// side by side, and the segmenter drew one face over both, 16.5 cm tall; after the step
+    /// it sees them apart. Box 3 crept 4 mm (its pixels changed; no surprise): its top, 3.5 cm
+    /// above the face drawn over both, and box 2's below it read no turn of the merged face,
+    /// as each piece's edges are read; box 3 turned 3° is caught on its own edges.
+    #[test]
+    fn a_face_seen_in_pieces_is_turned_by_its_pieces_edges() {
+        use stackpick_capture::{Camera, render_posed};
+        use stackpick_schemas::msg::BoxTilt;
+        let shelf = rack_shelf();
+        let b = spec;
+        let wall = [
+            b(2, 1.0, 0.0, 0.3, 0.17),
+            b(3, 1.3, 0.0, 0.39, 0.2),
+            b(4, 1.9, 0.0, 0.3, 0.3),
+            b(5, 0.3, 0.0, 0.3, 0.3),
+        ];
+        let cam = Camera::facing(shelf.width, shelf.height, 1280, 720);
+        let (before_img, _) = render_posed(&shelf, &wall, &[], &cam, 7);
+        let expected = vec![f(10, 1.0, 0.0, 0.69, 0.165), f(12, 1.9, 0.0, 0.3, 0.3)];
+        let check = |box3: stackpick_schemas::BoxSpec, tilts: &[BoxTilt]| {
+            let (after_img, _) = render_posed(&shelf, &[wall[0], box3, wall[2]], tilts, &cam, 7);
+            let seen = vec![
+                f(20, 1.0, 0.0, 0.3, 0.17),
+                f(21, box3.x, 0.0, 0.39, 0.2),
+                f(12, 1.9, 0.0, 0.3, 0.3),
+            ];
+            let tol = Tolerance {
+                edge_m: 0.008,
+                single_edge_m: 0.05,
+            };
+            let mut c = compare_after(&expected, &seen, &tol, None);
+            unchanged_pixels_left_out(
+                &mut c,
+                &expected,
+                &seen,
+                &cam,
+                (&before_img, &after_img),
+                PixelCheck {
+                    unexplained: None,
+                    turn_deg: Some(TURN_DEG),
+                    creep_m: Some(CREEP_M),
+                    ..PIXEL_CHECK
+                },
+                Taken {
+                    vacated: None,
+                    beyond: &[],
+                    at: None,
+                    depth_m: shelf.depth,
+                },
+            );
+            c
+        };
+        let mut crept = wall[1];
+        crept.x += 0.004;
+        let c = check(crept, &[]);
+        assert!(c.moved.is_empty(), "{c:?}");
+        let half = (3f64.to_radians() / 2.0).sin_cos();
+        let turned = [BoxTilt {
+            id: 3,
+            dz: 0.0,
+            rotation: [0.0, 0.0, half.0, half.1],
+        }];
+        let c = check(wall[1], &turned);
+        assert_eq!(c.moved, vec![10], "{c:?}");
     }
 
     /// Frames of the simulated camera (one pose): box 2 crept 4 mm, box 4 slid 12 mm (a
@@ -2848,5 +2979,72 @@ mod tests {
         let one_edge = FaceRect { w: a.w + 0.03, ..a };
         assert_eq!(slide_m(&a, &one_edge), 0.0);
         assert!(!moved_beyond(&a, &one_edge, &tol));
+    }
+
+    /// The twin's world for a pull, the wall rebuilt with the rack's shelf and a pick's pull.
+    fn world() -> WorldModel {
+        WorldModel {
+            shelf: tests::rack_shelf(),
+            friction: 0.5,
+            noise_m: 0.005,
+            pull: Some(stackpick_twin::Pull::picking(0.4)),
+        }
+    }
+
+    /// A face the segmenter drew over the pulled box and its neighbour is cut at the
+    /// commanded face: the part the plan commanded, and the rest a face of its own, numbered
+    /// on; a face within a centimetre of the commanded one, or reaching 6 cm beyond it (a
+    /// sliver no box is), is as seen.
+    #[test]
+    fn the_pulled_face_is_split_at_the_commanded_one() {
+        let a = f(0, 0.2, 0.0, 0.3, 0.3);
+        let wall = [f(4, 0.2, 0.0, 0.6, 0.3), f(7, 1.5, 0.0, 0.3, 0.3)];
+        let split = split_pulled(&wall, 4, &a);
+        let want = [
+            f(4, 0.2, 0.0, 0.3, 0.3),
+            f(7, 1.5, 0.0, 0.3, 0.3),
+            f(8, 0.5, 0.0, 0.3, 0.3),
+        ];
+        assert_eq!(split.len(), want.len(), "{split:?}");
+        for (s, w) in split.iter().zip(&want) {
+            assert!(s.id == w.id && edge_deviation(s, w) < 1e-9, "{split:?}");
+        }
+        let near = [f(4, 0.19, 0.0, 0.32, 0.31), wall[1]];
+        assert_eq!(split_pulled(&near, 4, &a), near.to_vec());
+        // A face drawn 6 cm taller than the plan's: a sliver, no box (under SPLIT_MIN_M).
+        let taller = [f(4, 0.2, 0.0, 0.3, 0.36), wall[1]];
+        assert_eq!(split_pulled(&taller, 4, &a), taller.to_vec());
+    }
+
+    /// Box 1 rests on box 0 alone, and the segmenter drew one face over both (60 cm tall):
+    /// pulling box 0 drags box 1 off with it, which the twin predicts only with the face
+    /// split at the commanded one (pulled whole, box 1 leaves as part of the pulled box).
+    /// Beside it, box 3 rests on box 2 alone, and one face was drawn over box 2 and the
+    /// pulled box 0' beside it: pulled whole, box 3 loses its support; split, box 2 stays and
+    /// box 3 on it. Geometry decides both: a box resting on the one pulled goes with it, one
+    /// resting on a box that stays does not.
+    #[test]
+    fn a_face_drawn_over_the_pulled_box_and_its_neighbours_is_not_pulled_whole() {
+        let tol = Tolerance {
+            edge_m: 0.008,
+            single_edge_m: 0.05,
+        };
+        // On top of the pulled box.
+        let at = f(0, 0.2, 0.0, 0.4, 0.3);
+        let wall = [f(10, 0.2, 0.0, 0.4, 0.6), f(5, 1.8, 0.0, 0.3, 0.3)];
+        let p = predict(&wall, &at, &world(), tol);
+        assert_eq!(p.face, Some(10));
+        assert!(p.clear.contains(&11), "{p:?}");
+        assert_eq!(p.faces, vec![wall[1]], "the piece is in the world only");
+        let whole = predict(&wall, &f(0, 0.2, 0.0, 0.4, 0.6), &world(), tol);
+        assert!(whole.clear.is_empty(), "{whole:?}");
+        // On top of a neighbour under the pulled face.
+        let at = f(0, 0.2, 0.0, 0.3, 0.3);
+        let wall = [f(10, 0.2, 0.0, 0.6, 0.3), f(3, 0.5, 0.3, 0.3, 0.3)];
+        let p = predict(&wall, &at, &world(), tol);
+        assert!(p.clear.is_empty() && p.moved.is_empty(), "{p:?}");
+        assert_eq!(p.faces, vec![wall[1]]);
+        let whole = predict(&wall, &f(0, 0.2, 0.0, 0.6, 0.3), &world(), tol);
+        assert!(whole.clear.contains(&3), "{whole:?}");
     }
 }
