@@ -1563,7 +1563,11 @@ pub const SPLIT_MIN_M: f64 = 0.10;
 /// pieces are left out, as gaps). A face the segmenter drew over the pulled box and its
 /// neighbours is then not pulled whole: the neighbours stay in the world, and one resting
 /// on the pulled box is dragged there as on the rack. Where no such piece is the wall is as
-/// seen.
+/// seen. A piece's id is in the prediction's `moved`, `clear` and `fallen` like a face's, but
+/// no face of the frame has it. What this gets wrong: where the plan's face was a piece of
+/// the box (a seam its print shows) and the frame before is right, the split keeps the rest of
+/// the box under what rests on it — reporting seed 55's order 275 (README, session 37), one
+/// box carried off that pulling the face whole had refused.
 pub fn split_pulled(before: &[FaceRect], id: u32, at: &FaceRect) -> Vec<FaceRect> {
     let Some(pulled) = before.iter().find(|f| f.id == id) else {
         return before.to_vec();
