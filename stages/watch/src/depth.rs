@@ -341,6 +341,26 @@ mod tests {
     /// A gate of 1 mm: the push is judged by its errors alone.
     const DEPTH_M_OF_TEST: f64 = 0.001;
 
+    /// [`depth_changes`] of `faces` between the sensor's readings (`seed`, frames 0 and 1) of
+    /// two exact 1280 × 720 depth images, a centimetre in from each edge.
+    fn read_pair(
+        faces: &[FaceRect],
+        cam: &Camera,
+        (z0, z1): (&[f32], &[f32]),
+        s: &DepthSensor,
+        seed: u64,
+    ) -> Vec<DepthMove> {
+        let d0 = depth_reading(z0, 1280, 720, s, seed, 0);
+        let d1 = depth_reading(z1, 1280, 720, s, seed, 1);
+        let f = DepthFrames {
+            before: &d0,
+            after: &d1,
+            width: 1280,
+            height: 720,
+        };
+        depth_changes(faces, cam, f, &[], 0.01)
+    }
+
     /// A 30 × 20 cm box pushed 1.2 cm back among three that stay, seen through the simulated
     /// RGB-D camera over 20 pairs of frames (each sensor draw its own). Without noise the
     /// check reads 12.0 mm; with a D415's noise its readings (all 20, not only those past the
@@ -379,15 +399,7 @@ mod tests {
             .2
             .unwrap();
         let read = |s: &DepthSensor, seed: u64| {
-            let d0 = depth_reading(&z0, 1280, 720, s, seed, 0);
-            let d1 = depth_reading(&z1, 1280, 720, s, seed, 1);
-            let f = DepthFrames {
-                before: &d0,
-                after: &d1,
-                width: 1280,
-                height: 720,
-            };
-            depth_changes(&faces, &cam, f, &[], 0.01)
+            read_pair(&faces, &cam, (&z0, &z1), s, seed)
                 .into_iter()
                 .find(|d| d.id == 3)
         };
@@ -463,15 +475,7 @@ mod tests {
             let z1 = render_posed_depth(&shelf, &boxes, tilts, &cam, 7, true)
                 .2
                 .unwrap();
-            let d0 = depth_reading(&z0, 1280, 720, &sensor, 3, 0);
-            let d1 = depth_reading(&z1, 1280, 720, &sensor, 3, 1);
-            let f = DepthFrames {
-                before: &d0,
-                after: &d1,
-                width: 1280,
-                height: 720,
-            };
-            depth_changes(&faces, &cam, f, &[], 0.01)
+            read_pair(&faces, &cam, (&z0, &z1), &sensor, 3)
         };
         let of = |moves: &[DepthMove], id| moves.iter().find(|d| d.id == id).cloned();
         let dragged = read(&[push(1, -0.055), push(2, -0.06)]);
